@@ -1,0 +1,4 @@
+//! borelink calibration math.
+#![cfg_attr(not(feature = "std"), no_std)]
+
+extern crate alloc;

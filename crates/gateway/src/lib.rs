@@ -1,0 +1,1 @@
+//! borelink surface gateway runtime: net::Gateway over links, SQLite store, calibration service, HTTP API

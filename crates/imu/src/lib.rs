@@ -1,0 +1,1 @@
+//! borelink sensor side: synthetic IMU on a rig, device stream parsers (VN-100)

@@ -1,0 +1,1 @@
+//! borelink tokio media: UDP broadcast to peers, serial, impairment wrapper

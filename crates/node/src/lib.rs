@@ -1,0 +1,1 @@
+//! borelink node agent runtime: sensor source, correction stage, parameter store, net::Node over a link

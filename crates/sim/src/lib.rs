@@ -1,0 +1,1 @@
+//! borelink deterministic discrete-event simulation of a whole drill string
