@@ -3,9 +3,16 @@
 
 use clap::{Parser, Subcommand};
 
+mod demo;
+mod export;
+mod gateway;
+mod keygen;
 mod logging;
+mod node;
+mod push;
 mod sim;
 mod solve;
+mod status;
 
 #[derive(Parser)]
 #[command(name = "borelink", version, about = "Drill-string IMU telemetry, calibration and network tools")]
@@ -23,6 +30,20 @@ enum Command {
     Solve(solve::SolveArgs),
     /// Run a deterministic simulation of a whole drill string from a scenario file.
     Sim(sim::SimArgs),
+    /// Run the surface gateway daemon.
+    Gateway(gateway::GatewayArgs),
+    /// Run a node agent daemon.
+    Node(node::NodeArgs),
+    /// Create an Ed25519 key pair for signing parameter sets.
+    Keygen(keygen::KeygenArgs),
+    /// Push a parameter-set file to one node's correction stage through a gateway.
+    Push(push::PushArgs),
+    /// Show the string as the gateway sees it, in depth order.
+    Status(status::StatusArgs),
+    /// Export stored samples from a gateway database.
+    Export(export::ExportArgs),
+    /// Start a gateway and N simulated node agents as processes on loopback and report.
+    Demo(demo::DemoArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -31,6 +52,13 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Solve(args) => solve::run(args),
         Command::Sim(args) => sim::run(args),
+        Command::Gateway(args) => gateway::run(args),
+        Command::Node(args) => node::run(args),
+        Command::Keygen(args) => keygen::run(args),
+        Command::Push(args) => push::run(args),
+        Command::Status(args) => status::run(args),
+        Command::Export(args) => export::run(args),
+        Command::Demo(args) => demo::run(args),
     };
     match result {
         Ok(code) => code,
