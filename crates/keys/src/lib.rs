@@ -1,0 +1,339 @@
+//! borelink Ed25519 key handling for parameter sets.
+//!
+//! Owns: key pair generation, the key file format (`gateway.key` / `gateway.pub`), key ids,
+//! the canonical encoding a signature covers, signing and verifying [`ParamSet`]s, and the
+//! 16-byte digest carried in [`borelink_proto::ParamAck`].
+//!
+//! # Key file format
+//!
+//! Both files are UTF-8 text. Lines that are empty or start with `#` are comments; exactly one
+//! other line must remain, holding 64 lowercase or uppercase hex digits (32 bytes):
+//!
+//! - secret key file (`gateway.key`): the 32-byte Ed25519 secret seed. Written with mode
+//!   `0600` on Unix (created that way, never widened afterwards).
+//! - public key file (`gateway.pub`): the 32-byte compressed Ed25519 public key.
+//!
+//! The writers put a comment line first naming the kind of key and its key id, e.g.
+//! `# borelink ed25519 public key, key id 1a2b3c4d5e6f7081`.
+//!
+//! # What a signature covers
+//!
+//! The canonical encoding of the [`ParamBody`] ([`canonical_bytes`]): a domain-separation
+//! prefix followed by the body's postcard encoding (see [`canonical_bytes`] for the exact bytes).
+//! The body's `key_id` is part of what is signed, so a signature cannot be re-labelled as
+//! coming from another key.
+
+#![forbid(unsafe_code)]
+
+use std::fs::{self, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use borelink_proto::{ParamBody, ParamSet, Signature};
+use ed25519_dalek::Signer;
+pub use ed25519_dalek::{SigningKey, VerifyingKey};
+use sha2::{Digest, Sha256};
+
+/// Length of a key id in bytes.
+pub const KEY_ID_LEN: usize = 8;
+/// Length of a parameter-set digest in bytes.
+pub const DIGEST_LEN: usize = 16;
+/// Domain-separation prefix of the canonical encoding of a [`ParamBody`].
+pub const SIGNING_DOMAIN: &[u8] = b"borelink/param-body/v1\0";
+
+/// Largest key file accepted by the readers; anything bigger is not a key file.
+const MAX_KEY_FILE_BYTES: u64 = 4096;
+
+/// Errors from key handling and verification.
+#[derive(Debug, thiserror::Error)]
+pub enum KeyError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: already exists (refusing to overwrite a key file)")]
+    Exists { path: PathBuf },
+    #[error("{path}: {reason}")]
+    Malformed { path: PathBuf, reason: String },
+    #[error("key text is malformed: {0}")]
+    MalformedText(String),
+    #[error("not a valid Ed25519 public key")]
+    InvalidPublicKey,
+    #[error("signed by unknown key {}", hex(.found))]
+    UnknownKey { found: [u8; KEY_ID_LEN] },
+    #[error("signature does not verify")]
+    BadSignature,
+    #[error("parameter body cannot be encoded: {0}")]
+    Encode(String),
+}
+
+/// Generates a fresh key pair from the operating system's random source.
+pub fn generate() -> SigningKey {
+    SigningKey::generate(&mut rand::rngs::OsRng)
+}
+
+/// First 8 bytes of SHA-256 of the 32 public key bytes.
+pub fn key_id(key: &VerifyingKey) -> [u8; KEY_ID_LEN] {
+    let hash = Sha256::digest(key.as_bytes());
+    let mut id = [0u8; KEY_ID_LEN];
+    id.copy_from_slice(&hash[..KEY_ID_LEN]);
+    id
+}
+
+/// The canonical encoding of a parameter body: the bytes a signature covers and the digest
+/// hashes. `SIGNING_DOMAIN ++ postcard(body)`; postcard is deterministic for this type
+/// (fixed-size arrays, f32 as little-endian IEEE bytes, varint integers).
+pub fn canonical_bytes(body: &ParamBody) -> Result<Vec<u8>, KeyError> {
+    let encoded = postcard::to_allocvec(body).map_err(|e| KeyError::Encode(e.to_string()))?;
+    let mut out = Vec::with_capacity(SIGNING_DOMAIN.len() + encoded.len());
+    out.extend_from_slice(SIGNING_DOMAIN);
+    out.extend_from_slice(&encoded);
+    Ok(out)
+}
+
+/// First 16 bytes of SHA-256 of the canonical encoding of `body`.
+pub fn digest(body: &ParamBody) -> [u8; DIGEST_LEN] {
+    // Encoding a ParamBody into a Vec cannot fail (no maps, no unbounded sequences); fall back
+    // to hashing nothing but the domain if it ever did, so a digest is always defined.
+    let bytes = canonical_bytes(body).unwrap_or_else(|_| SIGNING_DOMAIN.to_vec());
+    let hash = Sha256::digest(&bytes);
+    let mut d = [0u8; DIGEST_LEN];
+    d.copy_from_slice(&hash[..DIGEST_LEN]);
+    d
+}
+
+/// Signs `body` with `key`. The body's `key_id` is set to the id of `key` first (so callers
+/// need not fill it in), and the signature covers that id.
+pub fn sign(key: &SigningKey, mut body: ParamBody) -> ParamSet {
+    body.key_id = key_id(&key.verifying_key());
+    let bytes = canonical_bytes(&body).unwrap_or_else(|_| SIGNING_DOMAIN.to_vec());
+    let sig = key.sign(&bytes).to_bytes();
+    let mut r = [0u8; 32];
+    let mut s = [0u8; 32];
+    r.copy_from_slice(&sig[..32]);
+    s.copy_from_slice(&sig[32..]);
+    ParamSet {
+        body,
+        signature: Signature(r, s),
+    }
+}
+
+/// Verifies that `set` was signed by `key`: the body's key id must be `key`'s
+/// ([`KeyError::UnknownKey`] otherwise) and the signature must verify over the canonical
+/// encoding ([`KeyError::BadSignature`] otherwise).
+pub fn verify(key: &VerifyingKey, set: &ParamSet) -> Result<(), KeyError> {
+    if set.body.key_id != key_id(key) {
+        return Err(KeyError::UnknownKey {
+            found: set.body.key_id,
+        });
+    }
+    let bytes = canonical_bytes(&set.body)?;
+    let mut sig = [0u8; 64];
+    sig[..32].copy_from_slice(&set.signature.0);
+    sig[32..].copy_from_slice(&set.signature.1);
+    let sig = ed25519_dalek::Signature::from_bytes(&sig);
+    // `verify_strict` also rejects weak public keys and non-canonical (malleable) signatures.
+    key.verify_strict(&bytes, &sig)
+        .map_err(|_| KeyError::BadSignature)
+}
+
+/// Lowercase hex of `bytes`.
+pub fn hex(bytes: &[u8]) -> String {
+    const DIGITS: &[u8; 16] = b"0123456789abcdef";
+    let mut s = String::with_capacity(bytes.len() * 2);
+    for b in bytes {
+        s.push(DIGITS[(b >> 4) as usize] as char);
+        s.push(DIGITS[(b & 0xf) as usize] as char);
+    }
+    s
+}
+
+fn unhex32(text: &str) -> Result<[u8; 32], String> {
+    let bytes = text.as_bytes();
+    if bytes.len() != 64 {
+        return Err(format!(
+            "expected 64 hex digits (32 bytes), found {} characters",
+            text.chars().count()
+        ));
+    }
+    let mut out = [0u8; 32];
+    for (i, pair) in bytes.chunks_exact(2).enumerate() {
+        let hi = nibble(pair[0]).ok_or_else(|| bad_digit(text, 2 * i))?;
+        let lo = nibble(pair[1]).ok_or_else(|| bad_digit(text, 2 * i + 1))?;
+        out[i] = (hi << 4) | lo;
+    }
+    Ok(out)
+}
+
+fn bad_digit(text: &str, at: usize) -> String {
+    format!(
+        "invalid hex digit {:?} at column {}",
+        text.as_bytes()[at] as char,
+        at + 1
+    )
+}
+
+fn nibble(c: u8) -> Option<u8> {
+    match c {
+        b'0'..=b'9' => Some(c - b'0'),
+        b'a'..=b'f' => Some(c - b'a' + 10),
+        b'A'..=b'F' => Some(c - b'A' + 10),
+        _ => None,
+    }
+}
+
+/// Extracts the one key line from key file text.
+fn key_line(text: &str) -> Result<&str, String> {
+    let mut lines = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'));
+    let first = lines
+        .next()
+        .ok_or_else(|| "no key line (file is empty or only comments)".to_string())?;
+    if lines.next().is_some() {
+        return Err("more than one key line".to_string());
+    }
+    Ok(first)
+}
+
+/// Parses the text of a secret key file.
+pub fn parse_signing_key(text: &str) -> Result<SigningKey, KeyError> {
+    let seed = key_line(text)
+        .and_then(unhex32)
+        .map_err(KeyError::MalformedText)?;
+    Ok(SigningKey::from_bytes(&seed))
+}
+
+/// Parses the text of a public key file.
+pub fn parse_verifying_key(text: &str) -> Result<VerifyingKey, KeyError> {
+    let bytes = key_line(text)
+        .and_then(unhex32)
+        .map_err(KeyError::MalformedText)?;
+    VerifyingKey::from_bytes(&bytes).map_err(|_| KeyError::InvalidPublicKey)
+}
+
+/// The text of a secret key file for `key`.
+pub fn format_signing_key(key: &SigningKey) -> String {
+    format!(
+        "# borelink ed25519 secret key (seed), key id {}. Keep private.\n{}\n",
+        hex(&key_id(&key.verifying_key())),
+        hex(key.as_bytes())
+    )
+}
+
+/// The text of a public key file for `key`.
+pub fn format_verifying_key(key: &VerifyingKey) -> String {
+    format!(
+        "# borelink ed25519 public key, key id {}\n{}\n",
+        hex(&key_id(key)),
+        hex(key.as_bytes())
+    )
+}
+
+fn read_key_text(path: &Path) -> Result<String, KeyError> {
+    let io = |source| KeyError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let meta = fs::metadata(path).map_err(io)?;
+    if meta.len() > MAX_KEY_FILE_BYTES {
+        return Err(KeyError::Malformed {
+            path: path.to_path_buf(),
+            reason: format!(
+                "{} bytes is too large for a key file (max {MAX_KEY_FILE_BYTES})",
+                meta.len()
+            ),
+        });
+    }
+    let raw = fs::read(path).map_err(io)?;
+    String::from_utf8(raw).map_err(|_| KeyError::Malformed {
+        path: path.to_path_buf(),
+        reason: "not UTF-8 text".to_string(),
+    })
+}
+
+fn with_path(path: &Path, err: KeyError) -> KeyError {
+    match err {
+        KeyError::MalformedText(reason) => KeyError::Malformed {
+            path: path.to_path_buf(),
+            reason,
+        },
+        KeyError::InvalidPublicKey => KeyError::Malformed {
+            path: path.to_path_buf(),
+            reason: "not a valid Ed25519 public key".to_string(),
+        },
+        other => other,
+    }
+}
+
+/// Reads a secret key file.
+pub fn read_signing_key(path: &Path) -> Result<SigningKey, KeyError> {
+    let text = read_key_text(path)?;
+    parse_signing_key(&text).map_err(|e| with_path(path, e))
+}
+
+/// Reads a public key file.
+pub fn read_verifying_key(path: &Path) -> Result<VerifyingKey, KeyError> {
+    let text = read_key_text(path)?;
+    parse_verifying_key(&text).map_err(|e| with_path(path, e))
+}
+
+fn write_file(path: &Path, text: &str, secret: bool, overwrite: bool) -> Result<(), KeyError> {
+    let io = |source| KeyError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut opts = OpenOptions::new();
+    opts.write(true);
+    if overwrite {
+        opts.create(true).truncate(true);
+    } else {
+        opts.create_new(true);
+    }
+    #[cfg(unix)]
+    if secret {
+        use std::os::unix::fs::OpenOptionsExt;
+        opts.mode(0o600);
+    }
+    #[cfg(not(unix))]
+    let _ = secret;
+    let mut file = opts.open(path).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::AlreadyExists {
+            KeyError::Exists {
+                path: path.to_path_buf(),
+            }
+        } else {
+            io(e)
+        }
+    })?;
+    #[cfg(unix)]
+    if secret {
+        // An overwritten file keeps its old mode; make sure a secret is never world-readable.
+        use std::os::unix::fs::PermissionsExt;
+        file.set_permissions(fs::Permissions::from_mode(0o600))
+            .map_err(io)?;
+    }
+    file.write_all(text.as_bytes()).map_err(io)?;
+    file.sync_all().map_err(io)
+}
+
+/// Writes a secret key file (mode 0600 on Unix). Refuses to replace an existing file unless
+/// `overwrite`.
+pub fn write_signing_key(path: &Path, key: &SigningKey, overwrite: bool) -> Result<(), KeyError> {
+    write_file(path, &format_signing_key(key), true, overwrite)
+}
+
+/// Writes a public key file. Refuses to replace an existing file unless `overwrite`.
+pub fn write_verifying_key(
+    path: &Path,
+    key: &VerifyingKey,
+    overwrite: bool,
+) -> Result<(), KeyError> {
+    write_file(path, &format_verifying_key(key), false, overwrite)
+}
+
+#[cfg(test)]
+mod tests;

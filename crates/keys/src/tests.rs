@@ -1,0 +1,220 @@
+//! Unit tests of key handling, signing and verification.
+
+use super::*;
+use borelink_proto::Triad;
+
+fn body() -> ParamBody {
+    ParamBody {
+        target: 2,
+        sensor: 0,
+        triad: Triad::Accel,
+        version: 7,
+        m: [
+            [1.01, 0.002, -0.003],
+            [0.001, 0.99, 0.004],
+            [0.0, -0.002, 1.02],
+        ],
+        b: [0.05, -0.03, 0.1],
+        m_per_c: [[1e-5, 0.0, 0.0], [0.0, 2e-5, 0.0], [0.0, 0.0, -1e-5]],
+        b_per_c: [0.001, 0.002, 0.003],
+        ref_temp_c: 25.0,
+        key_id: [0; 8],
+    }
+}
+
+fn fixed_key(seed: u8) -> SigningKey {
+    SigningKey::from_bytes(&[seed; 32])
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "borelink-keys-test-{}-{}",
+        name,
+        std::process::id()
+    ));
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn sign_then_verify() {
+    let key = generate();
+    let set = sign(&key, body());
+    assert_eq!(set.body.key_id, key_id(&key.verifying_key()));
+    verify(&key.verifying_key(), &set).unwrap();
+}
+
+#[test]
+fn tampering_any_field_fails() {
+    let key = fixed_key(3);
+    let vk = key.verifying_key();
+    let set = sign(&key, body());
+    let tampers: Vec<Box<dyn Fn(&mut ParamBody)>> = vec![
+        Box::new(|b| b.target += 1),
+        Box::new(|b| b.sensor += 1),
+        Box::new(|b| b.triad = Triad::Gyro),
+        Box::new(|b| b.version += 1),
+        Box::new(|b| b.m[1][2] += 1e-6),
+        Box::new(|b| b.b[0] = -b.b[0]),
+        Box::new(|b| b.m_per_c[2][2] = 0.0),
+        Box::new(|b| b.b_per_c[1] += 0.5),
+        Box::new(|b| b.ref_temp_c = 26.0),
+    ];
+    for (i, tamper) in tampers.iter().enumerate() {
+        let mut bad = set.clone();
+        tamper(&mut bad.body);
+        assert!(
+            matches!(verify(&vk, &bad), Err(KeyError::BadSignature)),
+            "tamper {i} verified"
+        );
+        assert_ne!(
+            digest(&bad.body),
+            digest(&set.body),
+            "tamper {i} same digest"
+        );
+    }
+    // Key id changed: reported as unknown key.
+    let mut bad = set.clone();
+    bad.body.key_id[0] ^= 1;
+    assert!(matches!(
+        verify(&vk, &bad),
+        Err(KeyError::UnknownKey { .. })
+    ));
+    // Signature bytes flipped.
+    let mut bad = set.clone();
+    bad.signature.0[5] ^= 0x40;
+    assert!(matches!(verify(&vk, &bad), Err(KeyError::BadSignature)));
+    let mut bad = set;
+    bad.signature.1[31] ^= 0x01;
+    assert!(matches!(verify(&vk, &bad), Err(KeyError::BadSignature)));
+}
+
+#[test]
+fn wrong_key_fails() {
+    let set = sign(&fixed_key(1), body());
+    let other = fixed_key(2).verifying_key();
+    assert!(matches!(
+        verify(&other, &set),
+        Err(KeyError::UnknownKey { .. })
+    ));
+    // Even with the key id forged to the other key's, the signature does not verify.
+    let mut forged = set;
+    forged.body.key_id = key_id(&other);
+    assert!(matches!(
+        verify(&other, &forged),
+        Err(KeyError::BadSignature)
+    ));
+}
+
+#[test]
+fn digest_is_stable_and_16_bytes() {
+    let a = digest(&body());
+    assert_eq!(a, digest(&body()));
+    assert_eq!(a.len(), DIGEST_LEN);
+    assert!(canonical_bytes(&body())
+        .unwrap()
+        .starts_with(SIGNING_DOMAIN));
+}
+
+#[test]
+fn key_id_is_sha256_prefix() {
+    let vk = fixed_key(9).verifying_key();
+    let full = Sha256::digest(vk.as_bytes());
+    assert_eq!(&key_id(&vk)[..], &full[..8]);
+}
+
+#[test]
+fn key_file_round_trip() {
+    let dir = tmpdir("roundtrip");
+    let key = generate();
+    let sk_path = dir.join("gateway.key");
+    let pk_path = dir.join("gateway.pub");
+    write_signing_key(&sk_path, &key, false).unwrap();
+    write_verifying_key(&pk_path, &key.verifying_key(), false).unwrap();
+    let sk = read_signing_key(&sk_path).unwrap();
+    let pk = read_verifying_key(&pk_path).unwrap();
+    assert_eq!(sk.to_bytes(), key.to_bytes());
+    assert_eq!(pk, key.verifying_key());
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = fs::metadata(&sk_path).unwrap().permissions().mode();
+        assert_eq!(mode & 0o777, 0o600);
+    }
+    // No overwrite without asking.
+    assert!(matches!(
+        write_signing_key(&sk_path, &generate(), false),
+        Err(KeyError::Exists { .. })
+    ));
+    let replacement = generate();
+    write_signing_key(&sk_path, &replacement, true).unwrap();
+    assert_eq!(
+        read_signing_key(&sk_path).unwrap().to_bytes(),
+        replacement.to_bytes()
+    );
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn malformed_key_files_give_errors() {
+    let dir = tmpdir("malformed");
+    let cases: &[(&str, &[u8])] = &[
+        ("empty", b""),
+        ("comments-only", b"# nothing here\n\n"),
+        ("short", b"abcd\n"),
+        ("bad-digit", &[b'z'; 64]),
+        ("two-lines", b"0000000000000000000000000000000000000000000000000000000000000000\n0000000000000000000000000000000000000000000000000000000000000000\n"),
+        ("not-utf8", &[0xff, 0xfe, 0x00, 0x41]),
+        ("too-big", &[b'#'; 5000]),
+    ];
+    for (name, bytes) in cases {
+        let path = dir.join(name);
+        fs::write(&path, bytes).unwrap();
+        let sk = read_signing_key(&path);
+        assert!(
+            matches!(sk, Err(KeyError::Malformed { .. })),
+            "{name}: {sk:?}"
+        );
+        let pk = read_verifying_key(&path);
+        assert!(
+            matches!(pk, Err(KeyError::Malformed { .. })),
+            "{name}: {pk:?}"
+        );
+        // The error names the file.
+        assert!(pk.unwrap_err().to_string().contains(name));
+    }
+    // A 32-byte string that is not a curve point.
+    let mut not_point = None;
+    for y in 2u8..=255 {
+        let mut bytes = [0u8; 32];
+        bytes[0] = y;
+        bytes[31] = 0x7f;
+        if VerifyingKey::from_bytes(&bytes).is_err() {
+            not_point = Some(bytes);
+            break;
+        }
+    }
+    let path = dir.join("not-a-point.pub");
+    fs::write(&path, hex(&not_point.expect("some non-point exists"))).unwrap();
+    assert!(matches!(
+        read_verifying_key(&path),
+        Err(KeyError::Malformed { .. })
+    ));
+    // Missing file.
+    assert!(matches!(
+        read_verifying_key(&dir.join("missing.pub")),
+        Err(KeyError::Io { .. })
+    ));
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn uppercase_hex_and_whitespace_accepted() {
+    let key = fixed_key(4);
+    let text = format!(
+        "\n  {}  \n",
+        hex(key.verifying_key().as_bytes()).to_uppercase()
+    );
+    assert_eq!(parse_verifying_key(&text).unwrap(), key.verifying_key());
+}
