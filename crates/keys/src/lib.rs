@@ -18,8 +18,9 @@
 //!
 //! # What a signature covers
 //!
-//! The canonical encoding of the [`ParamBody`] ([`canonical_bytes`]): a domain-separation
-//! prefix followed by the body's postcard encoding (see [`canonical_bytes`] for the exact bytes).
+//! The canonical encoding of the [`ParamBody`] ([`canonical_bytes`], which is
+//! `ParamBody::signing_bytes` of `borelink-proto`): a domain-separation prefix followed by the
+//! body's postcard encoding.
 //! The body's `key_id` is part of what is signed, so a signature cannot be re-labelled as
 //! coming from another key.
 
@@ -39,7 +40,7 @@ pub const KEY_ID_LEN: usize = 8;
 /// Length of a parameter-set digest in bytes.
 pub const DIGEST_LEN: usize = 16;
 /// Domain-separation prefix of the canonical encoding of a [`ParamBody`].
-pub const SIGNING_DOMAIN: &[u8] = b"borelink/param-body/v1\0";
+pub use borelink_proto::PARAMS_SIGNING_DOMAIN as SIGNING_DOMAIN;
 
 /// Largest key file accepted by the readers; anything bigger is not a key file.
 const MAX_KEY_FILE_BYTES: u64 = 4096;
@@ -65,8 +66,6 @@ pub enum KeyError {
     UnknownKey { found: [u8; KEY_ID_LEN] },
     #[error("signature does not verify")]
     BadSignature,
-    #[error("parameter body cannot be encoded: {0}")]
-    Encode(String),
 }
 
 /// Generates a fresh key pair from the operating system's random source.
@@ -83,22 +82,16 @@ pub fn key_id(key: &VerifyingKey) -> [u8; KEY_ID_LEN] {
 }
 
 /// The canonical encoding of a parameter body: the bytes a signature covers and the digest
-/// hashes. `SIGNING_DOMAIN ++ postcard(body)`; postcard is deterministic for this type
-/// (fixed-size arrays, f32 as little-endian IEEE bytes, varint integers).
-pub fn canonical_bytes(body: &ParamBody) -> Result<Vec<u8>, KeyError> {
-    let encoded = postcard::to_allocvec(body).map_err(|e| KeyError::Encode(e.to_string()))?;
-    let mut out = Vec::with_capacity(SIGNING_DOMAIN.len() + encoded.len());
-    out.extend_from_slice(SIGNING_DOMAIN);
-    out.extend_from_slice(&encoded);
-    Ok(out)
+/// hashes. This is [`ParamBody::signing_bytes`] from `borelink-proto`:
+/// `PARAMS_SIGNING_DOMAIN ++ postcard(body)` (postcard is deterministic for this type:
+/// fixed-size arrays, f32 as little-endian IEEE bytes, varint integers).
+pub fn canonical_bytes(body: &ParamBody) -> Vec<u8> {
+    body.signing_bytes()
 }
 
 /// First 16 bytes of SHA-256 of the canonical encoding of `body`.
 pub fn digest(body: &ParamBody) -> [u8; DIGEST_LEN] {
-    // Encoding a ParamBody into a Vec cannot fail (no maps, no unbounded sequences); fall back
-    // to hashing nothing but the domain if it ever did, so a digest is always defined.
-    let bytes = canonical_bytes(body).unwrap_or_else(|_| SIGNING_DOMAIN.to_vec());
-    let hash = Sha256::digest(&bytes);
+    let hash = Sha256::digest(canonical_bytes(body));
     let mut d = [0u8; DIGEST_LEN];
     d.copy_from_slice(&hash[..DIGEST_LEN]);
     d
@@ -108,7 +101,7 @@ pub fn digest(body: &ParamBody) -> [u8; DIGEST_LEN] {
 /// need not fill it in), and the signature covers that id.
 pub fn sign(key: &SigningKey, mut body: ParamBody) -> ParamSet {
     body.key_id = key_id(&key.verifying_key());
-    let bytes = canonical_bytes(&body).unwrap_or_else(|_| SIGNING_DOMAIN.to_vec());
+    let bytes = canonical_bytes(&body);
     let sig = key.sign(&bytes).to_bytes();
     let mut r = [0u8; 32];
     let mut s = [0u8; 32];
@@ -129,7 +122,7 @@ pub fn verify(key: &VerifyingKey, set: &ParamSet) -> Result<(), KeyError> {
             found: set.body.key_id,
         });
     }
-    let bytes = canonical_bytes(&set.body)?;
+    let bytes = canonical_bytes(&set.body);
     let mut sig = [0u8; 64];
     sig[..32].copy_from_slice(&set.signature.0);
     sig[32..].copy_from_slice(&set.signature.1);

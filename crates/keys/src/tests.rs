@@ -45,12 +45,14 @@ fn sign_then_verify() {
     verify(&key.verifying_key(), &set).unwrap();
 }
 
+type Tamper = Box<dyn Fn(&mut ParamBody)>;
+
 #[test]
 fn tampering_any_field_fails() {
     let key = fixed_key(3);
     let vk = key.verifying_key();
     let set = sign(&key, body());
-    let tampers: Vec<Box<dyn Fn(&mut ParamBody)>> = vec![
+    let tampers: Vec<Tamper> = vec![
         Box::new(|b| b.target += 1),
         Box::new(|b| b.sensor += 1),
         Box::new(|b| b.triad = Triad::Gyro),
@@ -112,9 +114,7 @@ fn digest_is_stable_and_16_bytes() {
     let a = digest(&body());
     assert_eq!(a, digest(&body()));
     assert_eq!(a.len(), DIGEST_LEN);
-    assert!(canonical_bytes(&body())
-        .unwrap()
-        .starts_with(SIGNING_DOMAIN));
+    assert!(canonical_bytes(&body()).starts_with(SIGNING_DOMAIN));
 }
 
 #[test]
