@@ -1,4 +1,35 @@
-//! borelink calibration math.
+//! borelink calibration math: the sensor model `measured = M·true + b` (with linear
+//! temperature terms), the weighted least-squares solve of the seed paper's (6)–(11) with
+//! diagnostics, truth helpers for tilt and turntable stations, the correction stage
+//! `M⁻¹(measured − b)` a node's firmware runs, the parameter-set file type, and an
+//! Allan-variance helper.
+//!
+//! Builds without `std` (`--no-default-features`): everything but TOML (de)serialisation
+//! of [`ParamFile`] is available on a microcontroller with an allocator.
 #![cfg_attr(not(feature = "std"), no_std)]
+#![warn(missing_docs)]
+// Index loops mirror the matrix formulas; iterator chains would obscure them.
+#![allow(clippy::needless_range_loop)]
 
 extern crate alloc;
+
+pub mod diagnostics;
+pub mod linalg;
+pub mod model;
+pub mod paramfile;
+pub mod params;
+pub mod solve;
+pub mod station;
+pub mod truth;
+
+pub use diagnostics::{CorrelatedPair, StationResidual, Warning};
+pub use linalg::{Mat3, Vec3};
+pub use model::{
+    condition_number, CorrectionError, Corrector, TriadParams, DEFAULT_MAX_CONDITION,
+    SINGULAR_CONDITION,
+};
+pub use paramfile::{ParamFile, ParamFileError, Provenance, Triad, PARAM_FORMAT};
+pub use params::Param;
+pub use solve::{solve, ParamStd, Solution, SolveError, SolveOptions, TemperatureModel, Weighting};
+pub use station::{Station, StationBuilder};
+pub use truth::{gravity_truth, turntable_truth, Rotation, STANDARD_GRAVITY};

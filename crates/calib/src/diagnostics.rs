@@ -1,0 +1,343 @@
+//! Diagnostics of a solve: per-station residuals, outlier detection, strongly correlated
+//! parameter pairs with advice on which stations would separate them, and the warnings.
+//!
+//! Definitions (also in docs/calibration.md):
+//! - residual of a station: `mean − (M·truth + b)` (measurement units);
+//! - studentized residual of one component: whitened residual `e / (s·√(1 − h))`, with `h`
+//!   the leverage (diagonal of the hat matrix). Weighted fits use `s = 1` (the covariances
+//!   are taken as known); equal-weight fits use the leave-one-out estimate of `s`
+//!   (externally studentized). A station is an outlier when its largest |studentized
+//!   residual| exceeds the threshold (default 3);
+//! - correlation `ρ_ij = C_ij / √(C_ii C_jj)` of the parameter covariance `C`.
+
+use alloc::format;
+use alloc::string::String;
+use alloc::vec::Vec;
+use core::fmt;
+
+use crate::linalg::Vec3;
+use crate::model::TriadParams;
+use crate::params::{axis_name, Param, N_TEMP};
+use crate::solve::{ParamStd, RawFit, Solution, SolveOptions};
+use crate::station::Station;
+
+/// Residual of one station.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StationResidual {
+    /// Station label.
+    pub label: String,
+    /// Samples behind the station mean.
+    pub n: usize,
+    /// Truth used.
+    pub truth: Vec3,
+    /// `mean − prediction`, measurement units.
+    pub residual: Vec3,
+    /// Largest |studentized residual| of the three components.
+    pub normalized: f64,
+    /// Flagged as an outlier.
+    pub outlier: bool,
+    /// Station temperature, if any.
+    pub temp_c: Option<f64>,
+}
+
+/// A strongly correlated pair of parameters.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CorrelatedPair {
+    /// First parameter name, e.g. "b_z".
+    pub a: String,
+    /// Second parameter name, e.g. "M_zz".
+    pub b: String,
+    /// Their correlation.
+    pub correlation: f64,
+    /// Which stations would separate them.
+    pub advice: String,
+}
+
+/// Something the user should know about a fit.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Warning {
+    /// Stations weighted equally; standard errors scaled by the reduced chi-square.
+    EqualWeights {
+        /// Why.
+        reason: &'static str,
+    },
+    /// The design's condition number exceeds the warning level.
+    IllConditioned {
+        /// Condition number of the scaled design.
+        condition_number: f64,
+        /// Warning level.
+        limit: f64,
+    },
+    /// Two parameters cannot be separated by this design.
+    Correlated(CorrelatedPair),
+    /// A station does not fit the others.
+    Outlier {
+        /// Station label.
+        station: String,
+        /// Largest |studentized residual|.
+        normalized: f64,
+    },
+    /// Weighted fit with a reduced chi-square far above 1: the model or the truths are off.
+    PoorFit {
+        /// χ²/dof.
+        reduced_chi2: f64,
+        /// Degrees of freedom.
+        dof: usize,
+    },
+    /// Temperatures span too little to fit temperature terms; constants fitted.
+    TemperatureSpanTooSmall {
+        /// Observed span, °C.
+        span_c: f64,
+        /// Required span, °C.
+        min_c: f64,
+    },
+    /// Only some stations have a temperature; constants fitted.
+    TemperatureIncomplete,
+    /// Temperatures span enough but the 24-parameter design is singular; constants fitted.
+    TemperatureNotIdentifiable {
+        /// Undetermined combination.
+        combination: String,
+    },
+}
+
+impl fmt::Display for Warning {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Warning::EqualWeights { reason } => write!(
+                f,
+                "{reason}: stations weighted equally, standard errors scaled by the reduced \
+                 chi-square"
+            ),
+            Warning::IllConditioned {
+                condition_number,
+                limit,
+            } => write!(
+                f,
+                "design is ill-conditioned: condition number {condition_number:.0} > {limit:.0}"
+            ),
+            Warning::Correlated(p) => write!(
+                f,
+                "{} and {} cannot be separated by this design (correlation {:+.3}): {}",
+                p.a, p.b, p.correlation, p.advice
+            ),
+            Warning::Outlier {
+                station,
+                normalized,
+            } => write!(
+                f,
+                "station '{station}' is an outlier (studentized residual {normalized:.1}); \
+                 check its truth and data"
+            ),
+            Warning::PoorFit { reduced_chi2, dof } => write!(
+                f,
+                "poor fit: chi-square/dof = {reduced_chi2:.2} with {dof} dof; the residuals \
+                 are larger than the station noise explains (truth errors, drift or model error)"
+            ),
+            Warning::TemperatureSpanTooSmall { span_c, min_c } => write!(
+                f,
+                "station temperatures span {span_c:.1} °C < {min_c:.1} °C: temperature terms \
+                 not fitted (constant parameters)"
+            ),
+            Warning::TemperatureIncomplete => write!(
+                f,
+                "only some stations have a temperature: temperature terms not fitted"
+            ),
+            Warning::TemperatureNotIdentifiable { combination } => write!(
+                f,
+                "temperature terms not identifiable from these stations ({combination}): \
+                 constant parameters fitted; repeat every orientation at each temperature"
+            ),
+        }
+    }
+}
+
+/// Advice on which stations would separate parameters `a` and `b`.
+fn advice(a: Param, b: Param, stations: &[Station]) -> String {
+    let range = |j: usize| {
+        let lo = stations
+            .iter()
+            .map(|s| s.truth[j])
+            .fold(f64::INFINITY, f64::min);
+        let hi = stations
+            .iter()
+            .map(|s| s.truth[j])
+            .fold(f64::NEG_INFINITY, f64::max);
+        (lo, hi)
+    };
+    let (p, q) = if matches!(a, Param::Bias(_)) {
+        (a, b)
+    } else {
+        (b, a)
+    };
+    match (p, q) {
+        (Param::Bias(i), Param::M(k, j)) if i == k => {
+            let j = j as usize;
+            let (lo, hi) = range(j);
+            format!(
+                "truth_{ax} only spans {lo:.4} to {hi:.4} across the stations, so a bias on \
+                 {bx} looks like a scale/cross-axis term on {ax}; add stations with the {ax} \
+                 axis inverted or tilted by 45° or more (turntable: the opposite rotation)",
+                ax = axis_name(j),
+                bx = axis_name(i as usize)
+            )
+        }
+        (Param::M(i1, j1), Param::M(i2, j2)) if i1 == i2 => format!(
+            "truth_{} and truth_{} vary together across the stations; add stations that move \
+             them independently (tilts or rotations about other axes)",
+            axis_name(j1 as usize),
+            axis_name(j2 as usize)
+        ),
+        _ if a.is_temperature_term() || b.is_temperature_term() => String::from(
+            "temperature and orientation are confounded; repeat the same orientations at \
+             several temperatures",
+        ),
+        _ => String::from("add stations in new orientations (inverted axes, larger tilts)"),
+    }
+}
+
+pub(crate) fn finish(
+    stations: &[Station],
+    raw: RawFit,
+    ref_temp: f64,
+    weighted: bool,
+    opts: &SolveOptions,
+    mut warnings: Vec<Warning>,
+) -> Solution {
+    let p = raw.n_params;
+    let rows = 3 * stations.len();
+    let dof = rows - p;
+    let chi2: f64 = raw.white_resid.iter().map(|e| e * e).sum();
+    let s2 = if weighted || dof == 0 {
+        1.0
+    } else {
+        chi2 / dof as f64
+    };
+    let cov: Vec<f64> = raw.cov.iter().map(|c| c * s2).collect();
+
+    // Parameters and standard errors.
+    let th = &raw.theta;
+    let sd = |i: usize| libm::sqrt(cov[i * p + i].max(0.0));
+    let mut params = TriadParams::constant([[0.0; 3]; 3], [0.0; 3]);
+    params.ref_temp_c = ref_temp;
+    let mut std = ParamStd {
+        m: [[0.0; 3]; 3],
+        b: [0.0; 3],
+        m_per_c: [[0.0; 3]; 3],
+        b_per_c: [0.0; 3],
+    };
+    for i in 0..3 {
+        params.b[i] = th[i];
+        std.b[i] = sd(i);
+        for j in 0..3 {
+            params.m[i][j] = th[3 + 3 * i + j];
+            std.m[i][j] = sd(3 + 3 * i + j);
+        }
+        if p == N_TEMP {
+            params.b_per_c[i] = th[12 + i];
+            std.b_per_c[i] = sd(12 + i);
+            for j in 0..3 {
+                params.m_per_c[i][j] = th[15 + 3 * i + j];
+                std.m_per_c[i][j] = sd(15 + 3 * i + j);
+            }
+        }
+    }
+
+    // Studentized residuals.
+    let mut station_res = Vec::with_capacity(stations.len());
+    for (si, s) in stations.iter().enumerate() {
+        let mut worst: f64 = 0.0;
+        for k in 0..3 {
+            let r = 3 * si + k;
+            let e = raw.white_resid[r];
+            let one_minus_h = 1.0 - raw.leverage[r];
+            if one_minus_h < 1e-10 {
+                continue;
+            }
+            let scale2 = if weighted {
+                1.0
+            } else if dof >= 2 {
+                ((chi2 - e * e / one_minus_h) / (dof - 1) as f64).max(1e-300)
+            } else {
+                s2.max(1e-300)
+            };
+            let t = e / libm::sqrt(scale2 * one_minus_h);
+            worst = worst.max(t.abs());
+        }
+        let outlier = worst > opts.outlier_threshold;
+        if outlier {
+            warnings.push(Warning::Outlier {
+                station: s.label.clone(),
+                normalized: worst,
+            });
+        }
+        station_res.push(StationResidual {
+            label: s.label.clone(),
+            n: s.n,
+            truth: s.truth,
+            residual: raw.resid[si],
+            normalized: worst,
+            outlier,
+            temp_c: s.temp_c,
+        });
+    }
+
+    let residual_rms =
+        libm::sqrt(raw.resid.iter().flatten().map(|r| r * r).sum::<f64>() / rows as f64);
+
+    if raw.condition_number > opts.condition_warning {
+        warnings.push(Warning::IllConditioned {
+            condition_number: raw.condition_number,
+            limit: opts.condition_warning,
+        });
+    }
+    // Correlated pairs.
+    let mut correlated = Vec::new();
+    for i in 0..p {
+        for j in (i + 1)..p {
+            let d = libm::sqrt(cov[i * p + i] * cov[j * p + j]);
+            if d.is_nan() || d <= 0.0 {
+                continue;
+            }
+            let rho = cov[i * p + j] / d;
+            if rho.abs() > opts.correlation_threshold {
+                let (a, b) = match (Param::from_index(i), Param::from_index(j)) {
+                    (Some(a), Some(b)) => (a, b),
+                    _ => continue,
+                };
+                let pair = CorrelatedPair {
+                    a: format!("{a}"),
+                    b: format!("{b}"),
+                    correlation: rho,
+                    advice: advice(a, b, stations),
+                };
+                warnings.push(Warning::Correlated(pair.clone()));
+                correlated.push(pair);
+            }
+        }
+    }
+    if weighted && dof > 0 {
+        let red = chi2 / dof as f64;
+        if red > 1.0 + 4.0 * libm::sqrt(2.0 / dof as f64) {
+            warnings.push(Warning::PoorFit {
+                reduced_chi2: red,
+                dof,
+            });
+        }
+    }
+
+    Solution {
+        params,
+        std,
+        temperature_fitted: p == N_TEMP,
+        covariance: cov,
+        n_params: p,
+        weighted,
+        condition_number: raw.condition_number,
+        chi2,
+        dof,
+        residual_rms,
+        stations: station_res,
+        correlated,
+        warnings,
+    }
+}
