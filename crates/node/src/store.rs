@@ -1,0 +1,365 @@
+//! The node's persistent state: the active parameter set per (sensor, triad) and the boot
+//! epoch counter, in one JSON file per node (`<data_dir>/node-state.json`).
+//!
+//! Writes are atomic: the new content goes to `node-state.json.tmp`, is fsynced, renamed over
+//! the old file, and the directory is fsynced, so after a crash at any point the file holds
+//! either the old or the new state in full. A left-over `.tmp` file (a crash before the rename)
+//! is ignored and removed at start.
+//!
+//! A store file that exists but cannot be read, parsed or checked (wrong format version,
+//! another node's id, a digest that does not match its parameter body, two sets for one
+//! (sensor, triad)) makes [`ParamStore::open`] fail: the node refuses to start rather than
+//! silently losing its calibration and reusing a boot epoch (which would make the gateway
+//! mistake new samples for duplicates). The operator moves the file aside to start afresh.
+
+use std::collections::BTreeMap;
+use std::fs::{self, File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use borelink_proto::{NodeId, ParamSet, Triad};
+use serde::{Deserialize, Serialize};
+
+/// File name of the state file inside the data directory.
+pub const STATE_FILE: &str = "node-state.json";
+/// File name of the temporary file a write goes through.
+pub const STATE_TMP_FILE: &str = "node-state.json.tmp";
+/// Format version written in the file.
+pub const STORE_FORMAT: u32 = 1;
+/// Largest state file accepted (a full node holds at most 8 parameter sets).
+const MAX_STATE_BYTES: u64 = 1 << 20;
+
+/// Errors of the parameter store.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(
+        "{path}: corrupt node state: {reason} (refusing to start; move the file aside to \
+         start with no parameter sets and boot epoch 0)"
+    )]
+    Corrupt { path: PathBuf, reason: String },
+    #[error("boot epoch counter exhausted")]
+    EpochExhausted,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StateFile {
+    format: u32,
+    node: NodeId,
+    boot_epoch: u32,
+    params: Vec<StoredSet>,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StoredSet {
+    /// Hex of [`borelink_keys::digest`] of the body, checked on load.
+    digest: String,
+    set: ParamSet,
+}
+
+/// The on-disk state of one node, loaded at start and rewritten atomically on every change.
+#[derive(Debug)]
+pub struct ParamStore {
+    dir: PathBuf,
+    node: NodeId,
+    boot_epoch: u32,
+    params: BTreeMap<(u8, Triad), ParamSet>,
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
+    move |source| StoreError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+impl ParamStore {
+    /// Opens (creating the directory if needed) the store of node `node` in `dir` and loads
+    /// it; a missing file is an empty store with boot epoch 0. Does not change the epoch:
+    /// call [`ParamStore::begin_boot`] once per start.
+    pub fn open(dir: &Path, node: NodeId) -> Result<Self, StoreError> {
+        fs::create_dir_all(dir).map_err(io_err(dir))?;
+        let tmp = dir.join(STATE_TMP_FILE);
+        if tmp.exists() {
+            tracing::warn!(path = %tmp.display(), "removing temporary state file left by an interrupted write");
+            fs::remove_file(&tmp).map_err(io_err(&tmp))?;
+        }
+        let path = dir.join(STATE_FILE);
+        let mut store = ParamStore {
+            dir: dir.to_path_buf(),
+            node,
+            boot_epoch: 0,
+            params: BTreeMap::new(),
+        };
+        match fs::metadata(&path) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(store),
+            Err(e) => return Err(io_err(&path)(e)),
+            Ok(meta) if meta.len() > MAX_STATE_BYTES => {
+                return Err(corrupt(&path, format!("{} bytes is too large", meta.len())))
+            }
+            Ok(_) => {}
+        }
+        let bytes = fs::read(&path).map_err(io_err(&path))?;
+        let file: StateFile =
+            serde_json::from_slice(&bytes).map_err(|e| corrupt(&path, e.to_string()))?;
+        if file.format != STORE_FORMAT {
+            return Err(corrupt(
+                &path,
+                format!("format {} (this build reads {STORE_FORMAT})", file.format),
+            ));
+        }
+        if file.node != node {
+            return Err(corrupt(
+                &path,
+                format!("state of node {}, but this node is {node}", file.node),
+            ));
+        }
+        store.boot_epoch = file.boot_epoch;
+        for (i, stored) in file.params.into_iter().enumerate() {
+            let body = &stored.set.body;
+            let expect = borelink_keys::hex(&borelink_keys::digest(body));
+            if !stored.digest.eq_ignore_ascii_case(&expect) {
+                return Err(corrupt(
+                    &path,
+                    format!("params[{i}]: digest does not match the parameter body"),
+                ));
+            }
+            if body.target != node {
+                return Err(corrupt(
+                    &path,
+                    format!("params[{i}]: targets node {}", body.target),
+                ));
+            }
+            let key = (body.sensor, body.triad);
+            if store.params.insert(key, stored.set).is_some() {
+                return Err(corrupt(
+                    &path,
+                    format!("params[{i}]: second set for sensor {} {:?}", key.0, key.1),
+                ));
+            }
+        }
+        Ok(store)
+    }
+
+    /// Increments the boot epoch and persists it; returns the new epoch. Called once per
+    /// start, before any frame is sent.
+    pub fn begin_boot(&mut self) -> Result<u32, StoreError> {
+        let next = self
+            .boot_epoch
+            .checked_add(1)
+            .ok_or(StoreError::EpochExhausted)?;
+        self.write(next, &self.params)?;
+        self.boot_epoch = next;
+        Ok(next)
+    }
+
+    /// The current boot epoch (0 before the first [`ParamStore::begin_boot`]).
+    pub fn boot_epoch(&self) -> u32 {
+        self.boot_epoch
+    }
+
+    /// The active set of one triad of one sensor.
+    pub fn active(&self, sensor: u8, triad: Triad) -> Option<&ParamSet> {
+        self.params.get(&(sensor, triad))
+    }
+
+    /// All active sets, ordered by (sensor, triad).
+    pub fn all(&self) -> impl Iterator<Item = &ParamSet> {
+        self.params.values()
+    }
+
+    /// Makes `set` the active set of its (sensor, triad), durably. On error nothing changes,
+    /// in memory or on disk.
+    pub fn put(&mut self, set: ParamSet) -> Result<(), StoreError> {
+        let mut next = self.params.clone();
+        next.insert((set.body.sensor, set.body.triad), set);
+        self.write(self.boot_epoch, &next)?;
+        self.params = next;
+        Ok(())
+    }
+
+    /// Rewrites the file with the current state (used at shutdown).
+    pub fn flush(&self) -> Result<(), StoreError> {
+        self.write(self.boot_epoch, &self.params)
+    }
+
+    /// Path of the state file.
+    pub fn path(&self) -> PathBuf {
+        self.dir.join(STATE_FILE)
+    }
+
+    fn write(
+        &self,
+        boot_epoch: u32,
+        params: &BTreeMap<(u8, Triad), ParamSet>,
+    ) -> Result<(), StoreError> {
+        let file = StateFile {
+            format: STORE_FORMAT,
+            node: self.node,
+            boot_epoch,
+            params: params
+                .values()
+                .map(|set| StoredSet {
+                    digest: borelink_keys::hex(&borelink_keys::digest(&set.body)),
+                    set: set.clone(),
+                })
+                .collect(),
+        };
+        let mut bytes = serde_json::to_vec_pretty(&file).map_err(|e| StoreError::Io {
+            path: self.path(),
+            source: std::io::Error::other(e),
+        })?;
+        bytes.push(b'\n');
+        let tmp = self.dir.join(STATE_TMP_FILE);
+        let path = self.path();
+        {
+            let mut f = OpenOptions::new()
+                .write(true)
+                .create(true)
+                .truncate(true)
+                .open(&tmp)
+                .map_err(io_err(&tmp))?;
+            f.write_all(&bytes).map_err(io_err(&tmp))?;
+            f.sync_all().map_err(io_err(&tmp))?;
+        }
+        fs::rename(&tmp, &path).map_err(io_err(&path))?;
+        // Make the rename itself durable.
+        File::open(&self.dir)
+            .and_then(|d| d.sync_all())
+            .map_err(io_err(&self.dir))?;
+        Ok(())
+    }
+}
+
+fn corrupt(path: &Path, reason: String) -> StoreError {
+    StoreError::Corrupt {
+        path: path.to_path_buf(),
+        reason,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::{signed, test_key, TempDir};
+
+    #[test]
+    fn empty_store_then_epochs_increment_across_opens() {
+        let dir = TempDir::new("store-epoch");
+        let mut s = ParamStore::open(dir.path(), 3).unwrap();
+        assert_eq!(s.boot_epoch(), 0);
+        assert_eq!(s.begin_boot().unwrap(), 1);
+        drop(s);
+        let mut s = ParamStore::open(dir.path(), 3).unwrap();
+        assert_eq!(s.boot_epoch(), 1);
+        assert_eq!(s.begin_boot().unwrap(), 2);
+        let s = ParamStore::open(dir.path(), 3).unwrap();
+        assert_eq!(s.boot_epoch(), 2);
+    }
+
+    #[test]
+    fn sets_survive_reopen() {
+        let dir = TempDir::new("store-sets");
+        let key = test_key();
+        let mut s = ParamStore::open(dir.path(), 3).unwrap();
+        s.begin_boot().unwrap();
+        let a = signed(&key, 3, 0, Triad::Accel, 4);
+        let g = signed(&key, 3, 1, Triad::Gyro, 9);
+        s.put(a.clone()).unwrap();
+        s.put(g.clone()).unwrap();
+        let newer = signed(&key, 3, 0, Triad::Accel, 5);
+        s.put(newer.clone()).unwrap();
+        let s = ParamStore::open(dir.path(), 3).unwrap();
+        assert_eq!(s.active(0, Triad::Accel), Some(&newer));
+        assert_eq!(s.active(1, Triad::Gyro), Some(&g));
+        assert_eq!(s.active(0, Triad::Gyro), None);
+        assert_eq!(s.all().count(), 2);
+        assert_eq!(s.boot_epoch(), 1);
+    }
+
+    #[test]
+    fn crash_between_write_and_rename_leaves_old_state() {
+        let dir = TempDir::new("store-crash");
+        let key = test_key();
+        let mut s = ParamStore::open(dir.path(), 1).unwrap();
+        s.begin_boot().unwrap();
+        let old = signed(&key, 1, 0, Triad::Accel, 1);
+        s.put(old.clone()).unwrap();
+        drop(s);
+        // A crash after writing (part of) the temporary file, before the rename.
+        fs::write(
+            dir.path().join(STATE_TMP_FILE),
+            b"{\"format\": 1, \"node\": 1, \"boot_",
+        )
+        .unwrap();
+        let s = ParamStore::open(dir.path(), 1).unwrap();
+        assert_eq!(s.active(0, Triad::Accel), Some(&old));
+        assert_eq!(s.boot_epoch(), 1);
+        assert!(
+            !dir.path().join(STATE_TMP_FILE).exists(),
+            "stale temp file removed"
+        );
+    }
+
+    #[test]
+    fn failed_write_changes_nothing() {
+        let dir = TempDir::new("store-fail");
+        let key = test_key();
+        let mut s = ParamStore::open(dir.path(), 1).unwrap();
+        let old = signed(&key, 1, 0, Triad::Accel, 1);
+        s.put(old.clone()).unwrap();
+        // Block the temporary file path with a directory: the write must fail.
+        fs::create_dir(dir.path().join(STATE_TMP_FILE)).unwrap();
+        let new = signed(&key, 1, 0, Triad::Accel, 2);
+        assert!(matches!(s.put(new), Err(StoreError::Io { .. })));
+        assert_eq!(s.active(0, Triad::Accel), Some(&old));
+        assert!(s.begin_boot().is_err());
+        assert_eq!(s.boot_epoch(), 0);
+        fs::remove_dir(dir.path().join(STATE_TMP_FILE)).unwrap();
+        let s = ParamStore::open(dir.path(), 1).unwrap();
+        assert_eq!(s.active(0, Triad::Accel), Some(&old));
+    }
+
+    #[test]
+    fn corrupt_files_refuse_to_open() {
+        let dir = TempDir::new("store-corrupt");
+        let key = test_key();
+        let mut s = ParamStore::open(dir.path(), 2).unwrap();
+        s.put(signed(&key, 2, 0, Triad::Accel, 1)).unwrap();
+        let good = fs::read_to_string(dir.path().join(STATE_FILE)).unwrap();
+        let cases = [
+            ("truncated", good[..good.len() / 2].to_string()),
+            ("garbage", "\u{0}\u{1}not json".to_string()),
+            ("format", good.replace("\"format\": 1", "\"format\": 99")),
+            (
+                "tampered",
+                good.replacen("\"version\": 1", "\"version\": 2", 1),
+            ),
+            (
+                "unknown-field",
+                good.replacen("\"format\"", "\"extra\": 0, \"format\"", 1),
+            ),
+        ];
+        for (name, text) in cases {
+            assert_ne!(text, good, "{name}: case did not change the file");
+            fs::write(dir.path().join(STATE_FILE), &text).unwrap();
+            let err = ParamStore::open(dir.path(), 2).unwrap_err();
+            assert!(matches!(err, StoreError::Corrupt { .. }), "{name}: {err}");
+            assert!(err.to_string().contains(STATE_FILE), "{name}: {err}");
+        }
+        // Another node's state.
+        fs::write(dir.path().join(STATE_FILE), &good).unwrap();
+        assert!(matches!(
+            ParamStore::open(dir.path(), 5),
+            Err(StoreError::Corrupt { .. })
+        ));
+        assert!(ParamStore::open(dir.path(), 2).is_ok());
+    }
+}
