@@ -1,0 +1,596 @@
+//! The event loop: owns the stations (the gateway and every node, each wrapping the real
+//! `borelink_net` machine), the virtual clock, the event queue and the broadcast medium's
+//! fan-out. Driving follows the net crate's contract: after every input the machine's
+//! events are drained, its transmitter is refilled when free, and its timer re-armed.
+
+use crate::channel::{flip_bits, Medium};
+use crate::checker::Checker;
+use crate::histogram::Histogram;
+use crate::queue::EventQueue;
+use crate::scenario::{us, FaultSpec, Scenario};
+use crate::SimError;
+use borelink_net::{Gateway, GatewayConfig, GatewayEvent, Instant, Node, NodeConfig, NodeEvent};
+use borelink_proto::{NodeId, ParamSet};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::collections::BTreeMap;
+use std::rc::Rc;
+use std::time::Duration as StdDuration;
+
+/// Seconds-long accounting windows (saturation, goodput, peak utilisation).
+pub(crate) const WINDOW_US: u64 = 1_000_000;
+
+/// A station's protocol machine, or nothing while it is crashed.
+pub(crate) enum Machine {
+    Gateway(Box<Gateway>),
+    Node(Box<Node>),
+    Down,
+}
+
+/// One radio on the string: the gateway (station 0) or a node.
+pub(crate) struct Station {
+    pub id: NodeId,
+    /// Depth index: the gateway is 0, the shallowest node 1.
+    pub slot: usize,
+    pub machine: Machine,
+    /// Incremented on every crash: events of an earlier incarnation are stale.
+    pub inc: u32,
+    pub crashed_at: u64,
+    pub tx_busy: bool,
+    /// The time of the armed timer event, if any.
+    pub timer_at: Option<u64>,
+    /// Active outages on this node's links.
+    pub outages: u32,
+    // Persisted state (survives crashes): boot epoch counter and applied parameter versions.
+    pub boot_epoch: u32,
+    pub params: BTreeMap<(u8, u8), u64>,
+    // Sensor state (RAM).
+    pub boot_at: u64,
+    pub phase_us: u64,
+    pub next_seq: u32,
+    // Statistics.
+    pub busy_us: u64,
+    pub frames_tx: u64,
+    pub bytes_tx: u64,
+    pub frames_rx: u64,
+    pub crashes: u32,
+    pub win: u64,
+    pub win_busy: u64,
+    pub peak_busy: u64,
+}
+
+impl Station {
+    pub(crate) fn new(id: NodeId, slot: usize, machine: Machine) -> Self {
+        Station {
+            id,
+            slot,
+            machine,
+            inc: 0,
+            crashed_at: 0,
+            tx_busy: false,
+            timer_at: None,
+            outages: 0,
+            boot_epoch: 1,
+            params: BTreeMap::new(),
+            boot_at: 0,
+            phase_us: 0,
+            next_seq: 0,
+            busy_us: 0,
+            frames_tx: 0,
+            bytes_tx: 0,
+            frames_rx: 0,
+            crashes: 0,
+            win: 0,
+            win_busy: 0,
+            peak_busy: 0,
+        }
+    }
+}
+
+/// Everything that can happen.
+pub(crate) enum Ev {
+    Timer { st: u32, inc: u32 },
+    TxDone { st: u32, inc: u32 },
+    Arrive { st: u32, inc: u32, tx_end: u64, frame: Rc<[u8]> },
+    Batch { st: u32, inc: u32 },
+    Status { st: u32, inc: u32 },
+    ParamApply { st: u32, inc: u32, set: Box<ParamSet> },
+    Restart { st: u32 },
+    FaultStart(u32),
+    FaultEnd(u32),
+    Push(u32),
+}
+
+/// Counters of the medium and the machines.
+#[derive(Debug, Default)]
+pub(crate) struct Counters {
+    pub frames_sent: u64,
+    pub bytes_sent: u64,
+    pub receptions: u64,
+    pub lost_channel: u64,
+    pub blocked_outage: u64,
+    pub blocked_partition: u64,
+    pub aborted_by_crash: u64,
+    pub receiver_down: u64,
+    pub corrupted: u64,
+    pub corrupted_detected: u64,
+    pub corrupted_undetected: u64,
+    pub node_drops: BTreeMap<&'static str, u64>,
+    pub gateway_drops: BTreeMap<&'static str, u64>,
+    pub parent_changes: u64,
+    pub statuses_received: u64,
+    pub node_seen: u64,
+    pub crashes: u64,
+    pub inserts: u64,
+    pub outages: u64,
+    pub partitions: u64,
+    pub loss_changes: u64,
+    pub last_delivery_us: u64,
+    pub samples_delivered_payload_bits: u64,
+}
+
+/// One parameter push and its fate.
+#[derive(Clone, Debug)]
+pub(crate) struct PushRec {
+    pub target: NodeId,
+    pub sent_at: u64,
+    /// Some((time, applied?)) once acknowledged; failed pushes have `failed`.
+    pub acked: Option<(u64, bool)>,
+    pub failed: bool,
+}
+
+/// The simulator.
+pub struct Sim {
+    pub(crate) sc: Scenario,
+    pub(crate) seed: u64,
+    pub(crate) medium: Medium,
+    pub(crate) q: EventQueue<Ev>,
+    pub(crate) now: u64,
+    pub(crate) end: u64,
+    pub(crate) st: Vec<Station>,
+    pub(crate) by_slot: Vec<usize>,
+    pub(crate) faults: Vec<FaultSpec>,
+    /// Active partitions: (fault index, cut depth in metres).
+    pub(crate) partitions: Vec<(u32, f64)>,
+    /// Loss rate saved by a loss fault with a duration, restored at its end.
+    pub(crate) saved_loss: BTreeMap<u32, f64>,
+    pub(crate) rng_chan: ChaCha8Rng,
+    pub(crate) rng_misc: ChaCha8Rng,
+    pub(crate) checker: Checker,
+    /// (origin, epoch) → (boot time, sensor phase): when each batch completed.
+    pub(crate) boots: BTreeMap<(NodeId, u32), (u64, u64)>,
+    pub(crate) latency: Histogram,
+    pub(crate) pushes: BTreeMap<u64, PushRec>,
+    pub(crate) push_versions: BTreeMap<(NodeId, u8), u64>,
+    pub(crate) signing_key: borelink_keys::SigningKey,
+    pub(crate) c: Counters,
+    pub(crate) top_busy: Vec<u32>,
+    pub(crate) payload_bits: Vec<u64>,
+    pub(crate) generated_per_origin: BTreeMap<NodeId, u64>,
+    pub(crate) delivered_per_origin: BTreeMap<NodeId, u64>,
+    pub(crate) events: u64,
+    pub(crate) ids: BTreeMap<NodeId, usize>,
+    pub(crate) node_ev: Vec<NodeEvent>,
+    pub(crate) gw_ev: Vec<GatewayEvent>,
+    /// Set while handling a timer: a machine whose timeout did not advance is re-armed
+    /// 1 µs later rather than at the same instant (the loop always makes progress).
+    pub(crate) in_timer: bool,
+}
+
+impl Sim {
+    /// Build the initial world of a validated scenario.
+    pub fn new(sc: &Scenario, seed: u64) -> Result<Sim, SimError> {
+        sc.validate()?;
+        let l = &sc.link;
+        let medium = Medium::new(
+            l.bit_rate_bps,
+            us(l.latency_ms / 1000.0),
+            l.loss,
+            l.bit_error_rate,
+            sc.string.spacing_m,
+            sc.string.radio_range_m,
+        );
+        let rng_chan = stream_rng(seed, 1);
+        let mut rng_misc = stream_rng(seed, 2);
+        let generated = match &sc.random_faults {
+            Some(r) => {
+                let mut rng = stream_rng(seed, 3);
+                crate::faults::generate(r, sc.string.nodes, max_id(sc), &mut rng)
+            }
+            None => Vec::new(),
+        };
+        let faults = crate::faults::schedule(&sc.fault, generated);
+        let mut key = [0u8; 32];
+        for (i, chunk) in key.chunks_mut(8).enumerate() {
+            chunk.copy_from_slice(&crate::traffic::mix64(seed ^ (0xC0DE + i as u64)).to_le_bytes());
+        }
+        let signing_key = borelink_keys::SigningKey::from_bytes(&key);
+        let _ = &mut rng_misc;
+        let mut sim = Sim {
+            sc: sc.clone(),
+            seed,
+            medium,
+            q: EventQueue::new(),
+            now: 0,
+            end: us(sc.duration_s),
+            st: Vec::new(),
+            by_slot: Vec::new(),
+            faults,
+            partitions: Vec::new(),
+            saved_loss: BTreeMap::new(),
+            rng_chan,
+            rng_misc,
+            checker: Checker::new(),
+            boots: BTreeMap::new(),
+            latency: Histogram::new(),
+            pushes: BTreeMap::new(),
+            push_versions: BTreeMap::new(),
+            signing_key,
+            c: Counters::default(),
+            top_busy: Vec::new(),
+            payload_bits: Vec::new(),
+            generated_per_origin: BTreeMap::new(),
+            delivered_per_origin: BTreeMap::new(),
+            events: 0,
+            ids: BTreeMap::new(),
+            node_ev: Vec::new(),
+            gw_ev: Vec::new(),
+            in_timer: false,
+        };
+        let gw = Gateway::new(sim.gateway_config(), Instant::ZERO);
+        sim.st.push(Station::new(0, 0, Machine::Gateway(Box::new(gw))));
+        sim.ids.insert(0, 0);
+        for id in 1..=sc.string.nodes {
+            sim.add_node(id, id as usize);
+        }
+        sim.rebuild_slots();
+        for i in 0..sim.faults.len() {
+            let at = us(sim.faults[i].at_s);
+            sim.q.push(at, Ev::FaultStart(i as u32));
+        }
+        for i in 0..sim.sc.push.len() {
+            let p = &sim.sc.push[i];
+            let at = us(p.at_s.unwrap_or(0.0));
+            sim.q.push(at, Ev::Push(i as u32));
+        }
+        for i in 0..sim.st.len() {
+            sim.pump(i);
+        }
+        Ok(sim)
+    }
+
+    pub(crate) fn node_config(&self, id: NodeId) -> NodeConfig {
+        let mut c = NodeConfig::new(id);
+        let n = &self.sc.net;
+        c.link_bit_rate_bps = self.sc.link.bit_rate_bps;
+        if let Some(v) = n.ring_capacity_samples {
+            c.ring_capacity_samples = v;
+        }
+        if let Some(v) = n.uplink_queue_bytes {
+            c.uplink_queue_bytes = v;
+        }
+        if let Some(v) = n.downlink_queue_bytes {
+            c.downlink_queue_bytes = v;
+        }
+        if let Some(v) = n.beacon_interval_s {
+            c.beacon_interval = StdDuration::from_micros(us(v));
+        }
+        if let Some(v) = n.parent_timeout_s {
+            c.parent_timeout = StdDuration::from_micros(us(v));
+        }
+        if let Some(v) = n.max_link_retries {
+            c.max_link_retries = v;
+        }
+        c
+    }
+
+    fn gateway_config(&self) -> GatewayConfig {
+        let mut c = GatewayConfig::default();
+        let n = &self.sc.net;
+        c.link_bit_rate_bps = self.sc.link.bit_rate_bps;
+        if let Some(v) = n.beacon_interval_s {
+            c.beacon_interval = StdDuration::from_micros(us(v));
+        }
+        if let Some(v) = n.push_deadline_s {
+            c.push_deadline = StdDuration::from_micros(us(v));
+        }
+        if let Some(v) = n.e2e_ack_interval_s {
+            c.e2e_ack_interval = StdDuration::from_micros(us(v));
+        }
+        if let Some(v) = n.reorder_capacity_samples {
+            c.reorder_capacity_samples = v;
+        }
+        if let Some(v) = n.downlink_queue_bytes {
+            c.downlink_queue_bytes = v;
+        }
+        if let Some(v) = n.max_link_retries {
+            c.max_link_retries = v;
+        }
+        c
+    }
+
+    /// Create a node at `slot` and boot it (epoch 1).
+    pub(crate) fn add_node(&mut self, id: NodeId, slot: usize) -> usize {
+        let idx = self.st.len();
+        self.st.push(Station::new(id, slot, Machine::Down));
+        self.ids.insert(id, idx);
+        self.boot(idx);
+        idx
+    }
+
+    pub(crate) fn rebuild_slots(&mut self) {
+        let max = self.st.iter().map(|s| s.slot).max().unwrap_or(0);
+        self.by_slot = vec![usize::MAX; max + 1];
+        for (i, s) in self.st.iter().enumerate() {
+            self.by_slot[s.slot] = i;
+        }
+    }
+
+    /// Run to the scenario's end.
+    pub fn run(&mut self) -> Result<(), SimError> {
+        while let Some(t) = self.q.peek_time() {
+            if t > self.end {
+                break;
+            }
+            let Some((t, ev)) = self.q.pop() else { break };
+            self.now = t;
+            self.events += 1;
+            self.dispatch(ev)?;
+        }
+        self.now = self.end;
+        Ok(())
+    }
+
+    fn dispatch(&mut self, ev: Ev) -> Result<(), SimError> {
+        match ev {
+            Ev::Timer { st, inc } => {
+                let i = st as usize;
+                if self.st[i].inc != inc || self.st[i].timer_at != Some(self.now) {
+                    return Ok(());
+                }
+                self.st[i].timer_at = None;
+                let now = Instant(self.now);
+                match &mut self.st[i].machine {
+                    Machine::Gateway(g) => g.handle_timeout(now),
+                    Machine::Node(n) => n.handle_timeout(now),
+                    Machine::Down => return Ok(()),
+                }
+                self.in_timer = true;
+                self.pump(i);
+                self.in_timer = false;
+            }
+            Ev::TxDone { st, inc } => {
+                let i = st as usize;
+                if self.st[i].inc == inc {
+                    self.st[i].tx_busy = false;
+                    self.pump(i);
+                }
+            }
+            Ev::Arrive { st, inc, tx_end, frame } => self.arrive(st as usize, inc, tx_end, &frame),
+            Ev::Batch { st, inc } => self.batch(st as usize, inc),
+            Ev::Status { st, inc } => self.status(st as usize, inc),
+            Ev::ParamApply { st, inc, set } => {
+                if self.st[st as usize].inc == inc {
+                    self.apply_params(st as usize, *set);
+                }
+            }
+            Ev::Restart { st } => self.boot(st as usize),
+            Ev::FaultStart(f) => self.fault_start(f),
+            Ev::FaultEnd(f) => self.fault_end(f),
+            Ev::Push(p) => self.push(p),
+        }
+        Ok(())
+    }
+
+    /// Drain the machine's events, refill its transmitter, re-arm its timer.
+    pub(crate) fn pump(&mut self, i: usize) {
+        let now = Instant(self.now);
+        loop {
+            let mut any = false;
+            match &mut self.st[i].machine {
+                Machine::Gateway(g) => {
+                    while let Some(e) = g.poll_event() {
+                        self.gw_ev.push(e);
+                    }
+                }
+                Machine::Node(n) => {
+                    while let Some(e) = n.poll_event() {
+                        self.node_ev.push(e);
+                    }
+                }
+                Machine::Down => return,
+            }
+            if !self.gw_ev.is_empty() {
+                any = true;
+                let evs = std::mem::take(&mut self.gw_ev);
+                for e in &evs {
+                    self.gateway_event(e);
+                }
+                self.gw_ev = evs;
+                self.gw_ev.clear();
+            }
+            if !self.node_ev.is_empty() {
+                any = true;
+                let evs = std::mem::take(&mut self.node_ev);
+                for e in evs.iter() {
+                    self.node_event(i, e);
+                }
+                self.node_ev = evs;
+                self.node_ev.clear();
+            }
+            if !self.st[i].tx_busy {
+                let t = match &mut self.st[i].machine {
+                    Machine::Gateway(g) => g.poll_transmit(now),
+                    Machine::Node(n) => n.poll_transmit(now),
+                    Machine::Down => None,
+                };
+                if let Some(t) = t {
+                    self.start_tx(i, t.bytes);
+                    any = true;
+                }
+            }
+            if !any {
+                break;
+            }
+        }
+        let t = match &self.st[i].machine {
+            Machine::Gateway(g) => g.poll_timeout(),
+            Machine::Node(n) => n.poll_timeout(),
+            Machine::Down => None,
+        };
+        let floor = if self.in_timer { self.now + 1 } else { self.now };
+        let want = t.map(|t| t.0.max(floor));
+        if want != self.st[i].timer_at {
+            self.st[i].timer_at = want;
+            if let Some(at) = want {
+                let inc = self.st[i].inc;
+                self.q.push(at, Ev::Timer { st: i as u32, inc });
+            }
+        }
+    }
+
+    fn start_tx(&mut self, i: usize, bytes: Vec<u8>) {
+        let dur = self.medium.serialisation_us(bytes.len());
+        let now = self.now;
+        let s = &mut self.st[i];
+        s.tx_busy = true;
+        s.busy_us += dur;
+        s.frames_tx += 1;
+        s.bytes_tx += bytes.len() as u64;
+        let w = now / WINDOW_US;
+        if w != s.win {
+            s.peak_busy = s.peak_busy.max(s.win_busy);
+            s.win = w;
+            s.win_busy = 0;
+        }
+        s.win_busy += dur;
+        let inc = s.inc;
+        if s.slot == 1 {
+            add_busy(&mut self.top_busy, now, dur);
+        }
+        self.c.frames_sent += 1;
+        self.c.bytes_sent += bytes.len() as u64;
+        self.q.push(now + dur, Ev::TxDone { st: i as u32, inc });
+        let frame: Rc<[u8]> = bytes.into();
+        self.q.push(
+            now + dur + self.medium.latency_us,
+            Ev::Arrive { st: i as u32, inc, tx_end: now + dur, frame },
+        );
+    }
+
+    fn arrive(&mut self, sender: usize, inc: u32, tx_end: u64, frame: &[u8]) {
+        if self.st[sender].inc != inc && self.st[sender].crashed_at < tx_end {
+            // The transmitter lost power mid-frame: nobody hears a complete frame.
+            self.c.aborted_by_crash += 1;
+            return;
+        }
+        let s_slot = self.st[sender].slot;
+        let reach = self.medium.reach_slots;
+        let lo = s_slot.saturating_sub(reach);
+        let hi = (s_slot + reach).min(self.by_slot.len() - 1);
+        let s_depth = self.medium.depth_m(s_slot);
+        let sender_out = self.st[sender].outages > 0;
+        for slot in lo..=hi {
+            if slot == s_slot {
+                continue;
+            }
+            let r = self.by_slot[slot];
+            if r == usize::MAX {
+                continue;
+            }
+            if matches!(self.st[r].machine, Machine::Down) {
+                self.c.receiver_down += 1;
+                continue;
+            }
+            if sender_out || self.st[r].outages > 0 {
+                self.c.blocked_outage += 1;
+                continue;
+            }
+            let r_depth = self.medium.depth_m(slot);
+            if self
+                .partitions
+                .iter()
+                .any(|&(_, cut)| (s_depth < cut) != (r_depth < cut))
+            {
+                self.c.blocked_partition += 1;
+                continue;
+            }
+            if self.medium.draw_loss(&mut self.rng_chan) {
+                self.c.lost_channel += 1;
+                continue;
+            }
+            self.c.receptions += 1;
+            self.st[r].frames_rx += 1;
+            let flips = self.medium.draw_flips(&mut self.rng_chan, frame.len());
+            let now = Instant(self.now);
+            if flips > 0 {
+                let mut copy = frame.to_vec();
+                flip_bits(&mut self.rng_chan, &mut copy, flips);
+                self.c.corrupted += 1;
+                if crate::wire::decodes(&copy) {
+                    self.c.corrupted_undetected += 1;
+                } else {
+                    self.c.corrupted_detected += 1;
+                }
+                self.deliver(r, now, &copy);
+            } else {
+                self.deliver(r, now, frame);
+            }
+            self.pump(r);
+        }
+    }
+
+    fn deliver(&mut self, r: usize, now: Instant, bytes: &[u8]) {
+        match &mut self.st[r].machine {
+            Machine::Gateway(g) => g.handle_frame(now, bytes),
+            Machine::Node(n) => n.handle_frame(now, bytes),
+            Machine::Down => {}
+        }
+    }
+}
+
+/// An independent ChaCha8 stream of the scenario seed.
+pub(crate) fn stream_rng(seed: u64, stream: u64) -> ChaCha8Rng {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    r.set_stream(stream);
+    r
+}
+
+fn max_id(sc: &Scenario) -> u16 {
+    sc.fault
+        .iter()
+        .filter_map(|f| f.node)
+        .chain(std::iter::once(sc.string.nodes))
+        .max()
+        .unwrap_or(sc.string.nodes)
+}
+
+/// Add `dur` µs of transmitter time starting at `start` to per-window totals.
+pub(crate) fn add_busy(windows: &mut Vec<u32>, start: u64, dur: u64) {
+    let mut t = start;
+    let end = start + dur;
+    while t < end {
+        let w = (t / WINDOW_US) as usize;
+        let w_end = (w as u64 + 1) * WINDOW_US;
+        let part = end.min(w_end) - t;
+        if windows.len() <= w {
+            windows.resize(w + 1, 0);
+        }
+        windows[w] = windows[w].saturating_add(part as u32);
+        t += part;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn busy_time_splits_across_windows() {
+        let mut w = Vec::new();
+        add_busy(&mut w, 900_000, 200_000);
+        assert_eq!(w, vec![100_000, 100_000]);
+        add_busy(&mut w, 2_500_000, 10);
+        assert_eq!(w[2], 10);
+    }
+}

@@ -1,0 +1,397 @@
+//! What surrounds the machines: the node owner model (sensor batches, status reports,
+//! "validate + persist" of parameter sets, boot and crash with only persisted state
+//! surviving), the gateway operator (pushes), the fault actions, and the handling of every
+//! event the machines emit (accounting, latency, push outcomes).
+
+use crate::checker::StreamKey;
+use crate::engine::{Ev, Machine, PushRec, Sim, WINDOW_US};
+use crate::scenario::{us, FaultKind, Targets};
+use crate::traffic;
+use borelink_net::{DropReason, GatewayEvent, Instant, Node, NodeEvent, PushState};
+use borelink_proto::{
+    CorrectedReading, NodeStatus, ParamAck, ParamBody, ParamOutcome, ParamSet, RejectReason,
+    SampleBatch, SampleKind, Samples, SensorStatus, Triad,
+};
+use rand::Rng;
+
+/// The one sensor each simulated node carries.
+pub(crate) const SENSOR: u8 = 0;
+
+fn triad_code(t: Triad) -> u8 {
+    match t {
+        Triad::Accel => 0,
+        Triad::Gyro => 1,
+    }
+}
+
+pub(crate) fn drop_name(r: DropReason) -> &'static str {
+    match r {
+        DropReason::QueueFull => "queue_full",
+        DropReason::NoRoute => "no_route",
+        DropReason::RetriesExhausted => "retries_exhausted",
+        DropReason::Corrupt => "corrupt",
+        DropReason::Duplicate => "duplicate",
+    }
+}
+
+impl Sim {
+    fn sample_time_us(&self, j: u64) -> u64 {
+        j * 1_000_000 / u64::from(self.sc.traffic.sample_rate_hz)
+    }
+
+    /// When batch `k` of a boot completed (its last sample taken).
+    pub(crate) fn batch_done_at(&self, boot_at: u64, phase: u64, k: u64) -> u64 {
+        let spf = u64::from(self.sc.traffic.samples_per_frame);
+        boot_at + phase + self.sample_time_us(k * spf + spf - 1)
+    }
+
+    /// (Re)start node `i` with its persisted boot epoch (+1 after a crash).
+    pub(crate) fn boot(&mut self, i: usize) {
+        let now = self.now;
+        if self.st[i].crashes > 0 {
+            self.st[i].boot_epoch += 1;
+        }
+        let cfg = self.node_config(self.st[i].id);
+        let node = Node::new(cfg, self.st[i].boot_epoch, Instant(now));
+        let period = 1_000_000 / u64::from(self.sc.traffic.sample_rate_hz);
+        let phase = self.rng_misc.gen_range(0..period.max(1));
+        let s = &mut self.st[i];
+        s.machine = Machine::Node(Box::new(node));
+        s.boot_at = now;
+        s.phase_us = phase;
+        s.next_seq = 0;
+        s.tx_busy = false;
+        s.timer_at = None;
+        let (id, epoch, inc) = (s.id, s.boot_epoch, s.inc);
+        self.boots.insert((id, epoch), (now, phase));
+        let first = self.batch_done_at(now, phase, 0);
+        self.q.push(first, Ev::Batch { st: i as u32, inc });
+        if self.sc.traffic.status_interval_s > 0.0 {
+            let jitter = self.rng_misc.gen_range(0..us(self.sc.traffic.status_interval_s).max(1));
+            self.q.push(now + jitter, Ev::Status { st: i as u32, inc });
+        }
+        self.pump(i);
+    }
+
+    pub(crate) fn batch(&mut self, i: usize, inc: u32) {
+        if self.st[i].inc != inc || self.sc.traffic.stop_s.is_some_and(|t| self.now >= us(t)) {
+            return;
+        }
+        let spf = self.sc.traffic.samples_per_frame as u32;
+        let s = &self.st[i];
+        let (id, epoch, first_seq) = (s.id, s.boot_epoch, s.next_seq);
+        let samples: Vec<_> = (0..spf)
+            .map(|j| traffic::sample(self.seed, id, epoch, SENSOR, first_seq + j))
+            .collect();
+        let batch = SampleBatch {
+            origin: id,
+            sensor: SENSOR,
+            boot_epoch: epoch,
+            first_seq,
+            timestamp_ms: (self.now - s.boot_at) / 1000,
+            rate_hz: self.sc.traffic.sample_rate_hz,
+            kind: SampleKind::Raw,
+            accel_params_version: s.params.get(&(SENSOR, 0)).copied().unwrap_or(0),
+            gyro_params_version: s.params.get(&(SENSOR, 1)).copied().unwrap_or(0),
+            samples: Samples(samples),
+        };
+        let now = Instant(self.now);
+        if let Machine::Node(n) = &mut self.st[i].machine {
+            n.submit_samples(now, batch);
+        } else {
+            return;
+        }
+        self.checker.generated(StreamKey { origin: id, epoch, sensor: SENSOR }, first_seq, spf);
+        *self.generated_per_origin.entry(id).or_default() += u64::from(spf);
+        let s = &mut self.st[i];
+        s.next_seq += spf;
+        let k = u64::from(s.next_seq / spf);
+        let (boot_at, phase) = (s.boot_at, s.phase_us);
+        let next = self.batch_done_at(boot_at, phase, k);
+        self.q.push(next, Ev::Batch { st: i as u32, inc });
+        self.pump(i);
+    }
+
+    pub(crate) fn status(&mut self, i: usize, inc: u32) {
+        if self.st[i].inc != inc {
+            return;
+        }
+        let now = self.now;
+        let s = &self.st[i];
+        let Machine::Node(n) = &s.machine else { return };
+        let held = n.unacked_samples();
+        let status = NodeStatus {
+            node: s.id,
+            boot_epoch: s.boot_epoch,
+            uptime_s: ((now - s.boot_at) / 1_000_000) as u32,
+            parent: None,
+            rank: 0,
+            hops: 0,
+            parent_link_quality: 0,
+            queue_bytes: 0,
+            frames_dropped: 0,
+            sensors: vec![SensorStatus {
+                sensor: SENSOR,
+                next_seq: s.next_seq,
+                oldest_retained_seq: s.next_seq.saturating_sub(held.min(u64::from(u32::MAX)) as u32),
+                accel_params_version: s.params.get(&(SENSOR, 0)).copied().unwrap_or(0),
+                gyro_params_version: s.params.get(&(SENSOR, 1)).copied().unwrap_or(0),
+                corrected: Some(CorrectedReading {
+                    accel: [0.0, 0.0, 9.806_65],
+                    gyro: [0.0; 3],
+                    temp_c: 25.0,
+                }),
+            }],
+        };
+        if let Machine::Node(n) = &mut self.st[i].machine {
+            n.submit_status(Instant(now), status);
+        }
+        let period = us(self.sc.traffic.status_interval_s);
+        self.q.push(now + period, Ev::Status { st: i as u32, inc });
+        self.pump(i);
+    }
+
+    /// The owner's "validate + persist": right target and a version not older than what is
+    /// persisted (a re-sent copy of the applied version is acknowledged again).
+    pub(crate) fn apply_params(&mut self, i: usize, set: ParamSet) {
+        let s = &mut self.st[i];
+        let b = &set.body;
+        let key = (b.sensor, triad_code(b.triad));
+        let outcome = if b.target != s.id {
+            ParamOutcome::Rejected(RejectReason::WrongTarget)
+        } else if b.sensor != SENSOR {
+            ParamOutcome::Rejected(RejectReason::UnknownSensor)
+        } else if s.params.get(&key).is_some_and(|&v| v > b.version) {
+            ParamOutcome::Rejected(RejectReason::StaleVersion)
+        } else {
+            s.params.insert(key, b.version);
+            ParamOutcome::Applied
+        };
+        let ack = ParamAck {
+            node: s.id,
+            sensor: b.sensor,
+            triad: b.triad,
+            version: b.version,
+            digest: borelink_keys::digest(b),
+            outcome,
+        };
+        let now = Instant(self.now);
+        if let Machine::Node(n) = &mut self.st[i].machine {
+            n.param_result(now, ack);
+        }
+        self.pump(i);
+    }
+
+    pub(crate) fn node_event(&mut self, i: usize, e: &NodeEvent) {
+        match e {
+            NodeEvent::ParamsReceived(set) => {
+                let delay = us(self.sc.traffic.param_apply_delay_ms / 1000.0);
+                if delay == 0 {
+                    self.apply_params(i, set.clone());
+                } else {
+                    let inc = self.st[i].inc;
+                    let ev = Ev::ParamApply { st: i as u32, inc, set: Box::new(set.clone()) };
+                    self.q.push(self.now + delay, ev);
+                }
+            }
+            NodeEvent::SamplesLost { sensor, boot_epoch, first_seq, count, reason } => {
+                let key = StreamKey { origin: self.st[i].id, epoch: *boot_epoch, sensor: *sensor };
+                self.checker.lost(key, *first_seq, *count, *reason, true);
+            }
+            NodeEvent::ParentChanged { .. } => self.c.parent_changes += 1,
+            NodeEvent::FrameDropped { reason } => {
+                *self.c.node_drops.entry(drop_name(*reason)).or_default() += 1;
+            }
+        }
+    }
+
+    pub(crate) fn gateway_event(&mut self, e: &GatewayEvent) {
+        match e {
+            GatewayEvent::Delivered(b) => self.delivered(b),
+            GatewayEvent::SamplesLost { origin, sensor, boot_epoch, first_seq, count, reason } => {
+                let key = StreamKey { origin: *origin, epoch: *boot_epoch, sensor: *sensor };
+                self.checker.lost(key, *first_seq, *count, *reason, false);
+            }
+            GatewayEvent::Status(_) => self.c.statuses_received += 1,
+            GatewayEvent::PushUpdate { id, state } => {
+                let now = self.now;
+                if let Some(p) = self.pushes.get_mut(&id.0) {
+                    match state {
+                        PushState::Pending { .. } => {}
+                        PushState::Acknowledged(ack) => {
+                            if p.acked.is_none() {
+                                p.acked = Some((now, ack.outcome == ParamOutcome::Applied));
+                            }
+                        }
+                        PushState::Failed { .. } => p.failed = true,
+                    }
+                }
+            }
+            GatewayEvent::NodeSeen { .. } => self.c.node_seen += 1,
+            GatewayEvent::FrameDropped { reason } => {
+                *self.c.gateway_drops.entry(drop_name(*reason)).or_default() += 1;
+            }
+        }
+    }
+
+    fn delivered(&mut self, b: &SampleBatch) {
+        let n = b.samples.0.len() as u32;
+        if n == 0 {
+            return;
+        }
+        let key = StreamKey { origin: b.origin, epoch: b.boot_epoch, sensor: b.sensor };
+        let bad = b
+            .samples
+            .0
+            .iter()
+            .enumerate()
+            .filter(|(j, q)| {
+                **q != traffic::sample(self.seed, b.origin, b.boot_epoch, b.sensor, b.first_seq.wrapping_add(*j as u32))
+            })
+            .count();
+        self.checker.corrupted_payload(bad as u64);
+        self.checker.delivered(key, b.first_seq, n);
+        if let Some(&(boot_at, phase)) = self.boots.get(&(b.origin, b.boot_epoch)) {
+            let spf = u64::from(self.sc.traffic.samples_per_frame);
+            let last = u64::from(b.first_seq) + u64::from(n) - 1;
+            let done = self.batch_done_at(boot_at, phase, last / spf);
+            self.latency.record(self.now.saturating_sub(done));
+        }
+        let bits = crate::wire::payload_bits(&b.samples.0);
+        self.c.samples_delivered_payload_bits += bits;
+        let w = (self.now / WINDOW_US) as usize;
+        if self.payload_bits.len() <= w {
+            self.payload_bits.resize(w + 1, 0);
+        }
+        self.payload_bits[w] += bits;
+        *self.delivered_per_origin.entry(b.origin).or_default() += u64::from(n);
+        self.c.last_delivery_us = self.now;
+    }
+
+    /// A `[[push]]` entry fires: one parameter set per target, then re-arm if periodic.
+    pub(crate) fn push(&mut self, p: u32) {
+        let spec = self.sc.push[p as usize].clone();
+        let targets = match self.sc.push_targets(&spec) {
+            Ok(Targets::All) => self.ids.keys().copied().filter(|&id| id != 0).collect(),
+            Ok(Targets::List(l)) => l,
+            Err(_) => Vec::new(),
+        };
+        for target in targets {
+            if !self.ids.contains_key(&target) {
+                continue; // not inserted yet
+            }
+            let n = self.pushes.len() as u64;
+            let triad = if n % 2 == 0 { Triad::Accel } else { Triad::Gyro };
+            let v = self.push_versions.entry((target, triad_code(triad))).or_default();
+            *v += 1;
+            let s = 1.0 + (n % 7) as f32 * 1e-3;
+            let body = ParamBody {
+                target,
+                sensor: SENSOR,
+                triad,
+                version: *v,
+                m: [[s, 0.001, 0.0], [0.0, s, -0.002], [0.0005, 0.0, s]],
+                b: [0.01, -0.02, 0.03],
+                m_per_c: [[0.0; 3]; 3],
+                b_per_c: [0.0; 3],
+                ref_temp_c: 25.0,
+                key_id: [0; 8],
+            };
+            let set = borelink_keys::sign(&self.signing_key, body);
+            let now = Instant(self.now);
+            let id = match &mut self.st[0].machine {
+                Machine::Gateway(g) => g.push_params(now, set),
+                _ => continue,
+            };
+            self.pushes.insert(id.0, PushRec { target, sent_at: self.now, acked: None, failed: false });
+            self.pump(0);
+        }
+        if let Some(every) = spec.every_s {
+            let next = self.now + us(every);
+            let until = spec.until_s.map(us).unwrap_or(self.end);
+            if next <= until {
+                self.q.push(next, Ev::Push(p));
+            }
+        }
+    }
+
+    pub(crate) fn fault_start(&mut self, f: u32) {
+        let spec = self.faults[f as usize].clone();
+        let station = spec.node.and_then(|id| self.ids.get(&id).copied());
+        let dur = spec.duration_s.map(us).unwrap_or(0);
+        match spec.kind {
+            FaultKind::Crash => {
+                let Some(i) = station else { return };
+                if matches!(self.st[i].machine, Machine::Down) {
+                    return; // already down: this crash is a no-op
+                }
+                self.c.crashes += 1;
+                let s = &mut self.st[i];
+                self.checker.origin_crashed(s.id, s.boot_epoch);
+                s.machine = Machine::Down;
+                s.inc += 1;
+                s.crashes += 1;
+                s.crashed_at = self.now;
+                s.tx_busy = false;
+                s.timer_at = None;
+                self.q.push(self.now + dur, Ev::Restart { st: i as u32 });
+            }
+            FaultKind::Outage => {
+                let Some(i) = station else { return };
+                self.c.outages += 1;
+                self.st[i].outages += 1;
+                self.q.push(self.now + dur, Ev::FaultEnd(f));
+            }
+            FaultKind::Partition => {
+                let cut = match (spec.depth_m, station) {
+                    (Some(d), _) => d,
+                    (None, Some(i)) => self.medium.depth_m(self.st[i].slot) + self.medium.spacing_m / 2.0,
+                    (None, None) => return,
+                };
+                self.c.partitions += 1;
+                self.partitions.push((f, cut));
+                self.q.push(self.now + dur, Ev::FaultEnd(f));
+            }
+            FaultKind::Loss => {
+                self.c.loss_changes += 1;
+                let old = self.medium.loss;
+                self.medium.loss = spec.loss.unwrap_or(old);
+                if spec.duration_s.is_some() {
+                    self.saved_loss.insert(f, old);
+                    self.q.push(self.now + dur, Ev::FaultEnd(f));
+                }
+            }
+            FaultKind::Insert => {
+                let Some(id) = spec.node else { return };
+                if self.ids.contains_key(&id) {
+                    return;
+                }
+                self.c.inserts += 1;
+                for s in self.st.iter_mut().skip(1) {
+                    s.slot += 1;
+                }
+                let idx = self.add_node(id, 1);
+                self.rebuild_slots();
+                self.pump(idx);
+            }
+        }
+    }
+
+    pub(crate) fn fault_end(&mut self, f: u32) {
+        let spec = &self.faults[f as usize];
+        match spec.kind {
+            FaultKind::Outage => {
+                if let Some(&i) = spec.node.and_then(|id| self.ids.get(&id)) {
+                    self.st[i].outages = self.st[i].outages.saturating_sub(1);
+                }
+            }
+            FaultKind::Partition => self.partitions.retain(|&(g, _)| g != f),
+            FaultKind::Loss => {
+                if let Some(old) = self.saved_loss.remove(&f) {
+                    self.medium.loss = old;
+                }
+            }
+            FaultKind::Crash | FaultKind::Insert => {}
+        }
+    }
+}

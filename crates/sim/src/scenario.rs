@@ -1,0 +1,530 @@
+//! Scenario files: the TOML format (`docs/simulation.md` documents every key), parsing with
+//! unknown keys rejected by name, and validation of values with clear errors.
+
+use serde::Deserialize;
+
+/// An error in a scenario file: a parse error (with toml's line/column and the offending
+/// key) or a value that parsed but makes no sense.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("scenario parse error: {0}")]
+    Parse(#[from] toml::de::Error),
+    #[error("scenario: {0}")]
+    Invalid(String),
+}
+
+fn invalid<T>(msg: impl Into<String>) -> Result<T, ScenarioError> {
+    Err(ScenarioError::Invalid(msg.into()))
+}
+
+/// A whole scenario.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Free-form name shown in the report.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// Seed of every random stream (channel, sensor noise, random faults).
+    #[serde(default)]
+    pub seed: u64,
+    /// Simulated time, seconds.
+    pub duration_s: f64,
+    pub string: StringSpec,
+    #[serde(default)]
+    pub link: LinkSpec,
+    #[serde(default)]
+    pub traffic: TrafficSpec,
+    #[serde(default)]
+    pub net: NetSpec,
+    #[serde(default)]
+    pub fault: Vec<FaultSpec>,
+    #[serde(default)]
+    pub push: Vec<PushSpec>,
+    /// Seeded random fault generator (added to the explicit `[[fault]]` list).
+    #[serde(default)]
+    pub random_faults: Option<RandomFaultSpec>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StringSpec {
+    /// Node ids `1..=nodes`, node 1 nearest the surface.
+    pub nodes: u16,
+    pub spacing_m: f64,
+    pub radio_range_m: f64,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkSpec {
+    #[serde(default = "d_bit_rate")]
+    pub bit_rate_bps: u32,
+    #[serde(default = "d_latency")]
+    pub latency_ms: f64,
+    /// Frame loss probability, per frame and per receiver.
+    #[serde(default)]
+    pub loss: f64,
+    #[serde(default)]
+    pub bit_error_rate: f64,
+}
+
+fn d_bit_rate() -> u32 {
+    57_600
+}
+fn d_latency() -> f64 {
+    5.0
+}
+
+impl Default for LinkSpec {
+    fn default() -> Self {
+        LinkSpec {
+            bit_rate_bps: d_bit_rate(),
+            latency_ms: d_latency(),
+            loss: 0.0,
+            bit_error_rate: 0.0,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrafficSpec {
+    #[serde(default = "d_rate")]
+    pub sample_rate_hz: u16,
+    #[serde(default = "d_spf")]
+    pub samples_per_frame: u16,
+    /// Period of the status report each node's owner submits; 0 = none.
+    #[serde(default = "d_status")]
+    pub status_interval_s: f64,
+    /// Time the owner model takes to validate and persist a parameter set.
+    #[serde(default)]
+    pub param_apply_delay_ms: f64,
+    /// Sensors stop producing at this time (lets the backlog drain before the end).
+    #[serde(default)]
+    pub stop_s: Option<f64>,
+}
+
+fn d_rate() -> u16 {
+    20
+}
+fn d_spf() -> u16 {
+    10
+}
+fn d_status() -> f64 {
+    10.0
+}
+
+impl Default for TrafficSpec {
+    fn default() -> Self {
+        TrafficSpec {
+            sample_rate_hz: d_rate(),
+            samples_per_frame: d_spf(),
+            status_interval_s: d_status(),
+            param_apply_delay_ms: 0.0,
+            stop_s: None,
+        }
+    }
+}
+
+/// Overrides of the protocol machines' tunables (absent = the net crate's default).
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetSpec {
+    pub ring_capacity_samples: Option<usize>,
+    pub uplink_queue_bytes: Option<usize>,
+    pub downlink_queue_bytes: Option<usize>,
+    pub beacon_interval_s: Option<f64>,
+    pub parent_timeout_s: Option<f64>,
+    pub max_link_retries: Option<u8>,
+    pub push_deadline_s: Option<f64>,
+    pub e2e_ack_interval_s: Option<f64>,
+    pub reorder_capacity_samples: Option<usize>,
+}
+
+/// Kinds of fault.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FaultKind {
+    Crash,
+    Outage,
+    Partition,
+    Loss,
+    Insert,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultSpec {
+    pub at_s: f64,
+    pub kind: FaultKind,
+    /// crash/outage: the node; insert: the new node's id; partition: cut just below it.
+    pub node: Option<u16>,
+    pub duration_s: Option<f64>,
+    /// loss: the new per-frame loss rate.
+    pub loss: Option<f64>,
+    /// partition: the depth of the cut (alternative to `node`).
+    pub depth_m: Option<f64>,
+}
+
+/// Which nodes a push goes to.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(untagged)]
+pub enum NodeSel {
+    One(u16),
+    Word(String),
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PushSpec {
+    /// First (or only) push time; default 0 with `every_s`.
+    pub at_s: Option<f64>,
+    /// Repeat period; absent = once.
+    pub every_s: Option<f64>,
+    /// Last repeat no later than this (default: the scenario's end).
+    pub until_s: Option<f64>,
+    /// A node id or "all" (every node present at push time).
+    pub node: Option<NodeSel>,
+    /// Alternatively a list of node ids.
+    pub nodes: Option<Vec<u16>>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RandomFaultSpec {
+    /// How many faults to draw.
+    pub count: u32,
+    /// Faults start in `[start_s, end_s)`.
+    pub start_s: f64,
+    pub end_s: f64,
+    /// Kinds to draw from (uniformly); `insert` and `loss` allowed too.
+    #[serde(default = "d_kinds")]
+    pub kinds: Vec<FaultKind>,
+    /// Durations drawn uniformly in `[min_duration_s, max_duration_s]`.
+    #[serde(default = "d_min_dur")]
+    pub min_duration_s: f64,
+    #[serde(default = "d_max_dur")]
+    pub max_duration_s: f64,
+}
+
+fn d_kinds() -> Vec<FaultKind> {
+    vec![FaultKind::Crash, FaultKind::Outage, FaultKind::Partition]
+}
+fn d_min_dur() -> f64 {
+    5.0
+}
+fn d_max_dur() -> f64 {
+    60.0
+}
+
+/// Which nodes a resolved push targets.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Targets {
+    All,
+    List(Vec<u16>),
+}
+
+/// Seconds to integer microseconds (values validated finite and non-negative first).
+pub fn us(s: f64) -> u64 {
+    (s * 1e6).round() as u64
+}
+
+fn check_time(what: &str, v: f64) -> Result<(), ScenarioError> {
+    if !v.is_finite() || v < 0.0 {
+        return invalid(format!("{what} must be a finite number >= 0, got {v}"));
+    }
+    Ok(())
+}
+
+fn check_prob(what: &str, v: f64) -> Result<(), ScenarioError> {
+    if !v.is_finite() || !(0.0..=1.0).contains(&v) {
+        return invalid(format!("{what} must be in [0, 1], got {v}"));
+    }
+    Ok(())
+}
+
+impl Scenario {
+    /// Parse and validate a scenario from TOML text.
+    pub fn from_toml(text: &str) -> Result<Scenario, ScenarioError> {
+        let s: Scenario = toml::from_str(text)?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Check every value; called by [`Scenario::from_toml`].
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        check_time("duration_s", self.duration_s)?;
+        if self.duration_s <= 0.0 || self.duration_s > 30.0 * 86_400.0 {
+            return invalid("duration_s must be in (0, 2592000]");
+        }
+        let st = &self.string;
+        if st.nodes == 0 || st.nodes > 1000 {
+            return invalid(format!("string.nodes must be in 1..=1000, got {}", st.nodes));
+        }
+        if !(st.spacing_m.is_finite() && st.spacing_m > 0.0) {
+            return invalid("string.spacing_m must be > 0");
+        }
+        if !(st.radio_range_m.is_finite() && st.radio_range_m >= st.spacing_m) {
+            return invalid(format!(
+                "string.radio_range_m ({}) must be >= spacing_m ({}): nodes must hear their neighbour",
+                st.radio_range_m, st.spacing_m
+            ));
+        }
+        let l = &self.link;
+        if l.bit_rate_bps < 100 {
+            return invalid("link.bit_rate_bps must be >= 100");
+        }
+        check_time("link.latency_ms", l.latency_ms)?;
+        check_prob("link.loss", l.loss)?;
+        if l.loss >= 1.0 {
+            return invalid("link.loss must be < 1");
+        }
+        check_prob("link.bit_error_rate", l.bit_error_rate)?;
+        if l.bit_error_rate > 1e-2 {
+            return invalid("link.bit_error_rate must be <= 0.01");
+        }
+        let t = &self.traffic;
+        if t.sample_rate_hz == 0 || t.sample_rate_hz > 10_000 {
+            return invalid("traffic.sample_rate_hz must be in 1..=10000");
+        }
+        let max_spf = borelink_proto::MAX_SAMPLES_PER_BATCH;
+        if t.samples_per_frame == 0 || usize::from(t.samples_per_frame) > max_spf {
+            return invalid(format!(
+                "traffic.samples_per_frame must be in 1..={max_spf}, got {}",
+                t.samples_per_frame
+            ));
+        }
+        if let Some(v) = t.stop_s {
+            check_time("traffic.stop_s", v)?;
+        }
+        check_time("traffic.status_interval_s", t.status_interval_s)?;
+        check_time("traffic.param_apply_delay_ms", t.param_apply_delay_ms)?;
+        let n = &self.net;
+        for (k, v) in [
+            ("net.beacon_interval_s", n.beacon_interval_s),
+            ("net.parent_timeout_s", n.parent_timeout_s),
+            ("net.push_deadline_s", n.push_deadline_s),
+            ("net.e2e_ack_interval_s", n.e2e_ack_interval_s),
+        ] {
+            if let Some(v) = v {
+                check_time(k, v)?;
+                if v == 0.0 {
+                    return invalid(format!("{k} must be > 0"));
+                }
+            }
+        }
+        let mut ids: Vec<u16> = (1..=st.nodes).collect();
+        let mut faults: Vec<&FaultSpec> = self.fault.iter().collect();
+        faults.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+        for (i, f) in self.fault.iter().enumerate() {
+            let w = format!("fault #{} ({:?} at {} s)", i + 1, f.kind, f.at_s);
+            check_time(&format!("{w}: at_s"), f.at_s)?;
+            if let Some(d) = f.duration_s {
+                check_time(&format!("{w}: duration_s"), d)?;
+            }
+            match f.kind {
+                FaultKind::Crash | FaultKind::Outage => {
+                    if f.node.is_none() || f.duration_s.is_none() {
+                        return invalid(format!("{w}: needs `node` and `duration_s`"));
+                    }
+                }
+                FaultKind::Partition => {
+                    if f.duration_s.is_none() || (f.node.is_none() == f.depth_m.is_none()) {
+                        return invalid(format!(
+                            "{w}: needs `duration_s` and exactly one of `node` or `depth_m`"
+                        ));
+                    }
+                    if let Some(d) = f.depth_m {
+                        check_time(&format!("{w}: depth_m"), d)?;
+                    }
+                }
+                FaultKind::Loss => match f.loss {
+                    Some(p) => {
+                        check_prob(&format!("{w}: loss"), p)?;
+                        if p >= 1.0 {
+                            return invalid(format!("{w}: loss must be < 1"));
+                        }
+                    }
+                    None => return invalid(format!("{w}: needs `loss`")),
+                },
+                FaultKind::Insert => {
+                    let Some(id) = f.node else {
+                        return invalid(format!("{w}: needs `node` (the new node's id)"));
+                    };
+                    if id == 0 {
+                        return invalid(format!("{w}: node id 0 is the gateway"));
+                    }
+                    if f.duration_s.is_some() {
+                        return invalid(format!("{w}: insert takes no duration_s"));
+                    }
+                }
+            }
+        }
+        // Node ids referenced must exist at the time (inserts add ids in time order).
+        for f in faults {
+            if f.kind == FaultKind::Insert {
+                let id = f.node.unwrap_or(0);
+                if ids.contains(&id) {
+                    return invalid(format!("insert at {} s: node id {id} already exists", f.at_s));
+                }
+                ids.push(id);
+            }
+        }
+        for f in &self.fault {
+            if matches!(f.kind, FaultKind::Crash | FaultKind::Outage | FaultKind::Partition) {
+                if let Some(id) = f.node {
+                    if !ids.contains(&id) {
+                        return invalid(format!(
+                            "{:?} fault at {} s: unknown node {id}",
+                            f.kind, f.at_s
+                        ));
+                    }
+                }
+            }
+        }
+        for (i, p) in self.push.iter().enumerate() {
+            let w = format!("push #{}", i + 1);
+            if p.at_s.is_none() && p.every_s.is_none() {
+                return invalid(format!("{w}: needs `at_s` or `every_s`"));
+            }
+            if let Some(v) = p.at_s {
+                check_time(&format!("{w}: at_s"), v)?;
+            }
+            if let Some(v) = p.until_s {
+                check_time(&format!("{w}: until_s"), v)?;
+            }
+            if let Some(v) = p.every_s {
+                check_time(&format!("{w}: every_s"), v)?;
+                if v < 0.001 {
+                    return invalid(format!("{w}: every_s must be >= 0.001"));
+                }
+            }
+            match self.push_targets(p) {
+                Ok(Targets::List(l)) => {
+                    for id in l {
+                        if !ids.contains(&id) {
+                            return invalid(format!("{w}: unknown node {id}"));
+                        }
+                    }
+                }
+                Ok(Targets::All) => {}
+                Err(e) => return Err(e),
+            }
+        }
+        if let Some(r) = &self.random_faults {
+            check_time("random_faults.start_s", r.start_s)?;
+            check_time("random_faults.end_s", r.end_s)?;
+            check_time("random_faults.min_duration_s", r.min_duration_s)?;
+            check_time("random_faults.max_duration_s", r.max_duration_s)?;
+            if r.end_s <= r.start_s || r.max_duration_s < r.min_duration_s {
+                return invalid("random_faults: need start_s < end_s and min_duration_s <= max_duration_s");
+            }
+            if r.kinds.is_empty() {
+                return invalid("random_faults.kinds must not be empty");
+            }
+            if r.count > 10_000 {
+                return invalid("random_faults.count must be <= 10000");
+            }
+        }
+        Ok(())
+    }
+
+    /// The targets of one `[[push]]` entry.
+    pub fn push_targets(&self, p: &PushSpec) -> Result<Targets, ScenarioError> {
+        match (&p.node, &p.nodes) {
+            (Some(_), Some(_)) => invalid("push: give `node` or `nodes`, not both"),
+            (None, None) => invalid("push: needs `node` (an id or \"all\") or `nodes`"),
+            (Some(NodeSel::One(id)), None) => Ok(Targets::List(vec![*id])),
+            (Some(NodeSel::Word(w)), None) if w == "all" => Ok(Targets::All),
+            (Some(NodeSel::Word(w)), None) => {
+                invalid(format!("push: node must be an id or \"all\", got {w:?}"))
+            }
+            (None, Some(l)) if l.is_empty() => invalid("push: `nodes` is empty"),
+            (None, Some(l)) => Ok(Targets::List(l.clone())),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const EXAMPLE: &str = r#"
+seed = 7
+duration_s = 3600
+
+[string]
+nodes = 20
+spacing_m = 30
+radio_range_m = 65
+
+[link]
+bit_rate_bps = 57600
+latency_ms = 5
+loss = 0.05
+bit_error_rate = 1e-6
+
+[traffic]
+sample_rate_hz = 20
+samples_per_frame = 10
+
+[[fault]]
+at_s = 600
+kind = "crash"
+node = 10
+duration_s = 120
+
+[[fault]]
+at_s = 1200
+kind = "insert"
+node = 21
+
+[[push]]
+at_s = 60
+node = 15
+"#;
+
+    #[test]
+    fn parses_the_issue_example() {
+        let s = Scenario::from_toml(EXAMPLE).unwrap();
+        assert_eq!(s.seed, 7);
+        assert_eq!(s.string.nodes, 20);
+        assert_eq!(s.fault.len(), 2);
+        assert_eq!(s.fault[1].kind, FaultKind::Insert);
+        assert_eq!(s.push_targets(&s.push[0]).unwrap(), Targets::List(vec![15]));
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let bad = EXAMPLE.replace("loss = 0.05", "los = 0.05");
+        let err = Scenario::from_toml(&bad).unwrap_err().to_string();
+        assert!(err.contains("los"), "{err}");
+    }
+
+    #[test]
+    fn bad_values_are_clear() {
+        let bad = EXAMPLE.replace("loss = 0.05", "loss = 1.5");
+        let err = Scenario::from_toml(&bad).unwrap_err().to_string();
+        assert!(err.contains("link.loss"), "{err}");
+        let bad = EXAMPLE.replace("node = 10", "node = 99");
+        let err = Scenario::from_toml(&bad).unwrap_err().to_string();
+        assert!(err.contains("unknown node 99"), "{err}");
+        let bad = EXAMPLE.replace("kind = \"crash\"", "kind = \"melt\"");
+        assert!(Scenario::from_toml(&bad).is_err());
+        let bad = EXAMPLE.replace("node = 21", "node = 5");
+        let err = Scenario::from_toml(&bad).unwrap_err().to_string();
+        assert!(err.contains("already exists"), "{err}");
+    }
+
+    #[test]
+    fn push_all_and_lists() {
+        let s = Scenario::from_toml(&format!(
+            "{EXAMPLE}\n[[push]]\nevery_s = 600\nnode = \"all\"\n[[push]]\nat_s = 5\nnodes = [1, 2]\n"
+        ))
+        .unwrap();
+        assert_eq!(s.push_targets(&s.push[1]).unwrap(), Targets::All);
+        assert_eq!(s.push_targets(&s.push[2]).unwrap(), Targets::List(vec![1, 2]));
+        let bad = format!("{EXAMPLE}\n[[push]]\nat_s = 5\nnode = \"some\"\n");
+        assert!(Scenario::from_toml(&bad).is_err());
+    }
+}
