@@ -106,8 +106,9 @@ pub struct QuantSample {
 }
 
 /// The samples of a batch. In memory a plain vector; on the wire a compact
-/// delta/entropy-coded block (the codec work replaces the derived serde impl).
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// entropy-coded block (serde impls in [`crate::samples`]; at most
+/// [`crate::MAX_SAMPLES_PER_BATCH`] samples).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct Samples(pub Vec<QuantSample>);
 
 /// Periodic node health report, sent up to the gateway.
@@ -160,7 +161,7 @@ pub enum Triad {
 }
 
 /// The signed part of a parameter set. The signature covers the canonical encoding of this
-/// struct (see [`ParamBody::signing_bytes`] in the codec work).
+/// struct (see [`ParamBody::signing_bytes`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ParamBody {
     pub target: NodeId,

@@ -1,0 +1,133 @@
+//! Consistent Overhead Byte Stuffing (COBS) for the frame layer.
+//!
+//! COBS removes every `0x00` from a payload at a cost of at most one byte per 254 plus one,
+//! so `0x00` can delimit frames on a byte stream. Encoding appends to a `Vec`; decoding works
+//! in place (the output is never longer than the input), validates every code byte and never
+//! panics.
+
+use alloc::vec::Vec;
+
+/// Largest COBS encoding of `n` payload bytes (without the delimiter).
+pub const fn max_encoded_len(n: usize) -> usize {
+    n + n / 254 + 1
+}
+
+/// Appends the COBS encoding of `data` to `out` (no delimiter).
+pub fn encode_into(data: &[u8], out: &mut Vec<u8>) {
+    let mut code_pos = out.len();
+    out.push(0);
+    let mut code: u8 = 1;
+    for &byte in data {
+        if byte == 0 {
+            out[code_pos] = code;
+            code_pos = out.len();
+            out.push(0);
+            code = 1;
+        } else {
+            out.push(byte);
+            code += 1;
+            if code == 0xff {
+                out[code_pos] = code;
+                code_pos = out.len();
+                out.push(0);
+                code = 1;
+            }
+        }
+    }
+    out[code_pos] = code;
+}
+
+/// Why a COBS block was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum CobsError {
+    /// A `0x00` inside the block (COBS output never contains one).
+    #[error("zero byte inside a COBS block at offset {0}")]
+    ZeroByte(usize),
+    /// A code byte points past the end of the block.
+    #[error("COBS code byte at offset {0} overruns the block")]
+    Overrun(usize),
+}
+
+/// Decodes a COBS block (no delimiter) in place; returns the decoded length.
+pub fn decode_in_place(buf: &mut [u8]) -> Result<usize, CobsError> {
+    let len = buf.len();
+    let mut read = 0;
+    let mut write = 0;
+    while read < len {
+        let code = buf[read];
+        if code == 0 {
+            return Err(CobsError::ZeroByte(read));
+        }
+        let block_end = read + code as usize;
+        if block_end > len {
+            return Err(CobsError::Overrun(read));
+        }
+        read += 1;
+        while read < block_end {
+            let byte = buf[read];
+            if byte == 0 {
+                return Err(CobsError::ZeroByte(read));
+            }
+            buf[write] = byte;
+            write += 1;
+            read += 1;
+        }
+        // A code below 0xff marks a zero in the payload, except at the very end.
+        if code != 0xff && read < len {
+            buf[write] = 0;
+            write += 1;
+        }
+    }
+    Ok(write)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use alloc::vec;
+
+    fn round_trip(data: &[u8]) {
+        let mut enc = Vec::new();
+        encode_into(data, &mut enc);
+        assert!(!enc.contains(&0), "{data:?} -> {enc:?}");
+        assert!(enc.len() <= max_encoded_len(data.len()));
+        let n = decode_in_place(&mut enc).unwrap();
+        assert_eq!(&enc[..n], data);
+    }
+
+    #[test]
+    fn known_vectors() {
+        let mut enc = Vec::new();
+        encode_into(&[0x11, 0x22, 0x00, 0x33], &mut enc);
+        assert_eq!(enc, [0x03, 0x11, 0x22, 0x02, 0x33]);
+        enc.clear();
+        encode_into(&[0x00], &mut enc);
+        assert_eq!(enc, [0x01, 0x01]);
+        enc.clear();
+        encode_into(&[], &mut enc);
+        assert_eq!(enc, [0x01]);
+    }
+
+    #[test]
+    fn round_trips_edge_lengths() {
+        for len in [0, 1, 253, 254, 255, 508, 509, 600] {
+            round_trip(&vec![7u8; len]);
+            round_trip(&vec![0u8; len]);
+            let mixed: Vec<u8> = (0..len).map(|i| (i % 5) as u8).collect();
+            round_trip(&mixed);
+        }
+    }
+
+    #[test]
+    fn rejects_bad_blocks() {
+        assert_eq!(
+            decode_in_place(&mut [0x05, 1, 2]),
+            Err(CobsError::Overrun(0))
+        );
+        assert_eq!(
+            decode_in_place(&mut [0x03, 1, 0]),
+            Err(CobsError::ZeroByte(2))
+        );
+        assert_eq!(decode_in_place(&mut [0x00]), Err(CobsError::ZeroByte(0)));
+    }
+}

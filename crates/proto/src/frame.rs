@@ -1,0 +1,554 @@
+//! Framing: `COBS(postcard(Frame) ++ CRC-32C little-endian) ++ 0x00`.
+//!
+//! [`encode_frame`] produces the bytes of one frame for any medium. [`decode_datagram`] decodes
+//! one frame carried alone (a datagram; the trailing delimiter is optional). [`FrameDecoder`]
+//! decodes a byte stream: it splits at `0x00`, resynchronises after garbage at the next
+//! delimiter, discards (and counts) frames longer than [`MAX_FRAME_LEN`] and never buffers more.
+//!
+//! Decode order: COBS, length, CRC-32C, version byte, postcard, bounds. Every failure is a
+//! [`DecodeError`] value; no input panics.
+
+use alloc::vec::Vec;
+
+use crc::{Crc, CRC_32_ISCSI};
+
+use crate::cobs;
+use crate::message::{
+    Frame, Message, ParamBody, MAX_SACK_RANGES, MAX_SENSORS_PER_NODE, PROTOCOL_VERSION,
+};
+use crate::samples::MAX_SAMPLES_PER_BATCH;
+
+/// CRC-32C (Castagnoli, the iSCSI polynomial).
+pub const CRC32C: Crc<u32> = Crc::<u32>::new(&CRC_32_ISCSI);
+
+/// The frame delimiter on byte streams.
+pub const FRAME_DELIMITER: u8 = 0x00;
+
+/// Bytes of the CRC trailer.
+pub const CRC_LEN: usize = 4;
+
+/// Largest `postcard(frame) ++ CRC` (before COBS). Fits a full batch of
+/// [`MAX_SAMPLES_PER_BATCH`] samples of arbitrary `i32` values with any header.
+pub const MAX_PAYLOAD_LEN: usize = 2048;
+
+/// Largest frame on the wire: COBS of [`MAX_PAYLOAD_LEN`] bytes plus the delimiter.
+pub const MAX_FRAME_LEN: usize = cobs::max_encoded_len(MAX_PAYLOAD_LEN) + 1;
+
+/// Smallest payload: the version byte plus the CRC.
+const MIN_PAYLOAD_LEN: usize = 1 + CRC_LEN;
+
+/// Domain-separation prefix of [`ParamBody::signing_bytes`].
+pub const PARAMS_SIGNING_DOMAIN: &[u8] = b"borelink/params/v1\0";
+
+/// Why a frame could not be encoded.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum EncodeError {
+    #[error("frame version {0} is not the supported version {PROTOCOL_VERSION}")]
+    UnsupportedVersion(u8),
+    #[error("{what} has {len} entries, at most {max} allowed")]
+    BoundExceeded {
+        what: &'static str,
+        len: usize,
+        max: usize,
+    },
+    #[error("encoded frame payload is {len} bytes, at most {MAX_PAYLOAD_LEN} allowed")]
+    TooLarge { len: usize },
+    #[error("serialisation failed: {0}")]
+    Serialize(postcard::Error),
+}
+
+/// Why received bytes are not a valid frame.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum DecodeError {
+    #[error("empty frame")]
+    Empty,
+    #[error("frame longer than {MAX_FRAME_LEN} bytes")]
+    Oversize,
+    #[error("invalid COBS: {0}")]
+    Cobs(#[from] cobs::CobsError),
+    #[error("bytes after the frame delimiter")]
+    TrailingBytes,
+    #[error("frame payload too short: {0} bytes")]
+    TooShort(usize),
+    #[error("CRC-32C mismatch: frame says {received:#010x}, computed {computed:#010x}")]
+    Crc { received: u32, computed: u32 },
+    #[error("unsupported protocol version {0}")]
+    UnsupportedVersion(u8),
+    #[error("malformed frame: {0}")]
+    Malformed(postcard::Error),
+    #[error("{what} has {len} entries, at most {max} allowed")]
+    BoundExceeded {
+        what: &'static str,
+        len: usize,
+        max: usize,
+    },
+}
+
+/// Checks the named bounds of every variable-length field.
+fn check_bounds(frame: &Frame) -> Result<(), (&'static str, usize, usize)> {
+    match &frame.message {
+        Message::Samples(b) if b.samples.0.len() > MAX_SAMPLES_PER_BATCH => {
+            Err(("samples", b.samples.0.len(), MAX_SAMPLES_PER_BATCH))
+        }
+        Message::Status(s) if s.sensors.len() > MAX_SENSORS_PER_NODE => {
+            Err(("status sensors", s.sensors.len(), MAX_SENSORS_PER_NODE))
+        }
+        Message::EndToEndAck(a) if a.sack.len() > MAX_SACK_RANGES => {
+            Err(("sack ranges", a.sack.len(), MAX_SACK_RANGES))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// Encodes one frame: `COBS(postcard(frame) ++ CRC-32C LE) ++ 0x00`.
+pub fn encode_frame(frame: &Frame) -> Result<Vec<u8>, EncodeError> {
+    let mut out = Vec::new();
+    encode_frame_into(frame, &mut out)?;
+    Ok(out)
+}
+
+/// Like [`encode_frame`], appending to `out` (on error `out` is left as it was).
+pub fn encode_frame_into(frame: &Frame, out: &mut Vec<u8>) -> Result<(), EncodeError> {
+    if frame.version != PROTOCOL_VERSION {
+        return Err(EncodeError::UnsupportedVersion(frame.version));
+    }
+    check_bounds(frame).map_err(|(what, len, max)| EncodeError::BoundExceeded {
+        what,
+        len,
+        max,
+    })?;
+    let mut payload = postcard::to_allocvec(frame).map_err(EncodeError::Serialize)?;
+    let crc = CRC32C.checksum(&payload);
+    payload.extend_from_slice(&crc.to_le_bytes());
+    if payload.len() > MAX_PAYLOAD_LEN {
+        return Err(EncodeError::TooLarge { len: payload.len() });
+    }
+    out.reserve(cobs::max_encoded_len(payload.len()) + 1);
+    cobs::encode_into(&payload, out);
+    out.push(FRAME_DELIMITER);
+    Ok(())
+}
+
+/// Decodes a COBS block (no delimiter) in place and parses the frame.
+fn decode_block(block: &mut [u8]) -> Result<Frame, DecodeError> {
+    if block.is_empty() {
+        return Err(DecodeError::Empty);
+    }
+    if block.len() >= MAX_FRAME_LEN {
+        return Err(DecodeError::Oversize);
+    }
+    let n = cobs::decode_in_place(block)?;
+    let payload = &block[..n];
+    if n < MIN_PAYLOAD_LEN {
+        return Err(DecodeError::TooShort(n));
+    }
+    if n > MAX_PAYLOAD_LEN {
+        return Err(DecodeError::Oversize);
+    }
+    let (body, crc_bytes) = payload.split_at(n - CRC_LEN);
+    let received = u32::from_le_bytes([crc_bytes[0], crc_bytes[1], crc_bytes[2], crc_bytes[3]]);
+    let computed = CRC32C.checksum(body);
+    if received != computed {
+        return Err(DecodeError::Crc { received, computed });
+    }
+    if body[0] != PROTOCOL_VERSION {
+        return Err(DecodeError::UnsupportedVersion(body[0]));
+    }
+    let (frame, rest) = postcard::take_from_bytes::<Frame>(body).map_err(DecodeError::Malformed)?;
+    if !rest.is_empty() {
+        return Err(DecodeError::TrailingBytes);
+    }
+    check_bounds(&frame).map_err(|(what, len, max)| DecodeError::BoundExceeded {
+        what,
+        len,
+        max,
+    })?;
+    Ok(frame)
+}
+
+/// Decodes one frame carried alone in a datagram. The trailing `0x00` is optional; anything
+/// after it is an error.
+pub fn decode_datagram(bytes: &[u8]) -> Result<Frame, DecodeError> {
+    let block = match bytes.iter().position(|&b| b == FRAME_DELIMITER) {
+        Some(end) if end + 1 != bytes.len() => return Err(DecodeError::TrailingBytes),
+        Some(end) => &bytes[..end],
+        None => bytes,
+    };
+    if block.len() >= MAX_FRAME_LEN {
+        return Err(DecodeError::Oversize);
+    }
+    let mut buf = Vec::with_capacity(block.len());
+    buf.extend_from_slice(block);
+    decode_block(&mut buf)
+}
+
+/// Counters of a [`FrameDecoder`], by outcome. Empty frames (back-to-back delimiters) are
+/// idle fill, counted apart and not as errors.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DecoderStats {
+    pub frames: u64,
+    pub empty: u64,
+    pub oversize: u64,
+    pub cobs: u64,
+    pub too_short: u64,
+    pub crc: u64,
+    pub version: u64,
+    pub malformed: u64,
+    pub bounds: u64,
+    /// Bytes that belonged to a rejected frame (delimiters excluded).
+    pub bytes_discarded: u64,
+}
+
+impl DecoderStats {
+    /// All rejected frames (every error kind).
+    pub fn errors(&self) -> u64 {
+        self.oversize
+            + self.cobs
+            + self.too_short
+            + self.crc
+            + self.version
+            + self.malformed
+            + self.bounds
+    }
+
+    fn count(&mut self, err: &DecodeError) {
+        match err {
+            DecodeError::Empty => self.empty += 1,
+            DecodeError::Oversize => self.oversize += 1,
+            DecodeError::Cobs(_) => self.cobs += 1,
+            DecodeError::TooShort(_) => self.too_short += 1,
+            DecodeError::Crc { .. } => self.crc += 1,
+            DecodeError::UnsupportedVersion(_) => self.version += 1,
+            DecodeError::Malformed(_) | DecodeError::TrailingBytes => self.malformed += 1,
+            DecodeError::BoundExceeded { .. } => self.bounds += 1,
+        }
+    }
+}
+
+/// Streaming decoder for byte-stream media (serial).
+///
+/// Feed bytes with [`push`](Self::push) (an iterator of results) or
+/// [`push_byte`](Self::push_byte). Frames end at `0x00`; an error ends at the same delimiter,
+/// so the decoder is back in sync at the next frame. Its buffer is allocated once with
+/// [`MAX_FRAME_LEN`] bytes and never grows. Empty frames (repeated delimiters) are skipped, so
+/// writers may send a `0x00` before each frame to flush line noise.
+#[derive(Debug)]
+pub struct FrameDecoder {
+    buf: Vec<u8>,
+    /// Inside an oversize frame: drop bytes until the next delimiter.
+    discarding: bool,
+    discarded: u64,
+    stats: DecoderStats,
+}
+
+impl Default for FrameDecoder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl FrameDecoder {
+    pub fn new() -> Self {
+        Self {
+            buf: Vec::with_capacity(MAX_FRAME_LEN),
+            discarding: false,
+            discarded: 0,
+            stats: DecoderStats::default(),
+        }
+    }
+
+    /// Counters since creation.
+    pub fn stats(&self) -> &DecoderStats {
+        &self.stats
+    }
+
+    /// Bytes of the current, unfinished frame.
+    pub fn buffered(&self) -> usize {
+        self.buf.len()
+    }
+
+    /// Capacity of the internal buffer (constant: [`MAX_FRAME_LEN`]).
+    pub fn capacity(&self) -> usize {
+        self.buf.capacity()
+    }
+
+    /// Drops any partial frame (e.g. after the link reconnects).
+    pub fn reset(&mut self) {
+        self.buf.clear();
+        self.discarding = false;
+        self.discarded = 0;
+    }
+
+    /// Feeds one byte; returns a result when it completes a frame.
+    pub fn push_byte(&mut self, byte: u8) -> Option<Result<Frame, DecodeError>> {
+        if byte != FRAME_DELIMITER {
+            if self.discarding {
+                self.discarded += 1;
+            } else if self.buf.len() >= MAX_FRAME_LEN - 1 {
+                // One more byte and the frame cannot be legal: drop it until the delimiter.
+                self.discarding = true;
+                self.discarded = self.buf.len() as u64 + 1;
+                self.buf.clear();
+            } else {
+                self.buf.push(byte);
+            }
+            return None;
+        }
+        if self.discarding {
+            self.discarding = false;
+            self.stats.oversize += 1;
+            self.stats.bytes_discarded += core::mem::take(&mut self.discarded);
+            return Some(Err(DecodeError::Oversize));
+        }
+        if self.buf.is_empty() {
+            self.stats.empty += 1;
+            return None;
+        }
+        let result = decode_block(&mut self.buf);
+        match &result {
+            Ok(_) => self.stats.frames += 1,
+            Err(e) => {
+                self.stats.count(e);
+                self.stats.bytes_discarded += self.buf.len() as u64;
+            }
+        }
+        self.buf.clear();
+        Some(result)
+    }
+
+    /// Feeds bytes; the iterator yields one result per completed frame. Bytes are consumed
+    /// as the iterator advances: drain it (bytes left when it is dropped are not consumed,
+    /// see [`Frames::remaining`]).
+    pub fn push<'a>(&'a mut self, data: &'a [u8]) -> Frames<'a> {
+        Frames {
+            decoder: self,
+            data,
+        }
+    }
+}
+
+/// Results of [`FrameDecoder::push`].
+#[derive(Debug)]
+pub struct Frames<'a> {
+    decoder: &'a mut FrameDecoder,
+    data: &'a [u8],
+}
+
+impl Frames<'_> {
+    /// Input not yet consumed.
+    pub fn remaining(&self) -> &[u8] {
+        self.data
+    }
+}
+
+impl Iterator for Frames<'_> {
+    type Item = Result<Frame, DecodeError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        while let Some((&byte, rest)) = self.data.split_first() {
+            self.data = rest;
+            if let Some(result) = self.decoder.push_byte(byte) {
+                return Some(result);
+            }
+        }
+        None
+    }
+}
+
+impl ParamBody {
+    /// The bytes the Ed25519 signature covers: [`PARAMS_SIGNING_DOMAIN`] followed by the
+    /// canonical postcard encoding of the body (fixed field order, varint integers,
+    /// little-endian IEEE-754 floats, so equal bodies give equal bytes).
+    pub fn signing_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(PARAMS_SIGNING_DOMAIN.len() + 128);
+        out.extend_from_slice(PARAMS_SIGNING_DOMAIN);
+        // Serialising plain integers, floats and arrays into a Vec cannot fail.
+        match postcard::to_extend(self, out) {
+            Ok(bytes) => bytes,
+            Err(e) => unreachable!("postcard failed on a ParamBody: {e}"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::message::{Beacon, LinkAck, QuantSample, SampleBatch, SampleKind, Samples, Triad};
+    use alloc::vec;
+
+    fn beacon() -> Frame {
+        Frame {
+            version: PROTOCOL_VERSION,
+            sender: 3,
+            receiver: None,
+            link_seq: 0,
+            message: Message::Beacon(Beacon {
+                rank: 48,
+                hops: 3,
+                parent: Some(2),
+                seq: 17,
+                boot_epoch: 5,
+            }),
+        }
+    }
+
+    fn big_batch() -> Frame {
+        let samples = (0..MAX_SAMPLES_PER_BATCH as i32)
+            .map(|i| {
+                let v = if i % 2 == 0 { i32::MIN } else { i32::MAX };
+                QuantSample {
+                    accel: [v, !v, v],
+                    gyro: [v, v, !v],
+                    temp: v,
+                }
+            })
+            .collect();
+        Frame {
+            version: PROTOCOL_VERSION,
+            sender: u16::MAX,
+            receiver: Some(u16::MAX),
+            link_seq: u16::MAX,
+            message: Message::Samples(SampleBatch {
+                origin: u16::MAX,
+                sensor: u8::MAX,
+                boot_epoch: u32::MAX,
+                first_seq: u32::MAX,
+                timestamp_ms: u64::MAX,
+                rate_hz: u16::MAX,
+                kind: SampleKind::Corrected,
+                accel_params_version: u64::MAX,
+                gyro_params_version: u64::MAX,
+                samples: Samples(samples),
+            }),
+        }
+    }
+
+    #[test]
+    fn datagram_round_trip_with_and_without_delimiter() {
+        let f = beacon();
+        let bytes = encode_frame(&f).unwrap();
+        assert_eq!(*bytes.last().unwrap(), 0);
+        assert_eq!(bytes.iter().filter(|&&b| b == 0).count(), 1);
+        assert_eq!(decode_datagram(&bytes).unwrap(), f);
+        assert_eq!(decode_datagram(&bytes[..bytes.len() - 1]).unwrap(), f);
+        let mut extra = bytes.clone();
+        extra.push(1);
+        assert_eq!(decode_datagram(&extra), Err(DecodeError::TrailingBytes));
+        assert_eq!(decode_datagram(&[]), Err(DecodeError::Empty));
+        assert_eq!(decode_datagram(&[0]), Err(DecodeError::Empty));
+    }
+
+    #[test]
+    fn worst_case_batch_fits_max_frame_len() {
+        let f = big_batch();
+        let bytes = encode_frame(&f).unwrap();
+        assert!(bytes.len() <= MAX_FRAME_LEN, "{}", bytes.len());
+        assert_eq!(decode_datagram(&bytes).unwrap(), f);
+    }
+
+    #[test]
+    fn version_checked_before_parsing() {
+        // A frame of a future version with a valid CRC and an unparseable body.
+        let mut payload = vec![PROTOCOL_VERSION + 1, 0xff, 0xff, 0xff];
+        payload.extend_from_slice(&CRC32C.checksum(&payload).to_le_bytes());
+        let mut wire = Vec::new();
+        cobs::encode_into(&payload, &mut wire);
+        assert_eq!(
+            decode_datagram(&wire),
+            Err(DecodeError::UnsupportedVersion(PROTOCOL_VERSION + 1))
+        );
+        let mut f = beacon();
+        f.version = 9;
+        assert_eq!(encode_frame(&f), Err(EncodeError::UnsupportedVersion(9)));
+    }
+
+    #[test]
+    fn encode_enforces_bounds() {
+        let mut f = big_batch();
+        if let Message::Samples(b) = &mut f.message {
+            b.samples.0.push(QuantSample::default());
+        }
+        assert!(matches!(
+            encode_frame(&f),
+            Err(EncodeError::BoundExceeded {
+                what: "samples",
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn streaming_decoder_buffer_never_grows() {
+        let mut d = FrameDecoder::new();
+        let cap = d.capacity();
+        assert!(cap >= MAX_FRAME_LEN);
+        // Three times the maximum without a delimiter, then a delimiter, then a valid frame.
+        let junk = vec![0x55u8; 3 * MAX_FRAME_LEN];
+        assert_eq!(d.push(&junk).count(), 0);
+        assert!(d.buffered() < MAX_FRAME_LEN);
+        assert_eq!(d.capacity(), cap);
+        let results: Vec<_> = d.push(&[0]).collect();
+        assert_eq!(results, vec![Err(DecodeError::Oversize)]);
+        assert_eq!(d.stats().oversize, 1);
+        assert_eq!(d.stats().bytes_discarded, junk.len() as u64);
+        let f = beacon();
+        let results: Vec<_> = d.push(&encode_frame(&f).unwrap()).collect();
+        assert_eq!(results, vec![Ok(f)]);
+        assert_eq!(d.capacity(), cap);
+        // The largest legal frame still passes the streaming decoder.
+        let big = big_batch();
+        let results: Vec<_> = d.push(&encode_frame(&big).unwrap()).collect();
+        assert_eq!(results, vec![Ok(big)]);
+        assert_eq!(d.capacity(), cap);
+        assert_eq!(d.stats().frames, 2);
+    }
+
+    #[test]
+    fn streaming_decoder_resyncs_and_skips_idle_fill() {
+        let f = Frame {
+            message: Message::LinkAck(LinkAck {
+                cumulative: 9,
+                selective: 0b101,
+            }),
+            receiver: Some(1),
+            link_seq: 3,
+            ..beacon()
+        };
+        let mut stream = vec![0x13, 0x37, 0xaa, 0];
+        stream.extend_from_slice(&[0, 0]);
+        stream.extend_from_slice(&encode_frame(&f).unwrap());
+        let mut d = FrameDecoder::new();
+        let results: Vec<_> = d.push(&stream).collect();
+        assert_eq!(results.len(), 2);
+        assert!(results[0].is_err());
+        assert_eq!(results[1], Ok(f));
+        assert_eq!(d.stats().errors(), 1);
+        assert_eq!(d.stats().empty, 2);
+    }
+
+    #[test]
+    fn signing_bytes_are_prefixed_and_canonical() {
+        let body = ParamBody {
+            target: 4,
+            sensor: 0,
+            triad: Triad::Gyro,
+            version: 7,
+            m: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            b: [0.1, 0.2, 0.3],
+            m_per_c: [[0.0; 3]; 3],
+            b_per_c: [0.0; 3],
+            ref_temp_c: 25.0,
+            key_id: [1, 2, 3, 4, 5, 6, 7, 8],
+        };
+        let a = body.signing_bytes();
+        assert!(a.starts_with(PARAMS_SIGNING_DOMAIN));
+        assert_eq!(
+            &a[PARAMS_SIGNING_DOMAIN.len()..],
+            postcard::to_allocvec(&body).unwrap()
+        );
+        let mut other = body.clone();
+        other.version = 8;
+        assert_ne!(other.signing_bytes(), a);
+        assert_eq!(body.clone().signing_bytes(), a);
+    }
+}

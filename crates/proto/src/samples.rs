@@ -1,0 +1,557 @@
+//! Compact coding of [`Samples`]: per-channel base + Rice-coded residuals.
+//!
+//! On the wire `Samples` is one postcard byte string (varint length + bytes) holding a bit
+//! stream, MSB-first (full layout in `docs/protocol.md`, "Sample coding"):
+//!
+//! ```text
+//! empty byte string                      -> zero samples
+//! n-1                  6 bits            -> n in 1..=MAX_SAMPLES_PER_BATCH
+//! for each channel (ax, ay, az, gx, gy, gz, temp):
+//!     mode             (omitted when n = 1: always Const)
+//!         "0"          Rice(k = previous k)          (previous k starts at DEFAULT_K)
+//!         "10" s       Rice(previous k + 1 | - 1)    s = 0: +1, s = 1: -1
+//!         "110"        Const: every sample equals the base
+//!         "111" k:6    Rice(k), k in 0..=MAX_K
+//!     base             zigzag(base >> shift) as Elias-gamma(bit length + 1), then the bits
+//!                      below the leading one; shift = k - r(n) for Rice (saturating), 0 for Const
+//!     residuals        Rice: n codes of zigzag(value - base): unary(z >> k), then z's low k bits
+//! zero padding to a byte boundary (checked on decode)
+//! ```
+//!
+//! Residuals are taken against a per-batch base near the channel mean (not against the
+//! previous sample: delta coding of white noise doubles its variance). The base is sent at a
+//! precision just finer than the noise (its low `shift` bits are zero), which saves bits without
+//! measurably widening the residuals. The encoder tries the Rice parameters around the one
+//! suggested by the mean residual and keeps the cheapest. Any `i32` value round-trips.
+//!
+//! The decoder checks every field, never reads past its input, allocates at most
+//! [`MAX_SAMPLES_PER_BATCH`] samples and never panics.
+
+use alloc::vec::Vec;
+use core::fmt;
+
+use serde::de::{self, SeqAccess, Visitor};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+use crate::bits::{BitReader, BitWriter};
+use crate::message::{QuantSample, Samples};
+
+/// Most samples in one [`SampleBatch`](crate::SampleBatch).
+pub const MAX_SAMPLES_PER_BATCH: usize = 64;
+
+/// Channels per sample: accel x, y, z, gyro x, y, z, temperature.
+pub const CHANNELS: usize = 7;
+
+/// Largest Rice parameter. Residuals are `i32 - i32`, so `zigzag(residual) < 2^33`.
+pub const MAX_K: u32 = 33;
+
+/// Rice parameter assumed "previous" for the first channel (typical of accel noise at 1 mg).
+pub const DEFAULT_K: u32 = 4;
+
+/// Largest encoded `Samples` byte string: every channel at `k = MAX_K` with a full base.
+pub const MAX_SAMPLES_ENCODED_LEN: usize = {
+    let per_channel_bits = 9 + 11 + 32 + MAX_SAMPLES_PER_BATCH * (1 + MAX_K as usize);
+    (6 + CHANNELS * per_channel_bits).div_ceil(8)
+};
+
+/// Why a `Samples` byte string was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum SampleCodecError {
+    #[error("too many samples: {0} > {max}", max = MAX_SAMPLES_PER_BATCH)]
+    TooManySamples(usize),
+    #[error("encoded samples too long: {0} bytes")]
+    TooLong(usize),
+    #[error("sample bit stream ended early")]
+    Truncated,
+    #[error("invalid channel mode")]
+    BadMode,
+    #[error("sample value out of i32 range")]
+    OutOfRange,
+    #[error("non-zero padding or trailing bytes after the samples")]
+    Trailing,
+}
+
+/// Shift reduction: how many bits finer than `2^k` the base is sent, by batch size.
+fn base_precision_bonus(n: usize) -> u32 {
+    match n {
+        0..=3 => 0,
+        4..=15 => 1,
+        16..=47 => 2,
+        _ => 3,
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Mode {
+    Const,
+    Rice(u32),
+}
+
+fn zigzag(v: i64) -> u64 {
+    ((v << 1) ^ (v >> 63)) as u64
+}
+
+fn unzigzag(z: u64) -> i64 {
+    ((z >> 1) as i64) ^ -((z & 1) as i64)
+}
+
+fn channel(s: &QuantSample, c: usize) -> i32 {
+    match c {
+        0..=2 => s.accel[c],
+        3..=5 => s.gyro[c - 3],
+        _ => s.temp,
+    }
+}
+
+fn channel_mut(s: &mut QuantSample, c: usize) -> &mut i32 {
+    match c {
+        0..=2 => &mut s.accel[c],
+        3..=5 => &mut s.gyro[c - 3],
+        _ => &mut s.temp,
+    }
+}
+
+fn bit_len(z: u64) -> u32 {
+    64 - z.leading_zeros()
+}
+
+/// Bits of the Elias-gamma code of `x >= 1`.
+fn gamma_bits(x: u64) -> u64 {
+    u64::from(2 * (bit_len(x) - 1) + 1)
+}
+
+fn base_bits(base_q: i64) -> u64 {
+    let z = zigzag(base_q);
+    let len = bit_len(z);
+    gamma_bits(u64::from(len) + 1) + u64::from(len.saturating_sub(1))
+}
+
+fn mode_bits(mode: Mode, prev_k: u32) -> u64 {
+    match mode {
+        Mode::Const => 3,
+        Mode::Rice(k) if k == prev_k => 1,
+        Mode::Rice(k) if k.abs_diff(prev_k) == 1 => 3,
+        Mode::Rice(_) => 9,
+    }
+}
+
+fn shift_for(mode: Mode, n: usize) -> u32 {
+    match mode {
+        Mode::Const => 0,
+        Mode::Rice(k) => k.saturating_sub(base_precision_bonus(n)),
+    }
+}
+
+/// Base nearest `mean` whose low `shift` bits are zero, inside the `i32` range.
+fn base_near(mean: i64, shift: u32, step_offset: i64) -> i64 {
+    let step = 1i64 << shift;
+    let q = (mean + step / 2).div_euclid(step) + step_offset;
+    let mut base = q * step;
+    while base > i64::from(i32::MAX) {
+        base -= step;
+    }
+    while base < i64::from(i32::MIN) {
+        base += step;
+    }
+    base
+}
+
+fn rice_cost(values: &[i32], base: i64, k: u32) -> u64 {
+    values
+        .iter()
+        .map(|&v| (zigzag(i64::from(v) - base) >> k) + 1 + u64::from(k))
+        .sum()
+}
+
+struct Choice {
+    mode: Mode,
+    base: i64,
+    bits: u64,
+}
+
+fn choose(values: &[i32], prev_k: u32) -> Choice {
+    let n = values.len();
+    let first = values[0];
+    if values.iter().all(|&v| v == first) {
+        let base = i64::from(first);
+        return Choice {
+            mode: Mode::Const,
+            base,
+            bits: mode_bits(Mode::Const, prev_k) + base_bits(base),
+        };
+    }
+    let sum: i64 = values.iter().map(|&v| i64::from(v)).sum();
+    let mean = (2 * sum + n as i64).div_euclid(2 * n as i64);
+    let mean_z: u64 = values
+        .iter()
+        .map(|&v| zigzag(i64::from(v) - mean))
+        .sum::<u64>()
+        / n as u64;
+    // Rice optimum is near log2(mean zigzag value · ln 2).
+    let guess = bit_len(mean_z * 7 / 10).min(MAX_K);
+    let mut best: Option<Choice> = None;
+    // MAX_K is always a candidate: it bounds the encoded size (MAX_SAMPLES_ENCODED_LEN).
+    let candidates =
+        (guess.saturating_sub(2)..=(guess + 2).min(MAX_K)).chain(core::iter::once(MAX_K));
+    for k in candidates {
+        let mode = Mode::Rice(k);
+        let shift = shift_for(mode, n);
+        for offset in -1..=1 {
+            let base = base_near(mean, shift, offset);
+            let bits =
+                mode_bits(mode, prev_k) + base_bits(base >> shift) + rice_cost(values, base, k);
+            let better = match &best {
+                None => true,
+                Some(b) => bits < b.bits,
+            };
+            if better {
+                best = Some(Choice { mode, base, bits });
+            }
+        }
+    }
+    // The loop above runs at least once (k = guess).
+    best.unwrap_or(Choice {
+        mode: Mode::Rice(MAX_K),
+        base: 0,
+        bits: u64::MAX,
+    })
+}
+
+fn write_mode(w: &mut BitWriter, mode: Mode, prev_k: u32) {
+    match mode {
+        Mode::Const => w.write(0b110, 3),
+        Mode::Rice(k) if k == prev_k => w.write(0, 1),
+        Mode::Rice(k) if k == prev_k + 1 => w.write(0b100, 3),
+        Mode::Rice(k) if k + 1 == prev_k => w.write(0b101, 3),
+        Mode::Rice(k) => w.write((0b111 << 6) | u64::from(k), 9),
+    }
+}
+
+fn write_base(w: &mut BitWriter, base_q: i64) {
+    let z = zigzag(base_q);
+    let len = bit_len(z);
+    let g = u64::from(len) + 1;
+    let glen = bit_len(g);
+    w.write(0, glen - 1);
+    w.write(g, glen);
+    if len > 1 {
+        w.write_wide(z, len - 1);
+    }
+}
+
+/// Encodes samples into the compact byte string (without the postcard length prefix).
+pub fn encode_samples(samples: &[QuantSample]) -> Result<Vec<u8>, SampleCodecError> {
+    let n = samples.len();
+    if n > MAX_SAMPLES_PER_BATCH {
+        return Err(SampleCodecError::TooManySamples(n));
+    }
+    if n == 0 {
+        return Ok(Vec::new());
+    }
+    let mut w = BitWriter::with_capacity(8 + n * 5);
+    w.write((n - 1) as u64, 6);
+    let mut values = [0i32; MAX_SAMPLES_PER_BATCH];
+    let mut prev_k = DEFAULT_K;
+    for c in 0..CHANNELS {
+        for (slot, s) in values.iter_mut().zip(samples) {
+            *slot = channel(s, c);
+        }
+        let values = &values[..n];
+        let choice = if n == 1 {
+            Choice {
+                mode: Mode::Const,
+                base: i64::from(values[0]),
+                bits: 0,
+            }
+        } else {
+            choose(values, prev_k)
+        };
+        if n > 1 {
+            write_mode(&mut w, choice.mode, prev_k);
+        }
+        let shift = shift_for(choice.mode, n);
+        write_base(&mut w, choice.base >> shift);
+        if let Mode::Rice(k) = choice.mode {
+            let low_mask = (1u64 << k) - 1;
+            for &v in values {
+                let z = zigzag(i64::from(v) - choice.base);
+                w.write_unary(z >> k);
+                w.write_wide(z & low_mask, k);
+            }
+            prev_k = k;
+        }
+    }
+    Ok(w.finish())
+}
+
+fn read_mode(r: &mut BitReader<'_>, prev_k: u32) -> Result<Mode, SampleCodecError> {
+    let t = SampleCodecError::Truncated;
+    if !r.bit().ok_or(t)? {
+        return Ok(Mode::Rice(prev_k));
+    }
+    if !r.bit().ok_or(t)? {
+        let k = if r.bit().ok_or(t)? {
+            prev_k.checked_sub(1).ok_or(SampleCodecError::BadMode)?
+        } else {
+            prev_k + 1
+        };
+        return if k <= MAX_K {
+            Ok(Mode::Rice(k))
+        } else {
+            Err(SampleCodecError::BadMode)
+        };
+    }
+    if !r.bit().ok_or(t)? {
+        return Ok(Mode::Const);
+    }
+    let k = r.read(6).ok_or(t)? as u32;
+    if k <= MAX_K {
+        Ok(Mode::Rice(k))
+    } else {
+        Err(SampleCodecError::BadMode)
+    }
+}
+
+fn read_base(r: &mut BitReader<'_>, shift: u32) -> Result<i64, SampleCodecError> {
+    let t = SampleCodecError::Truncated;
+    // Elias gamma: leading zeros give the length of g.
+    let zeros = r.read_unary_zeros(6).ok_or(t)?;
+    let g = (1u64 << zeros) | r.read(zeros).ok_or(t)?;
+    let len = g - 1; // bit length of zigzag(base_q)
+    if len > 32 {
+        return Err(SampleCodecError::OutOfRange);
+    }
+    let z = match len {
+        0 => 0,
+        _ => (1u64 << (len - 1)) | r.read(len as u32 - 1).ok_or(t)?,
+    };
+    let base = i128::from(unzigzag(z)) << shift;
+    if base < i128::from(i32::MIN) || base > i128::from(i32::MAX) {
+        return Err(SampleCodecError::OutOfRange);
+    }
+    Ok(base as i64)
+}
+
+/// Decodes the compact byte string produced by [`encode_samples`].
+pub fn decode_samples(bytes: &[u8]) -> Result<Vec<QuantSample>, SampleCodecError> {
+    if bytes.is_empty() {
+        return Ok(Vec::new());
+    }
+    if bytes.len() > MAX_SAMPLES_ENCODED_LEN {
+        return Err(SampleCodecError::TooLong(bytes.len()));
+    }
+    let t = SampleCodecError::Truncated;
+    let mut r = BitReader::new(bytes);
+    let n = r.read(6).ok_or(t)? as usize + 1;
+    let mut out = Vec::with_capacity(n);
+    out.resize(n, QuantSample::default());
+    let mut prev_k = DEFAULT_K;
+    for c in 0..CHANNELS {
+        let mode = if n == 1 {
+            Mode::Const
+        } else {
+            read_mode(&mut r, prev_k)?
+        };
+        let base = read_base(&mut r, shift_for(mode, n))?;
+        match mode {
+            Mode::Const => {
+                for s in out.iter_mut() {
+                    *channel_mut(s, c) = base as i32;
+                }
+            }
+            Mode::Rice(k) => {
+                let max_q = ((1u64 << MAX_K) - 1) >> k;
+                for s in out.iter_mut() {
+                    let q = r.read_unary(max_q).ok_or(t)?;
+                    let z = (q << k) | r.read(k).ok_or(t)?;
+                    let v = base + unzigzag(z);
+                    *channel_mut(s, c) =
+                        i32::try_from(v).map_err(|_| SampleCodecError::OutOfRange)?;
+                }
+                prev_k = k;
+            }
+        }
+    }
+    if !r.at_clean_end() {
+        return Err(SampleCodecError::Trailing);
+    }
+    Ok(out)
+}
+
+impl Serialize for Samples {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        if serializer.is_human_readable() {
+            return self.0.serialize(serializer);
+        }
+        let bytes = encode_samples(&self.0).map_err(serde::ser::Error::custom)?;
+        serializer.serialize_bytes(&bytes)
+    }
+}
+
+struct SamplesVisitor;
+
+impl<'de> Visitor<'de> for SamplesVisitor {
+    type Value = Samples;
+
+    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "compact sample bytes or a sequence of at most {MAX_SAMPLES_PER_BATCH} samples"
+        )
+    }
+
+    fn visit_bytes<E: de::Error>(self, v: &[u8]) -> Result<Samples, E> {
+        decode_samples(v).map(Samples).map_err(E::custom)
+    }
+
+    fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Samples, A::Error> {
+        let mut out = Vec::new();
+        while let Some(s) = seq.next_element::<QuantSample>()? {
+            if out.len() == MAX_SAMPLES_PER_BATCH {
+                return Err(de::Error::custom(SampleCodecError::TooManySamples(
+                    MAX_SAMPLES_PER_BATCH + 1,
+                )));
+            }
+            out.push(s);
+        }
+        Ok(Samples(out))
+    }
+}
+
+impl<'de> Deserialize<'de> for Samples {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Samples, D::Error> {
+        if deserializer.is_human_readable() {
+            deserializer.deserialize_seq(SamplesVisitor)
+        } else {
+            deserializer.deserialize_bytes(SamplesVisitor)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use alloc::vec;
+    use proptest::prelude::*;
+
+    fn sample(v: i32) -> QuantSample {
+        QuantSample {
+            accel: [v, v.wrapping_neg(), v / 2],
+            gyro: [v / 3, 7, v.wrapping_mul(3)],
+            temp: 2500,
+        }
+    }
+
+    fn round_trip(s: &[QuantSample]) -> usize {
+        let bytes = encode_samples(s).unwrap();
+        assert!(bytes.len() <= MAX_SAMPLES_ENCODED_LEN);
+        assert_eq!(decode_samples(&bytes).unwrap(), s);
+        bytes.len()
+    }
+
+    #[test]
+    fn empty_single_and_constant() {
+        assert_eq!(round_trip(&[]), 0);
+        round_trip(&[sample(19_613)]);
+        let constant = vec![sample(123); 10];
+        // 6 bits of n, then 7 channels of "110" + Elias-gamma base: 124 bits.
+        assert_eq!(round_trip(&constant), 16);
+    }
+
+    #[test]
+    fn extremes_round_trip_and_fit_the_bound() {
+        let extremes = [i32::MIN, i32::MAX, 0, -1, 1, i32::MIN + 1, i32::MAX - 1];
+        let s: Vec<QuantSample> = (0..MAX_SAMPLES_PER_BATCH)
+            .map(|i| {
+                let v = extremes[i % extremes.len()];
+                let w = extremes[(i * 3 + 1) % extremes.len()];
+                QuantSample {
+                    accel: [v, w, v],
+                    gyro: [w, v, w],
+                    temp: if i % 2 == 0 { i32::MIN } else { i32::MAX },
+                }
+            })
+            .collect();
+        let len = round_trip(&s);
+        assert!(len <= MAX_SAMPLES_ENCODED_LEN, "{len}");
+    }
+
+    #[test]
+    fn rejects_too_many_and_bad_streams() {
+        let s = vec![sample(1); MAX_SAMPLES_PER_BATCH + 1];
+        assert_eq!(
+            encode_samples(&s),
+            Err(SampleCodecError::TooManySamples(MAX_SAMPLES_PER_BATCH + 1))
+        );
+        // n = 2 then mode "111" with k = 63 (> MAX_K).
+        assert_eq!(
+            decode_samples(&[0b0000_0111, 0b1111_1111, 0]),
+            Err(SampleCodecError::BadMode)
+        );
+        // Truncated: n = 10, nothing else.
+        assert_eq!(
+            decode_samples(&[0b0010_0100]),
+            Err(SampleCodecError::Truncated)
+        );
+        // Trailing byte after a valid stream.
+        let mut bytes = encode_samples(&[sample(5), sample(9)]).unwrap();
+        bytes.push(0);
+        assert_eq!(decode_samples(&bytes), Err(SampleCodecError::Trailing));
+        let long = vec![0xffu8; MAX_SAMPLES_ENCODED_LEN + 1];
+        assert_eq!(
+            decode_samples(&long),
+            Err(SampleCodecError::TooLong(long.len()))
+        );
+    }
+
+    #[test]
+    fn still_sensor_batch_is_compact() {
+        // Deterministic pseudo-noise of ~±20 counts around gravity on z.
+        let mut x: u32 = 12345;
+        let mut noise = || {
+            x = x.wrapping_mul(1_103_515_245).wrapping_add(12_345);
+            ((x >> 16) % 41) as i32 - 20
+        };
+        let s: Vec<QuantSample> = (0..10)
+            .map(|_| QuantSample {
+                accel: [noise(), noise(), 19_613 + noise()],
+                gyro: [noise() / 3, noise() / 3, noise() / 3],
+                temp: 2500,
+            })
+            .collect();
+        let len = round_trip(&s);
+        // ≈ 6 bits/residual on accel, ≈ 4 on gyro, 0 on temperature, plus bases.
+        assert!(len <= 46, "{len} bytes for 10 still samples");
+    }
+
+    proptest! {
+        #[test]
+        fn any_samples_round_trip(s in proptest::collection::vec(
+            (any::<[i32; 3]>(), any::<[i32; 3]>(), any::<i32>())
+                .prop_map(|(accel, gyro, temp)| QuantSample { accel, gyro, temp }),
+            0..=MAX_SAMPLES_PER_BATCH,
+        )) {
+            round_trip(&s);
+        }
+
+        #[test]
+        fn small_noise_round_trips(base in -1_000_000i32..1_000_000, s in proptest::collection::vec(
+            (any::<[i8; 3]>(), any::<[i8; 3]>(), any::<i8>()),
+            1..=MAX_SAMPLES_PER_BATCH,
+        )) {
+            let s: Vec<QuantSample> = s.into_iter().map(|(a, g, t)| QuantSample {
+                accel: a.map(|v| base + i32::from(v)),
+                gyro: g.map(i32::from),
+                temp: i32::from(t),
+            }).collect();
+            round_trip(&s);
+        }
+
+        #[test]
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
+            if let Ok(s) = decode_samples(&bytes) {
+                prop_assert!(s.len() <= MAX_SAMPLES_PER_BATCH);
+            }
+        }
+    }
+}
