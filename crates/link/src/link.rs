@@ -1,0 +1,485 @@
+//! The tokio side of a link: [`Link`] owns the receive half and a clonable [`LinkSender`]
+//! for the transmit half, executes the [`Impairer`]'s plans (the sender waits out rate-limit
+//! pacing; delayed copies are delivered by a background task in arrival order) and keeps
+//! counters ([`LinkStats`]).
+//!
+//! - UDP: `send` transmits one datagram to every configured peer; `recv` returns one datagram
+//!   from a listed peer (others dropped and counted unless `accept_unlisted`). Datagrams
+//!   longer than `max_frame` or empty are dropped and counted.
+//! - Byte stream (serial, pseudo-terminal, any `AsyncRead + AsyncWrite`): `send` writes the
+//!   frame, which must end with its only `0x00`; `recv` returns the next `0x00`-delimited
+//!   chunk via [`FrameSplitter`].
+//!
+//! `recv` is cancel-safe (usable in `tokio::select!`). `send` is not: a send dropped while it
+//! waits for the rate limit loses that frame (it is still counted as sent).
+
+use std::cmp::Reverse;
+use std::collections::{BinaryHeap, HashSet, VecDeque};
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use bytes::Bytes;
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::net::UdpSocket;
+use tokio::sync::mpsc;
+use tokio::time::{sleep_until, Instant};
+
+use crate::config::{Impairment, LinkConfig, SerialConfig, UdpConfig};
+use crate::impair::{ImpairStats, Impairer};
+use crate::split::FrameSplitter;
+use crate::LinkError;
+
+/// Most delayed copies in flight at once; more are dropped and counted (`delay_overflow`).
+pub const MAX_IN_FLIGHT: usize = 4096;
+
+type BoxRead = Box<dyn AsyncRead + Send + Unpin>;
+type BoxWrite = Box<dyn AsyncWrite + Send + Unpin>;
+
+/// A snapshot of a link's counters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    /// Frames accepted by `send`.
+    pub frames_sent: u64,
+    /// Bytes accepted by `send`.
+    pub bytes_sent: u64,
+    /// Copies put on the medium (UDP: one per peer per copy; stream: one per copy).
+    pub transmissions: u64,
+    /// Medium write failures (UDP: per peer).
+    pub tx_errors: u64,
+    /// Frames returned by `recv`.
+    pub frames_received: u64,
+    /// Bytes returned by `recv`.
+    pub bytes_received: u64,
+    /// UDP datagrams from sources not in `peers`, dropped.
+    pub dropped_unlisted: u64,
+    /// Datagrams or stream chunks over `max_frame`, dropped.
+    pub dropped_oversize: u64,
+    /// Empty datagrams and lone stream delimiters, skipped.
+    pub dropped_empty: u64,
+    /// Transient receive errors (e.g. ICMP-reported refusals), skipped.
+    pub rx_errors: u64,
+    /// Delayed copies dropped because [`MAX_IN_FLIGHT`] were already pending.
+    pub delay_overflow: u64,
+    /// What the impairment did (all zero without impairment).
+    pub impairment: ImpairStats,
+}
+
+#[derive(Default)]
+struct Counters {
+    frames_sent: AtomicU64,
+    bytes_sent: AtomicU64,
+    transmissions: AtomicU64,
+    tx_errors: AtomicU64,
+    frames_received: AtomicU64,
+    bytes_received: AtomicU64,
+    dropped_unlisted: AtomicU64,
+    dropped_oversize: AtomicU64,
+    dropped_empty: AtomicU64,
+    rx_errors: AtomicU64,
+    delay_overflow: AtomicU64,
+}
+
+fn bump(c: &AtomicU64, n: u64) {
+    c.fetch_add(n, Ordering::Relaxed);
+}
+
+enum Tx {
+    Udp {
+        sock: Arc<UdpSocket>,
+        peers: Vec<SocketAddr>,
+    },
+    Stream(tokio::sync::Mutex<BoxWrite>),
+}
+
+/// The transmit side shared by senders and the delay task.
+struct TxCore {
+    tx: Tx,
+    counters: Arc<Counters>,
+}
+
+impl TxCore {
+    async fn transmit(&self, bytes: &[u8]) -> Result<(), LinkError> {
+        match &self.tx {
+            Tx::Udp { sock, peers } => {
+                for p in peers {
+                    match sock.send_to(bytes, p).await {
+                        Ok(_) => bump(&self.counters.transmissions, 1),
+                        Err(e) => {
+                            bump(&self.counters.tx_errors, 1);
+                            tracing::debug!(peer = %p, error = %e, "udp send failed");
+                        }
+                    }
+                }
+                Ok(())
+            }
+            Tx::Stream(w) => {
+                let mut w = w.lock().await;
+                let r = async {
+                    w.write_all(bytes).await?;
+                    w.flush().await
+                }
+                .await;
+                match r {
+                    Ok(()) => {
+                        bump(&self.counters.transmissions, 1);
+                        Ok(())
+                    }
+                    Err(e) => {
+                        bump(&self.counters.tx_errors, 1);
+                        Err(e.into())
+                    }
+                }
+            }
+        }
+    }
+}
+
+struct Shared {
+    core: Arc<TxCore>,
+    max_frame: usize,
+    stream: bool,
+    impairer: Option<Mutex<Impairer>>,
+    origin: Instant,
+    delayed: Option<mpsc::Sender<(Duration, Vec<u8>)>>,
+}
+
+/// A clonable handle that sends on a link (for tasks other than the receiver's).
+#[derive(Clone)]
+pub struct LinkSender(Arc<Shared>);
+
+impl LinkSender {
+    /// Broadcast one frame on the medium (subject to the impairment).
+    pub async fn send(&self, frame: &[u8]) -> Result<(), LinkError> {
+        let s = &*self.0;
+        if frame.is_empty() || frame.len() > s.max_frame {
+            return Err(LinkError::FrameSize {
+                len: frame.len(),
+                max: s.max_frame,
+            });
+        }
+        if s.stream && (frame.last() != Some(&0) || frame[..frame.len() - 1].contains(&0)) {
+            return Err(LinkError::NotDelimited);
+        }
+        let c = &s.core.counters;
+        bump(&c.frames_sent, 1);
+        bump(&c.bytes_sent, frame.len() as u64);
+        let Some(imp) = &s.impairer else {
+            return s.core.transmit(frame).await;
+        };
+        let now = Instant::now();
+        let plan = imp
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .plan(now - s.origin, frame);
+        let done = s.origin + plan.tx_done;
+        if done > now {
+            sleep_until(done).await;
+        }
+        for d in plan.deliveries {
+            if d.at <= plan.tx_done {
+                s.core.transmit(&d.bytes).await?;
+            } else if let Some(q) = &s.delayed {
+                if q.try_send((d.at, d.bytes)).is_err() {
+                    bump(&c.delay_overflow, 1);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Counters so far (shared with the [`Link`]).
+    pub fn stats(&self) -> LinkStats {
+        let c = &self.0.core.counters;
+        let g = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        LinkStats {
+            frames_sent: g(&c.frames_sent),
+            bytes_sent: g(&c.bytes_sent),
+            transmissions: g(&c.transmissions),
+            tx_errors: g(&c.tx_errors),
+            frames_received: g(&c.frames_received),
+            bytes_received: g(&c.bytes_received),
+            dropped_unlisted: g(&c.dropped_unlisted),
+            dropped_oversize: g(&c.dropped_oversize),
+            dropped_empty: g(&c.dropped_empty),
+            rx_errors: g(&c.rx_errors),
+            delay_overflow: g(&c.delay_overflow),
+            impairment: self
+                .0
+                .impairer
+                .as_ref()
+                .map(|m| m.lock().unwrap_or_else(|p| p.into_inner()).stats())
+                .unwrap_or_default(),
+        }
+    }
+}
+
+/// Delivers delayed copies at their arrival time, earliest first (ties in send order).
+async fn delay_task(
+    core: Arc<TxCore>,
+    origin: Instant,
+    mut rx: mpsc::Receiver<(Duration, Vec<u8>)>,
+) {
+    let mut heap: BinaryHeap<Reverse<(Duration, u64, Vec<u8>)>> = BinaryHeap::new();
+    let mut seq = 0u64;
+    let mut open = true;
+    loop {
+        let next = heap.peek().map(|Reverse((at, _, _))| origin + *at);
+        if !open && next.is_none() {
+            return;
+        }
+        tokio::select! {
+            m = rx.recv(), if open => match m {
+                Some((at, bytes)) => {
+                    if heap.len() >= MAX_IN_FLIGHT {
+                        bump(&core.counters.delay_overflow, 1);
+                    } else {
+                        heap.push(Reverse((at, seq, bytes)));
+                        seq += 1;
+                    }
+                }
+                None => open = false,
+            },
+            _ = sleep_until(next.unwrap_or_else(Instant::now)), if next.is_some() => {
+                if let Some(Reverse((_, _, bytes))) = heap.pop() {
+                    if let Err(e) = core.transmit(&bytes).await {
+                        tracing::debug!(error = %e, "delayed transmit failed");
+                    }
+                }
+            }
+        }
+    }
+}
+
+enum Rx {
+    Udp {
+        sock: Arc<UdpSocket>,
+        peers: HashSet<SocketAddr>,
+        accept_unlisted: bool,
+        buf: Vec<u8>,
+    },
+    Stream {
+        rd: BoxRead,
+        splitter: FrameSplitter,
+        pending: VecDeque<Bytes>,
+    },
+}
+
+/// One medium: receive here, send here or through [`Link::sender`] clones.
+pub struct Link {
+    sender: LinkSender,
+    rx: Rx,
+    local_addr: Option<SocketAddr>,
+    max_frame: usize,
+}
+
+impl Link {
+    /// Open the configured medium.
+    pub async fn open(cfg: &LinkConfig) -> Result<Link, LinkError> {
+        match cfg {
+            LinkConfig::Udp(c) => Link::udp(c).await,
+            LinkConfig::Serial(c) => Link::serial(c),
+        }
+    }
+
+    /// Bind a UDP link.
+    pub async fn udp(cfg: &UdpConfig) -> Result<Link, LinkError> {
+        cfg.validate()?;
+        let sock = UdpSocket::bind(cfg.bind)
+            .await
+            .map_err(|source| LinkError::Bind {
+                addr: cfg.bind,
+                source,
+            })?;
+        let local = sock.local_addr()?;
+        let sock = Arc::new(sock);
+        let tx = Tx::Udp {
+            sock: sock.clone(),
+            peers: cfg.peers.clone(),
+        };
+        let rx = Rx::Udp {
+            sock,
+            peers: cfg.peers.iter().copied().collect(),
+            accept_unlisted: cfg.accept_unlisted,
+            buf: vec![0; cfg.max_frame + 1],
+        };
+        tracing::info!(bind = %local, peers = cfg.peers.len(), "udp link up");
+        Ok(Link::build(
+            tx,
+            rx,
+            Some(local),
+            cfg.max_frame,
+            &cfg.impairment,
+        ))
+    }
+
+    /// Open a serial port (8N1, no flow control) carrying `0x00`-delimited frames.
+    pub fn serial(cfg: &SerialConfig) -> Result<Link, LinkError> {
+        use tokio_serial::SerialPortBuilderExt;
+        cfg.validate()?;
+        let port = tokio_serial::new(&cfg.path, cfg.baud)
+            .open_native_async()
+            .map_err(|source| LinkError::SerialOpen {
+                path: cfg.path.clone(),
+                source,
+            })?;
+        tracing::info!(path = %cfg.path, baud = cfg.baud, "serial link up");
+        Link::from_stream(port, cfg.max_frame, &cfg.impairment)
+    }
+
+    /// A stream link over any byte stream (a serial port, a pty, an in-memory duplex).
+    pub fn from_stream<S>(
+        stream: S,
+        max_frame: usize,
+        impairment: &Impairment,
+    ) -> Result<Link, LinkError>
+    where
+        S: AsyncRead + AsyncWrite + Send + 'static,
+    {
+        if max_frame < 2 {
+            return Err(LinkError::Config(format!("max_frame {max_frame} < 2")));
+        }
+        impairment.validate()?;
+        let (rd, wr) = tokio::io::split(stream);
+        let tx = Tx::Stream(tokio::sync::Mutex::new(Box::new(wr)));
+        let rx = Rx::Stream {
+            rd: Box::new(rd),
+            splitter: FrameSplitter::new(max_frame),
+            pending: VecDeque::new(),
+        };
+        Ok(Link::build(tx, rx, None, max_frame, impairment))
+    }
+
+    fn build(
+        tx: Tx,
+        rx: Rx,
+        local_addr: Option<SocketAddr>,
+        max_frame: usize,
+        impairment: &Impairment,
+    ) -> Link {
+        let stream = matches!(tx, Tx::Stream(_));
+        let core = Arc::new(TxCore {
+            tx,
+            counters: Arc::new(Counters::default()),
+        });
+        let origin = Instant::now();
+        let delayed = if impairment.delays() {
+            let (qtx, qrx) = mpsc::channel(MAX_IN_FLIGHT);
+            tokio::spawn(delay_task(core.clone(), origin, qrx));
+            Some(qtx)
+        } else {
+            None
+        };
+        let impairer =
+            (!impairment.is_none()).then(|| Mutex::new(Impairer::new(impairment.clone())));
+        Link {
+            sender: LinkSender(Arc::new(Shared {
+                core,
+                max_frame,
+                stream,
+                impairer,
+                origin,
+                delayed,
+            })),
+            rx,
+            local_addr,
+            max_frame,
+        }
+    }
+
+    /// The bound UDP address (None for stream links).
+    pub fn local_addr(&self) -> Option<SocketAddr> {
+        self.local_addr
+    }
+
+    /// Largest frame this link carries.
+    pub fn max_frame(&self) -> usize {
+        self.max_frame
+    }
+
+    /// A clonable sender for this link.
+    pub fn sender(&self) -> LinkSender {
+        self.sender.clone()
+    }
+
+    /// Broadcast one frame (see [`LinkSender::send`]).
+    pub async fn send(&self, frame: &[u8]) -> Result<(), LinkError> {
+        self.sender.send(frame).await
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> LinkStats {
+        self.sender.stats()
+    }
+
+    /// The next frame's bytes. Cancel-safe.
+    pub async fn recv(&mut self) -> Result<Bytes, LinkError> {
+        Ok(self.recv_from().await?.0)
+    }
+
+    /// The next frame's bytes and, on UDP, its source address. Cancel-safe.
+    pub async fn recv_from(&mut self) -> Result<(Bytes, Option<SocketAddr>), LinkError> {
+        let c = self.sender.0.core.counters.clone();
+        let max = self.max_frame;
+        match &mut self.rx {
+            Rx::Udp {
+                sock,
+                peers,
+                accept_unlisted,
+                buf,
+            } => loop {
+                let (n, src) = match sock.recv_from(buf).await {
+                    Ok(x) => x,
+                    Err(e)
+                        if matches!(
+                            e.kind(),
+                            std::io::ErrorKind::ConnectionRefused
+                                | std::io::ErrorKind::ConnectionReset
+                        ) =>
+                    {
+                        bump(&c.rx_errors, 1);
+                        continue;
+                    }
+                    Err(e) => return Err(e.into()),
+                };
+                if !*accept_unlisted && !peers.contains(&src) {
+                    bump(&c.dropped_unlisted, 1);
+                    tracing::trace!(%src, "datagram from unlisted source dropped");
+                    continue;
+                }
+                if n == 0 {
+                    bump(&c.dropped_empty, 1);
+                    continue;
+                }
+                if n > max {
+                    bump(&c.dropped_oversize, 1);
+                    continue;
+                }
+                bump(&c.frames_received, 1);
+                bump(&c.bytes_received, n as u64);
+                return Ok((Bytes::copy_from_slice(&buf[..n]), Some(src)));
+            },
+            Rx::Stream {
+                rd,
+                splitter,
+                pending,
+            } => loop {
+                if let Some(f) = pending.pop_front() {
+                    bump(&c.frames_received, 1);
+                    bump(&c.bytes_received, f.len() as u64);
+                    return Ok((f, None));
+                }
+                let mut chunk = [0u8; 1024];
+                let n = rd.read(&mut chunk).await?;
+                if n == 0 {
+                    return Err(LinkError::Closed);
+                }
+                let (o, e) = (splitter.oversize(), splitter.empty());
+                splitter.push(&chunk[..n], pending);
+                bump(&c.dropped_oversize, splitter.oversize() - o);
+                bump(&c.dropped_empty, splitter.empty() - e);
+            },
+        }
+    }
+}
