@@ -1,0 +1,330 @@
+//! The node daemon's TOML configuration (`borelink node --config FILE`): identity, data
+//! directory, the gateway's public key, the `[link]` (borelink-link's [`LinkConfig`]), the
+//! `[[sensor]]` list (borelink-imu's [`SensorConfig`] plus `send`), batching, status period,
+//! `[protocol]` knobs mapped onto [`borelink_net::NodeConfig`], the condition-number limit and
+//! the optional local control socket. Every key is documented in `docs/operations.md`.
+//!
+//! Relative paths (`data_dir`, `gateway_public_key`) are taken relative to the working
+//! directory of the daemon, not of the config file.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use borelink_imu::SensorConfig;
+use borelink_link::LinkConfig;
+use borelink_proto::{NodeId, SampleKind, GATEWAY_ID, MAX_SAMPLES_PER_BATCH, MAX_SENSORS_PER_NODE};
+use serde::{Deserialize, Serialize};
+
+use crate::validate::DEFAULT_MAX_CONDITION_NUMBER;
+
+/// A config that cannot be used; the message names the file and key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: {source}")]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("config key `{key}`: {reason}")]
+    Invalid { key: String, reason: String },
+}
+
+fn invalid(key: impl Into<String>, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        key: key.into(),
+        reason: reason.into(),
+    }
+}
+
+/// What a sensor's batches carry.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SendMode {
+    /// Raw sensor output (the gateway calibrates from these).
+    #[default]
+    Raw,
+    /// Output of the correction stage.
+    Corrected,
+}
+
+impl SendMode {
+    pub fn kind(self) -> SampleKind {
+        match self {
+            SendMode::Raw => SampleKind::Raw,
+            SendMode::Corrected => SampleKind::Corrected,
+        }
+    }
+}
+
+/// One `[[sensor]]` table: `send` plus the device keys of borelink-imu's `SensorConfig`
+/// (`kind = "simulated" | "vectornav"`, ...). Unknown keys are rejected by the device config.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NodeSensorConfig {
+    #[serde(default)]
+    pub send: SendMode,
+    #[serde(flatten)]
+    pub device: SensorConfig,
+}
+
+/// `[protocol]`: tunables of the node's protocol machine; omitted keys take
+/// `borelink_net::NodeConfig::new` defaults.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProtocolConfig {
+    pub link_bit_rate_bps: Option<u32>,
+    pub beacon_interval_s: Option<f64>,
+    pub ring_capacity_samples: Option<usize>,
+    pub uplink_queue_bytes: Option<usize>,
+    pub downlink_queue_bytes: Option<usize>,
+    pub max_link_retries: Option<u8>,
+    pub parent_timeout_s: Option<f64>,
+}
+
+fn default_samples_per_frame() -> usize {
+    10
+}
+fn default_status_interval() -> f64 {
+    10.0
+}
+fn default_max_condition() -> f64 {
+    DEFAULT_MAX_CONDITION_NUMBER
+}
+
+/// The whole node config file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeConfig {
+    /// Node id, `1..`; 1 is nearest the surface. 0 is the gateway's.
+    pub id: NodeId,
+    /// Directory of the parameter store (`node-state.json`).
+    pub data_dir: PathBuf,
+    /// The gateway's Ed25519 public key file (`borelink-keys` format).
+    pub gateway_public_key: PathBuf,
+    /// Samples per batch, `1..=64`.
+    #[serde(default = "default_samples_per_frame")]
+    pub samples_per_frame: usize,
+    /// Status report period, seconds.
+    #[serde(default = "default_status_interval")]
+    pub status_interval_s: f64,
+    /// Largest accepted condition number of a pushed `M0`.
+    #[serde(default = "default_max_condition")]
+    pub max_condition_number: f64,
+    /// Optional local control socket (TCP, line protocol), e.g. `127.0.0.1:7901`.
+    #[serde(default)]
+    pub control: Option<SocketAddr>,
+    pub link: LinkConfig,
+    #[serde(default)]
+    pub protocol: ProtocolConfig,
+    #[serde(default, rename = "sensor")]
+    pub sensors: Vec<NodeSensorConfig>,
+}
+
+fn secs(key: &str, v: f64) -> Result<Duration, ConfigError> {
+    if v.is_finite() && v > 0.0 && v <= 86_400.0 {
+        Ok(Duration::from_secs_f64(v))
+    } else {
+        Err(invalid(key, "must be a number of seconds in (0, 86400]"))
+    }
+}
+
+impl NodeConfig {
+    /// Reads, parses and validates a config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let cfg = Self::parse(&text).map_err(|e| match e {
+            ConfigError::Parse { message, .. } => ConfigError::Parse {
+                path: path.to_path_buf(),
+                message,
+            },
+            other => other,
+        })?;
+        Ok(cfg)
+    }
+
+    /// Parses and validates config text.
+    pub fn parse(text: &str) -> Result<Self, ConfigError> {
+        let cfg: NodeConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: PathBuf::from("<config>"),
+            message: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.id == GATEWAY_ID {
+            return Err(invalid("id", "0 is the gateway's id; nodes are 1.."));
+        }
+        if self.data_dir.as_os_str().is_empty() {
+            return Err(invalid("data_dir", "empty path"));
+        }
+        if self.gateway_public_key.as_os_str().is_empty() {
+            return Err(invalid("gateway_public_key", "empty path"));
+        }
+        if !(1..=MAX_SAMPLES_PER_BATCH).contains(&self.samples_per_frame) {
+            return Err(invalid(
+                "samples_per_frame",
+                format!("must be in 1..={MAX_SAMPLES_PER_BATCH}"),
+            ));
+        }
+        secs("status_interval_s", self.status_interval_s)?;
+        if !(self.max_condition_number.is_finite() && self.max_condition_number >= 1.0) {
+            return Err(invalid(
+                "max_condition_number",
+                "must be a finite number >= 1",
+            ));
+        }
+        self.link
+            .validate()
+            .map_err(|e| invalid("link", e.to_string()))?;
+        if self.sensors.is_empty() {
+            return Err(invalid("sensor", "at least one [[sensor]] is required"));
+        }
+        if self.sensors.len() > MAX_SENSORS_PER_NODE {
+            return Err(invalid(
+                "sensor",
+                format!("at most {MAX_SENSORS_PER_NODE} sensors per node"),
+            ));
+        }
+        for (i, s) in self.sensors.iter().enumerate() {
+            s.device.validate().map_err(|e| match e {
+                borelink_imu::ConfigError::Invalid { key, reason } => {
+                    invalid(format!("sensor[{i}].{key}"), reason)
+                }
+            })?;
+        }
+        self.net_config()?;
+        Ok(())
+    }
+
+    /// The protocol machine's configuration.
+    pub fn net_config(&self) -> Result<borelink_net::NodeConfig, ConfigError> {
+        let mut c = borelink_net::NodeConfig::new(self.id);
+        let p = &self.protocol;
+        c.status_interval = secs("status_interval_s", self.status_interval_s)?;
+        if let Some(v) = p.link_bit_rate_bps {
+            if v == 0 {
+                return Err(invalid("protocol.link_bit_rate_bps", "must be > 0"));
+            }
+            c.link_bit_rate_bps = v;
+        }
+        if let Some(v) = p.beacon_interval_s {
+            c.beacon_interval = secs("protocol.beacon_interval_s", v)?;
+        }
+        if let Some(v) = p.parent_timeout_s {
+            c.parent_timeout = secs("protocol.parent_timeout_s", v)?;
+        }
+        if let Some(v) = p.ring_capacity_samples {
+            if v == 0 {
+                return Err(invalid("protocol.ring_capacity_samples", "must be > 0"));
+            }
+            c.ring_capacity_samples = v;
+        }
+        if let Some(v) = p.uplink_queue_bytes {
+            if v < 256 {
+                return Err(invalid("protocol.uplink_queue_bytes", "must be >= 256"));
+            }
+            c.uplink_queue_bytes = v;
+        }
+        if let Some(v) = p.downlink_queue_bytes {
+            if v < 256 {
+                return Err(invalid("protocol.downlink_queue_bytes", "must be >= 256"));
+            }
+            c.downlink_queue_bytes = v;
+        }
+        if let Some(v) = p.max_link_retries {
+            c.max_link_retries = v;
+        }
+        Ok(c)
+    }
+
+    /// The status period.
+    pub fn status_interval(&self) -> Duration {
+        secs("status_interval_s", self.status_interval_s).unwrap_or(Duration::from_secs(10))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+id = 2
+data_dir = "data/node-2"
+gateway_public_key = "keys/gateway.pub"
+samples_per_frame = 5
+control = "127.0.0.1:7902"
+
+[link]
+kind = "udp"
+bind = "127.0.0.1:7802"
+peers = ["127.0.0.1:7801", "127.0.0.1:7803"]
+
+[protocol]
+beacon_interval_s = 2
+max_link_retries = 3
+
+[[sensor]]
+kind = "simulated"
+send = "corrected"
+rate_hz = 50
+seed = 7
+
+[[sensor]]
+kind = "vectornav"
+port = "/dev/ttyUSB0"
+"#;
+
+    #[test]
+    fn parses_a_full_config() {
+        let c = NodeConfig::parse(GOOD).unwrap();
+        assert_eq!(c.id, 2);
+        assert_eq!(c.sensors.len(), 2);
+        assert_eq!(c.sensors[0].send, SendMode::Corrected);
+        assert_eq!(c.sensors[1].send, SendMode::Raw);
+        assert!(
+            matches!(&c.sensors[0].device, SensorConfig::Simulated(s) if s.rate_hz == 50.0 && s.seed == 7)
+        );
+        let n = c.net_config().unwrap();
+        assert_eq!(n.beacon_interval, Duration::from_secs(2));
+        assert_eq!(n.max_link_retries, 3);
+        assert_eq!(n.status_interval, Duration::from_secs(10));
+        assert_eq!(c.max_condition_number, DEFAULT_MAX_CONDITION_NUMBER);
+    }
+
+    fn err(text: &str) -> String {
+        NodeConfig::parse(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        let e = err(&GOOD.replace("samples_per_frame = 5", "samples_per_frame = 500"));
+        assert!(e.contains("samples_per_frame"), "{e}");
+        let e = err(&GOOD.replace("id = 2", "id = 2\nbogus = 1"));
+        assert!(e.contains("bogus"), "{e}");
+        let e = err(&GOOD.replace("seed = 7", "seed = 7\nsede = 8"));
+        assert!(e.contains("sede"), "{e}");
+        let e = err(&GOOD.replace("rate_hz = 50", "rate_hz = -1"));
+        assert!(e.contains("sensor[0].rate_hz"), "{e}");
+        let e = err(&GOOD.replace("send = \"corrected\"", "send = \"cooked\""));
+        assert!(e.contains("cooked"), "{e}");
+        let e = err(&GOOD.replace("id = 2", "id = 0"));
+        assert!(e.contains("`id`"), "{e}");
+        let e = err(&GOOD.replace("beacon_interval_s = 2", "beacon_interval_s = 0"));
+        assert!(e.contains("protocol.beacon_interval_s"), "{e}");
+        let e = err(&GOOD.replace("max_link_retries = 3", "max_link_retry = 3"));
+        assert!(e.contains("max_link_retry"), "{e}");
+        let e = err(&GOOD.replace("\"127.0.0.1:7801\", ", "\"127.0.0.1:7803\", "));
+        assert!(e.contains("link"), "{e}");
+        let e = err(GOOD.split("[[sensor]]").next().unwrap());
+        assert!(e.contains("sensor"), "{e}");
+    }
+}
