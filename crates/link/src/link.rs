@@ -88,7 +88,7 @@ fn bump(c: &AtomicU64, n: u64) {
 enum Tx {
     Udp {
         sock: Arc<UdpSocket>,
-        peers: Vec<SocketAddr>,
+        peers: std::sync::RwLock<Arc<[SocketAddr]>>,
     },
     Stream(tokio::sync::Mutex<BoxWrite>),
 }
@@ -103,7 +103,8 @@ impl TxCore {
     async fn transmit(&self, bytes: &[u8]) -> Result<(), LinkError> {
         match &self.tx {
             Tx::Udp { sock, peers } => {
-                for p in peers {
+                let peers = peers.read().unwrap_or_else(|p| p.into_inner()).clone();
+                for p in peers.iter() {
                     match sock.send_to(bytes, p).await {
                         Ok(_) => bump(&self.counters.transmissions, 1),
                         Err(e) => {
@@ -296,7 +297,7 @@ impl Link {
         let sock = Arc::new(sock);
         let tx = Tx::Udp {
             sock: sock.clone(),
-            peers: cfg.peers.clone(),
+            peers: std::sync::RwLock::new(cfg.peers.clone().into()),
         };
         let rx = Rx::Udp {
             sock,
@@ -386,6 +387,28 @@ impl Link {
             local_addr,
             max_frame,
         }
+    }
+
+    /// Change the UDP peers ("radio range") at run time, for sending and for the receive
+    /// filter. Errors on a stream link or a peer listed twice.
+    pub fn set_peers(&mut self, new: Vec<SocketAddr>) -> Result<(), LinkError> {
+        for (i, p) in new.iter().enumerate() {
+            if new[..i].contains(p) {
+                return Err(LinkError::Config(format!("peer {p} listed twice")));
+            }
+        }
+        let (
+            Tx::Udp {
+                peers: tx_peers, ..
+            },
+            Rx::Udp { peers, .. },
+        ) = (&self.sender.0.core.tx, &mut self.rx)
+        else {
+            return Err(LinkError::Config("set_peers on a stream link".into()));
+        };
+        *peers = new.iter().copied().collect();
+        *tx_peers.write().unwrap_or_else(|p| p.into_inner()) = new.into();
+        Ok(())
     }
 
     /// The bound UDP address (None for stream links).
