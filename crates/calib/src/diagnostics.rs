@@ -195,12 +195,52 @@ fn advice(a: Param, b: Param, stations: &[Station]) -> String {
     }
 }
 
+/// Largest |studentized residual| of each station of `raw` (see the module docs). For
+/// equal weights the leave-one-out scale is floored at `(1e-10 · RMS of the means)²` so an
+/// exact fit reports zeros rather than ratios of rounding errors.
+pub(crate) fn studentized(stations: &[Station], raw: &RawFit, weighted: bool) -> Vec<f64> {
+    let rows = 3 * stations.len();
+    let dof = rows.saturating_sub(raw.n_params);
+    let chi2: f64 = raw.white_resid.iter().map(|e| e * e).sum();
+    let s2 = if dof > 0 { chi2 / dof as f64 } else { 1.0 };
+    let mean_ss: f64 = stations
+        .iter()
+        .flat_map(|s| s.mean)
+        .map(|v| v * v)
+        .sum::<f64>();
+    let floor2 = 1e-20 * mean_ss / rows.max(1) as f64 + 1e-300;
+    let mut out = Vec::with_capacity(stations.len());
+    for si in 0..stations.len() {
+        let mut worst: f64 = 0.0;
+        for k in 0..3 {
+            let r = 3 * si + k;
+            let e = raw.white_resid[r];
+            let one_minus_h = 1.0 - raw.leverage[r];
+            if one_minus_h < 1e-10 {
+                continue;
+            }
+            let scale2 = if weighted {
+                1.0
+            } else if dof >= 2 {
+                ((chi2 - e * e / one_minus_h) / (dof - 1) as f64).max(floor2)
+            } else {
+                s2.max(floor2)
+            };
+            let t = e / libm::sqrt(scale2 * one_minus_h);
+            worst = worst.max(t.abs());
+        }
+        out.push(worst);
+    }
+    out
+}
+
 pub(crate) fn finish(
     stations: &[Station],
     raw: RawFit,
     ref_temp: f64,
     weighted: bool,
     opts: &SolveOptions,
+    (normalized, flags): (Vec<f64>, Vec<bool>),
     mut warnings: Vec<Warning>,
 ) -> Solution {
     let p = raw.n_params;
@@ -242,32 +282,14 @@ pub(crate) fn finish(
         }
     }
 
-    // Studentized residuals.
+    // Per-station residuals; outlier flags from the backward-deletion scan.
     let mut station_res = Vec::with_capacity(stations.len());
     for (si, s) in stations.iter().enumerate() {
-        let mut worst: f64 = 0.0;
-        for k in 0..3 {
-            let r = 3 * si + k;
-            let e = raw.white_resid[r];
-            let one_minus_h = 1.0 - raw.leverage[r];
-            if one_minus_h < 1e-10 {
-                continue;
-            }
-            let scale2 = if weighted {
-                1.0
-            } else if dof >= 2 {
-                ((chi2 - e * e / one_minus_h) / (dof - 1) as f64).max(1e-300)
-            } else {
-                s2.max(1e-300)
-            };
-            let t = e / libm::sqrt(scale2 * one_minus_h);
-            worst = worst.max(t.abs());
-        }
-        let outlier = worst > opts.outlier_threshold;
+        let outlier = flags[si];
         if outlier {
             warnings.push(Warning::Outlier {
                 station: s.label.clone(),
-                normalized: worst,
+                normalized: normalized[si],
             });
         }
         station_res.push(StationResidual {
@@ -275,7 +297,7 @@ pub(crate) fn finish(
             n: s.n,
             truth: s.truth,
             residual: raw.resid[si],
-            normalized: worst,
+            normalized: normalized[si],
             outlier,
             temp_c: s.temp_c,
         });

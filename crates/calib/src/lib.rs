@@ -16,6 +16,7 @@ extern crate alloc;
 pub mod diagnostics;
 pub mod linalg;
 pub mod model;
+mod outliers;
 pub mod paramfile;
 pub mod params;
 pub mod solve;

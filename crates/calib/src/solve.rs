@@ -292,8 +292,17 @@ pub fn solve(stations: &[Station], opts: &SolveOptions) -> Result<Solution, Solv
         Some(f) => f,
         None => fit(stations, &whiten, None, weighted)?,
     };
+    let scan = crate::outliers::scan(
+        stations,
+        &whiten,
+        raw.n_params == N_TEMP,
+        ref_temp,
+        weighted,
+        opts.outlier_threshold,
+        &raw,
+    );
     Ok(diagnostics::finish(
-        stations, raw, ref_temp, weighted, opts, warnings,
+        stations, raw, ref_temp, weighted, opts, scan, warnings,
     ))
 }
 
@@ -340,7 +349,7 @@ fn check_inputs(stations: &[Station]) -> Result<(), SolveError> {
         .ok_or(SolveError::NumericalFailure)?
         .singular_values;
     let smax = sv.iter().cloned().fold(0.0, f64::max);
-    let rank = sv.iter().filter(|&&v| v > 1e-9 * smax && v > 0.0).count();
+    let rank = sv.iter().filter(|&&v| v > 1e-12 * smax && v > 0.0).count();
     if rank < 3 {
         return Err(SolveError::InsufficientDirections { rank });
     }
@@ -362,7 +371,7 @@ pub(crate) struct RawFit {
     pub resid: Vec<Vec3>,
 }
 
-fn fit(
+pub(crate) fn fit(
     stations: &[Station],
     whiten: &[Option<nalgebra::Matrix3<f64>>],
     ref_temp: Option<f64>,
