@@ -115,8 +115,8 @@ pub(crate) struct Counters {
     pub corrupted: u64,
     pub corrupted_detected: u64,
     pub corrupted_undetected: u64,
-    pub node_drops: BTreeMap<&'static str, u64>,
-    pub gateway_drops: BTreeMap<&'static str, u64>,
+    pub node_drops: BTreeMap<String, u64>,
+    pub gateway_drops: BTreeMap<String, u64>,
     pub parent_changes: u64,
     pub statuses_received: u64,
     pub node_seen: u64,
@@ -127,6 +127,7 @@ pub(crate) struct Counters {
     pub loss_changes: u64,
     pub last_delivery_us: u64,
     pub samples_delivered_payload_bits: u64,
+    pub offered_payload_bits: u64,
 }
 
 /// One parameter push and its fate.
@@ -160,12 +161,14 @@ pub struct Sim {
     /// (origin, epoch) → (boot time, sensor phase): when each batch completed.
     pub(crate) boots: BTreeMap<(NodeId, u32), (u64, u64)>,
     pub(crate) latency: Histogram,
+    pub(crate) latency_by_origin: BTreeMap<NodeId, Histogram>,
     pub(crate) pushes: BTreeMap<u64, PushRec>,
     pub(crate) push_versions: BTreeMap<(NodeId, u8), u64>,
     pub(crate) signing_key: borelink_keys::SigningKey,
     pub(crate) c: Counters,
     pub(crate) top_busy: Vec<u32>,
     pub(crate) payload_bits: Vec<u64>,
+    pub(crate) samples_per_window: Vec<u64>,
     pub(crate) generated_per_origin: BTreeMap<NodeId, u64>,
     pub(crate) delivered_per_origin: BTreeMap<NodeId, u64>,
     pub(crate) events: u64,
@@ -223,12 +226,14 @@ impl Sim {
             checker: Checker::new(),
             boots: BTreeMap::new(),
             latency: Histogram::new(),
+            latency_by_origin: BTreeMap::new(),
             pushes: BTreeMap::new(),
             push_versions: BTreeMap::new(),
             signing_key,
             c: Counters::default(),
             top_busy: Vec::new(),
             payload_bits: Vec::new(),
+            samples_per_window: Vec::new(),
             generated_per_origin: BTreeMap::new(),
             delivered_per_origin: BTreeMap::new(),
             events: 0,
@@ -557,7 +562,7 @@ pub(crate) fn stream_rng(seed: u64, stream: u64) -> ChaCha8Rng {
 }
 
 fn max_id(sc: &Scenario) -> u16 {
-    sc.fault
+    crate::scenario::expand_faults(&sc.fault)
         .iter()
         .filter_map(|f| f.node)
         .chain(std::iter::once(sc.string.nodes))

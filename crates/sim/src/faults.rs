@@ -1,7 +1,7 @@
 //! The fault schedule: the scenario's explicit `[[fault]]` entries plus those drawn by the
 //! seeded random fault generator (`[random_faults]`), in one list ordered by start time.
 
-use crate::scenario::{FaultKind, FaultSpec, RandomFaultSpec};
+use crate::scenario::{expand_faults, FaultKind, FaultSpec, RandomFaultSpec};
 use rand::Rng;
 
 /// Draw `spec.count` faults over the scenario's nodes. Node ids for crashes, outages and
@@ -22,25 +22,19 @@ pub fn generate(spec: &RandomFaultSpec, nodes: u16, max_id: u16, rng: &mut impl 
         let node = rng.gen_range(1..=nodes);
         let f = match kind {
             FaultKind::Crash | FaultKind::Outage | FaultKind::Partition => FaultSpec {
-                at_s,
-                kind,
                 node: Some(node),
                 duration_s: Some(duration),
-                loss: None,
-                depth_m: None,
+                ..FaultSpec::once(at_s, kind)
             },
             FaultKind::Loss => FaultSpec {
-                at_s,
-                kind,
-                node: None,
                 duration_s: Some(duration),
                 loss: Some(rng.gen_range(0.0..0.3)),
-                depth_m: None,
+                ..FaultSpec::once(at_s, kind)
             },
             FaultKind::Insert => {
                 let id = next_id;
                 next_id = next_id.saturating_add(1);
-                FaultSpec { at_s, kind, node: Some(id), duration_s: None, loss: None, depth_m: None }
+                FaultSpec { node: Some(id), ..FaultSpec::once(at_s, kind) }
             }
         };
         out.push(f);
@@ -50,7 +44,7 @@ pub fn generate(spec: &RandomFaultSpec, nodes: u16, max_id: u16, rng: &mut impl 
 
 /// Explicit and generated faults ordered by start time (stable: explicit first at ties).
 pub fn schedule(explicit: &[FaultSpec], generated: Vec<FaultSpec>) -> Vec<FaultSpec> {
-    let mut all: Vec<FaultSpec> = explicit.to_vec();
+    let mut all: Vec<FaultSpec> = expand_faults(explicit);
     all.extend(generated);
     all.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     all

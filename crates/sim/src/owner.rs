@@ -24,14 +24,20 @@ fn triad_code(t: Triad) -> u8 {
     }
 }
 
-pub(crate) fn drop_name(r: DropReason) -> &'static str {
-    match r {
-        DropReason::QueueFull => "queue_full",
-        DropReason::NoRoute => "no_route",
-        DropReason::RetriesExhausted => "retries_exhausted",
-        DropReason::Corrupt => "corrupt",
-        DropReason::Duplicate => "duplicate",
+/// snake_case name of a drop reason (from its variant name).
+pub(crate) fn drop_name(r: DropReason) -> String {
+    let mut out = String::new();
+    for (i, ch) in format!("{r:?}").chars().enumerate() {
+        if ch.is_ascii_uppercase() {
+            if i > 0 {
+                out.push('_');
+            }
+            out.push(ch.to_ascii_lowercase());
+        } else {
+            out.push(ch);
+        }
     }
+    out
 }
 
 impl Sim {
@@ -83,6 +89,7 @@ impl Sim {
         let samples: Vec<_> = (0..spf)
             .map(|j| traffic::sample(self.seed, id, epoch, SENSOR, first_seq + j))
             .collect();
+        self.c.offered_payload_bits += crate::wire::payload_bits(&samples);
         let batch = SampleBatch {
             origin: id,
             sensor: SENSOR,
@@ -255,7 +262,9 @@ impl Sim {
             let spf = u64::from(self.sc.traffic.samples_per_frame);
             let last = u64::from(b.first_seq) + u64::from(n) - 1;
             let done = self.batch_done_at(boot_at, phase, last / spf);
-            self.latency.record(self.now.saturating_sub(done));
+            let lat = self.now.saturating_sub(done);
+            self.latency.record(lat);
+            self.latency_by_origin.entry(b.origin).or_default().record(lat);
         }
         let bits = crate::wire::payload_bits(&b.samples.0);
         self.c.samples_delivered_payload_bits += bits;
@@ -264,6 +273,10 @@ impl Sim {
             self.payload_bits.resize(w + 1, 0);
         }
         self.payload_bits[w] += bits;
+        if self.samples_per_window.len() <= w {
+            self.samples_per_window.resize(w + 1, 0);
+        }
+        self.samples_per_window[w] += u64::from(n);
         *self.delivered_per_origin.entry(b.origin).or_default() += u64::from(n);
         self.c.last_delivery_us = self.now;
     }
@@ -393,5 +406,17 @@ impl Sim {
             }
             FaultKind::Crash | FaultKind::Insert => {}
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn drop_names_are_snake_case() {
+        assert_eq!(drop_name(DropReason::QueueFull), "queue_full");
+        assert_eq!(drop_name(DropReason::RetriesExhausted), "retries_exhausted");
+        assert_eq!(drop_name(DropReason::Corrupt), "corrupt");
     }
 }

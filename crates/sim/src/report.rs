@@ -30,6 +30,8 @@ pub struct Pushes {
     pub p50_latency_s: Option<f64>,
     pub p99_latency_s: Option<f64>,
     pub max_latency_s: Option<f64>,
+    /// The node whose push took longest to apply.
+    pub slowest_target: Option<u16>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -42,6 +44,10 @@ pub struct Goodput {
     /// Payload delivered over the whole run over the top link's bit rate × run time.
     pub ratio_whole_run: f64,
     pub payload_bits_delivered: u64,
+    /// Sample payload generated over the top link's bit rate × run time (offered load).
+    pub offered_payload_ratio: f64,
+    /// Samples per second delivered during saturated windows (what the string sustains).
+    pub samples_per_s_while_saturated: Option<f64>,
     pub top_link_bit_rate_bps: u32,
 }
 
@@ -64,6 +70,11 @@ pub struct Hop {
     /// Samples the node holds for resend at the end (`Node::unacked_samples`).
     pub unacked_samples: Option<u64>,
     pub up: bool,
+    /// Median latency of this origin's batches, ms.
+    pub latency_p50_ms: Option<f64>,
+    /// Samples of this origin generated and delivered.
+    pub samples_generated: u64,
+    pub samples_delivered: u64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -160,12 +171,16 @@ impl Sim {
             failures.push(format!("{} corrupted frames decoded as valid", self.c.corrupted_undetected));
         }
         let mut lat: Vec<u64> = Vec::new();
+        let mut slowest: Option<(u64, u16)> = None;
         let (mut applied, mut rejected, mut failed, mut pending) = (0, 0, 0, 0);
         for p in self.pushes.values() {
             match (p.acked, p.failed) {
                 (Some((t, true)), _) => {
                     applied += 1;
                     lat.push(t - p.sent_at);
+                    if slowest.map_or(true, |(l, _)| t - p.sent_at > l) {
+                        slowest = Some((t - p.sent_at, p.target));
+                    }
                 }
                 (Some((_, false)), _) => rejected += 1,
                 (None, true) => failed += 1,
@@ -213,11 +228,13 @@ impl Sim {
                         _ => None,
                     },
                     up: !matches!(s.machine, Machine::Down),
+                    latency_p50_ms: ms(self.latency_by_origin.get(&s.id).and_then(|h| h.quantile(0.5))),
+                    samples_generated: self.generated_per_origin.get(&s.id).copied().unwrap_or(0),
+                    samples_delivered: self.delivered_per_origin.get(&s.id).copied().unwrap_or(0),
                 }
             })
             .collect();
         hops.sort_by_key(|h| h.slot);
-        let named = |m: &BTreeMap<&'static str, u64>| m.iter().map(|(k, v)| (k.to_string(), *v)).collect();
         Report {
             scenario: self.sc.name.clone().unwrap_or_default(),
             seed: self.seed,
@@ -246,6 +263,7 @@ impl Sim {
                 p50_latency_s: quantile(&lat, 0.5),
                 p99_latency_s: quantile(&lat, 0.99),
                 max_latency_s: lat.last().map(|&v| v as f64 / 1e6),
+                slowest_target: slowest.map(|(_, t)| t),
             },
             fairness_jain: jain(&ratios),
             goodput_ratio: ratio_sat,
@@ -255,6 +273,11 @@ impl Sim {
                 ratio_while_saturated: ratio_sat,
                 ratio_whole_run: self.c.samples_delivered_payload_bits as f64 / (rate * sim_s),
                 payload_bits_delivered: self.c.samples_delivered_payload_bits,
+                offered_payload_ratio: self.c.offered_payload_bits as f64 / (rate * sim_s),
+                samples_per_s_while_saturated: (!sat.is_empty()).then(|| {
+                    sat.iter().map(|&w| self.samples_per_window.get(w).copied().unwrap_or(0)).sum::<u64>() as f64
+                        / sat.len() as f64
+                }),
                 top_link_bit_rate_bps: self.sc.link.bit_rate_bps,
             },
             sim_seconds: sim_s,
@@ -273,8 +296,8 @@ impl Sim {
                 aborted_by_crash: self.c.aborted_by_crash,
                 corrupted: self.c.corrupted,
             },
-            drops_node: named(&self.c.node_drops),
-            drops_gateway: named(&self.c.gateway_drops),
+            drops_node: self.c.node_drops.clone(),
+            drops_gateway: self.c.gateway_drops.clone(),
             faults: Faults {
                 crashes: self.c.crashes,
                 outages: self.c.outages,
@@ -344,10 +367,11 @@ impl Report {
         let g = &self.goodput;
         let _ = writeln!(
             o,
-            "goodput: {} while saturated ({} s saturated), {:.3} over the whole run; fairness (Jain) {}",
+            "goodput: {} while saturated ({} s saturated), {:.3} over the whole run (offered {:.3}); fairness (Jain) {}",
             g.ratio_while_saturated.map(|v| format!("{v:.3}")).unwrap_or_else(|| "n/a".into()),
             g.saturated_seconds,
             g.ratio_whole_run,
+            g.offered_payload_ratio,
             self.fairness_jain.map(|v| format!("{v:.3}")).unwrap_or_else(|| "n/a".into())
         );
         let f = &self.frames;

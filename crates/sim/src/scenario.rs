@@ -164,6 +164,49 @@ pub struct FaultSpec {
     pub loss: Option<f64>,
     /// partition: the depth of the cut (alternative to `node`).
     pub depth_m: Option<f64>,
+    /// Repeat the fault this often (with `repeat_count`); an insert repeated gets the ids
+    /// `node`, `node + 1`, ...
+    #[serde(default)]
+    pub repeat_every_s: Option<f64>,
+    /// Total occurrences including the first (default 1).
+    #[serde(default)]
+    pub repeat_count: Option<u32>,
+}
+
+impl FaultSpec {
+    /// A single occurrence at `at_s`.
+    pub fn once(at_s: f64, kind: FaultKind) -> Self {
+        FaultSpec {
+            at_s,
+            kind,
+            node: None,
+            duration_s: None,
+            loss: None,
+            depth_m: None,
+            repeat_every_s: None,
+            repeat_count: None,
+        }
+    }
+}
+
+/// Expand repeated faults into single occurrences, in file order.
+pub fn expand_faults(faults: &[FaultSpec]) -> Vec<FaultSpec> {
+    let mut out = Vec::new();
+    for f in faults {
+        let n = f.repeat_count.unwrap_or(1).max(1);
+        let every = f.repeat_every_s.unwrap_or(0.0);
+        for k in 0..n {
+            let mut g = f.clone();
+            g.at_s = f.at_s + every * f64::from(k);
+            g.repeat_every_s = None;
+            g.repeat_count = None;
+            if f.kind == FaultKind::Insert {
+                g.node = f.node.map(|id| id.saturating_add(k.min(u32::from(u16::MAX)) as u16));
+            }
+            out.push(g);
+        }
+    }
+    out
 }
 
 /// Which nodes a push goes to.
@@ -314,10 +357,25 @@ impl Scenario {
             }
         }
         let mut ids: Vec<u16> = (1..=st.nodes).collect();
-        let mut faults: Vec<&FaultSpec> = self.fault.iter().collect();
-        faults.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
         for (i, f) in self.fault.iter().enumerate() {
-            let w = format!("fault #{} ({:?} at {} s)", i + 1, f.kind, f.at_s);
+            if let Some(e) = f.repeat_every_s {
+                check_time(&format!("fault #{}: repeat_every_s", i + 1), e)?;
+                if e <= 0.0 {
+                    return invalid(format!("fault #{}: repeat_every_s must be > 0", i + 1));
+                }
+            }
+            if f.repeat_count.is_some_and(|c| c > 10_000) {
+                return invalid(format!("fault #{}: repeat_count must be <= 10000", i + 1));
+            }
+            if f.repeat_count.is_some_and(|c| c > 1) && f.repeat_every_s.is_none() {
+                return invalid(format!("fault #{}: repeat_count needs repeat_every_s", i + 1));
+            }
+        }
+        let expanded = expand_faults(&self.fault);
+        let mut faults: Vec<&FaultSpec> = expanded.iter().collect();
+        faults.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+        for f in &expanded {
+            let w = format!("fault ({:?} at {} s)", f.kind, f.at_s);
             check_time(&format!("{w}: at_s"), f.at_s)?;
             if let Some(d) = f.duration_s {
                 check_time(&format!("{w}: duration_s"), d)?;
@@ -370,7 +428,7 @@ impl Scenario {
                 ids.push(id);
             }
         }
-        for f in &self.fault {
+        for f in &expanded {
             if matches!(f.kind, FaultKind::Crash | FaultKind::Outage | FaultKind::Partition) {
                 if let Some(id) = f.node {
                     if !ids.contains(&id) {
@@ -509,6 +567,11 @@ node = 15
         let bad = EXAMPLE.replace("node = 10", "node = 99");
         let err = Scenario::from_toml(&bad).unwrap_err().to_string();
         assert!(err.contains("unknown node 99"), "{err}");
+        let rep = EXAMPLE.replace("node = 21", "node = 21\nrepeat_every_s = 100\nrepeat_count = 3");
+        let s = Scenario::from_toml(&rep).unwrap();
+        let e = expand_faults(&s.fault);
+        assert_eq!(e.len(), 4);
+        assert_eq!((e[3].at_s, e[3].node), (1400.0, Some(23)));
         let bad = EXAMPLE.replace("kind = \"crash\"", "kind = \"melt\"");
         assert!(Scenario::from_toml(&bad).is_err());
         let bad = EXAMPLE.replace("node = 21", "node = 5");
