@@ -1,1 +1,8 @@
-//! borelink surface gateway runtime: net::Gateway over links, SQLite store, calibration service, HTTP API
+//! borelink surface gateway runtime: drives the sans-IO `borelink_net::Gateway` over a
+//! `borelink-link` medium, stores every delivered sample and protocol record in SQLite
+//! ([`store`]), signs and pushes parameter sets, and serves the HTTP API ([`api`]).
+
+pub mod api;
+pub mod metrics;
+pub mod store;
+pub mod units;

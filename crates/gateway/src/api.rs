@@ -1,0 +1,391 @@
+//! The gateway's HTTP API (axum): node list, parameter pushes and Prometheus metrics.
+//!
+//! Routes (all JSON except `/metrics`; errors are `{"error": message}` with a 4xx/5xx code):
+//! - `GET  /api/v1/nodes`               the string in depth order
+//! - `GET  /api/v1/nodes/{id}`          one node
+//! - `POST /api/v1/nodes/{id}/params`   sign and push a parameter set -> 202 `{push_id, ...}`
+//! - `GET  /api/v1/pushes/{id}`         where a push stands
+//! - `GET  /metrics`                    Prometheus text format
+
+use std::sync::{Arc, Mutex};
+
+use axum::body::Bytes;
+use axum::extract::{Path, State};
+use axum::http::{header, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use borelink_keys::SigningKey;
+use borelink_proto::{NodeId, ParamBody, ParamSet, Triad, MAX_SENSORS_PER_NODE};
+use serde::Deserialize;
+use serde_json::{json, Value};
+use tokio::sync::mpsc;
+
+use crate::metrics::{self, RuntimeMetrics};
+use crate::store::{unix_ms, StoreError, StoreHandle, StoreReader};
+
+/// A signed set handed to the runtime to push (`push_id` is the store's id).
+#[derive(Debug)]
+pub struct PushCommand {
+    pub push_id: i64,
+    pub set: ParamSet,
+}
+
+/// Shared state of the API handlers.
+#[derive(Clone)]
+pub struct ApiState {
+    inner: Arc<Inner>,
+}
+
+struct Inner {
+    reader: Mutex<StoreReader>,
+    store: StoreHandle,
+    key: SigningKey,
+    pushes: mpsc::Sender<PushCommand>,
+    metrics: Arc<RuntimeMetrics>,
+    expected_rate_hz: Option<u16>,
+    /// Serialises version assignment so two concurrent pushes cannot pick the same version.
+    push_lock: tokio::sync::Mutex<()>,
+}
+
+impl ApiState {
+    pub fn new(
+        db_path: &std::path::Path,
+        store: StoreHandle,
+        key: SigningKey,
+        pushes: mpsc::Sender<PushCommand>,
+        metrics: Arc<RuntimeMetrics>,
+        expected_rate_hz: Option<u16>,
+    ) -> Result<ApiState, StoreError> {
+        let reader = StoreReader::open(db_path)?;
+        Ok(ApiState {
+            inner: Arc::new(Inner {
+                reader: Mutex::new(reader),
+                store,
+                key,
+                pushes,
+                metrics,
+                expected_rate_hz,
+                push_lock: tokio::sync::Mutex::new(()),
+            }),
+        })
+    }
+
+    /// Runs `f` with the read connection on the blocking pool.
+    async fn read<T: Send + 'static>(
+        &self,
+        f: impl FnOnce(&StoreReader) -> Result<T, StoreError> + Send + 'static,
+    ) -> Result<T, ApiError> {
+        let inner = self.inner.clone();
+        tokio::task::spawn_blocking(move || {
+            let reader = inner.reader.lock().unwrap_or_else(|p| p.into_inner());
+            f(&reader)
+        })
+        .await
+        .map_err(|e| ApiError::internal(format!("query task: {e}")))?
+        .map_err(|e| ApiError::internal(e.to_string()))
+    }
+}
+
+/// An error answer: status code + `{"error": message}`.
+#[derive(Debug)]
+pub struct ApiError {
+    status: StatusCode,
+    message: String,
+}
+
+impl ApiError {
+    fn new(status: StatusCode, message: impl Into<String>) -> Self {
+        ApiError {
+            status,
+            message: message.into(),
+        }
+    }
+    fn bad_request(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::BAD_REQUEST, message)
+    }
+    fn not_found(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::NOT_FOUND, message)
+    }
+    fn internal(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::INTERNAL_SERVER_ERROR, message)
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (self.status, Json(json!({ "error": self.message }))).into_response()
+    }
+}
+
+/// The API router.
+pub fn router(state: ApiState) -> Router {
+    Router::new()
+        .route("/api/v1/nodes", get(list_nodes))
+        .route("/api/v1/nodes/{id}", get(get_node))
+        .route("/api/v1/nodes/{id}/params", post(post_params))
+        .route("/api/v1/pushes/{id}", get(get_push))
+        .route("/metrics", get(get_metrics))
+        .fallback(|| async { ApiError::not_found("no such endpoint") })
+        .with_state(state)
+}
+
+fn parse_node_id(s: &str) -> Result<NodeId, ApiError> {
+    match s.parse::<NodeId>() {
+        Ok(0) => Err(ApiError::bad_request("node 0 is the gateway itself")),
+        Ok(id) => Ok(id),
+        Err(_) => Err(ApiError::bad_request(format!(
+            "bad node id {s:?}: expected an integer 1..=65535"
+        ))),
+    }
+}
+
+fn node_json(row: &crate::store::NodeRow, expected: Option<u16>) -> Value {
+    let mut v = serde_json::to_value(row).unwrap_or(Value::Null);
+    if let (Some(exp), Value::Object(map)) = (expected, &mut v) {
+        map.insert("expected_rate_hz".into(), json!(exp));
+        map.insert(
+            "rate_mismatch".into(),
+            json!(row.rate_hz.is_some_and(|r| r != exp)),
+        );
+    }
+    v
+}
+
+async fn list_nodes(State(st): State<ApiState>) -> Result<Json<Value>, ApiError> {
+    let now = unix_ms();
+    let rows = st.read(move |r| r.nodes(now)).await?;
+    let exp = st.inner.expected_rate_hz;
+    let nodes: Vec<Value> = rows.iter().map(|n| node_json(n, exp)).collect();
+    Ok(Json(json!({ "nodes": nodes, "now_ms": now })))
+}
+
+async fn get_node(
+    State(st): State<ApiState>,
+    Path(id): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    let id = parse_node_id(&id)?;
+    let now = unix_ms();
+    match st.read(move |r| r.node(id, now)).await? {
+        Some(row) => Ok(Json(node_json(&row, st.inner.expected_rate_hz))),
+        None => Err(ApiError::not_found(format!("unknown node {id}"))),
+    }
+}
+
+async fn get_push(
+    State(st): State<ApiState>,
+    Path(id): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    let id: i64 = id
+        .parse()
+        .map_err(|_| ApiError::not_found(format!("unknown push {id:?}")))?;
+    match st.read(move |r| r.push(id)).await? {
+        Some(p) => Ok(Json(serde_json::to_value(p).unwrap_or(Value::Null))),
+        None => Err(ApiError::not_found(format!("unknown push {id}"))),
+    }
+}
+
+async fn get_metrics(State(st): State<ApiState>) -> Result<Response, ApiError> {
+    let now = unix_ms();
+    let (totals, nodes) = st.read(move |r| Ok((r.totals()?, r.nodes(now)?))).await?;
+    let body = metrics::render(
+        &totals,
+        &nodes,
+        st.inner.store.counters(),
+        &st.inner.metrics,
+    );
+    Ok((
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        body,
+    )
+        .into_response())
+}
+
+/// Body of `POST /api/v1/nodes/{id}/params`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PushRequest {
+    pub sensor: u8,
+    /// `accel` or `gyro`.
+    pub triad: String,
+    /// Explicit version (must exceed every version known); default: highest known + 1.
+    #[serde(default)]
+    pub version: Option<u64>,
+    pub m: [[f64; 3]; 3],
+    pub b: [f64; 3],
+    #[serde(default)]
+    pub m_per_c: [[f64; 3]; 3],
+    #[serde(default)]
+    pub b_per_c: [f64; 3],
+    #[serde(default = "default_ref_temp")]
+    pub ref_temp_c: f64,
+}
+
+/// Reference temperature when a request names none (only matters with temperature terms).
+pub const DEFAULT_REF_TEMP_C: f64 = 25.0;
+
+fn default_ref_temp() -> f64 {
+    DEFAULT_REF_TEMP_C
+}
+
+pub fn parse_triad(s: &str) -> Option<Triad> {
+    match s {
+        "accel" => Some(Triad::Accel),
+        "gyro" => Some(Triad::Gyro),
+        _ => None,
+    }
+}
+
+/// Narrows to f32 (the wire type) and checks every value stays finite.
+fn finite_f32(name: &str, v: f64) -> Result<f32, ApiError> {
+    let x = v as f32;
+    if x.is_finite() {
+        Ok(x)
+    } else {
+        Err(ApiError::bad_request(format!(
+            "{name} is not a finite 32-bit value: {v}"
+        )))
+    }
+}
+
+fn mat(name: &str, m: &[[f64; 3]; 3]) -> Result<[[f32; 3]; 3], ApiError> {
+    let mut out = [[0f32; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            out[i][j] = finite_f32(&format!("{name}[{i}][{j}]"), m[i][j])?;
+        }
+    }
+    Ok(out)
+}
+
+fn vec3(name: &str, v: &[f64; 3]) -> Result<[f32; 3], ApiError> {
+    let mut out = [0f32; 3];
+    for i in 0..3 {
+        out[i] = finite_f32(&format!("{name}[{i}]"), v[i])?;
+    }
+    Ok(out)
+}
+
+async fn post_params(
+    State(st): State<ApiState>,
+    Path(id): Path<String>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    let target = parse_node_id(&id)?;
+    let req: PushRequest = serde_json::from_slice(&body)
+        .map_err(|e| ApiError::bad_request(format!("bad request body: {e}")))?;
+    let triad = parse_triad(&req.triad).ok_or_else(|| {
+        ApiError::bad_request(format!(
+            "bad triad {:?}: expected \"accel\" or \"gyro\"",
+            req.triad
+        ))
+    })?;
+    if usize::from(req.sensor) >= MAX_SENSORS_PER_NODE {
+        return Err(ApiError::bad_request(format!(
+            "bad sensor {}: a node has at most {MAX_SENSORS_PER_NODE} sensors (0..={})",
+            req.sensor,
+            MAX_SENSORS_PER_NODE - 1
+        )));
+    }
+    let m = mat("m", &req.m)?;
+    let b = vec3("b", &req.b)?;
+    let m_per_c = mat("m_per_c", &req.m_per_c)?;
+    let b_per_c = vec3("b_per_c", &req.b_per_c)?;
+    let ref_temp_c = finite_f32("ref_temp_c", req.ref_temp_c)?;
+
+    let _guard = st.inner.push_lock.lock().await;
+    let sensor = req.sensor;
+    let triad_name = crate::store::triad_name(triad);
+    let now = unix_ms();
+    let (node, sensors, max_known) = st
+        .read(move |r| {
+            Ok((
+                r.node(target, now)?,
+                r.reported_sensors(target)?,
+                r.max_param_version(target, sensor, triad_name)?,
+            ))
+        })
+        .await?;
+    if node.is_none() {
+        return Err(ApiError::not_found(format!(
+            "unknown node {target}: never heard by this gateway"
+        )));
+    }
+    if let Some(list) = sensors {
+        if !list.contains(&sensor) {
+            return Err(ApiError::bad_request(format!(
+                "node {target} reports no sensor {sensor} (it has {list:?})"
+            )));
+        }
+    }
+    let version = match req.version {
+        Some(v) if v <= max_known => {
+            return Err(ApiError::new(
+                StatusCode::CONFLICT,
+                format!("version {v} is not above the highest known version {max_known} for node {target} sensor {sensor} {triad_name}"),
+            ))
+        }
+        Some(v) => v,
+        None => max_known
+            .checked_add(1)
+            .ok_or_else(|| ApiError::new(StatusCode::CONFLICT, "version space exhausted"))?,
+    };
+    let body = ParamBody {
+        target,
+        sensor,
+        triad,
+        version,
+        m,
+        b,
+        m_per_c,
+        b_per_c,
+        ref_temp_c,
+        key_id: [0; 8],
+    };
+    let set = borelink_keys::sign(&st.inner.key, body);
+    let push_id = st
+        .inner
+        .store
+        .new_push(set.clone())
+        .await
+        .map_err(|e| match e {
+            StoreError::VersionExists { .. } => ApiError::new(StatusCode::CONFLICT, e.to_string()),
+            other => ApiError::internal(other.to_string()),
+        })?;
+    if st
+        .inner
+        .pushes
+        .send(PushCommand { push_id, set })
+        .await
+        .is_err()
+    {
+        return Err(ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "the gateway is shutting down",
+        ));
+    }
+    tracing::info!(
+        push_id,
+        node = target,
+        sensor,
+        triad = triad_name,
+        version,
+        "parameter push started"
+    );
+    let answer = json!({
+        "push_id": push_id,
+        "node": target,
+        "sensor": sensor,
+        "triad": triad_name,
+        "version": version,
+        "key_id": borelink_keys::hex(&borelink_keys::key_id(&st.inner.key.verifying_key())),
+        "state": "pending",
+    });
+    Ok((StatusCode::ACCEPTED, Json(answer)).into_response())
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,262 @@
+//! The gateway's SQLite store: one writer thread ([`Store`], fed through [`StoreHandle`]) and
+//! any number of read-only connections ([`StoreReader`]). WAL journal, so readers (the HTTP
+//! API, `borelink export`, a backup) never block ingest. Schema in [`schema`].
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+use borelink_net::LossReason;
+use borelink_proto::{ParamSet, RejectReason, Triad};
+use rusqlite::Connection;
+use tokio::sync::{mpsc, oneshot};
+
+mod read;
+pub mod schema;
+mod writer;
+
+pub use read::{ActiveParam, ExportFilter, NodeRow, PushRow, StoreReader, Totals};
+pub use writer::{StoreMsg, WriterConfig};
+
+/// Errors of the store.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("database {path}: {source}")]
+    Open {
+        path: PathBuf,
+        #[source]
+        source: rusqlite::Error,
+    },
+    #[error("database: {0}")]
+    Sql(#[from] rusqlite::Error),
+    #[error("database {path} has schema version {found}, newer than this gateway's {supported}")]
+    SchemaTooNew {
+        path: PathBuf,
+        found: i64,
+        supported: i64,
+    },
+    #[error("{path} is not a borelink gateway database (no schema)")]
+    NotAGatewayDb { path: PathBuf },
+    #[error("database {path}: could not enable WAL journal mode")]
+    NoWal { path: PathBuf },
+    #[error("parameter set version {version} already exists")]
+    VersionExists { version: u64 },
+    #[error("encoding a record: {0}")]
+    Encode(String),
+    #[error("store writer thread: {0}")]
+    Thread(String),
+    #[error("the store is closed")]
+    Closed,
+    #[error("writing export: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// Running counters of the writer (since this process started; the per-node totals that
+/// survive restarts are in the `nodes` table).
+#[derive(Debug, Default)]
+pub struct StoreCounters {
+    pub samples_stored: AtomicU64,
+    pub duplicates: AtomicU64,
+    pub samples_lost: AtomicU64,
+    pub commits: AtomicU64,
+    pub write_errors: AtomicU64,
+}
+
+impl StoreCounters {
+    pub fn get(c: &AtomicU64) -> u64 {
+        c.load(Ordering::Relaxed)
+    }
+}
+
+/// Where a push stands, as stored in `pushes.state` (+ `pushes.reason`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum PushRecordState {
+    Pending,
+    Applied,
+    Rejected(RejectReason),
+    Failed,
+}
+
+impl PushRecordState {
+    /// (state column, reason column).
+    pub fn parts(&self) -> (&'static str, Option<String>) {
+        match self {
+            PushRecordState::Pending => ("pending", None),
+            PushRecordState::Applied => ("applied", None),
+            PushRecordState::Rejected(r) => ("rejected", Some(reject_reason_name(*r))),
+            PushRecordState::Failed => (
+                "failed",
+                Some("deadline passed without an acknowledgement".into()),
+            ),
+        }
+    }
+
+    pub fn is_final(&self) -> bool {
+        !matches!(self, PushRecordState::Pending)
+    }
+}
+
+pub fn triad_name(t: Triad) -> &'static str {
+    match t {
+        Triad::Accel => "accel",
+        Triad::Gyro => "gyro",
+    }
+}
+
+/// `RingOverflow` -> `ring_overflow` (from the variant name, so it stays right as the enum grows).
+pub fn loss_reason_name(r: LossReason) -> String {
+    crate::metrics::snake_case(&format!("{r:?}"))
+}
+
+/// `IllConditioned` -> `ill_conditioned`.
+pub fn reject_reason_name(r: RejectReason) -> String {
+    crate::metrics::snake_case(&format!("{r:?}"))
+}
+
+/// Unix time in milliseconds (the gateway's wall clock).
+pub fn unix_ms() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0)
+}
+
+/// The store: owns the writer thread. Dropping it without [`Store::close`] still commits
+/// (the thread ends when the last handle is gone), but `close` waits and reports errors.
+pub struct Store {
+    handle: StoreHandle,
+    thread: Option<JoinHandle<Result<(), StoreError>>>,
+    path: PathBuf,
+}
+
+/// Cloneable sender to the writer thread.
+#[derive(Clone)]
+pub struct StoreHandle {
+    tx: mpsc::Sender<StoreMsg>,
+    counters: Arc<StoreCounters>,
+}
+
+/// Messages the channel holds before senders wait (back-pressure on ingest).
+pub const CHANNEL_CAPACITY: usize = 1024;
+
+impl Store {
+    /// Opens (creating if needed) the database at `path`, creates missing tables and starts
+    /// the writer thread. The parent directory is created if missing.
+    pub fn open(path: &Path, config: WriterConfig) -> Result<Store, StoreError> {
+        if let Some(dir) = path.parent() {
+            if !dir.as_os_str().is_empty() && !dir.exists() {
+                std::fs::create_dir_all(dir)?;
+            }
+        }
+        let open_err = |source| StoreError::Open {
+            path: path.to_path_buf(),
+            source,
+        };
+        let conn = Connection::open(path).map_err(open_err)?;
+        schema::configure_writer(&conn).map_err(|e| match e {
+            rusqlite::Error::InvalidQuery => StoreError::NoWal {
+                path: path.to_path_buf(),
+            },
+            other => open_err(other),
+        })?;
+        let found = schema::migrate(&conn).map_err(open_err)?;
+        if found > schema::SCHEMA_VERSION {
+            return Err(StoreError::SchemaTooNew {
+                path: path.to_path_buf(),
+                found,
+                supported: schema::SCHEMA_VERSION,
+            });
+        }
+        let counters = Arc::new(StoreCounters::default());
+        let writer = writer::Writer::new(conn, config, counters.clone())?;
+        let (tx, rx) = mpsc::channel(CHANNEL_CAPACITY);
+        let thread = std::thread::Builder::new()
+            .name("store-writer".into())
+            .spawn(move || writer.run(rx))
+            .map_err(|e| StoreError::Thread(e.to_string()))?;
+        Ok(Store {
+            handle: StoreHandle { tx, counters },
+            thread: Some(thread),
+            path: path.to_path_buf(),
+        })
+    }
+
+    pub fn handle(&self) -> StoreHandle {
+        self.handle.clone()
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn counters(&self) -> &StoreCounters {
+        &self.handle.counters
+    }
+
+    /// A new read-only connection to this store's database.
+    pub fn reader(&self) -> Result<StoreReader, StoreError> {
+        StoreReader::open(&self.path)
+    }
+
+    /// Commits everything sent so far and stops the writer thread. Other handles still alive
+    /// keep the thread running until they are dropped; this waits for that.
+    pub fn close(self) -> Result<(), StoreError> {
+        let Store { handle, thread, .. } = self;
+        let flushed = handle.blocking_flush();
+        drop(handle);
+        let joined = match thread {
+            Some(t) => t
+                .join()
+                .map_err(|_| StoreError::Thread("writer panicked".into()))?,
+            None => Ok(()),
+        };
+        flushed.and(joined)
+    }
+}
+
+impl StoreHandle {
+    pub fn counters(&self) -> &StoreCounters {
+        &self.counters
+    }
+
+    /// Queues a message; waits while the channel is full.
+    pub async fn send(&self, msg: StoreMsg) -> Result<(), StoreError> {
+        self.tx.send(msg).await.map_err(|_| StoreError::Closed)
+    }
+
+    /// Blocking form of [`StoreHandle::send`], for threads outside the async runtime.
+    pub fn blocking_send(&self, msg: StoreMsg) -> Result<(), StoreError> {
+        self.tx.blocking_send(msg).map_err(|_| StoreError::Closed)
+    }
+
+    /// Commits everything queued so far.
+    pub async fn flush(&self) -> Result<(), StoreError> {
+        let (tx, rx) = oneshot::channel();
+        self.send(StoreMsg::Flush { reply: tx }).await?;
+        rx.await.map_err(|_| StoreError::Closed)?
+    }
+
+    /// Blocking form of [`StoreHandle::flush`].
+    pub fn blocking_flush(&self) -> Result<(), StoreError> {
+        let (tx, rx) = oneshot::channel();
+        self.blocking_send(StoreMsg::Flush { reply: tx })?;
+        rx.blocking_recv().map_err(|_| StoreError::Closed)?
+    }
+
+    /// Records a signed parameter set and a pending push of it (committed before this
+    /// returns); the push id.
+    pub async fn new_push(&self, set: ParamSet) -> Result<i64, StoreError> {
+        let (tx, rx) = oneshot::channel();
+        self.send(StoreMsg::NewPush {
+            set,
+            at_ms: unix_ms(),
+            reply: tx,
+        })
+        .await?;
+        rx.await.map_err(|_| StoreError::Closed)?
+    }
+}
+
+#[cfg(test)]
+mod tests;

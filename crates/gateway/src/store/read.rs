@@ -1,0 +1,371 @@
+//! Read-only queries on the gateway database: the node list, pushes, metric totals and the
+//! CSV export. Opens its own connection with `SQLITE_OPEN_READ_ONLY`, so it works while the
+//! gateway writes (WAL) and never changes the file.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+
+use borelink_proto::NodeId;
+use rusqlite::{params, Connection, OpenFlags, OptionalExtension};
+use serde::Serialize;
+
+use super::{schema, StoreError};
+
+/// One parameter version active at a node.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct ActiveParam {
+    pub sensor: u8,
+    pub triad: String,
+    pub version: u64,
+    /// Unix ms when the gateway learned it became active.
+    pub since_ms: i64,
+    /// How the gateway learned it: `ack`, `status` or `samples`.
+    pub source: String,
+}
+
+/// A node as the gateway sees it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct NodeRow {
+    pub id: NodeId,
+    pub boot_epoch: u32,
+    pub parent: Option<NodeId>,
+    pub hops: Option<u8>,
+    pub rank: Option<u16>,
+    /// Acknowledged share of data transmissions to its parent, percent (from its last status).
+    pub link_quality_pct: Option<f64>,
+    pub first_seen_ms: i64,
+    pub last_seen_ms: i64,
+    /// Seconds since the node was last heard, at the time of the query.
+    pub last_seen_s: f64,
+    pub uptime_s: Option<u32>,
+    pub queue_bytes: Option<u32>,
+    pub frames_dropped: Option<u32>,
+    /// Nominal sample rate of its last batch, Hz.
+    pub rate_hz: Option<u16>,
+    pub samples_stored: u64,
+    pub duplicates: u64,
+    /// Number of loss records (gaps declared lost for good).
+    pub gaps: u64,
+    /// Samples in those gaps.
+    pub samples_lost: u64,
+    pub params: Vec<ActiveParam>,
+}
+
+/// A push as stored.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct PushRow {
+    pub id: i64,
+    pub node: NodeId,
+    pub sensor: u8,
+    pub triad: String,
+    pub version: u64,
+    /// `pending`, `applied`, `rejected` or `failed`.
+    pub state: String,
+    pub reason: Option<String>,
+    pub attempts: u32,
+    pub created_ms: i64,
+    pub updated_ms: i64,
+    pub finished_ms: Option<i64>,
+}
+
+/// Totals for `/metrics`.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Totals {
+    pub samples_stored: u64,
+    pub duplicates: u64,
+    pub losses_by_reason: BTreeMap<String, u64>,
+    pub pushes_by_state: BTreeMap<String, u64>,
+}
+
+/// Which samples to export.
+#[derive(Clone, Debug, Default)]
+pub struct ExportFilter {
+    pub node: Option<NodeId>,
+}
+
+/// A read-only connection.
+pub struct StoreReader {
+    conn: Connection,
+}
+
+const NODE_COLUMNS: &str = "SELECT n.id, n.boot_epoch, n.parent, n.hops, n.rank, n.link_quality, \
+    n.first_seen_ms, n.last_seen_ms, n.uptime_s, n.queue_bytes, n.frames_dropped, n.rate_hz, \
+    n.samples_stored, n.duplicates, \
+    (SELECT COUNT(*) FROM losses l WHERE l.origin = n.id), \
+    (SELECT COALESCE(SUM(l.count), 0) FROM losses l WHERE l.origin = n.id) FROM nodes n";
+
+impl StoreReader {
+    /// Opens `path` read-only. Fails if the file does not exist (never creates it).
+    pub fn open(path: &Path) -> Result<StoreReader, StoreError> {
+        let conn = Connection::open_with_flags(
+            path,
+            OpenFlags::SQLITE_OPEN_READ_ONLY
+                | OpenFlags::SQLITE_OPEN_NO_MUTEX
+                | OpenFlags::SQLITE_OPEN_URI,
+        )
+        .map_err(|source| StoreError::Open {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        schema::configure_reader(&conn)?;
+        let version: i64 = conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .map_err(|source| StoreError::Open {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        if version == 0 {
+            return Err(StoreError::NotAGatewayDb {
+                path: path.to_path_buf(),
+            });
+        }
+        if version > schema::SCHEMA_VERSION {
+            return Err(StoreError::SchemaTooNew {
+                path: path.to_path_buf(),
+                found: version,
+                supported: schema::SCHEMA_VERSION,
+            });
+        }
+        Ok(StoreReader { conn })
+    }
+
+    /// Every node, in depth order (hops, unknown hops last, then id).
+    pub fn nodes(&self, now_ms: i64) -> Result<Vec<NodeRow>, StoreError> {
+        let sql = format!("{NODE_COLUMNS} ORDER BY n.hops IS NULL, n.hops, n.id");
+        let mut stmt = self.conn.prepare_cached(&sql)?;
+        let mut rows: Vec<NodeRow> = stmt
+            .query_map([], |r| node_row(r, now_ms))?
+            .collect::<Result<_, _>>()?;
+        let mut all = self.active_params(None)?;
+        for row in &mut rows {
+            row.params = all.remove(&row.id).unwrap_or_default();
+        }
+        Ok(rows)
+    }
+
+    pub fn node(&self, id: NodeId, now_ms: i64) -> Result<Option<NodeRow>, StoreError> {
+        let sql = format!("{NODE_COLUMNS} WHERE n.id = ?1");
+        let mut stmt = self.conn.prepare_cached(&sql)?;
+        let Some(mut row) = stmt.query_row([id], |r| node_row(r, now_ms)).optional()? else {
+            return Ok(None);
+        };
+        row.params = self
+            .active_params(Some(id))?
+            .remove(&id)
+            .unwrap_or_default();
+        Ok(Some(row))
+    }
+
+    fn active_params(
+        &self,
+        node: Option<NodeId>,
+    ) -> Result<BTreeMap<NodeId, Vec<ActiveParam>>, StoreError> {
+        let mut stmt = self.conn.prepare_cached(
+            "SELECT node, sensor, triad, version, since_ms, source FROM active_params \
+             WHERE ?1 IS NULL OR node = ?1 ORDER BY node, sensor, triad",
+        )?;
+        let mut out: BTreeMap<NodeId, Vec<ActiveParam>> = BTreeMap::new();
+        let rows = stmt.query_map([node], |r| {
+            Ok((
+                r.get::<_, NodeId>(0)?,
+                ActiveParam {
+                    sensor: r.get(1)?,
+                    triad: r.get(2)?,
+                    version: r.get::<_, i64>(3)? as u64,
+                    since_ms: r.get(4)?,
+                    source: r.get(5)?,
+                },
+            ))
+        })?;
+        for row in rows {
+            let (n, p) = row?;
+            out.entry(n).or_default().push(p);
+        }
+        Ok(out)
+    }
+
+    /// Sensors the node's latest status report lists (`None` if it never sent one).
+    pub fn reported_sensors(&self, node: NodeId) -> Result<Option<Vec<u8>>, StoreError> {
+        let json: Option<String> = self
+            .conn
+            .prepare_cached("SELECT sensors_json FROM status_snapshots WHERE node = ?1 ORDER BY id DESC LIMIT 1")?
+            .query_row([node], |r| r.get(0))
+            .optional()?;
+        let Some(json) = json else { return Ok(None) };
+        let v: serde_json::Value =
+            serde_json::from_str(&json).map_err(|e| StoreError::Encode(e.to_string()))?;
+        let sensors = v
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(|s| s.get("sensor").and_then(|x| x.as_u64()))
+                    .map(|x| x as u8)
+                    .collect()
+            })
+            .unwrap_or_default();
+        Ok(Some(sensors))
+    }
+
+    /// Highest version known for (node, sensor, triad): signed here or reported active.
+    pub fn max_param_version(
+        &self,
+        node: NodeId,
+        sensor: u8,
+        triad: &str,
+    ) -> Result<u64, StoreError> {
+        let v: i64 = self.conn.prepare_cached(
+            "SELECT MAX(COALESCE((SELECT MAX(version) FROM param_sets WHERE target = ?1 AND sensor = ?2 AND triad = ?3), 0), \
+                        COALESCE((SELECT MAX(version) FROM param_activations WHERE node = ?1 AND sensor = ?2 AND triad = ?3), 0))",
+        )?
+        .query_row(params![node, sensor, triad], |r| r.get(0))?;
+        Ok(v.max(0) as u64)
+    }
+
+    pub fn push(&self, id: i64) -> Result<Option<PushRow>, StoreError> {
+        let row = self
+            .conn
+            .prepare_cached(
+                "SELECT id, target, sensor, triad, version, state, reason, attempts, created_ms, updated_ms, finished_ms \
+                 FROM pushes WHERE id = ?1",
+            )?
+            .query_row([id], |r| {
+                Ok(PushRow {
+                    id: r.get(0)?,
+                    node: r.get(1)?,
+                    sensor: r.get(2)?,
+                    triad: r.get(3)?,
+                    version: r.get::<_, i64>(4)? as u64,
+                    state: r.get(5)?,
+                    reason: r.get(6)?,
+                    attempts: r.get(7)?,
+                    created_ms: r.get(8)?,
+                    updated_ms: r.get(9)?,
+                    finished_ms: r.get(10)?,
+                })
+            })
+            .optional()?;
+        Ok(row)
+    }
+
+    /// Ids of pushes still pending (to resume after a restart or report).
+    pub fn pending_pushes(&self) -> Result<Vec<i64>, StoreError> {
+        let mut stmt = self
+            .conn
+            .prepare_cached("SELECT id FROM pushes WHERE state = 'pending' ORDER BY id")?;
+        let ids = stmt
+            .query_map([], |r| r.get(0))?
+            .collect::<Result<_, _>>()?;
+        Ok(ids)
+    }
+
+    /// Totals over the whole database.
+    pub fn totals(&self) -> Result<Totals, StoreError> {
+        let (samples_stored, duplicates): (i64, i64) = self.conn.query_row(
+            "SELECT COALESCE(SUM(samples_stored), 0), COALESCE(SUM(duplicates), 0) FROM nodes",
+            [],
+            |r| Ok((r.get(0)?, r.get(1)?)),
+        )?;
+        let mut t = Totals {
+            samples_stored: samples_stored as u64,
+            duplicates: duplicates as u64,
+            ..Totals::default()
+        };
+        let mut stmt = self
+            .conn
+            .prepare_cached("SELECT reason, SUM(count) FROM losses GROUP BY reason")?;
+        for row in stmt.query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?)))? {
+            let (k, v) = row?;
+            t.losses_by_reason.insert(k, v as u64);
+        }
+        let mut stmt = self
+            .conn
+            .prepare_cached("SELECT state, COUNT(*) FROM pushes GROUP BY state")?;
+        for row in stmt.query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?)))? {
+            let (k, v) = row?;
+            t.pushes_by_state.insert(k, v as u64);
+        }
+        Ok(t)
+    }
+
+    /// Number of sample rows (optionally of one node).
+    pub fn sample_count(&self, node: Option<NodeId>) -> Result<u64, StoreError> {
+        let n: i64 = self
+            .conn
+            .prepare_cached("SELECT COUNT(*) FROM samples WHERE ?1 IS NULL OR origin = ?1")?
+            .query_row([node], |r| r.get(0))?;
+        Ok(n as u64)
+    }
+
+    /// Writes samples as CSV: a header row, then one sample per row in (origin, sensor,
+    /// boot epoch, seq) order. Returns the number of rows written.
+    pub fn export_csv(
+        &self,
+        filter: &ExportFilter,
+        out: &mut dyn Write,
+    ) -> Result<u64, StoreError> {
+        writeln!(out, "{EXPORT_HEADER}")?;
+        let mut stmt = self.conn.prepare(
+            "SELECT origin, sensor, boot_epoch, seq, node_time_ms, gateway_time_ms, kind, \
+             ax, ay, az, gx, gy, gz, temp_c, accel_params_version, gyro_params_version \
+             FROM samples WHERE ?1 IS NULL OR origin = ?1 ORDER BY origin, sensor, boot_epoch, seq",
+        )?;
+        let mut rows = stmt.query([filter.node])?;
+        let mut n = 0u64;
+        while let Some(r) = rows.next()? {
+            let kind: String = r.get(6)?;
+            writeln!(
+                out,
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                r.get::<_, i64>(0)?,
+                r.get::<_, i64>(1)?,
+                r.get::<_, i64>(2)?,
+                r.get::<_, i64>(3)?,
+                r.get::<_, i64>(4)?,
+                r.get::<_, i64>(5)?,
+                kind,
+                r.get::<_, f64>(7)?,
+                r.get::<_, f64>(8)?,
+                r.get::<_, f64>(9)?,
+                r.get::<_, f64>(10)?,
+                r.get::<_, f64>(11)?,
+                r.get::<_, f64>(12)?,
+                r.get::<_, f64>(13)?,
+                r.get::<_, i64>(14)?,
+                r.get::<_, i64>(15)?,
+            )?;
+            n += 1;
+        }
+        out.flush()?;
+        Ok(n)
+    }
+}
+
+/// The CSV export's header row (units: m/s², deg/s, °C; times in ms).
+pub const EXPORT_HEADER: &str = "origin,sensor,boot_epoch,seq,node_time_ms,gateway_time_ms,kind,\
+ax_mps2,ay_mps2,az_mps2,gx_dps,gy_dps,gz_dps,temp_c,accel_params_version,gyro_params_version";
+
+fn node_row(r: &rusqlite::Row<'_>, now_ms: i64) -> rusqlite::Result<NodeRow> {
+    let last_seen_ms: i64 = r.get(7)?;
+    let quality: Option<i64> = r.get(5)?;
+    Ok(NodeRow {
+        id: r.get(0)?,
+        boot_epoch: r.get(1)?,
+        parent: r.get(2)?,
+        hops: r.get(3)?,
+        rank: r.get(4)?,
+        link_quality_pct: quality.map(|q| (q as f64 * 100.0 / 255.0 * 10.0).round() / 10.0),
+        first_seen_ms: r.get(6)?,
+        last_seen_ms,
+        last_seen_s: ((now_ms - last_seen_ms).max(0) as f64) / 1000.0,
+        uptime_s: r.get(8)?,
+        queue_bytes: r.get(9)?,
+        frames_dropped: r.get(10)?,
+        rate_hz: r.get(11)?,
+        samples_stored: r.get::<_, i64>(12)? as u64,
+        duplicates: r.get::<_, i64>(13)? as u64,
+        gaps: r.get::<_, i64>(14)? as u64,
+        samples_lost: r.get::<_, i64>(15)? as u64,
+        params: Vec::new(),
+    })
+}

@@ -1,0 +1,165 @@
+//! The gateway database schema (SQLite) and the connection settings every connection uses.
+//!
+//! Tables (see `docs/operations.md`, "Gateway database"):
+//! - `samples`: one row per delivered IMU sample, physical units, `UNIQUE(origin, sensor,
+//!   boot_epoch, seq)`; inserted with `INSERT OR IGNORE`, so a resent sample is counted as a
+//!   duplicate and never stored twice.
+//! - `nodes`: one row per node ever heard: latest status fields and running counters.
+//! - `status_snapshots`: every status report as received.
+//! - `losses`: samples declared lost for good, by reason (the gaps).
+//! - `param_sets`: every parameter set the gateway signed, with its signature.
+//! - `pushes`: one row per push of a parameter set and where it stands.
+//! - `param_acks`: every acknowledgement a node sent.
+//! - `active_params` / `param_activations`: the version active per (node, sensor, triad) now,
+//!   and the history of which version became active when.
+
+use rusqlite::Connection;
+
+/// Schema version stored in `PRAGMA user_version`.
+pub const SCHEMA_VERSION: i64 = 1;
+
+const SCHEMA: &str = r#"
+CREATE TABLE IF NOT EXISTS samples (
+    id INTEGER PRIMARY KEY,
+    origin INTEGER NOT NULL,
+    sensor INTEGER NOT NULL,
+    boot_epoch INTEGER NOT NULL,
+    seq INTEGER NOT NULL,
+    node_time_ms INTEGER NOT NULL,
+    gateway_time_ms INTEGER NOT NULL,
+    kind TEXT NOT NULL CHECK (kind IN ('raw', 'corrected')),
+    ax REAL NOT NULL, ay REAL NOT NULL, az REAL NOT NULL,
+    gx REAL NOT NULL, gy REAL NOT NULL, gz REAL NOT NULL,
+    temp_c REAL NOT NULL,
+    accel_params_version INTEGER NOT NULL,
+    gyro_params_version INTEGER NOT NULL,
+    UNIQUE (origin, sensor, boot_epoch, seq)
+);
+CREATE TABLE IF NOT EXISTS nodes (
+    id INTEGER PRIMARY KEY,
+    boot_epoch INTEGER NOT NULL,
+    first_seen_ms INTEGER NOT NULL,
+    last_seen_ms INTEGER NOT NULL,
+    parent INTEGER,
+    rank INTEGER,
+    hops INTEGER,
+    link_quality INTEGER,
+    uptime_s INTEGER,
+    queue_bytes INTEGER,
+    frames_dropped INTEGER,
+    rate_hz INTEGER,
+    samples_stored INTEGER NOT NULL DEFAULT 0,
+    duplicates INTEGER NOT NULL DEFAULT 0
+);
+CREATE TABLE IF NOT EXISTS status_snapshots (
+    id INTEGER PRIMARY KEY,
+    node INTEGER NOT NULL,
+    received_ms INTEGER NOT NULL,
+    boot_epoch INTEGER NOT NULL,
+    uptime_s INTEGER NOT NULL,
+    parent INTEGER,
+    rank INTEGER NOT NULL,
+    hops INTEGER NOT NULL,
+    link_quality INTEGER NOT NULL,
+    queue_bytes INTEGER NOT NULL,
+    frames_dropped INTEGER NOT NULL,
+    sensors_json TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS status_snapshots_node ON status_snapshots (node, received_ms);
+CREATE TABLE IF NOT EXISTS losses (
+    id INTEGER PRIMARY KEY,
+    origin INTEGER NOT NULL,
+    sensor INTEGER NOT NULL,
+    boot_epoch INTEGER NOT NULL,
+    first_seq INTEGER NOT NULL,
+    count INTEGER NOT NULL,
+    reason TEXT NOT NULL,
+    recorded_ms INTEGER NOT NULL
+);
+CREATE INDEX IF NOT EXISTS losses_origin ON losses (origin);
+CREATE TABLE IF NOT EXISTS param_sets (
+    id INTEGER PRIMARY KEY,
+    target INTEGER NOT NULL,
+    sensor INTEGER NOT NULL,
+    triad TEXT NOT NULL CHECK (triad IN ('accel', 'gyro')),
+    version INTEGER NOT NULL,
+    params_json TEXT NOT NULL,
+    key_id TEXT NOT NULL,
+    signature BLOB NOT NULL,
+    digest BLOB NOT NULL,
+    created_ms INTEGER NOT NULL,
+    UNIQUE (target, sensor, triad, version)
+);
+CREATE TABLE IF NOT EXISTS pushes (
+    id INTEGER PRIMARY KEY,
+    param_set_id INTEGER NOT NULL REFERENCES param_sets (id),
+    target INTEGER NOT NULL,
+    sensor INTEGER NOT NULL,
+    triad TEXT NOT NULL,
+    version INTEGER NOT NULL,
+    state TEXT NOT NULL CHECK (state IN ('pending', 'applied', 'rejected', 'failed')),
+    reason TEXT,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    created_ms INTEGER NOT NULL,
+    updated_ms INTEGER NOT NULL,
+    finished_ms INTEGER
+);
+CREATE TABLE IF NOT EXISTS param_acks (
+    id INTEGER PRIMARY KEY,
+    node INTEGER NOT NULL,
+    sensor INTEGER NOT NULL,
+    triad TEXT NOT NULL,
+    version INTEGER NOT NULL,
+    digest BLOB NOT NULL,
+    outcome TEXT NOT NULL,
+    reason TEXT,
+    received_ms INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS active_params (
+    node INTEGER NOT NULL,
+    sensor INTEGER NOT NULL,
+    triad TEXT NOT NULL,
+    version INTEGER NOT NULL,
+    since_ms INTEGER NOT NULL,
+    source TEXT NOT NULL,
+    PRIMARY KEY (node, sensor, triad)
+);
+CREATE TABLE IF NOT EXISTS param_activations (
+    id INTEGER PRIMARY KEY,
+    node INTEGER NOT NULL,
+    sensor INTEGER NOT NULL,
+    triad TEXT NOT NULL,
+    version INTEGER NOT NULL,
+    since_ms INTEGER NOT NULL,
+    source TEXT NOT NULL
+);
+"#;
+
+/// Settings for the writer connection: WAL journal (readers never block the writer and
+/// `borelink export` works while the gateway runs), `synchronous=NORMAL` (durable at every
+/// WAL checkpoint; a power cut loses at most the last commits, never corrupts), a busy timeout
+/// so a concurrent backup does not fail a commit.
+pub fn configure_writer(conn: &Connection) -> rusqlite::Result<()> {
+    conn.busy_timeout(std::time::Duration::from_secs(5))?;
+    let mode: String = conn.query_row("PRAGMA journal_mode=WAL", [], |r| r.get(0))?;
+    if !mode.eq_ignore_ascii_case("wal") {
+        return Err(rusqlite::Error::InvalidQuery);
+    }
+    conn.execute_batch("PRAGMA synchronous=NORMAL; PRAGMA foreign_keys=ON;")?;
+    Ok(())
+}
+
+/// Settings for read-only connections.
+pub fn configure_reader(conn: &Connection) -> rusqlite::Result<()> {
+    conn.busy_timeout(std::time::Duration::from_secs(5))
+}
+
+/// Creates the tables if missing. Returns the schema version found (0 for a new database).
+pub fn migrate(conn: &Connection) -> rusqlite::Result<i64> {
+    let found: i64 = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+    conn.execute_batch(SCHEMA)?;
+    if found != SCHEMA_VERSION {
+        conn.execute_batch(&format!("PRAGMA user_version = {SCHEMA_VERSION}"))?;
+    }
+    Ok(found)
+}

@@ -1,0 +1,394 @@
+//! Store unit tests: insert, dedupe, batching, history, reopen.
+
+use super::*;
+use borelink_proto::{
+    NodeStatus, ParamAck, ParamBody, ParamOutcome, QuantSample, SampleBatch, SampleKind, Samples,
+    SensorStatus, Signature,
+};
+use std::time::Duration;
+
+pub(crate) fn temp_db(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("borelink-gw-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join("gateway.db")
+}
+
+pub(crate) fn batch(origin: u16, sensor: u8, epoch: u32, first_seq: u32, n: usize) -> SampleBatch {
+    SampleBatch {
+        origin,
+        sensor,
+        boot_epoch: epoch,
+        first_seq,
+        timestamp_ms: 1000 + u64::from(first_seq) * 10,
+        rate_hz: 100,
+        kind: SampleKind::Raw,
+        accel_params_version: 0,
+        gyro_params_version: 0,
+        samples: Samples(
+            (0..n)
+                .map(|i| QuantSample {
+                    accel: [i as i32, -(i as i32), 98_066],
+                    gyro: [1, 2, 3],
+                    temp: 2500,
+                })
+                .collect(),
+        ),
+    }
+}
+
+fn status(node: u16, hops: u8, parent: Option<u16>) -> NodeStatus {
+    NodeStatus {
+        node,
+        boot_epoch: 1,
+        uptime_s: 60,
+        parent,
+        rank: 16 * u16::from(hops),
+        hops,
+        parent_link_quality: 255,
+        queue_bytes: 10,
+        frames_dropped: 0,
+        sensors: vec![SensorStatus {
+            sensor: 0,
+            next_seq: 10,
+            oldest_retained_seq: 0,
+            accel_params_version: 3,
+            gyro_params_version: 0,
+            corrected: None,
+        }],
+    }
+}
+
+fn param_set(target: u16, version: u64) -> ParamSet {
+    ParamSet {
+        body: ParamBody {
+            target,
+            sensor: 0,
+            triad: Triad::Accel,
+            version,
+            m: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            b: [0.1, 0.2, 0.3],
+            m_per_c: [[0.0; 3]; 3],
+            b_per_c: [0.0; 3],
+            ref_temp_c: 25.0,
+            key_id: [7; 8],
+        },
+        signature: Signature([1; 32], [2; 32]),
+    }
+}
+
+fn send_samples(h: &StoreHandle, b: SampleBatch) {
+    h.blocking_send(StoreMsg::Samples {
+        batch: b,
+        received_ms: unix_ms(),
+    })
+    .unwrap();
+}
+
+#[test]
+fn inserts_and_counts_duplicates() {
+    let path = temp_db("dedupe");
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let h = store.handle();
+    send_samples(&h, batch(1, 0, 1, 0, 10));
+    // Overlapping resend: 5 old + 5 new.
+    send_samples(&h, batch(1, 0, 1, 5, 10));
+    // Same seqs in another boot epoch are distinct samples.
+    send_samples(&h, batch(1, 0, 2, 0, 4));
+    h.blocking_flush().unwrap();
+    assert_eq!(StoreCounters::get(&store.counters().samples_stored), 19);
+    assert_eq!(StoreCounters::get(&store.counters().duplicates), 5);
+    let r = store.reader().unwrap();
+    assert_eq!(r.sample_count(Some(1)).unwrap(), 19);
+    let nodes = r.nodes(unix_ms()).unwrap();
+    assert_eq!(nodes.len(), 1);
+    assert_eq!(nodes[0].samples_stored, 19);
+    assert_eq!(nodes[0].duplicates, 5);
+    assert_eq!(nodes[0].rate_hz, Some(100));
+    let t = r.totals().unwrap();
+    assert_eq!((t.samples_stored, t.duplicates), (19, 5));
+    drop(h);
+    store.close().unwrap();
+}
+
+#[test]
+fn stores_physical_units_and_timestamps() {
+    let path = temp_db("units");
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let h = store.handle();
+    send_samples(&h, batch(2, 1, 1, 0, 3));
+    h.blocking_flush().unwrap();
+    let mut out = Vec::new();
+    let n = store
+        .reader()
+        .unwrap()
+        .export_csv(&ExportFilter::default(), &mut out)
+        .unwrap();
+    assert_eq!(n, 3);
+    let text = String::from_utf8(out).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines[0], read::EXPORT_HEADER);
+    let f: Vec<&str> = lines[3].split(',').collect();
+    assert_eq!(&f[..4], &["2", "1", "1", "2"]);
+    // Sample 2 at 100 Hz: 20 ms after the batch start.
+    assert_eq!(f[4], "1020");
+    assert_eq!(f[6], "raw");
+    let expect = crate::units::dequantise(&batch(2, 1, 1, 0, 3).samples.0[2]);
+    assert_eq!(f[7].parse::<f64>().unwrap(), expect.accel[0]);
+    assert_eq!(f[9].parse::<f64>().unwrap(), expect.accel[2]);
+    assert_eq!(f[13].parse::<f64>().unwrap(), expect.temp_c);
+    drop(h);
+    store.close().unwrap();
+}
+
+#[test]
+fn batches_commit_by_count_and_by_time() {
+    let path = temp_db("batching");
+    let config = WriterConfig {
+        batch_samples: 20,
+        batch_interval: Duration::from_millis(600),
+    };
+    let store = Store::open(&path, config).unwrap();
+    let h = store.handle();
+    let reader = store.reader().unwrap();
+    // 10 samples: below the count threshold, so nothing is visible until the interval passes.
+    send_samples(&h, batch(1, 0, 1, 0, 10));
+    std::thread::sleep(Duration::from_millis(30));
+    assert_eq!(
+        reader.sample_count(None).unwrap(),
+        0,
+        "committed before the batch filled"
+    );
+    // Time-based commit: bounded wait for the interval to pass.
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    while reader.sample_count(None).unwrap() < 10 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "interval commit never happened"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Count-based commit: 25 samples cross the 20-sample threshold at once.
+    send_samples(&h, batch(1, 0, 1, 10, 25));
+    // Visible well before the 600 ms interval could have passed.
+    let deadline = std::time::Instant::now() + Duration::from_millis(400);
+    while reader.sample_count(None).unwrap() < 35 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "count commit did not happen promptly"
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    drop(h);
+    store.close().unwrap();
+}
+
+#[test]
+fn reopening_keeps_data_and_dedupes_across_restarts() {
+    let path = temp_db("reopen");
+    {
+        let store = Store::open(&path, WriterConfig::default()).unwrap();
+        let h = store.handle();
+        send_samples(&h, batch(3, 0, 1, 0, 8));
+        h.blocking_send(StoreMsg::Status {
+            status: status(3, 1, Some(0)),
+            received_ms: unix_ms(),
+        })
+        .unwrap();
+        drop(h);
+        store.close().unwrap();
+    }
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let h = store.handle();
+    // The gateway restarted and the node resends everything: all duplicates.
+    send_samples(&h, batch(3, 0, 1, 0, 8));
+    h.blocking_flush().unwrap();
+    let r = store.reader().unwrap();
+    assert_eq!(r.sample_count(None).unwrap(), 8);
+    let node = r.node(3, unix_ms()).unwrap().unwrap();
+    assert_eq!(node.samples_stored, 8);
+    assert_eq!(node.duplicates, 8);
+    assert_eq!(node.hops, Some(1));
+    assert_eq!(
+        node.params,
+        vec![ActiveParam {
+            sensor: 0,
+            triad: "accel".into(),
+            version: 3,
+            since_ms: node.params[0].since_ms,
+            source: "status".into(),
+        }]
+    );
+    drop(h);
+    store.close().unwrap();
+}
+
+#[test]
+fn nodes_in_depth_order_with_losses() {
+    let path = temp_db("depth");
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let h = store.handle();
+    let now = unix_ms();
+    for (node, hops, parent) in [(3, 3, Some(2)), (1, 1, Some(0)), (2, 2, Some(1))] {
+        h.blocking_send(StoreMsg::Status {
+            status: status(node, hops, parent),
+            received_ms: now,
+        })
+        .unwrap();
+    }
+    h.blocking_send(StoreMsg::NodeSeen {
+        node: 9,
+        boot_epoch: 1,
+        at_ms: now,
+    })
+    .unwrap();
+    for (count, reason) in [
+        (5, LossReason::RingOverflow),
+        (2, LossReason::OriginRestarted),
+    ] {
+        h.blocking_send(StoreMsg::Loss {
+            origin: 3,
+            sensor: 0,
+            boot_epoch: 1,
+            first_seq: 100,
+            count,
+            reason,
+            at_ms: now,
+        })
+        .unwrap();
+    }
+    h.blocking_flush().unwrap();
+    let r = store.reader().unwrap();
+    let nodes = r.nodes(now + 1500).unwrap();
+    let ids: Vec<u16> = nodes.iter().map(|n| n.id).collect();
+    assert_eq!(
+        ids,
+        vec![1, 2, 3, 9],
+        "depth order, never-reported hops last"
+    );
+    assert_eq!(nodes[2].gaps, 2);
+    assert_eq!(nodes[2].samples_lost, 7);
+    assert_eq!(nodes[2].parent, Some(2));
+    assert_eq!(nodes[0].link_quality_pct, Some(100.0));
+    assert!((nodes[0].last_seen_s - 1.5).abs() < 1e-9);
+    let t = r.totals().unwrap();
+    assert_eq!(t.losses_by_reason.get("ring_overflow"), Some(&5));
+    assert_eq!(t.losses_by_reason.get("origin_restarted"), Some(&2));
+    assert_eq!(r.reported_sensors(1).unwrap(), Some(vec![0]));
+    assert_eq!(r.reported_sensors(9).unwrap(), None);
+    drop(h);
+    store.close().unwrap();
+}
+
+#[test]
+fn pushes_acks_and_parameter_history() {
+    let path = temp_db("history");
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let h = store.handle();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .build()
+        .unwrap();
+    let id = rt.block_on(h.new_push(param_set(1, 1))).unwrap();
+    let r = store.reader().unwrap();
+    // The push is committed before new_push returns.
+    let p = r.push(id).unwrap().unwrap();
+    assert_eq!((p.state.as_str(), p.version, p.attempts), ("pending", 1, 0));
+    assert_eq!(r.max_param_version(1, 0, "accel").unwrap(), 1);
+    assert_eq!(r.max_param_version(1, 0, "gyro").unwrap(), 0);
+    // The same version again is refused.
+    assert!(matches!(
+        rt.block_on(h.new_push(param_set(1, 1))),
+        Err(StoreError::VersionExists { version: 1 })
+    ));
+
+    h.blocking_send(StoreMsg::PushUpdate {
+        push_id: id,
+        state: PushRecordState::Pending,
+        attempts: 2,
+        at_ms: 10,
+    })
+    .unwrap();
+    let ack = ParamAck {
+        node: 1,
+        sensor: 0,
+        triad: Triad::Accel,
+        version: 1,
+        digest: [0; 16],
+        outcome: ParamOutcome::Applied,
+    };
+    h.blocking_send(StoreMsg::Ack { ack, at_ms: 20 }).unwrap();
+    h.blocking_send(StoreMsg::PushUpdate {
+        push_id: id,
+        state: PushRecordState::Applied,
+        attempts: 2,
+        at_ms: 20,
+    })
+    .unwrap();
+    // A late update after the final state does not change it.
+    h.blocking_send(StoreMsg::PushUpdate {
+        push_id: id,
+        state: PushRecordState::Failed,
+        attempts: 3,
+        at_ms: 30,
+    })
+    .unwrap();
+    // Version 2 is pushed and rejected.
+    let id2 = rt.block_on(h.new_push(param_set(1, 2))).unwrap();
+    let rej = PushRecordState::Rejected(RejectReason::IllConditioned);
+    h.blocking_send(StoreMsg::PushUpdate {
+        push_id: id2,
+        state: rej,
+        attempts: 1,
+        at_ms: 40,
+    })
+    .unwrap();
+    h.blocking_flush().unwrap();
+
+    let p = r.push(id).unwrap().unwrap();
+    assert_eq!(
+        (p.state.as_str(), p.attempts, p.finished_ms),
+        ("applied", 2, Some(20))
+    );
+    let p2 = r.push(id2).unwrap().unwrap();
+    assert_eq!(p2.state, "rejected");
+    assert_eq!(p2.reason.as_deref(), Some("ill_conditioned"));
+    assert!(r.push(999).unwrap().is_none());
+    // Version 1 active since the ack.
+    let conn = Connection::open(&path).unwrap();
+    let hist: Vec<(i64, String)> = conn
+        .prepare("SELECT version, source FROM param_activations WHERE node = 1 ORDER BY id")
+        .unwrap()
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(hist, vec![(1, "ack".to_string())]);
+    let acks: i64 = conn
+        .query_row("SELECT COUNT(*) FROM param_acks", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(acks, 1);
+    let t = r.totals().unwrap();
+    assert_eq!(t.pushes_by_state.get("applied"), Some(&1));
+    assert_eq!(t.pushes_by_state.get("rejected"), Some(&1));
+    assert_eq!(r.max_param_version(1, 0, "accel").unwrap(), 2);
+    drop(h);
+    store.close().unwrap();
+}
+
+#[test]
+fn reader_refuses_missing_or_foreign_files() {
+    let path = temp_db("foreign");
+    assert!(
+        StoreReader::open(&path).is_err(),
+        "a missing file is not created"
+    );
+    assert!(!path.exists());
+    Connection::open(&path)
+        .unwrap()
+        .execute_batch("CREATE TABLE x (y)")
+        .unwrap();
+    assert!(matches!(
+        StoreReader::open(&path),
+        Err(StoreError::NotAGatewayDb { .. })
+    ));
+}
