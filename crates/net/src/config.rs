@@ -23,6 +23,15 @@ pub struct NodeConfig {
     pub max_link_retries: u8,
     /// A parent not heard for this long is dropped and the route repaired.
     pub parent_timeout: Duration,
+    /// Lower bound of the end-to-end resend timer of own samples (it adapts upward to the
+    /// measured gateway ack latency, and backs off on every resend).
+    pub e2e_resend_timeout: Duration,
+    /// Unsent contiguous own batches are merged up to this many samples per frame.
+    pub max_batch_samples: usize,
+    /// Bound on the neighbour table.
+    pub neighbor_capacity: usize,
+    /// Bound on the downward route table.
+    pub route_capacity: usize,
 }
 
 impl NodeConfig {
@@ -37,6 +46,10 @@ impl NodeConfig {
             downlink_queue_bytes: 8 * 1024,
             max_link_retries: 6,
             parent_timeout: Duration::from_secs(20),
+            e2e_resend_timeout: Duration::from_secs(8),
+            max_batch_samples: borelink_proto::MAX_SAMPLES_PER_BATCH,
+            neighbor_capacity: 32,
+            route_capacity: 256,
         }
     }
 }
@@ -44,6 +57,8 @@ impl NodeConfig {
 /// Configuration of the surface gateway's protocol machine.
 #[derive(Clone, Debug)]
 pub struct GatewayConfig {
+    /// The gateway's boot epoch (advertised in beacons; increment on every start).
+    pub boot_epoch: u32,
     pub link_bit_rate_bps: u32,
     pub beacon_interval: Duration,
     /// How often each origin stream is acknowledged end to end (also sent on progress).
@@ -54,11 +69,23 @@ pub struct GatewayConfig {
     pub reorder_capacity_samples: usize,
     pub downlink_queue_bytes: usize,
     pub max_link_retries: u8,
+    /// A pending push is resent this long after its last transmission (doubling, capped
+    /// at four times this) until acknowledged or the deadline passes.
+    pub push_retry_interval: Duration,
+    /// Share of the link bit rate the end-to-end acks may use (token bucket), in percent.
+    pub e2e_ack_budget_percent: u8,
+    /// Bounds on the neighbour table, the downward route table and the origin streams.
+    pub neighbor_capacity: usize,
+    pub route_capacity: usize,
+    pub stream_capacity: usize,
+    /// Bound on the pushes tracked (finished ones are forgotten oldest first).
+    pub push_capacity: usize,
 }
 
 impl Default for GatewayConfig {
     fn default() -> Self {
         GatewayConfig {
+            boot_epoch: 1,
             link_bit_rate_bps: 57_600,
             beacon_interval: Duration::from_secs(5),
             e2e_ack_interval: Duration::from_secs(2),
@@ -66,6 +93,12 @@ impl Default for GatewayConfig {
             reorder_capacity_samples: 20 * 600,
             downlink_queue_bytes: 16 * 1024,
             max_link_retries: 6,
+            push_retry_interval: Duration::from_secs(10),
+            e2e_ack_budget_percent: 4,
+            neighbor_capacity: 32,
+            route_capacity: 256,
+            stream_capacity: 256 * borelink_proto::MAX_SENSORS_PER_NODE,
+            push_capacity: 1024,
         }
     }
 }

@@ -22,6 +22,8 @@ pub enum DropReason {
     RetriesExhausted,
     Corrupt,
     Duplicate,
+    /// Too large to encode as one frame.
+    Oversize,
 }
 
 /// Events from a string node's machine.
@@ -74,8 +76,16 @@ pub enum GatewayEvent {
         reason: LossReason,
     },
     Status(NodeStatus),
-    PushUpdate { id: PushId, state: PushState },
+    PushUpdate {
+        id: PushId,
+        state: PushState,
+    },
     /// First frame ever heard from this origin, or a new boot epoch of it.
-    NodeSeen { node: NodeId, boot_epoch: u32 },
-    FrameDropped { reason: DropReason },
+    NodeSeen {
+        node: NodeId,
+        boot_epoch: u32,
+    },
+    FrameDropped {
+        reason: DropReason,
+    },
 }

@@ -1,19 +1,78 @@
 //! The surface gateway's protocol machine: rank-0 beacons, deduplication by
-//! (origin, boot epoch, seq), per-origin gap tracking and in-order delivery, end-to-end
-//! acks, and parameter pushes with retries until acknowledged or failed.
+//! (origin, boot epoch, sensor, seq), per-origin gap tracking and in-order delivery
+//! ([`crate::stream`]), end-to-end acks under an air-time budget, downward routes learned
+//! from upward traffic, and parameter pushes with retries until acknowledged or failed
+//! ([`crate::push`]).
 
-use crate::{GatewayConfig, GatewayEvent, Instant, PushId, PushState, Transmit};
-use borelink_proto::ParamSet;
+use crate::links::{LinkTiming, Links, RouteTable};
+use crate::node::{encoded_size, jitter, max_frame_bytes};
+use crate::push::Pushes;
+use crate::queue::{Class, Dest, Queued, Queues};
+use crate::stats::GatewayStats;
+use crate::stream::{Stream, StreamInfo, StreamMeta, StreamOut};
+use crate::wire;
+use crate::{
+    DropReason, Duration, GatewayConfig, GatewayEvent, Instant, PushId, PushState, Transmit,
+};
+use borelink_proto::{
+    Beacon, Message, NodeId, NodeStatus, ParamSet, SampleBatch, GATEWAY_ID, MAX_SAMPLES_PER_BATCH,
+};
+use std::collections::{BTreeMap, VecDeque};
+
+const MAX_EVENTS: usize = 65_536;
+
+#[derive(Clone, Debug)]
+struct OriginInfo {
+    boot_epoch: u32,
+    last_heard: Instant,
+    /// Latest `next_seq` per sensor from the origin's status (closes an epoch precisely).
+    next_seq: BTreeMap<u8, u32>,
+}
 
 /// The gateway's protocol machine. See the crate docs for the driving contract.
 pub struct Gateway {
     config: GatewayConfig,
+    links: Links,
+    routes: RouteTable,
+    down: Queues,
+    origins: BTreeMap<NodeId, OriginInfo>,
+    streams: BTreeMap<(NodeId, u8), Stream>,
+    pushes: Pushes,
+    beacon_seq: u16,
+    next_beacon: Instant,
+    beacon_pending: bool,
+    ack_tokens: f64,
+    tokens_at: Instant,
+    next_ack_check: Option<Instant>,
+    events: VecDeque<GatewayEvent>,
+    stats: GatewayStats,
 }
 
 impl Gateway {
     pub fn new(config: GatewayConfig, now: Instant) -> Self {
-        let _ = now;
-        Gateway { config }
+        let timing = LinkTiming::from_bit_rate(config.link_bit_rate_bps, max_frame_bytes());
+        Gateway {
+            links: Links::new(
+                GATEWAY_ID,
+                config.boot_epoch,
+                timing,
+                config.neighbor_capacity,
+            ),
+            routes: RouteTable::new(config.route_capacity),
+            down: Queues::new(config.downlink_queue_bytes, max_frame_bytes()),
+            origins: BTreeMap::new(),
+            streams: BTreeMap::new(),
+            pushes: Pushes::new(config.push_capacity, config.push_retry_interval),
+            beacon_seq: 0,
+            next_beacon: now + jitter(config.beacon_interval, GATEWAY_ID, 0),
+            beacon_pending: true,
+            ack_tokens: 0.0,
+            tokens_at: now,
+            next_ack_check: None,
+            events: VecDeque::new(),
+            stats: GatewayStats::default(),
+            config,
+        }
     }
 
     pub fn config(&self) -> &GatewayConfig {
@@ -21,37 +80,497 @@ impl Gateway {
     }
 
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
-        let _ = (now, bytes);
-        todo!("net: handle_frame")
+        let frame = match wire::decode(bytes) {
+            Ok(f) => f,
+            Err(_) => {
+                self.drop_counted(DropReason::Corrupt);
+                return;
+            }
+        };
+        if frame.sender == GATEWAY_ID {
+            return;
+        }
+        self.stats.frames_received += 1;
+        for item in self.links.heard(now, frame.sender, &[]) {
+            self.push_down(item);
+        }
+        match (frame.receiver, frame.message) {
+            (None, Message::Beacon(b)) => {
+                self.links.on_beacon(now, frame.sender, &b);
+            }
+            (Some(GATEWAY_ID), Message::LinkAck(ack)) => {
+                let _ = self.links.on_ack(now, frame.sender, ack);
+            }
+            (Some(GATEWAY_ID), msg) => {
+                if !self.links.on_unicast(now, frame.sender, frame.link_seq) {
+                    self.stats.dropped.add(DropReason::Duplicate);
+                    return;
+                }
+                self.dispatch(now, frame.sender, msg);
+            }
+            _ => {}
+        }
+        self.schedule_acks(now);
+    }
+
+    fn dispatch(&mut self, now: Instant, from: NodeId, msg: Message) {
+        let origin = match &msg {
+            Message::Samples(b) => b.origin,
+            Message::Status(s) => s.node,
+            Message::ParamAck(a) => a.node,
+            _ => return,
+        };
+        self.routes.learn(origin, from, now);
+        if from != origin {
+            self.routes.learn(from, from, now);
+        }
+        self.pushes.node_heard(origin, now);
+        match msg {
+            Message::Samples(b) => {
+                if self.origin_epoch(now, b.origin, b.boot_epoch) {
+                    self.on_samples(now, b);
+                } else {
+                    self.drop_counted(DropReason::Duplicate);
+                }
+            }
+            Message::Status(s) => {
+                if self.origin_epoch(now, s.node, s.boot_epoch) {
+                    self.on_status(s.clone());
+                }
+                self.push_event(GatewayEvent::Status(s));
+            }
+            Message::ParamAck(a) => {
+                if let Some((id, state)) = self.pushes.on_ack(&a) {
+                    self.stats.pushes_acknowledged += 1;
+                    self.push_event(GatewayEvent::PushUpdate { id, state });
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// Track the origin's boot epoch; `false` if `epoch` is older than the one known.
+    fn origin_epoch(&mut self, now: Instant, origin: NodeId, epoch: u32) -> bool {
+        let known = self.origins.get(&origin).map(|o| o.boot_epoch);
+        match known {
+            Some(e) if epoch < e => return false,
+            Some(e) if epoch == e => {}
+            _ => {
+                if known.is_some() {
+                    self.close_epoch(origin);
+                }
+                self.push_event(GatewayEvent::NodeSeen {
+                    node: origin,
+                    boot_epoch: epoch,
+                });
+                self.origins.insert(
+                    origin,
+                    OriginInfo {
+                        boot_epoch: epoch,
+                        last_heard: now,
+                        next_seq: BTreeMap::new(),
+                    },
+                );
+            }
+        }
+        if let Some(o) = self.origins.get_mut(&origin) {
+            o.last_heard = now;
+        }
+        true
+    }
+
+    /// A new epoch of `origin` began: its old streams end; their holes are lost.
+    fn close_epoch(&mut self, origin: NodeId) {
+        let hints = self
+            .origins
+            .get(&origin)
+            .map(|o| o.next_seq.clone())
+            .unwrap_or_default();
+        let keys: Vec<(NodeId, u8)> = self
+            .streams
+            .range((origin, 0)..=(origin, u8::MAX))
+            .map(|(k, _)| *k)
+            .collect();
+        for key in keys {
+            if let Some(mut s) = self.streams.remove(&key) {
+                let mut out = Vec::new();
+                s.close(hints.get(&key.1).copied().unwrap_or(0), &mut out);
+                self.emit(&s.clone_meta(), out);
+            }
+        }
+    }
+
+    fn stream_mut(&mut self, now: Instant, origin: NodeId, sensor: u8, epoch: u32) -> &mut Stream {
+        if !self.streams.contains_key(&(origin, sensor))
+            && self.streams.len() >= self.config.stream_capacity
+        {
+            // Forget the stream of the origin heard least recently.
+            let victim = self
+                .streams
+                .keys()
+                .min_by_key(|(o, _)| self.origins.get(o).map_or(Instant::ZERO, |i| i.last_heard))
+                .copied();
+            if let Some(v) = victim {
+                self.streams.remove(&v);
+            }
+        }
+        let _ = now;
+        self.streams
+            .entry((origin, sensor))
+            .or_insert_with(|| Stream::new(origin, sensor, epoch))
+    }
+
+    fn on_samples(&mut self, now: Instant, b: SampleBatch) {
+        let cap = self
+            .config
+            .reorder_capacity_samples
+            .max(MAX_SAMPLES_PER_BATCH);
+        let s = self.stream_mut(now, b.origin, b.sensor, b.boot_epoch);
+        let before = s.duplicates;
+        let mut out = Vec::new();
+        s.on_batch(&b, cap, &mut out);
+        let dups = s.duplicates - before;
+        let s = s.clone_meta();
+        self.stats.duplicate_samples += dups;
+        self.emit(&s, out);
+    }
+
+    fn on_status(&mut self, st: NodeStatus) {
+        if let Some(o) = self.origins.get_mut(&st.node) {
+            for sensor in &st.sensors {
+                o.next_seq.insert(sensor.sensor, sensor.next_seq);
+            }
+        }
+        for sensor in &st.sensors {
+            if let Some(s) = self.streams.get_mut(&(st.node, sensor.sensor)) {
+                if s.boot_epoch == st.boot_epoch && sensor.oldest_retained_seq > s.next_expected() {
+                    let mut out = Vec::new();
+                    s.declare_gone(
+                        sensor.oldest_retained_seq,
+                        crate::LossReason::RingOverflow,
+                        &mut out,
+                    );
+                    let meta = s.clone_meta();
+                    self.emit(&meta, out);
+                }
+            }
+        }
+    }
+
+    fn emit(&mut self, s: &StreamMeta, out: Vec<StreamOut>) {
+        for o in out {
+            match o {
+                StreamOut::Delivered(b) => {
+                    self.stats.samples_delivered += b.samples.0.len() as u64;
+                    self.push_event(GatewayEvent::Delivered(b));
+                }
+                StreamOut::Lost {
+                    first_seq,
+                    count,
+                    reason,
+                } => {
+                    self.stats.samples_lost.add(reason, u64::from(count));
+                    self.push_event(GatewayEvent::SamplesLost {
+                        origin: s.origin,
+                        sensor: s.sensor,
+                        boot_epoch: s.boot_epoch,
+                        first_seq,
+                        count,
+                        reason,
+                    });
+                }
+            }
+        }
+    }
+
+    /// Queue end-to-end acks for streams that need one, within the air-time budget.
+    fn schedule_acks(&mut self, now: Instant) {
+        let budget = f64::from(self.config.link_bit_rate_bps) / 8.0
+            * f64::from(self.config.e2e_ack_budget_percent.max(1))
+            / 100.0;
+        let burst = (budget * 2.0).max(256.0);
+        let dt = now.saturating_duration_since(self.tokens_at).as_secs_f64();
+        self.ack_tokens = (self.ack_tokens + dt * budget).min(burst);
+        self.tokens_at = now;
+        let interval = self.config.e2e_ack_interval;
+        let mut due: Vec<(Instant, (NodeId, u8))> = Vec::new();
+        let mut next: Option<Instant> = None;
+        for (k, s) in &self.streams {
+            if !s.dirty {
+                continue;
+            }
+            let wait = if s.dup_since_ack {
+                interval / 4
+            } else if s.progress_since_ack >= 4 * MAX_SAMPLES_PER_BATCH as u64 {
+                interval / 8
+            } else {
+                interval
+            };
+            let at = s.last_ack_at.map_or(now, |t| t + wait);
+            if at <= now {
+                due.push((s.last_ack_at.unwrap_or(Instant::ZERO), *k));
+            } else {
+                next = Some(next.map_or(at, |n: Instant| n.min(at)));
+            }
+        }
+        due.sort();
+        for (_, key) in due {
+            let Some(s) = self.streams.get(&key) else {
+                continue;
+            };
+            let ack = s.ack();
+            let msg = Message::EndToEndAck(ack);
+            let Some(size) = encoded_size(GATEWAY_ID, &msg) else {
+                continue;
+            };
+            if self.ack_tokens < size as f64 {
+                let wait = Duration::from_secs_f64((size as f64 - self.ack_tokens) / budget);
+                let at = now + wait.max(Duration::from_millis(1));
+                next = Some(next.map_or(at, |n| n.min(at)));
+                break;
+            }
+            if self.routes.next_hop(key.0).is_none() && self.links.get(key.0).is_none() {
+                continue;
+            }
+            self.ack_tokens -= size as f64;
+            // The newest ack supersedes a queued older one for the same stream.
+            let _ = self.down.remove_where(|q| {
+                matches!(&q.msg, Message::EndToEndAck(a) if a.origin == key.0 && a.sensor == key.1)
+            });
+            self.push_down(Queued {
+                msg,
+                class: Class::Control,
+                origin: GATEWAY_ID,
+                dest: Dest::Down(key.0),
+                size,
+                reroutes: 0,
+            });
+            self.stats.e2e_acks_sent += 1;
+            if let Some(s) = self.streams.get_mut(&key) {
+                s.mark_acked();
+                s.last_ack_at = Some(now);
+            }
+        }
+        self.next_ack_check = next;
+    }
+
+    fn push_down(&mut self, item: Queued) {
+        for _ in self.down.push(item, false) {
+            self.drop_counted(DropReason::QueueFull);
+        }
+    }
+
+    fn drop_counted(&mut self, reason: DropReason) {
+        self.stats.dropped.add(reason);
+        self.push_event(GatewayEvent::FrameDropped { reason });
+    }
+
+    fn push_event(&mut self, ev: GatewayEvent) {
+        if self.events.len() >= MAX_EVENTS {
+            self.events.pop_front();
+        }
+        self.events.push_back(ev);
+    }
+
+    fn next_hop(&self, target: NodeId) -> Option<NodeId> {
+        self.routes
+            .next_hop(target)
+            .or_else(|| self.links.get(target).map(|p| p.id))
     }
 
     pub fn handle_timeout(&mut self, now: Instant) {
-        let _ = now;
-        todo!("net: handle_timeout")
+        for (peer, items) in self.links.on_timeout(now, self.config.max_link_retries) {
+            for _ in items {
+                self.drop_counted(DropReason::RetriesExhausted);
+            }
+            self.routes.remove_via(peer);
+        }
+        if now >= self.next_beacon {
+            self.beacon_pending = true;
+            self.beacon_seq = self.beacon_seq.wrapping_add(1);
+            self.next_beacon =
+                now + jitter(self.config.beacon_interval, GATEWAY_ID, self.beacon_seq);
+        }
+        for (id, state) in self.pushes.expire(now) {
+            self.stats.pushes_failed += 1;
+            self.push_event(GatewayEvent::PushUpdate { id, state });
+        }
+        for id in self.pushes.due(now) {
+            let Some(p) = self.pushes.get(id) else {
+                continue;
+            };
+            let target = p.set.body.target;
+            if self.next_hop(target).is_none() {
+                self.pushes.defer(id, now);
+                continue;
+            }
+            let msg = Message::Params(p.set.clone());
+            let Some(size) = encoded_size(GATEWAY_ID, &msg) else {
+                self.drop_counted(DropReason::Oversize);
+                self.pushes.defer(id, now);
+                continue;
+            };
+            self.push_down(Queued {
+                msg,
+                class: Class::Control,
+                origin: GATEWAY_ID,
+                dest: Dest::Down(target),
+                size,
+                reroutes: 0,
+            });
+            self.stats.push_transmissions += 1;
+            if let Some(state) = self.pushes.sent(id, now) {
+                self.push_event(GatewayEvent::PushUpdate { id, state });
+            }
+        }
+        let horizon = self.config.e2e_ack_interval * 30;
+        if let Some(before) = now.as_micros().checked_sub(horizon.as_micros() as u64) {
+            self.routes.expire(Instant(before));
+            self.links.expire(Instant(before), &[]);
+        }
+        self.schedule_acks(now);
     }
 
     pub fn poll_transmit(&mut self, now: Instant) -> Option<Transmit> {
-        let _ = now;
-        todo!("net: poll_transmit")
+        let bytes = self.next_frame(now)?;
+        self.stats.frames_sent += 1;
+        self.stats.bytes_sent += bytes.len() as u64;
+        Some(Transmit { bytes })
+    }
+
+    fn next_frame(&mut self, now: Instant) -> Option<Vec<u8>> {
+        if let Some(b) = self.links.poll_due_ack(now) {
+            self.stats.acks_sent += 1;
+            return Some(b);
+        }
+        if let Some(b) = self.links.poll_retransmit(now) {
+            self.stats.retransmissions += 1;
+            return Some(b);
+        }
+        if self.beacon_pending {
+            self.beacon_pending = false;
+            let b = Beacon {
+                rank: 0,
+                hops: 0,
+                parent: None,
+                seq: self.beacon_seq,
+                boot_epoch: self.config.boot_epoch,
+            };
+            if let Ok(bytes) = wire::encode(&wire::frame(GATEWAY_ID, None, 0, Message::Beacon(b))) {
+                self.stats.beacons_sent += 1;
+                return Some(bytes);
+            }
+        }
+        for _ in 0..64 {
+            let links = &self.links;
+            let routes = &self.routes;
+            let ok = |q: &Queued| match q.dest {
+                Dest::Down(t) => routes
+                    .next_hop(t)
+                    .or_else(|| links.get(t).map(|p| p.id))
+                    .is_none_or(|h| links.can_send(h)),
+                Dest::Up => true,
+            };
+            let Some(item) = self.down.pop(ok, true) else {
+                break;
+            };
+            let target = match item.dest {
+                Dest::Down(t) => t,
+                Dest::Up => continue,
+            };
+            let Some(hop) = self.next_hop(target) else {
+                self.drop_counted(DropReason::NoRoute);
+                continue;
+            };
+            match self.links.send_new(now, hop, item) {
+                Ok(bytes) => return Some(bytes),
+                Err(_) => self.drop_counted(DropReason::Oversize),
+            }
+        }
+        if let Some(b) = self.links.poll_owed_ack() {
+            self.stats.acks_sent += 1;
+            return Some(b);
+        }
+        None
     }
 
     pub fn poll_timeout(&self) -> Option<Instant> {
-        todo!("net: poll_timeout")
+        [
+            self.links.next_timeout(),
+            Some(self.next_beacon),
+            self.next_ack_check,
+            self.pushes.next_timeout(),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
     }
 
     pub fn poll_event(&mut self) -> Option<GatewayEvent> {
-        todo!("net: poll_event")
+        self.events.pop_front()
     }
 
     /// Start pushing a signed parameter set to `set.body.target`; retried until the node
     /// acknowledges or the deadline passes. Progress comes as `GatewayEvent::PushUpdate`.
     pub fn push_params(&mut self, now: Instant, set: ParamSet) -> PushId {
-        let _ = (now, set);
-        todo!("net: push_params")
+        self.stats.pushes_started += 1;
+        match self.pushes.start(now, set, self.config.push_deadline) {
+            Ok(id) => {
+                self.push_event(GatewayEvent::PushUpdate {
+                    id,
+                    state: PushState::Pending { attempts: 0 },
+                });
+                self.handle_timeout(now);
+                id
+            }
+            Err(id) => {
+                self.stats.pushes_failed += 1;
+                self.push_event(GatewayEvent::PushUpdate {
+                    id,
+                    state: PushState::Failed { attempts: 0 },
+                });
+                id
+            }
+        }
     }
 
     pub fn push_state(&self, id: PushId) -> Option<PushState> {
-        let _ = id;
-        todo!("net: push_state")
+        self.pushes.state(id)
+    }
+
+    /// Every tracked push and its state.
+    pub fn pushes(&self) -> Vec<(PushId, PushState)> {
+        self.pushes
+            .iter()
+            .map(|(id, p)| (id, p.state.clone()))
+            .collect()
+    }
+
+    pub fn stats(&self) -> GatewayStats {
+        self.stats
+    }
+
+    /// Per origin sensor stream: delivered count, losses, open gaps.
+    pub fn streams(&self) -> Vec<StreamInfo> {
+        self.streams.values().map(Stream::info).collect()
+    }
+
+    pub fn stream(&self, origin: NodeId, sensor: u8) -> Option<StreamInfo> {
+        self.streams.get(&(origin, sensor)).map(Stream::info)
+    }
+
+    /// Downward routes: `(origin, next hop)`.
+    pub fn routes(&self) -> Vec<(NodeId, NodeId)> {
+        self.routes.iter().collect()
+    }
+
+    /// Neighbours heard directly.
+    pub fn neighbors(&self) -> Vec<NodeId> {
+        self.links.iter().map(|p| p.id).collect()
+    }
+
+    /// Bytes queued for the downlink plus bytes in transmit windows.
+    pub fn queue_bytes(&self) -> usize {
+        self.down.bytes() + self.links.in_flight_bytes()
     }
 }

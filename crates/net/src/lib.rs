@@ -16,15 +16,26 @@ pub mod time;
 
 pub use time::{Duration, Instant};
 
+pub mod arq;
 pub mod config;
 pub mod event;
 pub mod gateway;
+pub mod links;
 pub mod node;
+pub mod push;
+pub mod queue;
+pub mod ring;
+pub mod routing;
+pub mod stats;
+pub mod stream;
+pub mod wire;
 
 pub use config::{GatewayConfig, NodeConfig};
 pub use event::{DropReason, GatewayEvent, LossReason, NodeEvent, PushId, PushState};
 pub use gateway::Gateway;
-pub use node::Node;
+pub use node::{NeighborInfo, Node};
+pub use stats::{DropCounts, GatewayStats, LossCounts, NodeStats};
+pub use stream::StreamInfo;
 
 /// One frame to put on the medium: the complete datagram (framing included).
 #[derive(Clone, Debug, PartialEq, Eq)]

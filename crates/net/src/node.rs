@@ -1,22 +1,111 @@
 //! The string node's protocol machine: routing toward the gateway, relaying both ways,
 //! hop-by-hop ARQ, bounded priority queues with per-origin fairness, and the origin's
-//! end-to-end resend ring.
+//! end-to-end resend ring. Parent selection and repair live in [`crate::routing`].
 
-use crate::{Instant, NodeConfig, NodeEvent, Transmit};
-use borelink_proto::{NodeStatus, ParamAck, SampleBatch};
+use crate::links::{LinkTiming, Links, RouteTable, INFINITE_RANK};
+use crate::queue::{Class, Dest, Queued, Queues};
+use crate::ring::Ring;
+use crate::stats::NodeStats;
+use crate::wire;
+use crate::{DropReason, Duration, Instant, NodeConfig, NodeEvent, Transmit};
+use borelink_proto::{
+    Beacon, Message, NodeId, NodeStatus, ParamAck, SampleBatch, SensorStatus, Triad, MAX_FRAME_LEN,
+    MAX_SAMPLES_PER_BATCH, MAX_SENSORS_PER_NODE,
+};
+use std::collections::VecDeque;
+
+/// A frame taken back from failing next hops more often than this is dropped.
+pub const MAX_REROUTES: u8 = 3;
+/// Recent parameter-set answers remembered to re-acknowledge retries.
+const RECENT_PARAMS: usize = 16;
+/// Bound on queued events (oldest dropped first if the driver never polls).
+const MAX_EVENTS: usize = 4096;
+
+/// A neighbour as the node sees it (read-only introspection).
+#[derive(Clone, Debug, PartialEq)]
+pub struct NeighborInfo {
+    pub id: NodeId,
+    pub rank: Option<u16>,
+    pub hops: Option<u8>,
+    pub parent: Option<NodeId>,
+    /// Link cost in ETX × 16.
+    pub link_cost: u32,
+    pub last_heard: Instant,
+    pub srtt: Option<Duration>,
+    pub rto: Duration,
+    pub in_flight: usize,
+}
+
+#[derive(Clone, Debug)]
+pub(crate) struct ParamMemo {
+    pub key: (u8, Triad, u64),
+    pub ack: Option<ParamAck>,
+}
 
 /// A string node's protocol machine. See the crate docs for the driving contract.
 pub struct Node {
-    config: NodeConfig,
-    boot_epoch: u32,
+    pub(crate) config: NodeConfig,
+    pub(crate) boot_epoch: u32,
+    pub(crate) started: Instant,
+    pub(crate) links: Links,
+    pub(crate) up: Queues,
+    pub(crate) down: Queues,
+    pub(crate) ring: Ring,
+    pub(crate) routes: RouteTable,
+    pub(crate) parent: Option<NodeId>,
+    pub(crate) backup: Option<NodeId>,
+    pub(crate) rank: u16,
+    pub(crate) hops: u8,
+    pub(crate) hold_down_until: Option<Instant>,
+    pub(crate) rank_before_loss: u16,
+    pub(crate) beacon_seq: u16,
+    pub(crate) next_beacon: Instant,
+    pub(crate) beacon_pending: bool,
+    pub(crate) last_beacon_rank: u16,
+    pub(crate) next_status: Instant,
+    pub(crate) next_maintenance: Instant,
+    pub(crate) status_template: Option<NodeStatus>,
+    pub(crate) params: VecDeque<ParamMemo>,
+    pub(crate) events: VecDeque<NodeEvent>,
+    pub(crate) stats: NodeStats,
 }
 
 impl Node {
     /// A node that just booted with `boot_epoch` (persisted and incremented by the owner on
     /// every start). It knows no neighbours yet and joins by listening to beacons.
     pub fn new(config: NodeConfig, boot_epoch: u32, now: Instant) -> Self {
-        let _ = now;
-        Node { config, boot_epoch }
+        let timing = LinkTiming::from_bit_rate(config.link_bit_rate_bps, max_frame_bytes());
+        let max_batch = config.max_batch_samples.clamp(1, MAX_SAMPLES_PER_BATCH);
+        Node {
+            links: Links::new(config.id, boot_epoch, timing, config.neighbor_capacity),
+            up: Queues::new(config.uplink_queue_bytes, max_frame_bytes()),
+            down: Queues::new(config.downlink_queue_bytes, max_frame_bytes()),
+            ring: Ring::new(
+                config.ring_capacity_samples,
+                max_batch,
+                config.e2e_resend_timeout,
+            ),
+            routes: RouteTable::new(config.route_capacity),
+            parent: None,
+            backup: None,
+            rank: INFINITE_RANK,
+            hops: u8::MAX,
+            hold_down_until: None,
+            rank_before_loss: INFINITE_RANK,
+            beacon_seq: 0,
+            next_beacon: now + config.beacon_interval,
+            beacon_pending: false,
+            last_beacon_rank: INFINITE_RANK,
+            next_status: now + jitter(config.status_interval, config.id, 0),
+            next_maintenance: now + maintenance_tick(&config),
+            status_template: None,
+            params: VecDeque::new(),
+            events: VecDeque::new(),
+            stats: NodeStats::default(),
+            started: now,
+            boot_epoch,
+            config,
+        }
     }
 
     pub fn config(&self) -> &NodeConfig {
@@ -29,54 +118,573 @@ impl Node {
 
     /// A frame heard on the medium (datagram form, framing included).
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
-        let _ = (now, bytes);
-        todo!("net: handle_frame")
+        let frame = match wire::decode(bytes) {
+            Ok(f) => f,
+            Err(_) => {
+                self.drop_counted(DropReason::Corrupt);
+                return;
+            }
+        };
+        let me = self.config.id;
+        if frame.sender == me {
+            return;
+        }
+        self.stats.frames_received += 1;
+        let protect: Vec<NodeId> = self
+            .parent
+            .iter()
+            .chain(self.backup.iter())
+            .copied()
+            .collect();
+        let evicted = self.links.heard(now, frame.sender, &protect);
+        for item in evicted {
+            self.requeue(item);
+        }
+        match (frame.receiver, frame.message) {
+            (None, Message::Beacon(b)) => self.on_beacon(now, frame.sender, &b),
+            (Some(r), Message::LinkAck(ack)) if r == me => {
+                let _ = self.links.on_ack(now, frame.sender, ack);
+            }
+            (Some(r), msg) if r == me => {
+                if !self.links.on_unicast(now, frame.sender, frame.link_seq) {
+                    self.stats.dropped.add(DropReason::Duplicate);
+                    return;
+                }
+                self.dispatch(now, frame.sender, msg);
+            }
+            _ => {}
+        }
+    }
+
+    fn dispatch(&mut self, now: Instant, from: NodeId, msg: Message) {
+        let me = self.config.id;
+        match msg {
+            Message::Samples(_) | Message::Status(_) | Message::ParamAck(_) => {
+                let origin = upward_origin(&msg).unwrap_or(from);
+                if origin == me {
+                    self.drop_counted(DropReason::NoRoute);
+                    return;
+                }
+                self.routes.learn(origin, from, now);
+                if from != origin {
+                    self.routes.learn(from, from, now);
+                }
+                if Some(from) == self.parent {
+                    // Our parent routes through us: a loop. Leave it and repair.
+                    self.parent_failed(now, from);
+                }
+                self.stats.frames_forwarded_up += 1;
+                self.enqueue(msg, origin, Dest::Up, 0);
+            }
+            Message::Params(set) => {
+                if set.body.target == me {
+                    self.on_params(set);
+                } else {
+                    self.forward_down(Message::Params(set.clone()), set.body.target);
+                }
+            }
+            Message::EndToEndAck(ack) => {
+                if ack.origin == me {
+                    self.ring.on_ack(now, &ack);
+                } else {
+                    let target = ack.origin;
+                    self.forward_down(Message::EndToEndAck(ack), target);
+                }
+            }
+            Message::Beacon(_) | Message::LinkAck(_) => {}
+        }
+    }
+
+    fn forward_down(&mut self, msg: Message, target: NodeId) {
+        if self.next_hop_down(target).is_none() {
+            self.drop_counted(DropReason::NoRoute);
+            return;
+        }
+        self.stats.frames_forwarded_down += 1;
+        self.enqueue(msg, target, Dest::Down(target), 0);
+    }
+
+    pub(crate) fn next_hop_down(&self, target: NodeId) -> Option<NodeId> {
+        self.routes
+            .next_hop(target)
+            .or_else(|| self.links.get(target).map(|p| p.id))
+            .filter(|hop| Some(*hop) != self.parent)
+    }
+
+    fn on_params(&mut self, set: borelink_proto::ParamSet) {
+        let key = (set.body.sensor, set.body.triad, set.body.version);
+        if let Some(memo) = self.params.iter().find(|m| m.key == key) {
+            // A retry: re-acknowledge with the owner's answer, or wait for it.
+            if let Some(ack) = memo.ack.clone() {
+                self.enqueue(Message::ParamAck(ack), self.config.id, Dest::Up, 0);
+            }
+            return;
+        }
+        if self.params.len() >= RECENT_PARAMS {
+            self.params.pop_front();
+        }
+        self.params.push_back(ParamMemo { key, ack: None });
+        self.stats.params_received += 1;
+        self.push_event(NodeEvent::ParamsReceived(set));
+    }
+
+    /// Queue `msg`; drops (this frame or evicted ones) are counted.
+    pub(crate) fn enqueue(&mut self, msg: Message, origin: NodeId, dest: Dest, reroutes: u8) {
+        let Some(size) = encoded_size(self.config.id, &msg) else {
+            self.drop_counted(DropReason::Oversize);
+            return;
+        };
+        let class = Class::of(&msg);
+        let item = Queued {
+            msg,
+            class,
+            origin,
+            dest,
+            size,
+            reroutes,
+        };
+        self.push_item(item, false);
+    }
+
+    fn push_item(&mut self, item: Queued, front: bool) {
+        let q = match item.dest {
+            Dest::Up => &mut self.up,
+            Dest::Down(_) => &mut self.down,
+        };
+        let dropped = q.push(item, front);
+        for d in dropped {
+            self.drop_item(d, DropReason::QueueFull);
+        }
+    }
+
+    /// A frame taken back from a next hop that failed or was evicted: try again.
+    pub(crate) fn requeue(&mut self, mut item: Queued) {
+        item.reroutes = item.reroutes.saturating_add(1);
+        if item.reroutes > MAX_REROUTES {
+            self.drop_item(item, DropReason::RetriesExhausted);
+            return;
+        }
+        self.push_item(item, true);
+    }
+
+    pub(crate) fn drop_item(&mut self, item: Queued, reason: DropReason) {
+        if let Message::Samples(b) = &item.msg {
+            if b.origin == self.config.id {
+                // Still in the resend ring: it will go again, nothing is lost.
+                self.ring.unsend(b.sensor, b.first_seq);
+            }
+        }
+        self.drop_counted(reason);
+    }
+
+    pub(crate) fn drop_counted(&mut self, reason: DropReason) {
+        self.stats.dropped.add(reason);
+        self.push_event(NodeEvent::FrameDropped { reason });
+    }
+
+    pub(crate) fn push_event(&mut self, ev: NodeEvent) {
+        if self.events.len() >= MAX_EVENTS {
+            self.events.pop_front();
+        }
+        self.events.push_back(ev);
     }
 
     /// Called when `now >= poll_timeout()`.
     pub fn handle_timeout(&mut self, now: Instant) {
-        let _ = now;
-        todo!("net: handle_timeout")
+        for (peer, items) in self.links.on_timeout(now, self.config.max_link_retries) {
+            let was_parent = Some(peer) == self.parent;
+            for item in items {
+                match item.dest {
+                    Dest::Up => self.requeue(item),
+                    Dest::Down(_) => self.drop_item(item, DropReason::RetriesExhausted),
+                }
+            }
+            if was_parent {
+                self.parent_failed(now, peer);
+            } else {
+                self.routes.remove_via(peer);
+            }
+        }
+        if now >= self.next_beacon {
+            if self.parent.is_some() {
+                self.beacon_pending = true;
+            }
+            self.beacon_seq = self.beacon_seq.wrapping_add(1);
+            self.next_beacon =
+                now + jitter(self.config.beacon_interval, self.config.id, self.beacon_seq);
+        }
+        if now >= self.next_status {
+            self.queue_status(now);
+            self.next_status = now + self.config.status_interval;
+        }
+        let resent = self.ring.on_timeout(now);
+        self.stats.e2e_resends += resent as u64;
+        if now >= self.next_maintenance {
+            self.maintain(now);
+            self.next_maintenance = now + maintenance_tick(&self.config);
+        }
     }
 
     /// The next frame to transmit, if any; call whenever the transmitter is free.
     pub fn poll_transmit(&mut self, now: Instant) -> Option<Transmit> {
-        let _ = now;
-        todo!("net: poll_transmit")
+        let bytes = self.next_frame(now)?;
+        self.stats.frames_sent += 1;
+        self.stats.bytes_sent += bytes.len() as u64;
+        Some(Transmit { bytes })
+    }
+
+    fn next_frame(&mut self, now: Instant) -> Option<Vec<u8>> {
+        if let Some(b) = self.links.poll_due_ack(now) {
+            self.stats.acks_sent += 1;
+            return Some(b);
+        }
+        if let Some(b) = self.links.poll_retransmit(now) {
+            self.stats.retransmissions += 1;
+            return Some(b);
+        }
+        if self.beacon_pending {
+            self.beacon_pending = false;
+            if let Some(b) = self.beacon_frame() {
+                self.stats.beacons_sent += 1;
+                return Some(b);
+            }
+        }
+        // Bounded: every iteration removes one item from a queue.
+        for _ in 0..64 {
+            let Some(item) = self.pop_next(now) else {
+                break;
+            };
+            let hop = match item.dest {
+                Dest::Up => self.parent,
+                Dest::Down(t) => self.next_hop_down(t),
+            };
+            let Some(hop) = hop else {
+                match item.dest {
+                    Dest::Up => self.push_item(item, true),
+                    Dest::Down(_) => self.drop_item(item, DropReason::NoRoute),
+                }
+                if self.parent.is_none() {
+                    break;
+                }
+                continue;
+            };
+            if !self.links.can_send(hop) {
+                self.push_item(item, true);
+                break;
+            }
+            match self.links.send_new(now, hop, item) {
+                Ok(bytes) => return Some(bytes),
+                Err(item) => self.drop_item(*item, DropReason::Oversize),
+            }
+        }
+        if let Some(b) = self.links.poll_owed_ack() {
+            self.stats.acks_sent += 1;
+            return Some(b);
+        }
+        None
+    }
+
+    /// Pick the next queued frame whose next hop can take it: upward control and status,
+    /// then downward control, then upward samples (own samples pulled from the ring as a
+    /// DRR flow of their own).
+    fn pop_next(&mut self, now: Instant) -> Option<Queued> {
+        let up_ok = self.parent.is_some_and(|p| self.links.can_send(p));
+        if up_ok {
+            if let Some(item) = self.up.pop(|_| true, false) {
+                return Some(item);
+            }
+        }
+        let links = &self.links;
+        let routes = &self.routes;
+        let parent = self.parent;
+        let down_ok = |q: &Queued| match q.dest {
+            Dest::Down(t) => routes
+                .next_hop(t)
+                .or_else(|| links.get(t).map(|p| p.id))
+                .filter(|h| Some(*h) != parent)
+                .is_none_or(|h| links.can_send(h)),
+            Dest::Up => false,
+        };
+        if let Some(item) = self.down.pop(down_ok, false) {
+            return Some(item);
+        }
+        if !up_ok {
+            return None;
+        }
+        let me = self.config.id;
+        if self.up.flow_len(me) == 0 && self.ring.has_unsent() {
+            if let Some(batch) = self.ring.take_next(now) {
+                self.enqueue_own(batch);
+            }
+        }
+        self.up.pop(|_| true, true)
+    }
+
+    fn enqueue_own(&mut self, batch: SampleBatch) {
+        let msg = Message::Samples(batch);
+        let me = self.config.id;
+        match encoded_size(me, &msg) {
+            Some(size) if self.up.bytes() + size <= self.up.cap_bytes() => {
+                let item = Queued {
+                    msg,
+                    class: Class::Samples,
+                    origin: me,
+                    dest: Dest::Up,
+                    size,
+                    reroutes: 0,
+                };
+                // Cannot overflow: room was checked.
+                let _ = self.up.push(item, false);
+            }
+            Some(_) => {
+                if let Message::Samples(b) = &msg {
+                    self.ring.unsend(b.sensor, b.first_seq);
+                }
+            }
+            None => self.drop_counted(DropReason::Oversize),
+        }
+    }
+
+    fn beacon_frame(&mut self) -> Option<Vec<u8>> {
+        self.last_beacon_rank = self.rank;
+        let b = Beacon {
+            rank: self.rank,
+            hops: self.hops,
+            parent: self.parent,
+            seq: self.beacon_seq,
+            boot_epoch: self.boot_epoch,
+        };
+        wire::encode(&wire::frame(self.config.id, None, 0, Message::Beacon(b))).ok()
     }
 
     /// When `handle_timeout` must next be called.
     pub fn poll_timeout(&self) -> Option<Instant> {
-        todo!("net: poll_timeout")
+        [
+            self.links.next_timeout(),
+            Some(self.next_beacon),
+            Some(self.next_status),
+            Some(self.next_maintenance),
+            self.ring.next_deadline(),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
     }
 
     pub fn poll_event(&mut self) -> Option<NodeEvent> {
-        todo!("net: poll_event")
+        self.events.pop_front()
     }
 
     /// A completed batch from one of this node's own sensors. Kept in the resend ring until
     /// the gateway acknowledges it end to end; the oldest are evicted (and reported as
     /// `NodeEvent::SamplesLost`) when the ring is full.
     pub fn submit_samples(&mut self, now: Instant, batch: SampleBatch) {
-        let _ = (now, batch);
-        todo!("net: submit_samples")
+        let _ = now;
+        let mut evs = VecDeque::new();
+        let max = MAX_SAMPLES_PER_BATCH;
+        if batch.samples.0.len() <= max {
+            self.ring.submit(batch, &mut evs);
+        } else {
+            for (i, chunk) in batch.samples.0.chunks(max).enumerate() {
+                let off = (i * max) as u32;
+                let mut part = batch.clone();
+                part.first_seq = batch.first_seq.wrapping_add(off);
+                if batch.rate_hz > 0 {
+                    part.timestamp_ms += u64::from(off) * 1000 / u64::from(batch.rate_hz);
+                }
+                part.samples.0 = chunk.to_vec();
+                self.ring.submit(part, &mut evs);
+            }
+        }
+        for ev in evs {
+            if let NodeEvent::SamplesLost { count, reason, .. } = &ev {
+                self.stats.samples_lost.add(*reason, u64::from(*count));
+            }
+            self.push_event(ev);
+        }
     }
 
     /// The owner's verdict on a `NodeEvent::ParamsReceived`: sent up to the gateway.
     pub fn param_result(&mut self, now: Instant, ack: ParamAck) {
-        let _ = (now, ack);
-        todo!("net: param_result")
+        let _ = now;
+        let key = (ack.sensor, ack.triad, ack.version);
+        if let Some(memo) = self.params.iter_mut().find(|m| m.key == key) {
+            memo.ack = Some(ack.clone());
+        } else {
+            if self.params.len() >= RECENT_PARAMS {
+                self.params.pop_front();
+            }
+            self.params.push_back(ParamMemo {
+                key,
+                ack: Some(ack.clone()),
+            });
+        }
+        self.enqueue(Message::ParamAck(ack), self.config.id, Dest::Up, 0);
     }
 
     /// A status report built by the owner (sensor states, corrected readings); the machine
-    /// fills in its routing fields and queues it at status priority.
+    /// fills in its routing fields and queues it at status priority. The machine also sends
+    /// the latest report every `status_interval`.
     pub fn submit_status(&mut self, now: Instant, status: NodeStatus) {
-        let _ = (now, status);
-        todo!("net: submit_status")
+        self.status_template = Some(status);
+        self.queue_status(now);
+        self.next_status = now + self.config.status_interval;
+    }
+
+    fn queue_status(&mut self, now: Instant) {
+        let status = self.build_status(now);
+        self.enqueue(Message::Status(status), self.config.id, Dest::Up, 0);
+    }
+
+    /// The status this node would report now.
+    pub fn build_status(&self, now: Instant) -> NodeStatus {
+        let mut s = self.status_template.clone().unwrap_or(NodeStatus {
+            node: self.config.id,
+            boot_epoch: self.boot_epoch,
+            uptime_s: 0,
+            parent: None,
+            rank: INFINITE_RANK,
+            hops: u8::MAX,
+            parent_link_quality: 0,
+            queue_bytes: 0,
+            frames_dropped: 0,
+            sensors: Vec::new(),
+        });
+        s.node = self.config.id;
+        s.boot_epoch = self.boot_epoch;
+        if self.status_template.is_none() {
+            s.uptime_s = now.saturating_duration_since(self.started).as_secs() as u32;
+        }
+        s.parent = self.parent;
+        s.rank = self.rank;
+        s.hops = self.hops;
+        s.parent_link_quality = self
+            .parent
+            .and_then(|p| self.links.get(p))
+            .map_or(0, |p| p.tx.quality());
+        s.queue_bytes = self.queue_bytes() as u32;
+        s.frames_dropped = self.stats.dropped.total().min(u64::from(u32::MAX)) as u32;
+        for (sensor, next_seq, oldest) in self.ring.sensor_states() {
+            if let Some(st) = s.sensors.iter_mut().find(|x| x.sensor == sensor) {
+                st.oldest_retained_seq = oldest;
+                if next_seq.wrapping_sub(st.next_seq) as i32 > 0 {
+                    st.next_seq = next_seq;
+                }
+            } else if s.sensors.len() < MAX_SENSORS_PER_NODE {
+                s.sensors.push(SensorStatus {
+                    sensor,
+                    next_seq,
+                    oldest_retained_seq: oldest,
+                    accel_params_version: 0,
+                    gyro_params_version: 0,
+                    corrected: None,
+                });
+            }
+        }
+        s.sensors.truncate(MAX_SENSORS_PER_NODE);
+        s
     }
 
     /// Samples of this node's own sensors held for resend, not yet acknowledged end to end.
     pub fn unacked_samples(&self) -> u64 {
-        todo!("net: unacked_samples")
+        self.ring.unacked()
     }
+
+    /// The preferred parent (`None` while orphaned).
+    pub fn parent(&self) -> Option<NodeId> {
+        self.parent
+    }
+
+    /// The second-best parent, used when the preferred one fails.
+    pub fn backup_parent(&self) -> Option<NodeId> {
+        self.backup
+    }
+
+    /// Path cost to the gateway in ETX × 16 (`u16::MAX` = no route).
+    pub fn rank(&self) -> u16 {
+        self.rank
+    }
+
+    /// Hops to the gateway (`u8::MAX` = no route).
+    pub fn hops(&self) -> u8 {
+        self.hops
+    }
+
+    pub fn neighbors(&self) -> Vec<NeighborInfo> {
+        self.links
+            .iter()
+            .map(|p| NeighborInfo {
+                id: p.id,
+                rank: p.advert.as_ref().map(|a| a.rank),
+                hops: p.advert.as_ref().map(|a| a.hops),
+                parent: p.advert.as_ref().and_then(|a| a.parent),
+                link_cost: p.link_cost(),
+                last_heard: p.last_heard,
+                srtt: p.tx.rtt.srtt(),
+                rto: p.tx.rtt.rto(),
+                in_flight: p.tx.in_flight_len(),
+            })
+            .collect()
+    }
+
+    /// Downward routes: `(origin, next hop)`.
+    pub fn routes(&self) -> Vec<(NodeId, NodeId)> {
+        self.routes.iter().collect()
+    }
+
+    pub fn stats(&self) -> NodeStats {
+        self.stats
+    }
+
+    /// Bytes queued for transmission (both directions) plus bytes in transmit windows.
+    pub fn queue_bytes(&self) -> usize {
+        self.up.bytes() + self.down.bytes() + self.links.in_flight_bytes()
+    }
+
+    /// Bytes queued for the uplink only (bounded by `uplink_queue_bytes`).
+    pub fn uplink_queue_bytes(&self) -> usize {
+        self.up.bytes()
+    }
+
+    /// Bytes queued for the downlink only (bounded by `downlink_queue_bytes`).
+    pub fn downlink_queue_bytes(&self) -> usize {
+        self.down.bytes()
+    }
+}
+
+fn upward_origin(msg: &Message) -> Option<NodeId> {
+    match msg {
+        Message::Samples(b) => Some(b.origin),
+        Message::Status(s) => Some(s.node),
+        Message::ParamAck(a) => Some(a.node),
+        _ => None,
+    }
+}
+
+/// Largest frame the machines send (bounded by the codec).
+pub(crate) fn max_frame_bytes() -> usize {
+    // A full batch of still samples encodes far below the codec's worst case; size the
+    // DRR quantum and timers for a large realistic frame, capped by the codec bound.
+    (MAX_FRAME_LEN / 4).max(256)
+}
+
+/// Encoded size of `msg` in a unicast frame, `None` if it does not encode.
+pub(crate) fn encoded_size(me: NodeId, msg: &Message) -> Option<usize> {
+    wire::encode(&wire::frame(me, Some(me), u16::MAX, msg.clone()))
+        .ok()
+        .map(|b| b.len())
+}
+
+/// `base` scaled by a deterministic factor in [0.75, 1.25) (no RNG in the machine).
+pub(crate) fn jitter(base: Duration, id: NodeId, seq: u16) -> Duration {
+    let mut x = (u64::from(id) << 16 | u64::from(seq)).wrapping_add(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^= x >> 31;
+    let permille = 750 + (x % 500);
+    base * permille as u32 / 1000
+}
+
+fn maintenance_tick(c: &NodeConfig) -> Duration {
+    (c.parent_timeout / 4).max(Duration::from_millis(100))
 }

@@ -1,0 +1,378 @@
+//! The origin's end-to-end resend ring: every batch of this node's own sensors stays here
+//! until the gateway's cumulative `EndToEndAck` (or a SACK range) covers it. A batch is
+//! resent when its end-to-end timer expires (RFC 6298 estimator over ack latency, binary
+//! backoff) or right away after a route repair. Each sensor's ring is bounded in samples;
+//! overflow evicts the oldest batch and reports it lost (`RingOverflow`).
+//! Unsent contiguous batches are merged (up to `max_batch_samples`) so a busy uplink
+//! carries few large frames while an idle one sends each batch at once.
+
+use crate::arq::RttEstimator;
+use crate::{Duration, Instant, LossReason, NodeEvent};
+use borelink_proto::{EndToEndAck, SampleBatch, MAX_SENSORS_PER_NODE};
+use std::collections::{BTreeMap, VecDeque};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum State {
+    /// Waiting to be handed to the uplink queue.
+    Unsent,
+    /// Handed to the uplink; resend at `deadline` unless acknowledged.
+    Sent { at: Instant, deadline: Instant },
+}
+
+#[derive(Clone, Debug)]
+struct Entry {
+    batch: SampleBatch,
+    state: State,
+    sends: u32,
+}
+
+impl Entry {
+    fn end(&self) -> u32 {
+        self.batch
+            .first_seq
+            .wrapping_add(self.batch.samples.0.len() as u32)
+    }
+}
+
+#[derive(Debug)]
+struct SensorRing {
+    boot_epoch: u32,
+    entries: VecDeque<Entry>,
+    samples: usize,
+    /// End of the newest batch submitted.
+    next_seq: u32,
+}
+
+/// Every own sensor's resend ring.
+#[derive(Debug)]
+pub struct Ring {
+    cap_samples: usize,
+    max_batch_samples: usize,
+    sensors: BTreeMap<u8, SensorRing>,
+    rtt: RttEstimator,
+    last_served: u8,
+    pub evicted_samples: u64,
+    pub rejected_batches: u64,
+}
+
+impl Ring {
+    pub fn new(cap_samples: usize, max_batch_samples: usize, e2e_timeout: Duration) -> Self {
+        Ring {
+            cap_samples: cap_samples.max(1),
+            max_batch_samples: max_batch_samples.max(1),
+            sensors: BTreeMap::new(),
+            rtt: RttEstimator::new(e2e_timeout, e2e_timeout, Duration::from_secs(300)),
+            last_served: u8::MAX,
+            evicted_samples: 0,
+            rejected_batches: 0,
+        }
+    }
+
+    /// Samples held (not yet acknowledged end to end).
+    pub fn unacked(&self) -> u64 {
+        self.sensors.values().map(|s| s.samples as u64).sum()
+    }
+
+    /// `(sensor, next_seq, oldest_retained_seq)` of every sensor seen.
+    pub fn sensor_states(&self) -> impl Iterator<Item = (u8, u32, u32)> + '_ {
+        self.sensors.iter().map(|(id, s)| {
+            let oldest = s.entries.front().map_or(s.next_seq, |e| e.batch.first_seq);
+            (*id, s.next_seq, oldest)
+        })
+    }
+
+    pub fn e2e_rto(&self) -> Duration {
+        self.rtt.rto()
+    }
+
+    /// Add a batch; evictions are appended to `events`.
+    pub fn submit(&mut self, batch: SampleBatch, events: &mut VecDeque<NodeEvent>) {
+        if batch.samples.0.is_empty() {
+            return;
+        }
+        if !self.sensors.contains_key(&batch.sensor) && self.sensors.len() >= MAX_SENSORS_PER_NODE {
+            self.rejected_batches += 1;
+            return;
+        }
+        let ring = self
+            .sensors
+            .entry(batch.sensor)
+            .or_insert_with(|| SensorRing {
+                boot_epoch: batch.boot_epoch,
+                entries: VecDeque::new(),
+                samples: 0,
+                next_seq: batch.first_seq,
+            });
+        ring.boot_epoch = batch.boot_epoch;
+        let n = batch.samples.0.len();
+        let end = batch.first_seq.wrapping_add(n as u32);
+        ring.next_seq = end;
+        ring.samples += n;
+        let merged = match ring.entries.back_mut() {
+            Some(last)
+                if last.state == State::Unsent
+                    && last.end() == batch.first_seq
+                    && last.batch.boot_epoch == batch.boot_epoch
+                    && last.batch.rate_hz == batch.rate_hz
+                    && last.batch.kind == batch.kind
+                    && last.batch.accel_params_version == batch.accel_params_version
+                    && last.batch.gyro_params_version == batch.gyro_params_version
+                    && last.batch.samples.0.len() + n <= self.max_batch_samples =>
+            {
+                last.batch.samples.0.extend_from_slice(&batch.samples.0);
+                true
+            }
+            _ => false,
+        };
+        if !merged {
+            ring.entries.push_back(Entry {
+                batch,
+                state: State::Unsent,
+                sends: 0,
+            });
+        }
+        while ring.samples > self.cap_samples {
+            let Some(old) = ring.entries.pop_front() else {
+                break;
+            };
+            let count = old.batch.samples.0.len();
+            ring.samples -= count;
+            self.evicted_samples += count as u64;
+            events.push_back(NodeEvent::SamplesLost {
+                sensor: old.batch.sensor,
+                boot_epoch: old.batch.boot_epoch,
+                first_seq: old.batch.first_seq,
+                count: count as u32,
+                reason: LossReason::RingOverflow,
+            });
+        }
+    }
+
+    /// Whether some batch waits to be sent.
+    pub fn has_unsent(&self) -> bool {
+        self.sensors
+            .values()
+            .any(|s| s.entries.iter().any(|e| e.state == State::Unsent))
+    }
+
+    /// The next batch to hand to the uplink (oldest unsent of the next sensor in turn);
+    /// marks it sent at `now`.
+    pub fn take_next(&mut self, now: Instant) -> Option<SampleBatch> {
+        let ids: Vec<u8> = self.sensors.keys().copied().collect();
+        let start = ids.iter().position(|s| *s > self.last_served).unwrap_or(0);
+        for k in 0..ids.len() {
+            let id = ids[(start + k) % ids.len()];
+            let Some(ring) = self.sensors.get_mut(&id) else {
+                continue;
+            };
+            if let Some(e) = ring.entries.iter_mut().find(|e| e.state == State::Unsent) {
+                e.sends += 1;
+                let mut backed = self.rtt.clone();
+                for _ in 1..e.sends.min(8) {
+                    backed.backoff();
+                }
+                e.state = State::Sent {
+                    at: now,
+                    deadline: now + backed.rto(),
+                };
+                self.last_served = id;
+                return Some(e.batch.clone());
+            }
+        }
+        None
+    }
+
+    /// A batch handed out was dropped before leaving this node: send it again.
+    pub fn unsend(&mut self, sensor: u8, first_seq: u32) {
+        if let Some(ring) = self.sensors.get_mut(&sensor) {
+            if let Some(e) = ring
+                .entries
+                .iter_mut()
+                .find(|e| e.batch.first_seq == first_seq)
+            {
+                e.state = State::Unsent;
+                e.sends = e.sends.saturating_sub(1);
+            }
+        }
+    }
+
+    /// Route repaired: everything sent and unacknowledged goes again.
+    pub fn resend_all(&mut self) {
+        for ring in self.sensors.values_mut() {
+            for e in ring.entries.iter_mut() {
+                e.state = State::Unsent;
+            }
+        }
+    }
+
+    /// Earliest end-to-end resend deadline.
+    pub fn next_deadline(&self) -> Option<Instant> {
+        self.sensors
+            .values()
+            .flat_map(|s| s.entries.iter())
+            .filter_map(|e| match e.state {
+                State::Sent { deadline, .. } => Some(deadline),
+                State::Unsent => None,
+            })
+            .min()
+    }
+
+    /// Expired end-to-end timers: those batches become unsent again. Returns how many.
+    pub fn on_timeout(&mut self, now: Instant) -> usize {
+        let mut n = 0;
+        for ring in self.sensors.values_mut() {
+            for e in ring.entries.iter_mut() {
+                if let State::Sent { deadline, .. } = e.state {
+                    if deadline <= now {
+                        e.state = State::Unsent;
+                        n += 1;
+                    }
+                }
+            }
+        }
+        n
+    }
+
+    /// Apply the gateway's end-to-end ack; returns the samples released.
+    pub fn on_ack(&mut self, now: Instant, ack: &EndToEndAck) -> u64 {
+        let Some(ring) = self.sensors.get_mut(&ack.sensor) else {
+            return 0;
+        };
+        if ring.boot_epoch != ack.boot_epoch {
+            return 0;
+        }
+        let covered = |start: u32, end: u32| {
+            end.wrapping_sub(ack.cumulative) as i32 <= 0
+                || ack.sack.iter().any(|r| {
+                    start.wrapping_sub(r.start) as i32 >= 0 && end.wrapping_sub(r.end) as i32 <= 0
+                })
+        };
+        let mut released = 0u64;
+        let mut keep = VecDeque::with_capacity(ring.entries.len());
+        for mut e in ring.entries.drain(..) {
+            let (start, end) = (e.batch.first_seq, e.end());
+            if covered(start, end) {
+                if let (State::Sent { at, .. }, 1) = (e.state, e.sends) {
+                    self.rtt.sample(now.saturating_duration_since(at));
+                }
+                released += (end.wrapping_sub(start)) as u64;
+                continue;
+            }
+            // Partly below the cumulative point: trim the acknowledged prefix.
+            let k = ack.cumulative.wrapping_sub(start) as i32;
+            if k > 0 {
+                let k = k as usize;
+                e.batch.samples.0.drain(..k);
+                e.batch.first_seq = ack.cumulative;
+                if e.batch.rate_hz > 0 {
+                    e.batch.timestamp_ms += (k as u64 * 1000) / u64::from(e.batch.rate_hz);
+                }
+                released += k as u64;
+            }
+            keep.push_back(e);
+        }
+        ring.entries = keep;
+        ring.samples -= released as usize;
+        released
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use borelink_proto::{QuantSample, SampleKind, Samples, SeqRange};
+
+    pub(crate) fn batch(sensor: u8, first_seq: u32, n: usize) -> SampleBatch {
+        SampleBatch {
+            origin: 3,
+            sensor,
+            boot_epoch: 1,
+            first_seq,
+            timestamp_ms: u64::from(first_seq) * 10,
+            rate_hz: 100,
+            kind: SampleKind::Raw,
+            accel_params_version: 0,
+            gyro_params_version: 0,
+            samples: Samples(vec![QuantSample::default(); n]),
+        }
+    }
+
+    #[test]
+    fn overflow_evicts_oldest_and_reports() {
+        let mut r = Ring::new(100, 10, Duration::from_secs(5));
+        let mut ev = VecDeque::new();
+        for i in 0..12 {
+            r.submit(batch(0, i * 10, 10), &mut ev);
+            let _ = r.take_next(Instant::ZERO); // prevent merging
+        }
+        assert_eq!(r.unacked(), 100);
+        assert_eq!(ev.len(), 2);
+        assert!(matches!(
+            ev[0],
+            NodeEvent::SamplesLost {
+                first_seq: 0,
+                count: 10,
+                reason: LossReason::RingOverflow,
+                ..
+            }
+        ));
+        let (_, next, oldest) = r.sensor_states().next().unwrap();
+        assert_eq!((next, oldest), (120, 20));
+    }
+
+    #[test]
+    fn unsent_batches_merge_up_to_the_limit() {
+        let mut r = Ring::new(1000, 25, Duration::from_secs(5));
+        let mut ev = VecDeque::new();
+        for i in 0..5 {
+            r.submit(batch(0, i * 10, 10), &mut ev);
+        }
+        let a = r.take_next(Instant::ZERO).unwrap();
+        assert_eq!((a.first_seq, a.samples.0.len()), (0, 20));
+        let b = r.take_next(Instant::ZERO).unwrap();
+        assert_eq!((b.first_seq, b.samples.0.len()), (20, 20));
+    }
+
+    #[test]
+    fn ack_releases_trims_and_sacks() {
+        let mut r = Ring::new(1000, 10, Duration::from_secs(5));
+        let mut ev = VecDeque::new();
+        for i in 0..5 {
+            r.submit(batch(0, i * 10, 10), &mut ev);
+            r.take_next(Instant::ZERO).unwrap();
+        }
+        let ack = EndToEndAck {
+            origin: 3,
+            sensor: 0,
+            boot_epoch: 1,
+            cumulative: 15,
+            sack: vec![SeqRange { start: 30, end: 40 }],
+        };
+        assert_eq!(r.on_ack(Instant(1_000_000), &ack), 25);
+        assert_eq!(r.unacked(), 25);
+        let (_, _, oldest) = r.sensor_states().next().unwrap();
+        assert_eq!(oldest, 15);
+        // Wrong epoch is ignored.
+        let stale = EndToEndAck {
+            boot_epoch: 0,
+            cumulative: 50,
+            ..ack
+        };
+        assert_eq!(r.on_ack(Instant(1), &stale), 0);
+    }
+
+    #[test]
+    fn e2e_timeout_makes_batches_resend_with_backoff() {
+        let mut r = Ring::new(1000, 10, Duration::from_secs(5));
+        let mut ev = VecDeque::new();
+        r.submit(batch(0, 0, 10), &mut ev);
+        r.take_next(Instant::ZERO).unwrap();
+        assert!(!r.has_unsent());
+        let d1 = r.next_deadline().unwrap();
+        assert_eq!(d1, Instant::ZERO + Duration::from_secs(5));
+        assert_eq!(r.on_timeout(d1), 1);
+        r.take_next(d1).unwrap();
+        let d2 = r.next_deadline().unwrap();
+        assert_eq!(d2.saturating_duration_since(d1), Duration::from_secs(10));
+    }
+}

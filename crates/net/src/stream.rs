@@ -1,0 +1,404 @@
+//! One origin sensor stream at the gateway, for one boot epoch: deduplication by sequence
+//! number, a bounded reorder buffer, in-order delivery, gap accounting and the state
+//! behind its `EndToEndAck` (cumulative point + SACK ranges).
+//!
+//! Sequence numbers are compared as plain `u32` inside an epoch (2³² samples at 1 kHz
+//! is 49 days; a stream that would wrap must start a new boot epoch).
+
+use crate::{Instant, LossReason};
+use borelink_proto::{EndToEndAck, NodeId, SampleBatch, SeqRange, MAX_SACK_RANGES};
+use std::collections::BTreeMap;
+
+/// What the stream hands to the gateway.
+#[derive(Clone, Debug, PartialEq)]
+pub enum StreamOut {
+    Delivered(SampleBatch),
+    Lost {
+        first_seq: u32,
+        count: u32,
+        reason: LossReason,
+    },
+}
+
+/// Read-only view of a stream (introspection).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct StreamInfo {
+    pub origin: NodeId,
+    pub sensor: u8,
+    pub boot_epoch: u32,
+    /// Every sequence number below this is delivered or declared lost.
+    pub next_expected: u32,
+    pub delivered: u64,
+    pub lost: u64,
+    pub duplicates: u64,
+    /// Samples held out of order, waiting for a gap to fill.
+    pub buffered: usize,
+    /// Open gaps: missing ranges between `next_expected` and the newest sample seen.
+    pub gaps: Vec<SeqRange>,
+}
+
+#[derive(Clone, Debug)]
+pub struct Stream {
+    pub origin: NodeId,
+    pub sensor: u8,
+    pub boot_epoch: u32,
+    cum: u32,
+    buffered: BTreeMap<u32, SampleBatch>,
+    buffered_samples: usize,
+    pub delivered: u64,
+    pub lost: u64,
+    pub duplicates: u64,
+    /// New information since the last ack (progress or duplicates).
+    pub dirty: bool,
+    /// The origin resent something already received: it missed our ack.
+    pub dup_since_ack: bool,
+    pub progress_since_ack: u64,
+    pub last_ack_at: Option<Instant>,
+}
+
+/// Identity of a stream (for events).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StreamMeta {
+    pub origin: NodeId,
+    pub sensor: u8,
+    pub boot_epoch: u32,
+}
+
+fn batch_end(b: &SampleBatch) -> u32 {
+    b.first_seq.saturating_add(b.samples.0.len() as u32)
+}
+
+/// The part `[from, to)` of `b` (clamped to the batch).
+fn slice(b: &SampleBatch, from: u32, to: u32) -> SampleBatch {
+    let lo = from.saturating_sub(b.first_seq) as usize;
+    let hi = (to.saturating_sub(b.first_seq) as usize).min(b.samples.0.len());
+    let mut out = b.clone();
+    out.samples.0 = b.samples.0[lo.min(hi)..hi].to_vec();
+    out.first_seq = b.first_seq + lo as u32;
+    if b.rate_hz > 0 {
+        out.timestamp_ms = b.timestamp_ms + (lo as u64 * 1000) / u64::from(b.rate_hz);
+    }
+    out
+}
+
+impl Stream {
+    pub fn new(origin: NodeId, sensor: u8, boot_epoch: u32) -> Self {
+        Stream {
+            origin,
+            sensor,
+            boot_epoch,
+            cum: 0,
+            buffered: BTreeMap::new(),
+            buffered_samples: 0,
+            delivered: 0,
+            lost: 0,
+            duplicates: 0,
+            dirty: false,
+            dup_since_ack: false,
+            progress_since_ack: 0,
+            last_ack_at: None,
+        }
+    }
+
+    pub fn clone_meta(&self) -> StreamMeta {
+        StreamMeta {
+            origin: self.origin,
+            sensor: self.sensor,
+            boot_epoch: self.boot_epoch,
+        }
+    }
+
+    pub fn next_expected(&self) -> u32 {
+        self.cum
+    }
+
+    pub fn buffered_samples(&self) -> usize {
+        self.buffered_samples
+    }
+
+    /// A received batch of this stream; `cap` bounds the reorder buffer in samples.
+    pub fn on_batch(&mut self, b: &SampleBatch, cap: usize, out: &mut Vec<StreamOut>) {
+        let n = b.samples.0.len() as u64;
+        let start = b.first_seq.max(self.cum);
+        let end = batch_end(b);
+        let mut fresh = 0u64;
+        if start < end {
+            // Subtract the ranges already buffered.
+            let mut pieces = Vec::new();
+            let mut cursor = start;
+            for (k, v) in self.buffered.range(..end) {
+                let (ks, ke) = (*k, batch_end(v));
+                if ke <= cursor {
+                    continue;
+                }
+                if ks > cursor {
+                    pieces.push((cursor, ks.min(end)));
+                }
+                cursor = cursor.max(ke);
+                if cursor >= end {
+                    break;
+                }
+            }
+            if cursor < end {
+                pieces.push((cursor, end));
+            }
+            for (s, e) in pieces {
+                let part = slice(b, s, e);
+                fresh += part.samples.0.len() as u64;
+                self.buffered_samples += part.samples.0.len();
+                self.buffered.insert(s, part);
+            }
+        }
+        let dup = n - fresh;
+        if dup > 0 {
+            self.duplicates += dup;
+            self.dup_since_ack = true;
+        }
+        self.dirty = true;
+        self.progress_since_ack += fresh;
+        self.flush(out);
+        while self.buffered_samples > cap {
+            let Some(first) = self.buffered.keys().next().copied() else {
+                break;
+            };
+            self.lose_until(first, LossReason::ReorderOverflow, out);
+            self.flush(out);
+            if first == self.cum && self.buffered.is_empty() {
+                break;
+            }
+        }
+    }
+
+    fn lose_until(&mut self, to: u32, reason: LossReason, out: &mut Vec<StreamOut>) {
+        if to > self.cum {
+            let count = to - self.cum;
+            out.push(StreamOut::Lost {
+                first_seq: self.cum,
+                count,
+                reason,
+            });
+            self.lost += u64::from(count);
+            self.cum = to;
+            self.dirty = true;
+        }
+    }
+
+    fn flush(&mut self, out: &mut Vec<StreamOut>) {
+        while let Some(entry) = self.buffered.first_entry() {
+            if *entry.key() != self.cum {
+                break;
+            }
+            let b = entry.remove();
+            self.buffered_samples -= b.samples.0.len();
+            self.cum = batch_end(&b);
+            self.delivered += b.samples.0.len() as u64;
+            out.push(StreamOut::Delivered(b));
+        }
+    }
+
+    /// The origin no longer holds anything below `oldest_retained`: what is still missing
+    /// there is lost (`reason`); what is buffered there is delivered.
+    pub fn declare_gone(
+        &mut self,
+        oldest_retained: u32,
+        reason: LossReason,
+        out: &mut Vec<StreamOut>,
+    ) {
+        while let Some(first) = self.buffered.keys().next().copied() {
+            if first >= oldest_retained {
+                break;
+            }
+            self.lose_until(first, reason, out);
+            self.flush(out);
+        }
+        self.lose_until(oldest_retained, reason, out);
+        self.flush(out);
+    }
+
+    /// The epoch ended (the origin restarted): deliver what is buffered, declare the holes
+    /// and everything up to `next_seq_hint` (the origin's last reported next sequence) lost.
+    pub fn close(&mut self, next_seq_hint: u32, out: &mut Vec<StreamOut>) {
+        let last = self
+            .buffered
+            .values()
+            .next_back()
+            .map_or(self.cum, batch_end)
+            .max(next_seq_hint);
+        self.declare_gone(last, LossReason::OriginRestarted, out);
+    }
+
+    /// The acknowledgement describing this stream now.
+    pub fn ack(&self) -> EndToEndAck {
+        let mut sack: Vec<SeqRange> = Vec::new();
+        for (k, v) in &self.buffered {
+            let e = batch_end(v);
+            match sack.last_mut() {
+                Some(last) if last.end == *k => last.end = e,
+                _ => {
+                    if sack.len() == MAX_SACK_RANGES {
+                        break;
+                    }
+                    sack.push(SeqRange { start: *k, end: e });
+                }
+            }
+        }
+        EndToEndAck {
+            origin: self.origin,
+            sensor: self.sensor,
+            boot_epoch: self.boot_epoch,
+            cumulative: self.cum,
+            sack,
+        }
+    }
+
+    pub fn mark_acked(&mut self) {
+        self.dirty = false;
+        self.dup_since_ack = false;
+        self.progress_since_ack = 0;
+    }
+
+    pub fn info(&self) -> StreamInfo {
+        let mut gaps = Vec::new();
+        let mut cursor = self.cum;
+        for (k, v) in &self.buffered {
+            if *k > cursor {
+                gaps.push(SeqRange {
+                    start: cursor,
+                    end: *k,
+                });
+            }
+            cursor = cursor.max(batch_end(v));
+        }
+        StreamInfo {
+            origin: self.origin,
+            sensor: self.sensor,
+            boot_epoch: self.boot_epoch,
+            next_expected: self.cum,
+            delivered: self.delivered,
+            lost: self.lost,
+            duplicates: self.duplicates,
+            buffered: self.buffered_samples,
+            gaps,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use borelink_proto::{QuantSample, SampleKind, Samples};
+
+    fn batch(first_seq: u32, n: usize) -> SampleBatch {
+        SampleBatch {
+            origin: 4,
+            sensor: 0,
+            boot_epoch: 1,
+            first_seq,
+            timestamp_ms: u64::from(first_seq) * 10,
+            rate_hz: 100,
+            kind: SampleKind::Raw,
+            accel_params_version: 0,
+            gyro_params_version: 0,
+            samples: Samples(
+                (0..n)
+                    .map(|i| QuantSample {
+                        temp: (first_seq as usize + i) as i32,
+                        ..Default::default()
+                    })
+                    .collect(),
+            ),
+        }
+    }
+
+    fn delivered(out: &[StreamOut]) -> Vec<i32> {
+        out.iter()
+            .filter_map(|o| match o {
+                StreamOut::Delivered(b) => {
+                    Some(b.samples.0.iter().map(|s| s.temp).collect::<Vec<_>>())
+                }
+                _ => None,
+            })
+            .flatten()
+            .collect()
+    }
+
+    #[test]
+    fn reorders_dedupes_and_delivers_in_order() {
+        let mut s = Stream::new(4, 0, 1);
+        let mut out = Vec::new();
+        s.on_batch(&batch(10, 10), 1000, &mut out);
+        assert!(out.is_empty());
+        assert_eq!(s.ack().sack, vec![SeqRange { start: 10, end: 20 }]);
+        s.on_batch(&batch(5, 10), 1000, &mut out); // overlaps 10..15
+        s.on_batch(&batch(0, 5), 1000, &mut out);
+        s.on_batch(&batch(0, 20), 1000, &mut out); // all duplicate
+        assert_eq!(delivered(&out), (0..20).collect::<Vec<_>>());
+        assert_eq!(s.delivered, 20);
+        assert_eq!(s.duplicates, 5 + 20);
+        assert_eq!(s.ack().cumulative, 20);
+        assert!(s.ack().sack.is_empty());
+    }
+
+    #[test]
+    fn reorder_overflow_declares_gap_lost() {
+        let mut s = Stream::new(4, 0, 1);
+        let mut out = Vec::new();
+        s.on_batch(&batch(10, 10), 15, &mut out);
+        s.on_batch(&batch(30, 10), 15, &mut out);
+        assert_eq!(
+            out[0],
+            StreamOut::Lost {
+                first_seq: 0,
+                count: 10,
+                reason: LossReason::ReorderOverflow
+            }
+        );
+        assert_eq!(s.next_expected(), 20);
+        assert_eq!(s.info().gaps, vec![SeqRange { start: 20, end: 30 }]);
+        assert_eq!(s.buffered_samples(), 10);
+    }
+
+    #[test]
+    fn origin_declared_gone_and_restart_close_account_everything() {
+        let mut s = Stream::new(4, 0, 1);
+        let mut out = Vec::new();
+        s.on_batch(&batch(20, 10), 1000, &mut out);
+        s.declare_gone(25, LossReason::RingOverflow, &mut out);
+        assert_eq!(
+            out[0],
+            StreamOut::Lost {
+                first_seq: 0,
+                count: 20,
+                reason: LossReason::RingOverflow
+            }
+        );
+        assert_eq!(s.next_expected(), 30);
+        s.on_batch(&batch(40, 5), 1000, &mut out);
+        out.clear();
+        s.close(60, &mut out);
+        let lost: u32 = out
+            .iter()
+            .map(|o| match o {
+                StreamOut::Lost {
+                    count,
+                    reason: LossReason::OriginRestarted,
+                    ..
+                } => *count,
+                _ => 0,
+            })
+            .sum();
+        assert_eq!(lost, 10 + 15);
+        assert_eq!(s.delivered, 15);
+        assert_eq!(s.lost, 20 + 25);
+    }
+
+    #[test]
+    fn sack_ranges_are_bounded() {
+        let mut s = Stream::new(4, 0, 1);
+        let mut out = Vec::new();
+        for i in 0..20 {
+            s.on_batch(&batch(10 + i * 10, 5), 10_000, &mut out);
+        }
+        assert_eq!(s.ack().sack.len(), MAX_SACK_RANGES);
+    }
+}

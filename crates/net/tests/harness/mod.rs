@@ -1,0 +1,501 @@
+//! A tiny deterministic test world for the protocol machines: a virtual clock, a broadcast
+//! medium given by an adjacency set (per-hop serialisation at the bit rate, fixed
+//! propagation delay, deterministic per-reception loss), one transmitter per machine, and
+//! simple owners (sample sources, a parameter store that applies everything).
+//! Only for this crate's integration tests; the real simulator lives in `borelink-sim`.
+#![allow(dead_code)]
+
+use borelink_net::{
+    Duration, Gateway, GatewayConfig, GatewayEvent, Instant, Node, NodeConfig, NodeEvent, PushId,
+};
+use borelink_proto::{
+    NodeId, ParamAck, ParamBody, ParamOutcome, ParamSet, QuantSample, SampleBatch, SampleKind,
+    Samples, Signature, Triad, GATEWAY_ID,
+};
+use std::cmp::Reverse;
+use std::collections::{BTreeMap, BTreeSet, BinaryHeap};
+
+/// A frame in the air: arrival time, tie-break, receiver, bytes.
+type InAir = Reverse<(Instant, u64, NodeId, Vec<u8>)>;
+
+pub const PROPAGATION: Duration = Duration::from_micros(50);
+
+/// Deterministic xorshift PRNG.
+#[derive(Clone, Debug)]
+pub struct Rng(u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Self {
+        Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+    }
+    pub fn next_f64(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// A sample source on a node: `batch` samples every `period`.
+#[derive(Clone, Debug)]
+pub struct Source {
+    pub period: Duration,
+    pub batch: usize,
+    pub next_at: Instant,
+    pub next_seq: u32,
+    pub stop_at: Instant,
+}
+
+pub struct NodeSlot {
+    pub node: Option<Node>,
+    pub epoch: u32,
+    pub config: NodeConfig,
+    pub source: Option<Source>,
+    pub busy_until: Instant,
+    pub events: Vec<NodeEvent>,
+    pub applied: Vec<ParamSet>,
+}
+
+pub struct World {
+    pub now: Instant,
+    pub bps: u32,
+    pub loss: f64,
+    pub rng: Rng,
+    pub gateway: Gateway,
+    pub gw_busy_until: Instant,
+    pub gw_events: Vec<GatewayEvent>,
+    pub nodes: BTreeMap<NodeId, NodeSlot>,
+    pub adjacency: BTreeSet<(NodeId, NodeId)>,
+    air: BinaryHeap<InAir>,
+    air_seq: u64,
+    /// Bytes put on the medium per sender.
+    pub bytes_sent: BTreeMap<NodeId, u64>,
+}
+
+impl World {
+    pub fn new(bps: u32, loss: f64, seed: u64) -> Self {
+        let config = GatewayConfig {
+            link_bit_rate_bps: bps,
+            ..GatewayConfig::default()
+        };
+        World {
+            now: Instant::ZERO,
+            bps,
+            loss,
+            rng: Rng::new(seed),
+            gateway: Gateway::new(config, Instant::ZERO),
+            gw_busy_until: Instant::ZERO,
+            gw_events: Vec::new(),
+            nodes: BTreeMap::new(),
+            adjacency: BTreeSet::new(),
+            air: BinaryHeap::new(),
+            air_seq: 0,
+            bytes_sent: BTreeMap::new(),
+        }
+    }
+
+    pub fn node_config(&self, id: NodeId) -> NodeConfig {
+        NodeConfig {
+            link_bit_rate_bps: self.bps,
+            ..NodeConfig::new(id)
+        }
+    }
+
+    pub fn add_node(&mut self, config: NodeConfig) {
+        let id = config.id;
+        let node = Node::new(config.clone(), 1, self.now);
+        self.nodes.insert(
+            id,
+            NodeSlot {
+                node: Some(node),
+                epoch: 1,
+                config,
+                source: None,
+                busy_until: self.now,
+                events: Vec::new(),
+                applied: Vec::new(),
+            },
+        );
+    }
+
+    pub fn link(&mut self, a: NodeId, b: NodeId) {
+        self.adjacency.insert((a.min(b), a.max(b)));
+    }
+
+    pub fn unlink(&mut self, a: NodeId, b: NodeId) {
+        self.adjacency.remove(&(a.min(b), a.max(b)));
+    }
+
+    /// A string: gateway, then `order[0]` nearest the surface, ...; every pair within
+    /// `range` positions is linked (previous links are replaced).
+    pub fn string_topology(&mut self, order: &[NodeId], range: usize) {
+        self.adjacency.clear();
+        let mut all = vec![GATEWAY_ID];
+        all.extend_from_slice(order);
+        for i in 0..all.len() {
+            for j in i + 1..all.len().min(i + range + 1) {
+                self.link(all[i], all[j]);
+            }
+        }
+    }
+
+    /// A chain of `n` nodes `1..=n` with a radio range of `range` spacings.
+    pub fn chain(bps: u32, loss: f64, seed: u64, n: u16, range: usize) -> Self {
+        let mut w = World::new(bps, loss, seed);
+        for id in 1..=n {
+            let c = w.node_config(id);
+            w.add_node(c);
+        }
+        let order: Vec<NodeId> = (1..=n).collect();
+        w.string_topology(&order, range);
+        w
+    }
+
+    pub fn node(&self, id: NodeId) -> &Node {
+        self.nodes[&id].node.as_ref().expect("node is up")
+    }
+
+    pub fn set_source(&mut self, id: NodeId, period: Duration, batch: usize, until: Duration) {
+        let now = self.now;
+        let slot = self.nodes.get_mut(&id).expect("node exists");
+        let next_seq = slot.source.as_ref().map_or(0, |s| s.next_seq);
+        slot.source = Some(Source {
+            period,
+            batch,
+            next_at: now,
+            next_seq,
+            stop_at: now + until,
+        });
+    }
+
+    /// The node's machine disappears (crash); its queues and ring are lost.
+    pub fn crash(&mut self, id: NodeId) {
+        if let Some(slot) = self.nodes.get_mut(&id) {
+            slot.node = None;
+        }
+    }
+
+    /// Restart a crashed node with a new boot epoch; its source starts a new stream at 0.
+    pub fn restart(&mut self, id: NodeId) {
+        let now = self.now;
+        if let Some(slot) = self.nodes.get_mut(&id) {
+            slot.epoch += 1;
+            slot.node = Some(Node::new(slot.config.clone(), slot.epoch, now));
+            slot.busy_until = now;
+            if let Some(s) = slot.source.as_mut() {
+                s.next_seq = 0;
+                s.next_at = now;
+            }
+        }
+    }
+
+    pub fn push(&mut self, target: NodeId, version: u64) -> PushId {
+        let set = param_set(target, version);
+        let id = self.gateway.push_params(self.now, set);
+        self.drain_events();
+        id
+    }
+
+    fn drain_events(&mut self) {
+        while let Some(ev) = self.gateway.poll_event() {
+            self.gw_events.push(ev);
+        }
+        let now = self.now;
+        for slot in self.nodes.values_mut() {
+            let Some(node) = slot.node.as_mut() else {
+                continue;
+            };
+            while let Some(ev) = node.poll_event() {
+                if let NodeEvent::ParamsReceived(set) = &ev {
+                    slot.applied.push(set.clone());
+                    node.param_result(
+                        now,
+                        ParamAck {
+                            node: set.body.target,
+                            sensor: set.body.sensor,
+                            triad: set.body.triad,
+                            version: set.body.version,
+                            digest: [0; 16],
+                            outcome: ParamOutcome::Applied,
+                        },
+                    );
+                }
+                slot.events.push(ev);
+            }
+        }
+    }
+
+    fn neighbours(&self, id: NodeId) -> Vec<NodeId> {
+        self.adjacency
+            .iter()
+            .filter_map(|&(a, b)| {
+                if a == id {
+                    Some(b)
+                } else if b == id {
+                    Some(a)
+                } else {
+                    None
+                }
+            })
+            .collect()
+    }
+
+    fn transmit(&mut self, from: NodeId, bytes: Vec<u8>) -> Instant {
+        let bits = bytes.len() as u64 * 8;
+        let dur = Duration::from_micros((bits * 1_000_000).div_ceil(u64::from(self.bps)));
+        let end = self.now + dur;
+        *self.bytes_sent.entry(from).or_default() += bytes.len() as u64;
+        for to in self.neighbours(from) {
+            if self.loss > 0.0 && self.rng.next_f64() < self.loss {
+                continue;
+            }
+            self.air_seq += 1;
+            self.air.push(Reverse((
+                end + PROPAGATION,
+                self.air_seq,
+                to,
+                bytes.clone(),
+            )));
+        }
+        end
+    }
+
+    fn poll_transmitters(&mut self) {
+        let now = self.now;
+        if self.gw_busy_until <= now {
+            if let Some(t) = self.gateway.poll_transmit(now) {
+                self.gw_busy_until = self.transmit(GATEWAY_ID, t.bytes);
+            }
+        }
+        let ids: Vec<NodeId> = self.nodes.keys().copied().collect();
+        for id in ids {
+            let slot = self.nodes.get_mut(&id).expect("listed");
+            if slot.busy_until > now {
+                continue;
+            }
+            let Some(node) = slot.node.as_mut() else {
+                continue;
+            };
+            if let Some(t) = node.poll_transmit(now) {
+                let end = self.transmit(id, t.bytes);
+                self.nodes.get_mut(&id).expect("listed").busy_until = end;
+            }
+        }
+        self.drain_events();
+    }
+
+    fn run_sources(&mut self) {
+        let now = self.now;
+        for (id, slot) in self.nodes.iter_mut() {
+            let Some(node) = slot.node.as_mut() else {
+                continue;
+            };
+            let Some(src) = slot.source.as_mut() else {
+                continue;
+            };
+            while src.next_at <= now && src.next_at < src.stop_at {
+                let batch = SampleBatch {
+                    origin: *id,
+                    sensor: 0,
+                    boot_epoch: slot.epoch,
+                    first_seq: src.next_seq,
+                    timestamp_ms: src.next_at.as_micros() / 1000,
+                    rate_hz: 100,
+                    kind: SampleKind::Raw,
+                    accel_params_version: 0,
+                    gyro_params_version: 0,
+                    samples: Samples(
+                        (0..src.batch)
+                            .map(|i| QuantSample {
+                                accel: [10, -3, 1000],
+                                gyro: [1, 0, -1],
+                                temp: (src.next_seq as usize + i) as i32,
+                            })
+                            .collect(),
+                    ),
+                };
+                src.next_seq += src.batch as u32;
+                src.next_at = src.next_at + src.period;
+                node.submit_samples(now, batch);
+            }
+        }
+    }
+
+    fn next_time(&self) -> Option<Instant> {
+        let mut t: Vec<Instant> = Vec::new();
+        if let Some(Reverse((at, ..))) = self.air.peek() {
+            t.push(*at);
+        }
+        t.extend(self.gateway.poll_timeout());
+        if self.gw_busy_until > self.now {
+            t.push(self.gw_busy_until);
+        }
+        for slot in self.nodes.values() {
+            let Some(node) = slot.node.as_ref() else {
+                continue;
+            };
+            t.extend(node.poll_timeout());
+            if slot.busy_until > self.now {
+                t.push(slot.busy_until);
+            }
+            if let Some(s) = &slot.source {
+                if s.next_at < s.stop_at {
+                    t.push(s.next_at);
+                }
+            }
+        }
+        t.into_iter().min()
+    }
+
+    /// Advance one step; `false` if nothing is scheduled before `until`.
+    pub fn step(&mut self, until: Instant) -> bool {
+        let Some(next) = self.next_time() else {
+            self.now = until;
+            return false;
+        };
+        if next > until {
+            self.now = until;
+            return false;
+        }
+        self.now = self.now.max(next);
+        let now = self.now;
+        while let Some(Reverse((at, ..))) = self.air.peek() {
+            if *at > now {
+                break;
+            }
+            let Some(Reverse((_, _, to, bytes))) = self.air.pop() else {
+                break;
+            };
+            if to == GATEWAY_ID {
+                self.gateway.handle_frame(now, &bytes);
+            } else if let Some(node) = self.nodes.get_mut(&to).and_then(|s| s.node.as_mut()) {
+                node.handle_frame(now, &bytes);
+            }
+        }
+        if self.gateway.poll_timeout().is_some_and(|t| t <= now) {
+            self.gateway.handle_timeout(now);
+        }
+        for slot in self.nodes.values_mut() {
+            if let Some(node) = slot.node.as_mut() {
+                if node.poll_timeout().is_some_and(|t| t <= now) {
+                    node.handle_timeout(now);
+                }
+            }
+        }
+        self.run_sources();
+        self.drain_events();
+        self.poll_transmitters();
+        true
+    }
+
+    /// Run for `d` of virtual time (bounded number of steps).
+    pub fn run_for(&mut self, d: Duration) {
+        let until = self.now + d;
+        let mut steps = 0u64;
+        while self.step(until) {
+            steps += 1;
+            assert!(steps < 20_000_000, "runaway simulation");
+        }
+    }
+
+    /// Run until `pred` holds or `d` passes; returns whether it held.
+    pub fn run_until(&mut self, d: Duration, mut pred: impl FnMut(&World) -> bool) -> bool {
+        let until = self.now + d;
+        let mut steps = 0u64;
+        loop {
+            if pred(self) {
+                return true;
+            }
+            if !self.step(until) {
+                return pred(self);
+            }
+            steps += 1;
+            assert!(steps < 20_000_000, "runaway simulation");
+        }
+    }
+
+    /// Samples delivered per origin (sum over Delivered events) and lost per origin.
+    pub fn delivered(&self, origin: NodeId) -> u64 {
+        self.gw_events
+            .iter()
+            .map(|e| match e {
+                GatewayEvent::Delivered(b) if b.origin == origin => b.samples.0.len() as u64,
+                _ => 0,
+            })
+            .sum()
+    }
+
+    pub fn lost(&self, origin: NodeId) -> u64 {
+        self.gw_events
+            .iter()
+            .map(|e| match e {
+                GatewayEvent::SamplesLost {
+                    origin: o, count, ..
+                } if *o == origin => u64::from(*count),
+                _ => 0,
+            })
+            .sum()
+    }
+
+    /// Check that the delivered samples of `origin` are in order without repeats per epoch.
+    pub fn assert_in_order(&self, origin: NodeId) {
+        let mut next: BTreeMap<u32, u32> = BTreeMap::new();
+        for e in &self.gw_events {
+            match e {
+                GatewayEvent::Delivered(b) if b.origin == origin => {
+                    let n = next.entry(b.boot_epoch).or_insert(0);
+                    assert!(
+                        b.first_seq >= *n,
+                        "origin {origin}: repeat/out of order at {}",
+                        b.first_seq
+                    );
+                    for (i, s) in b.samples.0.iter().enumerate() {
+                        assert_eq!(s.temp as u32, b.first_seq + i as u32, "payload matches seq");
+                    }
+                    *n = b.first_seq + b.samples.0.len() as u32;
+                }
+                GatewayEvent::SamplesLost {
+                    origin: o,
+                    boot_epoch,
+                    first_seq,
+                    count,
+                    ..
+                } if *o == origin => {
+                    let n = next.entry(*boot_epoch).or_insert(0);
+                    *n = (*n).max(first_seq + count);
+                }
+                _ => {}
+            }
+        }
+    }
+
+    pub fn generated(&self, id: NodeId) -> u32 {
+        self.nodes[&id].source.as_ref().map_or(0, |s| s.next_seq)
+    }
+}
+
+pub fn param_set(target: NodeId, version: u64) -> ParamSet {
+    ParamSet {
+        body: ParamBody {
+            target,
+            sensor: 0,
+            triad: Triad::Accel,
+            version,
+            m: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            b: [0.01, -0.02, 0.03],
+            m_per_c: [[0.0; 3]; 3],
+            b_per_c: [0.0; 3],
+            ref_temp_c: 25.0,
+            key_id: [7; 8],
+        },
+        signature: Signature([1; 32], [2; 32]),
+    }
+}
+
+pub fn secs(s: u64) -> Duration {
+    Duration::from_secs(s)
+}
+
+pub fn ms(v: u64) -> Duration {
+    Duration::from_millis(v)
+}
