@@ -1,1 +1,60 @@
-fn main() {}
+//! Codec throughput: frame encode / decode (datagram and streaming) per workload and batch
+//! size, reported per sample (criterion `Throughput::Elements` = samples).
+//!
+//! `cargo bench -p borelink-proto --bench codec`
+
+mod common;
+
+use borelink_proto::{decode_datagram, decode_samples, encode_frame, encode_samples, FrameDecoder};
+use common::{frame, quantised, Scenario};
+use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+
+fn bench_frames(c: &mut Criterion) {
+    for scenario in Scenario::ALL {
+        let mut g = c.benchmark_group(format!("frame/{}", scenario.name()));
+        for n in [1usize, 10, 50] {
+            let f = frame(quantised(scenario, n, 7));
+            let bytes = encode_frame(&f).unwrap();
+            g.throughput(Throughput::Elements(n as u64));
+            g.bench_with_input(BenchmarkId::new("encode", n), &f, |b, f| {
+                b.iter(|| encode_frame(black_box(f)).unwrap())
+            });
+            g.bench_with_input(
+                BenchmarkId::new("decode_datagram", n),
+                &bytes,
+                |b, bytes| b.iter(|| decode_datagram(black_box(bytes)).unwrap()),
+            );
+            g.bench_with_input(BenchmarkId::new("decode_stream", n), &bytes, |b, bytes| {
+                let mut d = FrameDecoder::new();
+                b.iter(|| d.push(black_box(bytes)).next().unwrap().unwrap())
+            });
+        }
+        g.finish();
+    }
+}
+
+fn bench_samples(c: &mut Criterion) {
+    let mut g = c.benchmark_group("samples/still");
+    for n in [10usize, 50] {
+        let s = quantised(Scenario::Still, n, 7);
+        let bytes = encode_samples(&s).unwrap();
+        g.throughput(Throughput::Elements(n as u64));
+        g.bench_with_input(BenchmarkId::new("encode", n), &s, |b, s| {
+            b.iter(|| encode_samples(black_box(s)).unwrap())
+        });
+        g.bench_with_input(BenchmarkId::new("decode", n), &bytes, |b, bytes| {
+            b.iter(|| decode_samples(black_box(bytes)).unwrap())
+        });
+    }
+    g.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default()
+        .warm_up_time(std::time::Duration::from_millis(500))
+        .measurement_time(std::time::Duration::from_secs(2))
+        .sample_size(30);
+    targets = bench_frames, bench_samples
+}
+criterion_main!(benches);

@@ -189,32 +189,46 @@ fn choose(values: &[i32], prev_k: u32) -> Choice {
         / n as u64;
     // Rice optimum is near log2(mean zigzag value · ln 2).
     let guess = bit_len(mean_z * 7 / 10).min(MAX_K);
-    let mut best: Option<Choice> = None;
-    // MAX_K is always a candidate: it bounds the encoded size (MAX_SAMPLES_ENCODED_LEN).
-    let candidates =
-        (guess.saturating_sub(2)..=(guess + 2).min(MAX_K)).chain(core::iter::once(MAX_K));
-    for k in candidates {
+    let cost = |k: u32, offset: i64| -> Choice {
         let mode = Mode::Rice(k);
         let shift = shift_for(mode, n);
-        for offset in -1..=1 {
-            let base = base_near(mean, shift, offset);
-            let bits =
-                mode_bits(mode, prev_k) + base_bits(base >> shift) + rice_cost(values, base, k);
-            let better = match &best {
-                None => true,
-                Some(b) => bits < b.bits,
-            };
-            if better {
-                best = Some(Choice { mode, base, bits });
+        let base = base_near(mean, shift, offset);
+        let bits = mode_bits(mode, prev_k) + base_bits(base >> shift) + rice_cost(values, base, k);
+        Choice { mode, base, bits }
+    };
+    // Best k around the guess with the base nearest the mean ...
+    let mut best = cost(guess, 0);
+    for k in [guess.wrapping_sub(1), guess + 1] {
+        if k <= MAX_K {
+            let c = cost(k, 0);
+            if c.bits < best.bits {
+                best = c;
             }
         }
     }
-    // The loop above runs at least once (k = guess).
-    best.unwrap_or(Choice {
-        mode: Mode::Rice(MAX_K),
-        base: 0,
-        bits: u64::MAX,
-    })
+    // ... then the neighbouring bases for that k.
+    if let Mode::Rice(k) = best.mode {
+        for offset in [-1, 1] {
+            let c = cost(k, offset);
+            if c.bits < best.bits {
+                best = c;
+            }
+        }
+    }
+    // k = MAX_K never needs a unary bit; it bounds the size (MAX_SAMPLES_ENCODED_LEN).
+    let shift = shift_for(Mode::Rice(MAX_K), n);
+    let base = base_near(mean, shift, 0);
+    let bits = mode_bits(Mode::Rice(MAX_K), prev_k)
+        + base_bits(base >> shift)
+        + n as u64 * (1 + u64::from(MAX_K));
+    if bits < best.bits {
+        best = Choice {
+            mode: Mode::Rice(MAX_K),
+            base,
+            bits,
+        };
+    }
+    best
 }
 
 fn write_mode(w: &mut BitWriter, mode: Mode, prev_k: u32) {
