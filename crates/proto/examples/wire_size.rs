@@ -61,11 +61,12 @@ fn main() {
     );
     println!("anchor: MAVLink 2 RAW_IMU = 41 B/sample (one sample per frame)\n");
     println!(
-        "{:<9} {:>3} {:>9} {:>8} {:>9} {:>9} {:>9} {:>11} {:>11}",
+        "{:<9} {:>3} {:>9} {:>8} {:>8} {:>9} {:>9} {:>9} {:>11} {:>11}",
         "workload",
         "n",
         "frame B",
         "B/smpl",
+        "max B",
         "samples B",
         "hdr+fr B",
         "plain B",
@@ -74,7 +75,7 @@ fn main() {
     );
     for scenario in Scenario::ALL {
         for n in [1usize, 10, 50] {
-            let (mut frame_b, mut samp_b, mut plain_b, mut delta_b) = (0, 0, 0, 0);
+            let (mut frame_b, mut samp_b, mut plain_b, mut delta_b, mut max_b) = (0, 0, 0, 0, 0);
             let mut enc_ns = 0u128;
             let mut dec_ns = 0u128;
             for seed in 0..seeds {
@@ -92,16 +93,18 @@ fn main() {
                 enc_ns += (t1 - t0).as_nanos();
                 dec_ns += (t2 - t1).as_nanos();
                 frame_b += bytes.len();
+                max_b = max_b.max(bytes.len());
             }
             let per = |x: usize| x as f64 / seeds as f64;
             let frame_avg = per(frame_b);
             let samp_avg = per(samp_b);
             println!(
-                "{:<9} {:>3} {:>9.1} {:>8.2} {:>9.1} {:>9.1} {:>9.1} {:>11.1} {:>5.0}/{:<5.0}",
+                "{:<9} {:>3} {:>9.1} {:>8.2} {:>8} {:>9.1} {:>9.1} {:>9.1} {:>11.1} {:>5.0}/{:<5.0}",
                 scenario.name(),
                 n,
                 frame_avg,
                 frame_avg / n as f64,
+                max_b,
                 samp_avg,
                 frame_avg - samp_avg,
                 per(plain_b),
@@ -112,6 +115,7 @@ fn main() {
         }
     }
     println!("\nframe B: whole frame on the wire (COBS + CRC-32C + delimiter + header), mean of {seeds} seeds");
+    println!("max B: largest frame over the seeds");
     println!("samples B: the coded Samples byte string alone (without its length prefix)");
     println!("plain B / delta-vB: the samples as postcard zigzag varints, raw / delta vs previous sample");
     println!("ns enc/dec: single-shot wall time per sample (criterion bench `codec` has the careful figures)");

@@ -34,6 +34,16 @@ pub const MAX_PAYLOAD_LEN: usize = 2048;
 /// Largest frame on the wire: COBS of [`MAX_PAYLOAD_LEN`] bytes plus the delimiter.
 pub const MAX_FRAME_LEN: usize = cobs::max_encoded_len(MAX_PAYLOAD_LEN) + 1;
 
+/// Largest postcard header of a `Samples` frame: every integer at its longest varint
+/// (frame 1 + 3 + 4 + 3, message index 1, batch 3 + 1 + 5 + 5 + 10 + 3 + 1 + 10 + 10) plus the
+/// byte-string length prefix (2).
+const MAX_SAMPLES_HEADER_LEN: usize = 11 + 1 + 48 + 2;
+
+// The largest legal batch always fits one frame.
+const _: () = assert!(
+    MAX_SAMPLES_HEADER_LEN + crate::samples::MAX_SAMPLES_ENCODED_LEN + CRC_LEN <= MAX_PAYLOAD_LEN
+);
+
 /// Smallest payload: the version byte plus the CRC.
 const MIN_PAYLOAD_LEN: usize = 1 + CRC_LEN;
 
@@ -421,6 +431,13 @@ mod tests {
                 samples: Samples(samples),
             }),
         }
+    }
+
+    #[test]
+    fn crc_is_crc32c_and_bounds_are_as_documented() {
+        assert_eq!(CRC32C.checksum(b"123456789"), 0xE306_9283);
+        assert_eq!(MAX_FRAME_LEN, 2058);
+        assert_eq!(crate::samples::MAX_SAMPLES_ENCODED_LEN, 1951);
     }
 
     #[test]
