@@ -147,6 +147,7 @@ impl CorrectionStage {
 }
 
 #[cfg(test)]
+#[allow(clippy::needless_range_loop)]
 mod tests {
     use super::*;
     use crate::testutil::body;

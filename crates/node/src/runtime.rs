@@ -111,6 +111,7 @@ pub struct NodeRuntime {
     batchers: Vec<Batcher>,
     net: borelink_net::Node,
     link: Link,
+    tx: borelink_link::LinkSender,
     samples: mpsc::Receiver<SensorSample>,
     origin: tokio::time::Instant,
     handle: NodeHandle,
@@ -184,6 +185,7 @@ impl NodeRuntime {
             stage,
             batchers,
             net,
+            tx: link.sender(),
             link,
             samples,
             origin,
@@ -274,7 +276,7 @@ impl NodeRuntime {
             let mut progressed = false;
             while let Some(t) = self.net.poll_transmit(now) {
                 progressed = true;
-                if let Err(e) = self.link.send(&t.bytes).await {
+                if let Err(e) = self.tx.send(&t.bytes).await {
                     tracing::warn!(error = %e, "link send failed");
                 }
             }

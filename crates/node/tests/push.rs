@@ -1,0 +1,301 @@
+//! A node runtime against an in-test gateway (`borelink_net::Gateway` driven over loopback
+//! UDP): samples are delivered, a signed push is applied and persisted, bad pushes are
+//! rejected with the old set kept, and after a restart the set is still active and the boot
+//! epoch has advanced.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use borelink_keys::SigningKey;
+use borelink_net::{Gateway, GatewayConfig, GatewayEvent, Instant, PushId, PushState};
+use borelink_node::{NodeConfig, NodeHandle, NodeRuntime};
+use borelink_proto::{ParamBody, ParamOutcome, ParamSet, RejectReason, SampleKind, Triad};
+use tokio::net::UdpSocket;
+use tokio::sync::oneshot;
+
+struct TestGateway {
+    gw: Gateway,
+    sock: UdpSocket,
+    node_addr: SocketAddr,
+    origin: tokio::time::Instant,
+    events: Vec<GatewayEvent>,
+}
+
+impl TestGateway {
+    fn now(&self) -> Instant {
+        Instant::from_micros(self.origin.elapsed().as_micros() as u64)
+    }
+
+    /// Drives the gateway machine until `done` holds for an event seen so far, or `limit`.
+    async fn drive_until(
+        &mut self,
+        limit: Duration,
+        mut done: impl FnMut(&[GatewayEvent]) -> bool,
+    ) -> bool {
+        let end = tokio::time::Instant::now() + limit;
+        let mut buf = vec![0u8; 4096];
+        loop {
+            let now = self.now();
+            while let Some(t) = self.gw.poll_transmit(now) {
+                self.sock.send_to(&t.bytes, self.node_addr).await.unwrap();
+            }
+            while let Some(ev) = self.gw.poll_event() {
+                self.events.push(ev);
+            }
+            if done(&self.events) {
+                return true;
+            }
+            if tokio::time::Instant::now() >= end {
+                return false;
+            }
+            let wake = self
+                .gw
+                .poll_timeout()
+                .map(|t| self.origin + Duration::from_micros(t.as_micros()))
+                .unwrap_or(end)
+                .min(end);
+            tokio::select! {
+                r = self.sock.recv_from(&mut buf) => {
+                    let (n, _) = r.unwrap();
+                    let now = self.now();
+                    self.gw.handle_frame(now, &buf[..n]);
+                }
+                _ = tokio::time::sleep_until(wake) => {
+                    let now = self.now();
+                    if self.gw.poll_timeout().is_some_and(|t| t <= now) {
+                        self.gw.handle_timeout(now);
+                    }
+                }
+            }
+        }
+    }
+
+    async fn push(&mut self, set: ParamSet) -> PushState {
+        let now = self.now();
+        let id = self.gw.push_params(now, set);
+        let ok = self
+            .drive_until(Duration::from_secs(20), |evs| acked(evs, id).is_some())
+            .await;
+        assert!(ok, "push {id:?} not acknowledged in time");
+        acked(&self.events, id).unwrap()
+    }
+}
+
+fn acked(evs: &[GatewayEvent], id: PushId) -> Option<PushState> {
+    evs.iter().rev().find_map(|e| match e {
+        GatewayEvent::PushUpdate { id: i, state } if *i == id => match state {
+            PushState::Pending { .. } => None,
+            s => Some(s.clone()),
+        },
+        _ => None,
+    })
+}
+
+fn outcome(state: &PushState) -> ParamOutcome {
+    match state {
+        PushState::Acknowledged(ack) => ack.outcome,
+        other => panic!("push not acknowledged: {other:?}"),
+    }
+}
+
+fn body(version: u64) -> ParamBody {
+    ParamBody {
+        target: 4,
+        sensor: 0,
+        triad: Triad::Accel,
+        version,
+        m: [[1.02, 0.01, 0.0], [0.0, 0.98, 0.0], [0.0, 0.0, 1.01]],
+        b: [0.3, -0.2, 0.4],
+        m_per_c: [[0.0; 3]; 3],
+        b_per_c: [0.004, 0.0, 0.0],
+        ref_temp_c: 25.0,
+        key_id: [0; 8],
+    }
+}
+
+fn free_udp_port() -> SocketAddr {
+    let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    s.local_addr().unwrap()
+}
+
+fn node_config(dir: &Path, node_addr: SocketAddr, gw_addr: SocketAddr) -> NodeConfig {
+    let text = format!(
+        r#"
+id = 4
+data_dir = "{data}"
+gateway_public_key = "{key}"
+samples_per_frame = 5
+status_interval_s = 1
+
+[link]
+kind = "udp"
+bind = "{node_addr}"
+peers = ["{gw_addr}"]
+
+[protocol]
+beacon_interval_s = 0.5
+parent_timeout_s = 5
+
+[[sensor]]
+kind = "simulated"
+send = "corrected"
+rate_hz = 50
+seed = 11
+temperature = {{ kind = "constant", celsius = 30.0 }}
+"#,
+        data = dir.join("data").display(),
+        key = dir.join("gateway.pub").display(),
+    );
+    NodeConfig::parse(&text).unwrap()
+}
+
+struct Running {
+    handle: NodeHandle,
+    stop: oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<Result<(), borelink_node::NodeError>>,
+    boot_epoch: u32,
+}
+
+async fn start(cfg: NodeConfig) -> Running {
+    let node = NodeRuntime::start(cfg).await.unwrap();
+    let handle = node.handle();
+    let boot_epoch = node.boot_epoch();
+    let (stop, rx) = oneshot::channel();
+    let task = tokio::spawn(node.run(async move {
+        let _ = rx.await;
+    }));
+    Running {
+        handle,
+        stop,
+        task,
+        boot_epoch,
+    }
+}
+
+async fn stop(r: Running) {
+    r.stop.send(()).unwrap();
+    tokio::time::timeout(Duration::from_secs(10), r.task)
+        .await
+        .expect("node did not stop")
+        .unwrap()
+        .unwrap();
+}
+
+fn tempdir() -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("borelink-node-it-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn push_applied_persisted_and_bad_pushes_rejected() {
+    let dir = tempdir();
+    let key = SigningKey::from_bytes(&[5; 32]);
+    borelink_keys::write_verifying_key(&dir.join("gateway.pub"), &key.verifying_key(), true)
+        .unwrap();
+
+    let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let gw_addr = sock.local_addr().unwrap();
+    let node_addr = free_udp_port();
+    let cfg = node_config(&dir, node_addr, gw_addr);
+    let gw_cfg = GatewayConfig {
+        beacon_interval: Duration::from_millis(500),
+        ..GatewayConfig::default()
+    };
+    let mut gw = TestGateway {
+        gw: Gateway::new(gw_cfg, Instant::ZERO),
+        sock,
+        node_addr,
+        origin: tokio::time::Instant::now(),
+        events: Vec::new(),
+    };
+
+    let node = start(cfg.clone()).await;
+    assert_eq!(node.boot_epoch, 1);
+    // The node joins and its samples arrive.
+    let delivered = gw
+        .drive_until(Duration::from_secs(20), |evs| {
+            evs.iter()
+                .any(|e| matches!(e, GatewayEvent::Delivered(b) if b.origin == 4))
+        })
+        .await;
+    assert!(delivered, "no samples delivered: {:?}", gw.events);
+
+    // A good push is applied.
+    let state = gw.push(borelink_keys::sign(&key, body(1))).await;
+    assert_eq!(outcome(&state), ParamOutcome::Applied);
+    assert_eq!(node.handle.snapshot().versions[0], (1, 0));
+
+    // Bad pushes are rejected, the old set stays active.
+    let mut singular = body(2);
+    singular.m = [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]];
+    let state = gw.push(borelink_keys::sign(&key, singular)).await;
+    assert_eq!(
+        outcome(&state),
+        ParamOutcome::Rejected(RejectReason::Singular)
+    );
+    let other = SigningKey::from_bytes(&[6; 32]);
+    let state = gw.push(borelink_keys::sign(&other, body(3))).await;
+    assert_eq!(
+        outcome(&state),
+        ParamOutcome::Rejected(RejectReason::UnknownKey)
+    );
+    let mut tampered = borelink_keys::sign(&key, body(4));
+    tampered.body.b[2] = 9.0;
+    let state = gw.push(tampered).await;
+    assert_eq!(
+        outcome(&state),
+        ParamOutcome::Rejected(RejectReason::BadSignature)
+    );
+    let state = gw.push(borelink_keys::sign(&key, body(1))).await;
+    assert_eq!(
+        outcome(&state),
+        ParamOutcome::Applied,
+        "idempotent re-delivery"
+    );
+    let snap = node.handle.snapshot();
+    assert_eq!(snap.versions[0], (1, 0));
+    assert_eq!(snap.params_rejected, 3);
+
+    // Corrected batches carry the active version once applied.
+    let ok = gw
+        .drive_until(Duration::from_secs(20), |evs| {
+            evs.iter().any(|e| {
+                matches!(e, GatewayEvent::Delivered(b)
+                    if b.kind == SampleKind::Corrected && b.accel_params_version == 1)
+            })
+        })
+        .await;
+    assert!(ok, "no corrected batch with version 1");
+    stop(node).await;
+
+    // Restart: still active, epoch incremented, new samples in the new epoch.
+    let node = start(cfg).await;
+    assert_eq!(node.boot_epoch, 2);
+    assert_eq!(node.handle.snapshot().versions[0], (1, 0));
+    let ok = gw
+        .drive_until(Duration::from_secs(20), |evs| {
+            evs.iter().any(|e| {
+                matches!(e, GatewayEvent::Delivered(b)
+                    if b.boot_epoch == 2 && b.accel_params_version == 1)
+            })
+        })
+        .await;
+    assert!(ok, "no samples from epoch 2");
+    // Versions keep increasing across the restart: a newer set applies, an older one (not
+    // seen before, so the machine asks the runtime) is stale.
+    let state = gw.push(borelink_keys::sign(&key, body(5))).await;
+    assert_eq!(outcome(&state), ParamOutcome::Applied);
+    let mut older = body(3);
+    older.b[0] = 0.0;
+    let state = gw.push(borelink_keys::sign(&key, older)).await;
+    assert_eq!(
+        outcome(&state),
+        ParamOutcome::Rejected(RejectReason::StaleVersion)
+    );
+    assert_eq!(node.handle.snapshot().versions[0], (5, 0));
+    stop(node).await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
