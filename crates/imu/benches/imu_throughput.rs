@@ -21,7 +21,10 @@ fn main() {
     }
     std::hint::black_box(acc);
     let s = t.elapsed().as_secs_f64();
-    println!("simulated IMU samples                {:>12.0} /s  ({n} in {s:.3} s)", n as f64 / s);
+    println!(
+        "simulated IMU samples                {:>12.0} /s  ({n} in {s:.3} s)",
+        n as f64 / s
+    );
 
     let mut text = String::new();
     for _ in 0..1000 {

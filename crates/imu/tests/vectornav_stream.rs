@@ -147,3 +147,18 @@ async fn async_source_over_pty_pair() {
     assert_eq!(src.stats().errors, 1);
     writer.abort();
 }
+
+#[cfg(feature = "serial")]
+#[tokio::test]
+async fn missing_port_is_an_open_error() {
+    use borelink_imu::config::VectornavConfig;
+    use borelink_imu::source::{SourceError, VectornavSource};
+    let cfg = VectornavConfig {
+        port: "/nonexistent/borelink-vn100".into(),
+        baud: 115_200,
+    };
+    assert!(matches!(
+        VectornavSource::open(&cfg),
+        Err(SourceError::Open { .. })
+    ));
+}

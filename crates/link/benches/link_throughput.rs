@@ -41,7 +41,12 @@ async fn udp(size: usize, n: u64) {
         b.recv().await.unwrap();
         got += 1;
     }
-    report(&format!("udp link loopback, {size} B frames"), n, n * size as u64, t.elapsed());
+    report(
+        &format!("udp link loopback, {size} B frames"),
+        n,
+        n * size as u64,
+        t.elapsed(),
+    );
 }
 
 async fn pty(n: u64) {
@@ -64,7 +69,12 @@ async fn pty(n: u64) {
         b.recv().await.unwrap();
     }
     tx.await.unwrap();
-    report("stream link over pty pair, 64 B frames", n, n * 64, t.elapsed());
+    report(
+        "stream link over pty pair, 64 B frames",
+        n,
+        n * 64,
+        t.elapsed(),
+    );
 }
 
 fn splitter() {
@@ -81,7 +91,12 @@ fn splitter() {
         frames += out.len() as u64;
         out.clear();
     }
-    report("FrameSplitter, 100 B frames", frames, rounds * chunk.len() as u64, t.elapsed());
+    report(
+        "FrameSplitter, 100 B frames",
+        frames,
+        rounds * chunk.len() as u64,
+        t.elapsed(),
+    );
 }
 
 fn impairer() {
@@ -99,10 +114,18 @@ fn impairer() {
     let t = Instant::now();
     let mut copies = 0usize;
     for k in 0..n {
-        copies += i.plan(Duration::from_micros(k * 20), &frame).deliveries.len();
+        copies += i
+            .plan(Duration::from_micros(k * 20), &frame)
+            .deliveries
+            .len();
     }
     std::hint::black_box(copies);
-    report("Impairer::plan, all effects, 100 B", n, n * 100, t.elapsed());
+    report(
+        "Impairer::plan, all effects, 100 B",
+        n,
+        n * 100,
+        t.elapsed(),
+    );
 }
 
 fn main() {

@@ -17,9 +17,8 @@ use tokio::net::UdpSocket;
 async fn main() -> std::io::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let parse = |s: &String| -> std::io::Result<SocketAddr> {
-        s.parse().map_err(|e| {
-            std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("{s}: {e}"))
-        })
+        s.parse()
+            .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("{s}: {e}")))
     };
     if args.len() < 2 {
         eprintln!("usage: udp_forwarder BIND TARGET [TARGET...]");

@@ -319,6 +319,7 @@ impl Link {
     pub fn serial(cfg: &SerialConfig) -> Result<Link, LinkError> {
         use tokio_serial::SerialPortBuilderExt;
         cfg.validate()?;
+        Link::runtime()?;
         let port = tokio_serial::new(&cfg.path, cfg.baud)
             .open_native_async()
             .map_err(|source| LinkError::SerialOpen {
@@ -327,6 +328,13 @@ impl Link {
             })?;
         tracing::info!(path = %cfg.path, baud = cfg.baud, "serial link up");
         Link::from_stream(port, cfg.max_frame, &cfg.impairment)
+    }
+
+    /// Fails unless called inside a tokio runtime (the delay task and the sockets need one).
+    fn runtime() -> Result<(), LinkError> {
+        tokio::runtime::Handle::try_current()
+            .map(|_| ())
+            .map_err(|_| LinkError::Config("a link must be opened inside a tokio runtime".into()))
     }
 
     /// A stream link over any byte stream (a serial port, a pty, an in-memory duplex).
@@ -342,6 +350,7 @@ impl Link {
             return Err(LinkError::Config(format!("max_frame {max_frame} < 2")));
         }
         impairment.validate()?;
+        Link::runtime()?;
         let (rd, wr) = tokio::io::split(stream);
         let tx = Tx::Stream(tokio::sync::Mutex::new(Box::new(wr)));
         let rx = Rx::Stream {

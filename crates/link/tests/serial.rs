@@ -162,6 +162,35 @@ async fn impairment_on_a_stream_link() {
 }
 
 #[tokio::test]
+async fn missing_device_is_an_open_error() {
+    let cfg = SerialConfig {
+        path: "/nonexistent/borelink-tty".into(),
+        baud: 9600,
+        max_frame: 1024,
+        impairment: Impairment::default(),
+    };
+    assert!(matches!(
+        Link::serial(&cfg),
+        Err(LinkError::SerialOpen { .. })
+    ));
+    let bad = SerialConfig { baud: 0, ..cfg };
+    assert!(matches!(Link::serial(&bad), Err(LinkError::Config(_))));
+}
+
+#[test]
+fn opening_outside_a_runtime_is_an_error_not_a_panic() {
+    let (x, _y) = tokio::io::duplex(64);
+    let imp = Impairment {
+        delay_ms: 5.0,
+        ..Default::default()
+    };
+    assert!(matches!(
+        Link::from_stream(x, 64, &imp),
+        Err(LinkError::Config(_))
+    ));
+}
+
+#[tokio::test]
 async fn serial_open_via_socat_ptys() {
     let socat = std::process::Command::new("socat").arg("-V").output();
     if socat.is_err() {
@@ -196,8 +225,6 @@ async fn serial_open_via_socat_ptys() {
     let a = Link::open(&cfg(&p1)).await.unwrap();
     let b = Link::open(&cfg(&p2)).await.unwrap();
     exchange(a, b, 9).await;
-    let missing = Link::open(&cfg(&dir.join("nope"))).await;
-    assert!(matches!(missing, Err(LinkError::SerialOpen { .. })));
     child.kill().await.ok();
     std::fs::remove_dir_all(&dir).ok();
 }
