@@ -82,6 +82,10 @@ pub struct ProtocolConfig {
     pub downlink_queue_bytes: Option<usize>,
     pub max_link_retries: Option<u8>,
     pub parent_timeout_s: Option<f64>,
+    pub e2e_resend_timeout_s: Option<f64>,
+    pub max_batch_samples: Option<usize>,
+    pub neighbor_capacity: Option<usize>,
+    pub route_capacity: Option<usize>,
 }
 
 fn default_samples_per_frame() -> usize {
@@ -243,6 +247,37 @@ impl NodeConfig {
         if let Some(v) = p.max_link_retries {
             c.max_link_retries = v;
         }
+        if let Some(v) = p.e2e_resend_timeout_s {
+            c.e2e_resend_timeout = secs("protocol.e2e_resend_timeout_s", v)?;
+        }
+        if let Some(v) = p.max_batch_samples {
+            if !(1..=MAX_SAMPLES_PER_BATCH).contains(&v) {
+                return Err(invalid(
+                    "protocol.max_batch_samples",
+                    format!("must be in 1..={MAX_SAMPLES_PER_BATCH}"),
+                ));
+            }
+            c.max_batch_samples = v;
+        }
+        for (key, value, target) in [
+            (
+                "protocol.neighbor_capacity",
+                p.neighbor_capacity,
+                &mut c.neighbor_capacity,
+            ),
+            (
+                "protocol.route_capacity",
+                p.route_capacity,
+                &mut c.route_capacity,
+            ),
+        ] {
+            if let Some(v) = value {
+                if !(1..=65_536).contains(&v) {
+                    return Err(invalid(key, "must be in 1..=65536"));
+                }
+                *target = v;
+            }
+        }
         Ok(c)
     }
 
@@ -296,8 +331,49 @@ port = "/dev/ttyUSB0"
         let n = c.net_config().unwrap();
         assert_eq!(n.beacon_interval, Duration::from_secs(2));
         assert_eq!(n.max_link_retries, 3);
+        let c = NodeConfig::parse(&GOOD.replace(
+            "max_link_retries = 3",
+            "e2e_resend_timeout_s = 3.5\nneighbor_capacity = 4",
+        ))
+        .unwrap();
+        let n = c.net_config().unwrap();
+        assert_eq!(n.e2e_resend_timeout, Duration::from_millis(3500));
+        assert_eq!(n.neighbor_capacity, 4);
         assert_eq!(n.status_interval, Duration::from_secs(10));
         assert_eq!(c.max_condition_number, DEFAULT_MAX_CONDITION_NUMBER);
+    }
+
+    #[test]
+    fn example_configs_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/examples");
+        let mut seen = 0;
+        for i in 1..=3 {
+            let c = NodeConfig::load(&dir.join(format!("node-{i}.toml"))).unwrap();
+            assert_eq!(usize::from(c.id), i);
+            assert_eq!(
+                c.gateway_public_key,
+                Path::new("config/examples/keys/gateway.pub")
+            );
+            seen += 1;
+        }
+        assert_eq!(seen, 3);
+        // The demo public key in the examples is readable and matches the demo secret key.
+        let pk = borelink_keys::read_verifying_key(&dir.join("keys/gateway.pub")).unwrap();
+        let sk = borelink_keys::read_signing_key(&dir.join("keys/gateway.key")).unwrap();
+        assert_eq!(sk.verifying_key(), pk);
+    }
+
+    #[test]
+    fn load_names_the_file() {
+        let e = NodeConfig::load(Path::new("/nonexistent/node.toml")).unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/node.toml"), "{e}");
+        let dir = std::env::temp_dir().join(format!("borelink-node-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("bad.toml");
+        std::fs::write(&p, "id = \"x\"\n").unwrap();
+        let e = NodeConfig::load(&p).unwrap_err().to_string();
+        assert!(e.contains("bad.toml") && e.contains("id"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     fn err(text: &str) -> String {
@@ -320,6 +396,16 @@ port = "/dev/ttyUSB0"
         assert!(e.contains("`id`"), "{e}");
         let e = err(&GOOD.replace("beacon_interval_s = 2", "beacon_interval_s = 0"));
         assert!(e.contains("protocol.beacon_interval_s"), "{e}");
+        let e = err(&GOOD.replace(
+            "max_link_retries = 3",
+            "max_link_retries = 3\nroute_capacity = 0",
+        ));
+        assert!(e.contains("protocol.route_capacity"), "{e}");
+        let e = err(&GOOD.replace(
+            "max_link_retries = 3",
+            "max_link_retries = 3\nmax_batch_samples = 65",
+        ));
+        assert!(e.contains("protocol.max_batch_samples"), "{e}");
         let e = err(&GOOD.replace("max_link_retries = 3", "max_link_retry = 3"));
         assert!(e.contains("max_link_retry"), "{e}");
         let e = err(&GOOD.replace("\"127.0.0.1:7801\", ", "\"127.0.0.1:7803\", "));

@@ -269,6 +269,17 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
         })
         .await;
     assert!(ok, "no corrected batch with version 1");
+    // Status reports carry the corrected reading and the active versions.
+    let ok = gw
+        .drive_until(Duration::from_secs(20), |evs| {
+            evs.iter().any(|e| {
+                matches!(e, GatewayEvent::Status(s)
+                    if s.node == 4 && s.sensors.first().is_some_and(|x|
+                        x.accel_params_version == 1 && x.corrected.is_some()))
+            })
+        })
+        .await;
+    assert!(ok, "no status with a corrected reading");
     stop(node).await;
 
     // Restart: still active, epoch incremented, new samples in the new epoch.
