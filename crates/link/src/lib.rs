@@ -18,8 +18,10 @@ pub use impair::{ImpairStats, Impairer, Plan};
 pub use link::{Link, LinkSender, LinkStats};
 pub use split::FrameSplitter;
 
-/// Default bound on one frame's bytes (including the trailing `0x00` delimiter).
-pub const DEFAULT_MAX_FRAME: usize = 1024;
+/// Default bound on one frame's bytes (including the trailing `0x00` delimiter): the wire
+/// format's largest frame, `borelink_proto::MAX_FRAME_LEN`. The link uses only this constant
+/// from the protocol crate; it never decodes.
+pub const DEFAULT_MAX_FRAME: usize = borelink_proto::MAX_FRAME_LEN;
 
 /// Failures of a link.
 #[derive(Debug, thiserror::Error)]
