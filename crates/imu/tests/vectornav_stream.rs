@@ -162,3 +162,58 @@ async fn missing_port_is_an_open_error() {
         Err(SourceError::Open { .. })
     ));
 }
+
+#[cfg(feature = "serial")]
+#[tokio::test]
+async fn open_a_pty_path_via_socat() {
+    use borelink_imu::config::VectornavConfig;
+    use borelink_imu::source::VectornavSource;
+    use std::io::Write;
+    use std::time::Duration;
+
+    if std::process::Command::new("socat")
+        .arg("-V")
+        .output()
+        .is_err()
+    {
+        println!("skipping: socat not on PATH");
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("borelink-imu-socat-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (dev, host) = (dir.join("dev"), dir.join("host"));
+    let mut child = tokio::process::Command::new("socat")
+        .arg(format!("pty,raw,echo=0,link={}", dev.display()))
+        .arg(format!("pty,raw,echo=0,link={}", host.display()))
+        .kill_on_drop(true)
+        .spawn()
+        .expect("spawn socat");
+    tokio::time::timeout(Duration::from_secs(5), async {
+        while !(dev.exists() && host.exists()) {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("socat ptys within 5 s");
+    let cfg = VectornavConfig {
+        port: host.display().to_string(),
+        baud: 115_200,
+    };
+    let mut src = VectornavSource::open(&cfg).unwrap();
+    let mut port = tokio_serial::new(dev.display().to_string(), 115_200)
+        .open()
+        .unwrap();
+    for i in 0..10 {
+        port.write_all(format_vnimu(&msg(i)).as_bytes()).unwrap();
+    }
+    port.flush().unwrap();
+    for i in 0..10 {
+        let s = tokio::time::timeout(Duration::from_secs(5), src.next_sample())
+            .await
+            .expect("sample within 5 s")
+            .unwrap();
+        close(s.accel, msg(i).accel);
+    }
+    child.kill().await.ok();
+    std::fs::remove_dir_all(&dir).ok();
+}
