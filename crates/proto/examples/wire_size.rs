@@ -48,6 +48,30 @@ fn delta_varint_len(s: &[QuantSample]) -> usize {
     total
 }
 
+/// Encode and decode time per sample, ns: the best of 30 rounds of 200 calls each (the minimum
+/// filters out preemption on a shared machine).
+fn codec_ns(scenario: Scenario, n: usize) -> (f64, f64) {
+    let f = frame(quantised(scenario, n, 1));
+    let bytes = encode_frame(&f).unwrap();
+    let calls = 200;
+    let (mut enc, mut dec) = (f64::MAX, f64::MAX);
+    for _ in 0..30 {
+        let t0 = Instant::now();
+        for _ in 0..calls {
+            std::hint::black_box(encode_frame(std::hint::black_box(&f)).unwrap());
+        }
+        let t1 = Instant::now();
+        for _ in 0..calls {
+            std::hint::black_box(decode_datagram(std::hint::black_box(&bytes)).unwrap());
+        }
+        let t2 = Instant::now();
+        enc = enc.min((t1 - t0).as_nanos() as f64);
+        dec = dec.min((t2 - t1).as_nanos() as f64);
+    }
+    let per = (calls * n) as f64;
+    (enc / per, dec / per)
+}
+
 fn main() {
     let seeds = 200u64;
     let h_acc = discrete_gauss_entropy(STILL_ACCEL_NOISE / ACCEL.quantum);
@@ -76,25 +100,18 @@ fn main() {
     for scenario in Scenario::ALL {
         for n in [1usize, 10, 50] {
             let (mut frame_b, mut samp_b, mut plain_b, mut delta_b, mut max_b) = (0, 0, 0, 0, 0);
-            let mut enc_ns = 0u128;
-            let mut dec_ns = 0u128;
             for seed in 0..seeds {
                 let s = quantised(scenario, n, seed);
                 samp_b += encode_samples(&s).unwrap().len();
                 plain_b += plain_varint_len(&s);
                 delta_b += delta_varint_len(&s);
                 let f = frame(s);
-                let t0 = Instant::now();
                 let bytes = encode_frame(&f).unwrap();
-                let t1 = Instant::now();
-                let back = decode_datagram(&bytes).unwrap();
-                let t2 = Instant::now();
-                assert_eq!(back, f);
-                enc_ns += (t1 - t0).as_nanos();
-                dec_ns += (t2 - t1).as_nanos();
+                assert_eq!(decode_datagram(&bytes).unwrap(), f);
                 frame_b += bytes.len();
                 max_b = max_b.max(bytes.len());
             }
+            let (enc_ns, dec_ns) = codec_ns(scenario, n);
             let per = |x: usize| x as f64 / seeds as f64;
             let frame_avg = per(frame_b);
             let samp_avg = per(samp_b);
@@ -109,8 +126,8 @@ fn main() {
                 frame_avg - samp_avg,
                 per(plain_b),
                 per(delta_b),
-                enc_ns as f64 / (seeds as f64 * n as f64),
-                dec_ns as f64 / (seeds as f64 * n as f64),
+                enc_ns,
+                dec_ns,
             );
         }
     }
@@ -118,5 +135,5 @@ fn main() {
     println!("max B: largest frame over the seeds");
     println!("samples B: the coded Samples byte string alone (without its length prefix)");
     println!("plain B / delta-vB: the samples as postcard zigzag varints, raw / delta vs previous sample");
-    println!("ns enc/dec: single-shot wall time per sample (criterion bench `codec` has the careful figures)");
+    println!("ns enc/dec: encode_frame / decode_datagram time per sample, best of 30 x 200 calls");
 }

@@ -110,6 +110,14 @@ fn check_bounds(frame: &Frame) -> Result<(), (&'static str, usize, usize)> {
     }
 }
 
+/// A capacity guess for `postcard(frame) ++ CRC` that avoids regrowing in the common cases.
+fn estimated_len(frame: &Frame) -> usize {
+    match &frame.message {
+        Message::Samples(b) => 48 + 8 * b.samples.0.len(),
+        _ => 128,
+    }
+}
+
 /// Encodes one frame: `COBS(postcard(frame) ++ CRC-32C LE) ++ 0x00`.
 pub fn encode_frame(frame: &Frame) -> Result<Vec<u8>, EncodeError> {
     let mut out = Vec::new();
@@ -127,7 +135,8 @@ pub fn encode_frame_into(frame: &Frame, out: &mut Vec<u8>) -> Result<(), EncodeE
         len,
         max,
     })?;
-    let mut payload = postcard::to_allocvec(frame).map_err(EncodeError::Serialize)?;
+    let mut payload = postcard::to_extend(frame, Vec::with_capacity(estimated_len(frame)))
+        .map_err(EncodeError::Serialize)?;
     let crc = CRC32C.checksum(&payload);
     payload.extend_from_slice(&crc.to_le_bytes());
     if payload.len() > MAX_PAYLOAD_LEN {

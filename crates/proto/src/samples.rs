@@ -286,11 +286,8 @@ pub fn encode_samples(samples: &[QuantSample]) -> Result<Vec<u8>, SampleCodecErr
         let shift = shift_for(choice.mode, n);
         write_base(&mut w, choice.base >> shift);
         if let Mode::Rice(k) = choice.mode {
-            let low_mask = (1u64 << k) - 1;
             for &v in values {
-                let z = zigzag(i64::from(v) - choice.base);
-                w.write_unary(z >> k);
-                w.write_wide(z & low_mask, k);
+                w.write_rice(zigzag(i64::from(v) - choice.base), k);
             }
             prev_k = k;
         }
