@@ -105,10 +105,18 @@ impl Rig {
         }
     }
 
-    /// Move the rig to a new pose (resets the gravity direction to the pose's).
-    pub fn set_pose(&mut self, pose: Pose) {
+    /// Move the rig to a new pose (resets the gravity direction to the pose's). A pose with
+    /// a non-finite angle is refused and the rig stays where it was.
+    pub fn try_set_pose(&mut self, pose: Pose) -> Result<(), ConfigError> {
+        pose.validate()?;
         self.pose = pose;
         self.dir = pose.gravity_direction();
+        Ok(())
+    }
+
+    /// [`Self::try_set_pose`], ignoring a refused (non-finite) pose.
+    pub fn set_pose(&mut self, pose: Pose) {
+        let _ = self.try_set_pose(pose);
     }
 
     /// The last pose set.

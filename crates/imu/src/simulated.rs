@@ -115,9 +115,14 @@ impl SimulatedImu {
         &self.rig
     }
 
-    /// Move the rig to a new pose.
+    /// Move the rig to a new pose (a non-finite pose is ignored; see [`Self::try_set_pose`]).
     pub fn set_pose(&mut self, pose: Pose) {
         self.rig.set_pose(pose);
+    }
+
+    /// Move the rig to a new pose, refusing non-finite angles.
+    pub fn try_set_pose(&mut self, pose: Pose) -> Result<(), ConfigError> {
+        self.rig.try_set_pose(pose)
     }
 
     /// Start or stop the turntable.

@@ -213,8 +213,17 @@ impl Impairment {
                 )));
             }
         }
-        if self.delay_ms > 3_600_000.0 || self.jitter_ms > 3_600_000.0 {
+        if self.delay_ms > crate::impair::MAX_DELAY_MS
+            || self.jitter_ms > crate::impair::MAX_DELAY_MS
+        {
             return Err(LinkError::Config("impairment delays above one hour".into()));
+        }
+        if self.rate_bps > 0.0 && self.rate_bps < crate::impair::MIN_RATE_BPS {
+            return Err(LinkError::Config(format!(
+                "impairment.rate_bps = {} is below {} bit/s",
+                self.rate_bps,
+                crate::impair::MIN_RATE_BPS
+            )));
         }
         Ok(())
     }

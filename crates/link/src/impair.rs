@@ -21,6 +21,12 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::Impairment;
 
+/// Lowest non-zero rate limit, bit/s (below mud-pulse telemetry's ≈ 1 bit/s).
+pub const MIN_RATE_BPS: f64 = 0.01;
+
+/// Longest delay or jitter, ms (one hour).
+pub const MAX_DELAY_MS: f64 = 3_600_000.0;
+
 /// What the impairment did so far.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct ImpairStats {
@@ -66,8 +72,31 @@ pub struct Impairer {
 }
 
 impl Impairer {
-    /// A new impairer for a validated `cfg`.
+    /// A new impairer. `cfg` should have passed [`Impairment::validate`]; values it would
+    /// reject are clamped here (probabilities into [0, 1], NaN and negatives to 0, delays to
+    /// at most one hour, a positive rate to at least [`MIN_RATE_BPS`]) so planning never panics.
     pub fn new(cfg: Impairment) -> Self {
+        let prob = |p: f64| if p.is_nan() { 0.0 } else { p.clamp(0.0, 1.0) };
+        let ms = |v: f64| {
+            if v.is_nan() {
+                0.0
+            } else {
+                v.clamp(0.0, MAX_DELAY_MS)
+            }
+        };
+        let cfg = Impairment {
+            loss: prob(cfg.loss),
+            corrupt: prob(cfg.corrupt),
+            duplicate: prob(cfg.duplicate),
+            delay_ms: ms(cfg.delay_ms),
+            jitter_ms: ms(cfg.jitter_ms),
+            rate_bps: if cfg.rate_bps.is_nan() || cfg.rate_bps <= 0.0 {
+                0.0
+            } else {
+                cfg.rate_bps.max(MIN_RATE_BPS)
+            },
+            seed: cfg.seed,
+        };
         Impairer {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
             cfg,
@@ -100,7 +129,7 @@ impl Impairer {
         self.stats.frames += 1;
         let start = now.max(self.busy_until);
         self.stats.pacing_wait_ns += (start - now).as_nanos() as u64;
-        let tx_done = start + self.serialisation_time(frame.len());
+        let tx_done = start.saturating_add(self.serialisation_time(frame.len()));
         self.busy_until = tx_done;
 
         // Fixed draw order and count per frame.
@@ -128,7 +157,7 @@ impl Impairer {
         let delay = Duration::from_secs_f64(self.cfg.delay_ms / 1e3);
         for &(u_jit, u_cor, bit) in &copies[..n] {
             let jitter = Duration::from_secs_f64(self.cfg.jitter_ms / 1e3 * u_jit);
-            let at = tx_done + delay + jitter;
+            let at = tx_done.saturating_add(delay).saturating_add(jitter);
             if at > tx_done {
                 self.stats.delayed += 1;
             }
@@ -246,6 +275,25 @@ mod tests {
         let p = i.plan(Duration::from_secs(5), &frame);
         assert_eq!(p.tx_done, Duration::from_millis(5100));
         assert!(i.stats().pacing_wait_ns > 0);
+    }
+
+    #[test]
+    fn unvalidated_values_are_clamped_not_panicking() {
+        let mut i = Impairer::new(Impairment {
+            loss: f64::NAN,
+            corrupt: 7.0,
+            duplicate: -1.0,
+            delay_ms: f64::INFINITY,
+            jitter_ms: -5.0,
+            rate_bps: 1e-300,
+            seed: 1,
+        });
+        let p = i.plan(Duration::ZERO, &[1u8; 100]);
+        assert_eq!(i.config().rate_bps, MIN_RATE_BPS);
+        assert_eq!(p.deliveries.len(), 1);
+        assert_eq!(i.stats().corrupted, 1);
+        assert_eq!(p.tx_done, Duration::from_secs(80_000));
+        assert_eq!(p.deliveries[0].at, p.tx_done + Duration::from_secs(3600));
     }
 
     #[test]
