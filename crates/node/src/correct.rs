@@ -50,6 +50,14 @@ impl Corrected {
     }
 }
 
+/// A parameter set checked and precomputed by [`CorrectionStage::prepare`].
+#[derive(Clone, Debug)]
+pub struct Prepared {
+    sensor: usize,
+    slot: usize,
+    active: Active,
+}
+
 /// The active correction of every sensor of the node.
 #[derive(Clone, Debug)]
 pub struct CorrectionStage {
@@ -84,18 +92,36 @@ impl CorrectionStage {
 
     /// Installs a (validated) parameter set for its sensor and triad.
     pub fn install(&mut self, body: &ParamBody) -> Result<(), StageError> {
+        let prepared = self.prepare(body)?;
+        self.commit(prepared);
+        Ok(())
+    }
+
+    /// Checks that `body` can be installed and precomputes it, changing nothing; the
+    /// runtime prepares before persisting and commits after, so a set is either on disk and
+    /// active or neither.
+    pub fn prepare(&self, body: &ParamBody) -> Result<Prepared, StageError> {
+        if usize::from(body.sensor) >= self.sensors.len() {
+            return Err(StageError::UnknownSensor(body.sensor));
+        }
         let params = triad_params(body);
         let reference = Corrector::from_params(&params).map_err(|_| StageError::Singular)?;
-        let entry = self
-            .sensors
-            .get_mut(usize::from(body.sensor))
-            .ok_or(StageError::UnknownSensor(body.sensor))?;
-        entry[slot(body.triad)] = Some(Active {
-            version: body.version,
-            params,
-            reference,
-        });
-        Ok(())
+        Ok(Prepared {
+            sensor: usize::from(body.sensor),
+            slot: slot(body.triad),
+            active: Active {
+                version: body.version,
+                params,
+                reference,
+            },
+        })
+    }
+
+    /// Makes a prepared set active.
+    pub fn commit(&mut self, prepared: Prepared) {
+        if let Some(entry) = self.sensors.get_mut(prepared.sensor) {
+            entry[prepared.slot] = Some(prepared.active);
+        }
     }
 
     /// Version of the active set of a sensor's triad; 0 when uncorrected.

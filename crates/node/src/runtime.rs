@@ -351,15 +351,19 @@ impl NodeRuntime {
         let active = self.store.active(body.sensor, body.triad);
         let outcome = match validator.check(&set, active) {
             Ok(Verdict::AlreadyActive) => Ok("re-delivery of the active set"),
-            Ok(Verdict::Apply) => match self.store.put(set.clone()) {
-                Err(e) => {
-                    tracing::error!(error = %e, "cannot persist parameter set");
-                    Err(RejectReason::StorageFailed)
-                }
-                Ok(()) => match self.stage.install(&set.body) {
-                    Ok(()) => Ok("applied"),
-                    // Validation guarantees this cannot happen (sensor exists, M0 inverts).
-                    Err(_) => Err(RejectReason::Malformed),
+            Ok(Verdict::Apply) => match self.stage.prepare(&set.body) {
+                // Validation makes this unreachable (sensor exists, M0 inverts); refuse
+                // rather than persist a set the stage cannot use.
+                Err(_) => Err(RejectReason::Malformed),
+                Ok(prepared) => match self.store.put(set.clone()) {
+                    Err(e) => {
+                        tracing::error!(error = %e, "cannot persist parameter set");
+                        Err(RejectReason::StorageFailed)
+                    }
+                    Ok(()) => {
+                        self.stage.commit(prepared);
+                        Ok("applied")
+                    }
                 },
             },
             Err(reason) => Err(reason),

@@ -249,6 +249,15 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
         outcome(&state),
         ParamOutcome::Rejected(RejectReason::BadSignature)
     );
+    // The store cannot be written (its temporary path is blocked): StorageFailed, old kept.
+    let blocker = dir.join("data").join("node-state.json.tmp");
+    std::fs::create_dir(&blocker).unwrap();
+    let state = gw.push(borelink_keys::sign(&key, body(6))).await;
+    assert_eq!(
+        outcome(&state),
+        ParamOutcome::Rejected(RejectReason::StorageFailed)
+    );
+    std::fs::remove_dir(&blocker).unwrap();
     let state = gw.push(borelink_keys::sign(&key, body(1))).await;
     assert_eq!(
         outcome(&state),
@@ -257,7 +266,7 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
     );
     let snap = node.handle.snapshot();
     assert_eq!(snap.versions[0], (1, 0));
-    assert_eq!(snap.params_rejected, 3);
+    assert_eq!(snap.params_rejected, 4, "{snap:?}");
 
     // Corrected batches carry the active version once applied.
     let ok = gw
