@@ -32,8 +32,9 @@ pub struct StationResidual {
     pub truth: Vec3,
     /// `mean − prediction`, measurement units.
     pub residual: Vec3,
-    /// Largest |studentized residual| of the three components.
-    pub normalized: f64,
+    /// Largest |studentized residual| of the three components; `None` when the fit has
+    /// too few degrees of freedom to test stations (equal weights, < 4 dof per axis).
+    pub normalized: Option<f64>,
     /// Flagged as an outlier.
     pub outlier: bool,
     /// Station temperature, if any.
@@ -195,20 +196,63 @@ fn advice(a: Param, b: Param, stations: &[Station]) -> String {
     }
 }
 
-/// Largest |studentized residual| of each station of `raw` (see the module docs). For
-/// equal weights the leave-one-out scale is floored at `(1e-10 · RMS of the means)²` so an
-/// exact fit reports zeros rather than ratios of rounding errors.
-pub(crate) fn studentized(stations: &[Station], raw: &RawFit, weighted: bool) -> Vec<f64> {
+/// Sensor axis (row of `M`) a parameter belongs to.
+fn param_row(i: usize) -> usize {
+    match Param::from_index(i) {
+        Some(Param::Bias(k)) | Some(Param::BiasPerC(k)) => k as usize,
+        Some(Param::M(k, _)) | Some(Param::MPerC(k, _)) => k as usize,
+        None => 0,
+    }
+}
+
+/// Per-axis residual sums of squares and degrees of freedom. With equal weights the
+/// design is block diagonal (each sensor axis is its own regression on the truths), so each
+/// axis gets its own noise estimate `s_k² = RSS_k / dof_k`.
+fn axis_rss(stations: &[Station], raw: &RawFit) -> ([f64; 3], usize) {
+    let mut rss = [0.0; 3];
+    for (r, e) in raw.white_resid.iter().enumerate() {
+        rss[r % 3] += e * e;
+    }
+    (rss, stations.len().saturating_sub(raw.n_params / 3))
+}
+
+/// Two-sided Student-t quantile with the same tail probability as `z` standard deviations
+/// of a normal (Cornish–Fisher expansion; within a few % for ν ≥ 3).
+pub(crate) fn t_threshold(z: f64, nu: f64) -> f64 {
+    let (z3, z5, z7) = (z * z * z, z.powi(5), z.powi(7));
+    z + (z3 + z) / (4.0 * nu)
+        + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * nu * nu)
+        + (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / (384.0 * nu * nu * nu)
+}
+
+/// Largest |studentized residual| of each station of `raw` (see the module docs), and the
+/// level above which a station counts as an outlier. Weighted fits take the covariances as
+/// known (normal reference, level = `threshold`). Equal-weight fits use the externally
+/// studentized residual with the leave-one-out noise estimate of the component's axis,
+/// which is Student-t with `dof_axis − 1` degrees of freedom: the level is the t quantile
+/// of the same tail probability, and no station is tested (level ∞) below 3 of them. The
+/// scale is floored at `(1e-10 · RMS of the means)²` so an exact fit reports zeros.
+pub(crate) fn studentized(
+    stations: &[Station],
+    raw: &RawFit,
+    weighted: bool,
+    threshold: f64,
+) -> (Vec<f64>, f64) {
     let rows = 3 * stations.len();
-    let dof = rows.saturating_sub(raw.n_params);
-    let chi2: f64 = raw.white_resid.iter().map(|e| e * e).sum();
-    let s2 = if dof > 0 { chi2 / dof as f64 } else { 1.0 };
+    let (rss, dof_axis) = axis_rss(stations, raw);
     let mean_ss: f64 = stations
         .iter()
         .flat_map(|s| s.mean)
         .map(|v| v * v)
         .sum::<f64>();
     let floor2 = 1e-20 * mean_ss / rows.max(1) as f64 + 1e-300;
+    let level = if weighted {
+        threshold
+    } else if dof_axis >= 4 {
+        t_threshold(threshold, (dof_axis - 1) as f64)
+    } else {
+        f64::INFINITY
+    };
     let mut out = Vec::with_capacity(stations.len());
     for si in 0..stations.len() {
         let mut worst: f64 = 0.0;
@@ -221,17 +265,17 @@ pub(crate) fn studentized(stations: &[Station], raw: &RawFit, weighted: bool) ->
             }
             let scale2 = if weighted {
                 1.0
-            } else if dof >= 2 {
-                ((chi2 - e * e / one_minus_h) / (dof - 1) as f64).max(floor2)
+            } else if dof_axis >= 2 {
+                ((rss[k] - e * e / one_minus_h) / (dof_axis - 1) as f64).max(floor2)
             } else {
-                s2.max(floor2)
+                continue;
             };
             let t = e / libm::sqrt(scale2 * one_minus_h);
             worst = worst.max(t.abs());
         }
         out.push(worst);
     }
-    out
+    (out, level)
 }
 
 pub(crate) fn finish(
@@ -240,19 +284,26 @@ pub(crate) fn finish(
     ref_temp: f64,
     weighted: bool,
     opts: &SolveOptions,
-    (normalized, flags): (Vec<f64>, Vec<bool>),
+    (normalized, flags): (Vec<Option<f64>>, Vec<bool>),
     mut warnings: Vec<Warning>,
 ) -> Solution {
     let p = raw.n_params;
     let rows = 3 * stations.len();
     let dof = rows - p;
     let chi2: f64 = raw.white_resid.iter().map(|e| e * e).sum();
-    let s2 = if weighted || dof == 0 {
-        1.0
-    } else {
-        chi2 / dof as f64
-    };
-    let cov: Vec<f64> = raw.cov.iter().map(|c| c * s2).collect();
+    // Equal weights: scale each axis block by its own reduced chi-square (the blocks are
+    // uncorrelated, so cross terms stay zero).
+    let (rss, dof_axis) = axis_rss(stations, &raw);
+    let s_axis: [f64; 3] = core::array::from_fn(|k| {
+        if weighted || dof_axis == 0 {
+            1.0
+        } else {
+            libm::sqrt(rss[k] / dof_axis as f64)
+        }
+    });
+    let cov: Vec<f64> = (0..p * p)
+        .map(|ij| raw.cov[ij] * s_axis[param_row(ij / p)] * s_axis[param_row(ij % p)])
+        .collect();
 
     // Parameters and standard errors.
     let th = &raw.theta;
@@ -289,7 +340,7 @@ pub(crate) fn finish(
         if outlier {
             warnings.push(Warning::Outlier {
                 station: s.label.clone(),
-                normalized: normalized[si],
+                normalized: normalized[si].unwrap_or(f64::INFINITY),
             });
         }
         station_res.push(StationResidual {
@@ -358,8 +409,29 @@ pub(crate) fn finish(
         chi2,
         dof,
         residual_rms,
+        noise_estimate: (!weighted).then_some(s_axis),
         stations: station_res,
         correlated,
         warnings,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::t_threshold;
+
+    #[test]
+    fn t_threshold_tends_to_normal_and_is_monotone() {
+        assert!((t_threshold(3.0, 1e9) - 3.0).abs() < 1e-6);
+        let t20 = t_threshold(3.0, 20.0);
+        assert!((3.35..3.5).contains(&t20), "{t20}");
+        let t4 = t_threshold(3.0, 4.0);
+        assert!((6.0..7.2).contains(&t4), "{t4}");
+        let mut prev = f64::INFINITY;
+        for nu in 3..60 {
+            let t = t_threshold(3.0, nu as f64);
+            assert!(t < prev);
+            prev = t;
+        }
     }
 }

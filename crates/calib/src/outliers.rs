@@ -27,9 +27,9 @@ pub(crate) fn scan(
     weighted: bool,
     threshold: f64,
     full: &RawFit,
-) -> (Vec<f64>, Vec<bool>) {
+) -> (Vec<Option<f64>>, Vec<bool>) {
     let n = stations.len();
-    let mut normalized = studentized(stations, full, weighted);
+    let (mut normalized, mut level) = studentized(stations, full, weighted, threshold);
     let mut flags = vec![false; n];
     let mut active: Vec<usize> = (0..n).collect();
     let mut current = normalized.clone();
@@ -41,7 +41,7 @@ pub(crate) fn scan(
                 (0, 0.0f64),
                 |acc, (k, v)| if *v > acc.1 { (k, *v) } else { acc },
             );
-        if worst.is_nan() || worst <= threshold {
+        if worst.is_nan() || worst <= level {
             break;
         }
         let idx = active[worst_k];
@@ -58,10 +58,13 @@ pub(crate) fn scan(
         let Ok(refit) = fit(&sub, &subw, t, weighted) else {
             break;
         };
-        current = studentized(&sub, &refit, weighted);
+        (current, level) = studentized(&sub, &refit, weighted, threshold);
         for (k, &i) in active.iter().enumerate() {
             normalized[i] = current[k];
         }
     }
-    (normalized, flags)
+    if level.is_infinite() {
+        return (vec![None; n], flags);
+    }
+    (normalized.into_iter().map(Some).collect(), flags)
 }

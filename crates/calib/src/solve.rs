@@ -172,6 +172,9 @@ pub struct Solution {
     pub dof: usize,
     /// RMS over all components of the station-mean residuals, in measurement units.
     pub residual_rms: f64,
+    /// Equal weights: the per-axis noise estimate `s_k = √(RSS_k/dof_k)` that scales the
+    /// standard errors (measurement units). `None` for weighted fits.
+    pub noise_estimate: Option<Vec3>,
     /// Per-station residuals.
     pub stations: Vec<StationResidual>,
     /// Parameter pairs with |correlation| above the threshold.

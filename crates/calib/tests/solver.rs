@@ -254,3 +254,34 @@ fn temperature_decisions_are_reported() {
         .iter()
         .any(|w| matches!(w, Warning::TemperatureNotIdentifiable { .. })));
 }
+
+#[test]
+fn equal_weight_outliers_use_per_axis_noise_and_t_levels() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let truth = random_params(&mut rng, 0.2);
+    // Axis noise differs by 10x: x 0.001, y 0.01, z 0.001.
+    let sig = [0.001, 0.01, 0.001];
+    let mut stations: Vec<Station> = (0..24)
+        .map(|s| {
+            let t = unit(&mut rng);
+            let mut m = truth.predict(t, 25.0);
+            for k in 0..3 {
+                m[k] += sig[k] * common::gauss(&mut rng);
+            }
+            Station::from_mean(format!("s{s}"), t, m)
+        })
+        .collect();
+    let clean = solve(&stations, &SolveOptions::default()).unwrap();
+    assert!(clean.stations.iter().all(|s| !s.outlier));
+    // Per-axis standard errors follow the per-axis noise.
+    assert!(clean.std.b[1] > 4.0 * clean.std.b[0]);
+    stations[7].mean[2] += 0.02; // 20σ on the quiet z axis
+    let sol = solve(&stations, &SolveOptions::default()).unwrap();
+    let flagged: Vec<&str> = sol
+        .stations
+        .iter()
+        .filter(|s| s.outlier)
+        .map(|s| s.label.as_str())
+        .collect();
+    assert_eq!(flagged, vec!["s7"]);
+}

@@ -1,10 +1,148 @@
 //! `borelink solve`: CSV of stations in, calibration report / JSON / parameter file out.
+//!
+//! Reads the station CSV (see [`csvin`]), solves M and b (and temperature terms when the
+//! stations span ≥ 10 °C) by weighted least squares with `borelink-calib`, prints a
+//! readable report or one JSON object, and optionally writes a `borelink-params/1` TOML
+//! file atomically (only on success). Formats are documented in docs/calibration.md.
 
+use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-#[derive(clap::Args)]
-pub struct SolveArgs {}
+use anyhow::Context;
+use borelink_calib::{
+    solve, ParamFile, Provenance, SolveOptions, TemperatureModel, Triad, Weighting,
+};
 
-pub fn run(_args: SolveArgs) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("solve: not built yet")
+mod csvin;
+mod report;
+
+/// Which triad the input calibrates (only recorded in the parameter file).
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum TriadArg {
+    /// Accelerometer (m/s²).
+    Accel,
+    /// Gyroscope (deg/s).
+    Gyro,
+}
+
+#[derive(clap::Args)]
+pub struct SolveArgs {
+    /// Station CSV: truth_x,truth_y,truth_z,meas_x,meas_y,meas_z [,station] [,temp_c].
+    #[arg(long, value_name = "FILE.csv")]
+    pub input: PathBuf,
+    /// The truth columns are in units of g: multiply them by G (local gravity, m/s²;
+    /// standard gravity is 9.80665). Without it the truths are used as given, in the same
+    /// units as the measurements.
+    #[arg(long, value_name = "G")]
+    pub gravity: Option<f64>,
+    /// Print one JSON object on stdout instead of the report.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the parameter set (borelink-params/1 TOML) to this file, atomically.
+    #[arg(long, value_name = "FILE.toml")]
+    pub output: Option<PathBuf>,
+    /// Record the triad in the parameter file.
+    #[arg(long, value_enum)]
+    pub triad: Option<TriadArg>,
+    /// Weight all stations equally even when they have sample covariances.
+    #[arg(long)]
+    pub unweighted: bool,
+    /// Never fit temperature terms.
+    #[arg(long)]
+    pub no_temperature: bool,
+    /// Reference temperature T0 in °C (default: mean station temperature).
+    #[arg(long, value_name = "CELSIUS")]
+    pub ref_temp: Option<f64>,
+}
+
+pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
+    let scale = match args.gravity {
+        Some(g) if g.is_finite() && g > 0.0 => g,
+        Some(g) => anyhow::bail!("--gravity must be a positive number, got {g}"),
+        None => 1.0,
+    };
+    if let Some(t) = args.ref_temp {
+        anyhow::ensure!(t.is_finite(), "--ref-temp must be finite");
+    }
+    let input = csvin::read(&args.input, scale)?;
+    let opts = SolveOptions {
+        weighting: if args.unweighted {
+            Weighting::Equal
+        } else {
+            Weighting::Auto
+        },
+        temperature: if args.no_temperature {
+            TemperatureModel::Constant
+        } else {
+            TemperatureModel::Auto
+        },
+        ref_temp_c: args.ref_temp,
+        ..SolveOptions::default()
+    };
+    let sol = solve(&input.stations, &opts)
+        .with_context(|| format!("{}: cannot solve", args.input.display()))?;
+    tracing::debug!(
+        stations = input.stations.len(),
+        rows = input.rows,
+        residual_rms = sol.residual_rms,
+        "solved"
+    );
+
+    if let Some(out) = &args.output {
+        let triad = args.triad.map(|t| match t {
+            TriadArg::Accel => Triad::Accel,
+            TriadArg::Gyro => Triad::Gyro,
+        });
+        let file = ParamFile::new(
+            triad,
+            &sol.params,
+            Some(Provenance {
+                source: Some(args.input.display().to_string()),
+                residual_rms: Some(sol.residual_rms),
+                condition_number: Some(sol.condition_number),
+                dof: Some(sol.dof as u64),
+                created: Some(report::rfc3339_now()),
+            }),
+        );
+        let text = file
+            .to_toml_string()
+            .context("serialising the parameter file")?;
+        write_atomic(out, text.as_bytes())
+            .with_context(|| format!("cannot write {}", out.display()))?;
+    }
+
+    let stdout = std::io::stdout();
+    let mut w = stdout.lock();
+    if args.json {
+        let v = report::json(&args.input, &input, &sol);
+        serde_json::to_writer(&mut w, &v)?;
+        writeln!(w)?;
+    } else {
+        report::text(&mut w, &args.input, &input, &sol, args.output.as_deref())?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Write to a temporary file in the same directory, fsync, then rename over `path`.
+fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "params.toml".into());
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
 }

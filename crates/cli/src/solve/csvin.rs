@@ -1,0 +1,233 @@
+//! Reading the station CSV of `borelink solve` (the contract is in docs/calibration.md).
+//!
+//! Required columns (exact header names): `truth_x,truth_y,truth_z,meas_x,meas_y,meas_z`;
+//! optional: `station` (rows with the same label form one station, averaged, covariance
+//! estimated) and `temp_c`. Lines starting with `#` are comments. Every error names the
+//! line (1-based, as an editor counts) and, for a bad cell, the column.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use anyhow::{bail, Context};
+use borelink_calib::{Station, StationBuilder};
+
+const REQUIRED: [&str; 6] = [
+    "truth_x", "truth_y", "truth_z", "meas_x", "meas_y", "meas_z",
+];
+const OPTIONAL: [&str; 2] = ["station", "temp_c"];
+
+/// Stations read from a file, plus notes about it.
+pub struct CsvStations {
+    pub stations: Vec<Station>,
+    pub rows: usize,
+    pub notes: Vec<String>,
+}
+
+/// Read and group the CSV at `path`; truths are multiplied by `truth_scale`.
+pub fn read(path: &Path, truth_scale: f64) -> anyhow::Result<CsvStations> {
+    let text = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    parse(&text, truth_scale).with_context(|| format!("{}", path.display()))
+}
+
+fn parse_cell(
+    rec: &csv::StringRecord,
+    idx: usize,
+    name: &str,
+    line: u64,
+) -> anyhow::Result<Option<f64>> {
+    let cell = rec.get(idx).unwrap_or("").trim();
+    if cell.is_empty() {
+        return Ok(None);
+    }
+    match cell.parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(Some(v)),
+        Ok(_) => bail!("line {line}, column '{name}': non-finite value '{cell}'"),
+        Err(_) => bail!("line {line}, column '{name}': '{cell}' is not a number"),
+    }
+}
+
+/// Parse CSV bytes.
+pub fn parse(bytes: &[u8], truth_scale: f64) -> anyhow::Result<CsvStations> {
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .comment(Some(b'#'))
+        .trim(csv::Trim::All)
+        .flexible(false)
+        .from_reader(bytes);
+    let headers = rdr
+        .headers()
+        .map_err(|e| anyhow::anyhow!("bad header: {e}"))?
+        .clone();
+    if headers.is_empty() || headers.iter().all(|h| h.is_empty()) {
+        bail!(
+            "empty file: no header line (expected {})",
+            REQUIRED.join(",")
+        );
+    }
+    let mut col: HashMap<&str, usize> = HashMap::new();
+    let mut notes = Vec::new();
+    for (i, h) in headers.iter().enumerate() {
+        if REQUIRED.contains(&h) || OPTIONAL.contains(&h) {
+            if col.insert(h, i).is_some() {
+                bail!("header: column '{h}' appears twice");
+            }
+        } else {
+            notes.push(format!("ignored column '{h}'"));
+        }
+    }
+    for r in REQUIRED {
+        if !col.contains_key(r) {
+            bail!(
+                "header: missing required column '{r}' (need {}; optional station, temp_c)",
+                REQUIRED.join(",")
+            );
+        }
+    }
+    let station_col = col.get("station").copied();
+    let temp_col = col.get("temp_c").copied();
+
+    // label -> (builder, first line, truth)
+    let mut order: Vec<String> = Vec::new();
+    let mut groups: HashMap<String, (StationBuilder, u64, [f64; 3])> = HashMap::new();
+    let mut rows = 0usize;
+    for rec in rdr.records() {
+        let rec = match rec {
+            Ok(r) => r,
+            Err(e) => {
+                let line = e.position().map(|p| p.line()).unwrap_or(0);
+                match e.kind() {
+                    csv::ErrorKind::UnequalLengths {
+                        expected_len, len, ..
+                    } => bail!("line {line}: {len} fields, expected {expected_len}"),
+                    csv::ErrorKind::Utf8 { .. } => bail!("line {line}: not valid UTF-8"),
+                    _ => bail!("line {line}: {e}"),
+                }
+            }
+        };
+        let line = rec.position().map(|p| p.line()).unwrap_or(0);
+        let mut vals = [0.0; 6];
+        for (k, name) in REQUIRED.iter().enumerate() {
+            vals[k] = parse_cell(&rec, col[name], name, line)?
+                .ok_or_else(|| anyhow::anyhow!("line {line}, column '{name}': empty cell"))?;
+        }
+        let truth = [
+            vals[0] * truth_scale,
+            vals[1] * truth_scale,
+            vals[2] * truth_scale,
+        ];
+        let meas = [vals[3], vals[4], vals[5]];
+        let temp = match temp_col {
+            Some(i) => parse_cell(&rec, i, "temp_c", line)?,
+            None => None,
+        };
+        let label = match station_col {
+            Some(i) => {
+                let l = rec.get(i).unwrap_or("").trim();
+                if l.is_empty() {
+                    bail!("line {line}, column 'station': empty station label");
+                }
+                l.to_string()
+            }
+            None => format!("line {line}"),
+        };
+        rows += 1;
+        match groups.get_mut(&label) {
+            Some((b, first, t)) => {
+                if *t != truth {
+                    bail!(
+                        "line {line}: station '{label}' has a different truth than its first \
+                         row (line {first})"
+                    );
+                }
+                b.push(meas, temp);
+            }
+            None => {
+                let mut b = StationBuilder::new(label.clone(), truth);
+                b.push(meas, temp);
+                groups.insert(label.clone(), (b, line, truth));
+                order.push(label);
+            }
+        }
+    }
+    if rows == 0 {
+        bail!("no data rows after the header");
+    }
+    let mut stations = Vec::with_capacity(order.len());
+    for label in order {
+        if let Some((b, _, _)) = groups.remove(&label) {
+            if let Some(s) = b.finish() {
+                stations.push(s);
+            }
+        }
+    }
+    Ok(CsvStations {
+        stations,
+        rows,
+        notes,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HEAD: &str = "truth_x,truth_y,truth_z,meas_x,meas_y,meas_z";
+
+    #[test]
+    fn rows_group_by_station_and_comments_are_skipped() {
+        let csv = "# comment\nstation,truth_x,truth_y,truth_z,meas_x,meas_y,meas_z,temp_c,note\n\
+                   a,0,0,1,0.1,0,1.0,20,x\na,0,0,1,0.1,0,1.2,22,y\nb,1,0,0,1,0,0,,z\n";
+        let s = parse(csv.as_bytes(), 2.0).unwrap();
+        assert_eq!(s.rows, 3);
+        assert_eq!(s.stations.len(), 2);
+        assert_eq!(s.stations[0].label, "a");
+        assert_eq!(s.stations[0].n, 2);
+        assert_eq!(s.stations[0].truth, [0.0, 0.0, 2.0]);
+        assert!((s.stations[0].mean[2] - 1.1).abs() < 1e-12);
+        assert_eq!(s.stations[0].temp_c, Some(21.0));
+        assert_eq!(s.stations[1].temp_c, None);
+        assert_eq!(s.notes, vec!["ignored column 'note'".to_string()]);
+    }
+
+    #[test]
+    fn without_station_column_each_row_is_a_station() {
+        let csv = format!("{HEAD}\n0,0,1,0,0,1\n1,0,0,1,0,0\n");
+        let s = parse(csv.as_bytes(), 1.0).unwrap();
+        assert_eq!(s.stations.len(), 2);
+        assert_eq!(s.stations[1].label, "line 3");
+    }
+
+    fn err(csv: &str) -> String {
+        format!(
+            "{:#}",
+            parse(csv.as_bytes(), 1.0).err().expect("should fail")
+        )
+    }
+
+    #[test]
+    fn errors_name_line_and_column() {
+        assert!(err("").contains("empty file"));
+        assert!(err("truth_x,truth_y,truth_z,meas_x,meas_y\n0,0,1,0,0\n").contains("'meas_z'"));
+        assert!(err(&format!("{HEAD}\n")).contains("no data rows"));
+        let e = err(&format!("{HEAD}\n0,0,1,0,0,1\n0,0,1,0,abc,1\n"));
+        assert!(
+            e.contains("line 3") && e.contains("'meas_y'") && e.contains("abc"),
+            "{e}"
+        );
+        let e = err(&format!("{HEAD}\n0,0,1,0,0,1\n0,0,1,0,0\n"));
+        assert!(e.contains("line 3") && e.contains("expected 6"), "{e}");
+        let e = err(&format!("{HEAD}\n0,,1,0,0,1\n"));
+        assert!(
+            e.contains("line 2") && e.contains("'truth_y'") && e.contains("empty"),
+            "{e}"
+        );
+        let e = err(&format!("{HEAD}\n0,0,1,0,0,NaN\n"));
+        assert!(e.contains("non-finite"), "{e}");
+        let e = err(
+            "station,truth_x,truth_y,truth_z,meas_x,meas_y,meas_z\na,0,0,1,0,0,1\na,0,1,0,0,0,1\n",
+        );
+        assert!(e.contains("line 3") && e.contains("line 2"), "{e}");
+        let e = err(&format!("{HEAD},meas_x\n0,0,1,0,0,1,1\n"));
+        assert!(e.contains("twice"), "{e}");
+    }
+}

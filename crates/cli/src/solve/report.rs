@@ -1,0 +1,242 @@
+//! Output of `borelink solve`: the readable report and the JSON object.
+
+use std::io::Write;
+use std::path::Path;
+
+use borelink_calib::Solution;
+use serde_json::{json, Value};
+
+use super::csvin::CsvStations;
+
+/// Non-finite numbers become JSON null (serde_json would fail on them).
+fn num(v: f64) -> Value {
+    if v.is_finite() {
+        json!(v)
+    } else {
+        Value::Null
+    }
+}
+
+fn vec3(v: &[f64; 3]) -> Value {
+    Value::Array(v.iter().map(|x| num(*x)).collect())
+}
+
+fn mat3(m: &[[f64; 3]; 3]) -> Value {
+    Value::Array(m.iter().map(vec3).collect())
+}
+
+/// Warnings of the solve plus notes from reading the file.
+fn warnings(input: &CsvStations, sol: &Solution) -> Vec<String> {
+    let mut w: Vec<String> = sol.warnings.iter().map(|w| w.to_string()).collect();
+    w.extend(input.notes.iter().cloned());
+    w
+}
+
+pub fn json(path: &Path, input: &CsvStations, sol: &Solution) -> Value {
+    let stations: Vec<Value> = sol
+        .stations
+        .iter()
+        .map(|s| {
+            json!({
+                "station": s.label,
+                "n": s.n,
+                "truth": vec3(&s.truth),
+                "residual": vec3(&s.residual),
+                "normalized": s.normalized.map(num),
+                "outlier": s.outlier,
+                "temp_c": s.temp_c.map(num),
+            })
+        })
+        .collect();
+    let correlated: Vec<Value> = sol
+        .correlated
+        .iter()
+        .map(|p| json!({"a": p.a, "b": p.b, "correlation": num(p.correlation), "advice": p.advice}))
+        .collect();
+    let mut v = json!({
+        "input": path.display().to_string(),
+        "rows": input.rows,
+        "n_params": sol.n_params,
+        "weighted": sol.weighted,
+        "m": mat3(&sol.params.m),
+        "b": vec3(&sol.params.b),
+        "m_std": mat3(&sol.std.m),
+        "b_std": vec3(&sol.std.b),
+        "temperature_fitted": sol.temperature_fitted,
+        "ref_temp_c": num(sol.params.ref_temp_c),
+        "condition_number": num(sol.condition_number),
+        "residual_rms": num(sol.residual_rms),
+        "chi2": num(sol.chi2),
+        "reduced_chi2": num(sol.reduced_chi2()),
+        "dof": sol.dof,
+        "noise_estimate": sol.noise_estimate.as_ref().map(vec3),
+        "correlated": correlated,
+        "stations": stations,
+        "warnings": warnings(input, sol),
+    });
+    if sol.temperature_fitted {
+        v["m_per_c"] = mat3(&sol.params.m_per_c);
+        v["b_per_c"] = vec3(&sol.params.b_per_c);
+        v["m_per_c_std"] = mat3(&sol.std.m_per_c);
+        v["b_per_c_std"] = vec3(&sol.std.b_per_c);
+    }
+    v
+}
+
+fn write_matrix(
+    w: &mut impl Write,
+    name: &str,
+    m: &[[f64; 3]; 3],
+    s: &[[f64; 3]; 3],
+) -> std::io::Result<()> {
+    writeln!(
+        w,
+        "{name} (row-major; row = sensor axis, column = truth axis), ± 1σ:"
+    )?;
+    for (row, srow) in m.iter().zip(s) {
+        write!(w, "  ")?;
+        for (v, e) in row.iter().zip(srow) {
+            write!(w, " {v:>12.6} ± {e:<10.2e}")?;
+        }
+        writeln!(w)?;
+    }
+    Ok(())
+}
+
+fn write_vector(w: &mut impl Write, name: &str, b: &[f64; 3], s: &[f64; 3]) -> std::io::Result<()> {
+    writeln!(w, "{name}, ± 1σ:")?;
+    write!(w, "  ")?;
+    for (v, e) in b.iter().zip(s) {
+        write!(w, " {v:>12.6} ± {e:<10.2e}")?;
+    }
+    writeln!(w)
+}
+
+pub fn text(
+    w: &mut impl Write,
+    path: &Path,
+    input: &CsvStations,
+    sol: &Solution,
+    output: Option<&Path>,
+) -> std::io::Result<()> {
+    writeln!(w, "borelink solve: {}", path.display())?;
+    writeln!(
+        w,
+        "{} stations from {} rows, {} parameters, {} dof, {}",
+        sol.stations.len(),
+        input.rows,
+        sol.n_params,
+        sol.dof,
+        if sol.weighted {
+            "weighted by station covariances"
+        } else {
+            "equal weights (σ scaled by reduced chi-square)"
+        }
+    )?;
+    writeln!(w)?;
+    write_matrix(w, "M", &sol.params.m, &sol.std.m)?;
+    write_vector(w, "b", &sol.params.b, &sol.std.b)?;
+    if sol.temperature_fitted {
+        writeln!(
+            w,
+            "temperature model, T0 = {:.2} °C:",
+            sol.params.ref_temp_c
+        )?;
+        write_matrix(w, "Mt (per °C)", &sol.params.m_per_c, &sol.std.m_per_c)?;
+        write_vector(w, "bt (per °C)", &sol.params.b_per_c, &sol.std.b_per_c)?;
+    }
+    writeln!(w)?;
+    writeln!(
+        w,
+        "condition number (column-scaled weighted design): {:.1}",
+        sol.condition_number
+    )?;
+    writeln!(w, "residual RMS (station means): {:.6}", sol.residual_rms)?;
+    match &sol.noise_estimate {
+        Some(s) => writeln!(
+            w,
+            "noise estimate per axis (x, y, z): {:.3e} {:.3e} {:.3e}",
+            s[0], s[1], s[2]
+        )?,
+        None => writeln!(w, "chi-square/dof: {:.3}", sol.reduced_chi2())?,
+    }
+    writeln!(w)?;
+    writeln!(
+        w,
+        "{:<16} {:>6} {:>10} {:>10} {:>10} {:>11} {:>11} {:>11} {:>6}",
+        "station", "n", "truth_x", "truth_y", "truth_z", "res_x", "res_y", "res_z", "stud."
+    )?;
+    for s in &sol.stations {
+        writeln!(
+            w,
+            "{:<16} {:>6} {:>10.4} {:>10.4} {:>10.4} {:>11.3e} {:>11.3e} {:>11.3e} {:>6}{}",
+            s.label,
+            s.n,
+            s.truth[0],
+            s.truth[1],
+            s.truth[2],
+            s.residual[0],
+            s.residual[1],
+            s.residual[2],
+            s.normalized
+                .map(|v| format!("{v:.2}"))
+                .unwrap_or_else(|| "-".into()),
+            if s.outlier { "  OUTLIER" } else { "" }
+        )?;
+    }
+    let warns = warnings(input, sol);
+    if !warns.is_empty() {
+        writeln!(w)?;
+        writeln!(w, "warnings:")?;
+        for m in warns {
+            writeln!(w, "  - {m}")?;
+        }
+    }
+    if let Some(o) = output {
+        writeln!(w)?;
+        writeln!(w, "parameter set written to {}", o.display())?;
+    }
+    Ok(())
+}
+
+/// Current UTC time as RFC 3339 (seconds), without a date library.
+pub fn rfc3339_now() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs() as i64)
+        .unwrap_or(0);
+    rfc3339(secs)
+}
+
+fn rfc3339(secs: i64) -> String {
+    let days = secs.div_euclid(86_400);
+    let rem = secs.rem_euclid(86_400);
+    // Howard Hinnant's civil_from_days.
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
+        rem / 3600,
+        (rem % 3600) / 60,
+        rem % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rfc3339_known_dates() {
+        assert_eq!(rfc3339(0), "1970-01-01T00:00:00Z");
+        assert_eq!(rfc3339(951_782_400), "2000-02-29T00:00:00Z");
+        assert_eq!(rfc3339(1_798_761_599), "2026-12-31T23:59:59Z");
+    }
+}

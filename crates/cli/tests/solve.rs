@@ -1,0 +1,325 @@
+//! `borelink solve` end to end: runs the real binary on the shipped paper tables and on
+//! generated inputs, checks the JSON, the parameter file and the error paths.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use borelink_calib::{ParamFile, TriadParams, DEFAULT_MAX_CONDITION};
+use serde_json::Value;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn example(name: &str) -> PathBuf {
+    repo().join("config/examples").join(name)
+}
+
+fn tmpdir() -> PathBuf {
+    static N: AtomicUsize = AtomicUsize::new(0);
+    let d = std::env::temp_dir().join(format!(
+        "borelink-solve-test-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::SeqCst)
+    ));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn run(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_borelink"))
+        .args(args)
+        .output()
+        .expect("run borelink")
+}
+
+fn solve_json(input: &Path, extra: &[&str]) -> Value {
+    let mut args = vec!["solve", "--input", input.to_str().unwrap(), "--json"];
+    args.extend_from_slice(extra);
+    let out = run(&args);
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object on stdout")
+}
+
+fn mat(v: &Value) -> [[f64; 3]; 3] {
+    let mut m = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            m[i][j] = v[i][j].as_f64().unwrap();
+        }
+    }
+    m
+}
+
+fn vec3(v: &Value) -> [f64; 3] {
+    [0, 1, 2].map(|i| v[i].as_f64().unwrap())
+}
+
+fn close(a: &[f64; 3], b: &[f64; 3]) -> bool {
+    a.iter()
+        .zip(b)
+        .all(|(x, y)| (x - y).abs() <= 1e-12 * x.abs().max(1e-300))
+}
+
+fn assert_close(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) {
+    for i in 0..3 {
+        assert!(close(&a[i], &b[i]), "{a:?} vs {b:?}");
+    }
+}
+
+#[test]
+fn table4_gives_equation_15_to_three_decimals() {
+    let v = solve_json(&example("table4-vn100-gyro.csv"), &[]);
+    let m = mat(&v["m"]);
+    let b = vec3(&v["b"]);
+    let pm = [
+        [-0.929, -0.360, -0.013],
+        [0.371, -0.932, 0.004],
+        [0.001, -0.001, 0.998],
+    ];
+    let pb = [-0.046, -0.190, -0.008];
+    for i in 0..3 {
+        assert!((b[i] - pb[i]).abs() <= 0.0005 + 1e-9, "b[{i}] {}", b[i]);
+        for j in 0..3 {
+            assert!(
+                (m[i][j] - pm[i][j]).abs() <= 0.0005 + 1e-9,
+                "m[{i}][{j}] {}",
+                m[i][j]
+            );
+        }
+    }
+    assert_eq!(v["dof"], 6);
+    assert_eq!(v["stations"].as_array().unwrap().len(), 6);
+    assert_eq!(v["stations"][0]["station"], "x c.w.");
+    assert!(v["m_std"][0][0].as_f64().unwrap() > 0.0);
+    assert!(v["warnings"].is_array());
+}
+
+#[test]
+fn table5_gives_equation_16_with_positive_mzx() {
+    let v = solve_json(&example("table5-mpu9255-gyro.csv"), &[]);
+    let m = mat(&v["m"]);
+    assert!((m[2][0] - 0.014).abs() <= 0.0005, "{}", m[2][0]);
+    assert!((m[0][0] - 0.639).abs() <= 0.0005);
+    assert!((vec3(&v["b"])[0] - 0.085).abs() <= 0.0005);
+}
+
+#[test]
+fn table2_vectornav_fits_better_than_13_and_warns_about_bz_mzz() {
+    let v = solve_json(&example("table2-vn100-accel.csv"), &[]);
+    let rms = v["residual_rms"].as_f64().unwrap();
+    assert!((rms - 0.012).abs() < 0.0015 && rms < 0.067, "{rms}");
+    let cond = v["condition_number"].as_f64().unwrap();
+    assert!((300.0..500.0).contains(&cond), "{cond}");
+    let warnings: Vec<&str> = v["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|w| w.as_str().unwrap())
+        .collect();
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.contains("b_z and M_zz") && w.contains("cannot be separated")),
+        "{warnings:?}"
+    );
+    assert!(
+        warnings.iter().any(|w| w.contains("inverted")),
+        "{warnings:?}"
+    );
+    // The same file through the readable report.
+    let out = run(&[
+        "solve",
+        "--input",
+        example("table2-vn100-accel.csv").to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("b_z and M_zz"), "{text}");
+    assert!(text.contains("pos_8"), "{text}");
+    assert!(text.contains("condition number"), "{text}");
+}
+
+#[test]
+fn output_writes_a_parameter_file_that_parses_back() {
+    let dir = tmpdir();
+    let out = dir.join("vn-gyro.toml");
+    let v = solve_json(
+        &example("table4-vn100-gyro.csv"),
+        &["--output", out.to_str().unwrap(), "--triad", "gyro"],
+    );
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(text.contains("format = \"borelink-params/1\""), "{text}");
+    let file = ParamFile::from_toml_str(&text).unwrap();
+    let params: TriadParams = file.validate(DEFAULT_MAX_CONDITION).unwrap();
+    // JSON parsing may differ from the printed value in the last bit.
+    assert_close(&params.m, &mat(&v["m"]));
+    assert!(close(&params.b, &vec3(&v["b"])));
+    assert_eq!(file.triad, Some(borelink_calib::Triad::Gyro));
+    let prov = file.provenance.unwrap();
+    assert!(prov.source.unwrap().ends_with("table4-vn100-gyro.csv"));
+    assert_eq!(prov.dof, Some(6));
+    assert!(prov.created.unwrap().ends_with('Z'));
+    // No temporary files left behind.
+    let names: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names.len(), 1, "{names:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+fn expect_failure(csv: &str, needles: &[&str]) {
+    let dir = tmpdir();
+    let input = dir.join("in.csv");
+    let output = dir.join("out.toml");
+    std::fs::write(&input, csv).unwrap();
+    let out = run(&[
+        "solve",
+        "--input",
+        input.to_str().unwrap(),
+        "--output",
+        output.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "should fail: {csv}");
+    for n in needles {
+        assert!(err.contains(n), "stderr {err:?} lacks {n:?}");
+    }
+    assert!(!output.exists(), "nothing may be written on failure");
+    assert!(out.stdout.is_empty());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_inputs_fail_with_line_and_column() {
+    let head = "truth_x,truth_y,truth_z,meas_x,meas_y,meas_z";
+    expect_failure("", &["empty file"]);
+    expect_failure(
+        "truth_x,truth_y,truth_z,meas_x,meas_z\n0,0,1,0,1\n",
+        &["missing required column 'meas_y'"],
+    );
+    expect_failure(
+        &format!("{head}\n0,0,1,0,0,1\n1,0,0,1,zero,0\n"),
+        &["line 3", "'meas_y'", "zero"],
+    );
+    expect_failure(&format!("{head}\n0,0,1,0,0,1\n1,0,0\n"), &["line 3"]);
+    expect_failure(&format!("{head}\n"), &["no data rows"]);
+    // Coplanar truths: cannot be solved.
+    expect_failure(
+        &format!(
+            "{head}\n0,0,1,0,0,1\n1,0,1,1,0,1\n0,1,1,0,1,1\n1,1,1,1,1,1\n0.5,0.2,1,0.5,0.2,1\n"
+        ),
+        &["cannot solve", "non-coplanar"],
+    );
+    expect_failure(
+        &format!("{head}\n0,0,1,0,0,1\n1,0,0,1,0,0\n"),
+        &["at least 4"],
+    );
+    let out = run(&["solve", "--input", "/nonexistent/borelink.csv"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read"));
+}
+
+/// Deterministic pseudo-normal noise (sum of 12 uniforms from an LCG).
+struct Noise(u64);
+impl Noise {
+    fn next(&mut self) -> f64 {
+        let mut s = 0.0;
+        for _ in 0..12 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            s += (self.0 >> 11) as f64 / (1u64 << 53) as f64;
+        }
+        s - 6.0
+    }
+}
+
+#[test]
+fn sampled_stations_with_temperature_and_gravity_scaling() {
+    // Truth in g, measurements in m/s²: --gravity scales the truths.
+    let g = 9.80665;
+    let mut p = TriadParams::constant(
+        [
+            [0.99, 0.02, -0.01],
+            [-0.015, 1.02, 0.004],
+            [0.01, -0.003, 0.98],
+        ],
+        [0.2, -0.15, 0.3],
+    );
+    p.b_per_c = [0.004, -0.002, 0.006];
+    p.m_per_c[0][0] = 3e-4;
+    p.ref_temp_c = 30.0;
+    let dirs: [[f64; 3]; 6] = [
+        [1.0, 0.0, 0.0],
+        [-1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, -1.0, 0.0],
+        [0.0, 0.0, 1.0],
+        [0.0, 0.0, -1.0],
+    ];
+    let mut noise = Noise(42);
+    let mut csv =
+        String::from("# synthetic\nstation,temp_c,truth_x,truth_y,truth_z,meas_x,meas_y,meas_z\n");
+    for temp in [15.0, 30.0, 45.0] {
+        for (d, dir) in dirs.iter().enumerate() {
+            let t = [dir[0] * g, dir[1] * g, dir[2] * g];
+            let m = p.predict(t, temp);
+            for _ in 0..30 {
+                csv.push_str(&format!(
+                    "d{d}@{temp},{temp},{},{},{},{},{},{}\n",
+                    dir[0],
+                    dir[1],
+                    dir[2],
+                    m[0] + 0.01 * noise.next(),
+                    m[1] + 0.01 * noise.next(),
+                    m[2] + 0.01 * noise.next()
+                ));
+            }
+        }
+    }
+    let dir = tmpdir();
+    let input = dir.join("temp.csv");
+    std::fs::write(&input, csv).unwrap();
+    let out_toml = dir.join("accel.toml");
+    let v = solve_json(
+        &input,
+        &[
+            "--gravity",
+            "9.80665",
+            "--output",
+            out_toml.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(v["weighted"], true);
+    assert_eq!(v["temperature_fitted"], true);
+    assert_eq!(v["n_params"], 24);
+    assert_eq!(v["stations"].as_array().unwrap().len(), 18);
+    assert_eq!(v["stations"][0]["n"], 30);
+    assert!((v["ref_temp_c"].as_f64().unwrap() - 30.0).abs() < 1e-9);
+    let m = mat(&v["m"]);
+    let bt = vec3(&v["b_per_c"]);
+    let mt = mat(&v["m_per_c"]);
+    for i in 0..3 {
+        assert!((bt[i] - p.b_per_c[i]).abs() < 5e-4, "bt {bt:?}");
+        for j in 0..3 {
+            assert!((m[i][j] - p.m[i][j]).abs() < 2e-3, "m {m:?}");
+        }
+    }
+    assert!((mt[0][0] - 3e-4).abs() < 1e-4, "{mt:?}");
+    let file = ParamFile::from_toml_str(&std::fs::read_to_string(&out_toml).unwrap()).unwrap();
+    assert_close(&file.m_per_c, &mt);
+    assert_eq!(file.ref_temp_c, v["ref_temp_c"].as_f64().unwrap());
+    // Without --gravity the fitted M absorbs g.
+    let v1 = solve_json(&input, &["--no-temperature"]);
+    assert_eq!(v1["temperature_fitted"], false);
+    assert!((mat(&v1["m"])[0][0] / g - 0.99).abs() < 0.01);
+    std::fs::remove_dir_all(&dir).ok();
+}
