@@ -16,6 +16,7 @@ use borelink_link::LinkConfig;
 use borelink_proto::{NodeId, SampleKind, GATEWAY_ID, MAX_SAMPLES_PER_BATCH, MAX_SENSORS_PER_NODE};
 use serde::{Deserialize, Serialize};
 
+use crate::schedule::RigStep;
 use crate::validate::DEFAULT_MAX_CONDITION_NUMBER;
 
 /// A config that cannot be used; the message names the file and key.
@@ -66,6 +67,12 @@ impl SendMode {
 pub struct NodeSensorConfig {
     #[serde(default)]
     pub send: SendMode,
+    /// Rig schedule of a simulated sensor (see [`crate::schedule`]).
+    #[serde(default)]
+    pub schedule: Vec<RigStep>,
+    /// Repeat the schedule every this many seconds.
+    #[serde(default)]
+    pub repeat_s: Option<f64>,
     #[serde(flatten)]
     pub device: SensorConfig,
 }
@@ -204,6 +211,16 @@ impl NodeConfig {
                     invalid(format!("sensor[{i}].{key}"), reason)
                 }
             })?;
+            if !s.schedule.is_empty() || s.repeat_s.is_some() {
+                if !matches!(s.device, SensorConfig::Simulated(_)) {
+                    return Err(invalid(
+                        format!("sensor[{i}].schedule"),
+                        "only simulated sensors have a rig",
+                    ));
+                }
+                crate::schedule::validate(&s.schedule, s.repeat_s)
+                    .map_err(|(key, reason)| invalid(format!("sensor[{i}].{key}"), reason))?;
+            }
         }
         self.net_config()?;
         Ok(())
@@ -313,6 +330,13 @@ send = "corrected"
 rate_hz = 50
 seed = 7
 
+schedule = [
+  { at_s = 0, pose = { pitch_deg = 10 } },
+  { at_s = 5, rotation = { axis = [0, 0, 1], rate_deg_s = 30 } },
+  { at_s = 10, still = true, temp_c = 40 },
+]
+repeat_s = 15
+
 [[sensor]]
 kind = "vectornav"
 port = "/dev/ttyUSB0"
@@ -325,6 +349,9 @@ port = "/dev/ttyUSB0"
         assert_eq!(c.sensors.len(), 2);
         assert_eq!(c.sensors[0].send, SendMode::Corrected);
         assert_eq!(c.sensors[1].send, SendMode::Raw);
+        assert_eq!(c.sensors[0].schedule.len(), 3);
+        assert_eq!(c.sensors[0].schedule[2].temp_c, Some(40.0));
+        assert_eq!(c.sensors[0].repeat_s, Some(15.0));
         assert!(
             matches!(&c.sensors[0].device, SensorConfig::Simulated(s) if s.rate_hz == 50.0 && s.seed == 7)
         );
@@ -392,6 +419,17 @@ port = "/dev/ttyUSB0"
         assert!(e.contains("sensor[0].rate_hz"), "{e}");
         let e = err(&GOOD.replace("send = \"corrected\"", "send = \"cooked\""));
         assert!(e.contains("cooked"), "{e}");
+        let e = err(&GOOD.replace("repeat_s = 15", "repeat_s = 5"));
+        assert!(e.contains("sensor[0].repeat_s"), "{e}");
+        let e = err(&GOOD.replace("at_s = 5,", "at_s = 50,"));
+        assert!(e.contains("sensor[0].schedule[2].at_s"), "{e}");
+        let e = err(&GOOD.replace(
+            "port = \"/dev/ttyUSB0\"",
+            "port = \"/dev/ttyUSB0\"\nrepeat_s = 3",
+        ));
+        assert!(e.contains("sensor[1].schedule"), "{e}");
+        let e = err(&GOOD.replace("still = true", "stil = true"));
+        assert!(e.contains("stil"), "{e}");
         let e = err(&GOOD.replace("id = 2", "id = 0"));
         assert!(e.contains("`id`"), "{e}");
         let e = err(&GOOD.replace("beacon_interval_s = 2", "beacon_interval_s = 0"));

@@ -3,7 +3,7 @@
 //! machine carries them over a `borelink_link::Link`; pushed parameter sets are validated
 //! ([`validate`]), persisted in the parameter store ([`store`]) and applied. The daemon loop
 //! lives in [`runtime`], the TOML configuration in [`config`], the local rig-control socket
-//! in [`control`].
+//! in [`control`], the simulated rig's schedule in [`schedule`].
 #![forbid(unsafe_code)]
 
 pub mod batch;
@@ -11,6 +11,7 @@ pub mod config;
 pub mod control;
 pub mod correct;
 pub mod runtime;
+pub mod schedule;
 pub mod sensors;
 pub mod store;
 pub mod validate;

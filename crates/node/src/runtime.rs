@@ -150,7 +150,8 @@ impl NodeRuntime {
                 s.send.kind(),
                 cfg.samples_per_frame,
             ));
-            rigs.push(sensors::spawn(index, &s.device, tx.clone())?);
+            let schedule = crate::schedule::Schedule::new(s.schedule.clone(), s.repeat_s);
+            rigs.push(sensors::spawn(index, &s.device, schedule, tx.clone())?);
         }
         let versions = (0..cfg.sensors.len())
             .map(|i| {

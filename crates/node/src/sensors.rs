@@ -2,8 +2,9 @@
 //! into the daemon loop's channel.
 //!
 //! - simulated (`borelink_imu::SimulatedImu`): produces samples at its rate on the tokio
-//!   clock (missed ticks are caught up in a burst, so the sample count follows time) and takes
-//!   [`RigCommand`]s at runtime (pose, turntable rotation, temperature override);
+//!   clock (missed ticks are caught up in a burst, so the sample count follows time), follows
+//!   its rig [`Schedule`] and takes [`RigCommand`]s at runtime (pose, turntable rotation,
+//!   temperature override);
 //! - VN-100 (`borelink_imu::source::VectornavSource`): reads the serial port; if it cannot be
 //!   opened or fails, the error is logged and the port reopened after a backoff (1 s doubling
 //!   to 30 s), so an unplugged device does not stop the node.
@@ -12,6 +13,8 @@ use std::time::Duration;
 
 use borelink_imu::{Pose, Rotation, Sample, SensorConfig, SimulatedImu};
 use tokio::sync::{mpsc, oneshot};
+
+use crate::schedule::Schedule;
 
 /// A change of a simulated sensor's rig, from the control socket.
 #[derive(Debug)]
@@ -45,6 +48,7 @@ pub struct SensorError {
 pub fn spawn(
     index: u8,
     cfg: &SensorConfig,
+    schedule: Schedule,
     out: mpsc::Sender<SensorSample>,
 ) -> Result<Option<mpsc::Sender<RigCommand>>, SensorError> {
     match cfg {
@@ -54,7 +58,7 @@ pub fn spawn(
                 reason: e.to_string(),
             })?;
             let (tx, rx) = mpsc::channel(16);
-            tokio::spawn(run_simulated(index, imu, rx, out));
+            tokio::spawn(run_simulated(index, imu, schedule, rx, out));
             Ok(Some(tx))
         }
         SensorConfig::Vectornav(vn) => {
@@ -67,6 +71,7 @@ pub fn spawn(
 async fn run_simulated(
     index: u8,
     mut imu: SimulatedImu,
+    mut schedule: Schedule,
     mut commands: mpsc::Receiver<RigCommand>,
     out: mpsc::Sender<SensorSample>,
 ) {
@@ -77,6 +82,7 @@ async fn run_simulated(
     loop {
         tokio::select! {
             _ = tick.tick() => {
+                schedule.apply_due(&mut imu);
                 if out.send((index, imu.next_sample())).await.is_err() {
                     return; // the daemon loop has ended
                 }
