@@ -74,10 +74,9 @@ pub enum SampleCodecError {
 /// Shift reduction: how many bits finer than `2^k` the base is sent, by batch size.
 fn base_precision_bonus(n: usize) -> u32 {
     match n {
-        0..=3 => 0,
-        4..=15 => 1,
-        16..=47 => 2,
-        _ => 3,
+        0..=15 => 0,
+        16..=47 => 1,
+        _ => 2,
     }
 }
 
