@@ -83,6 +83,15 @@ fn main() {
         "entropy of the noise: {h:.1} bit = {:.2} B/sample (temperature constant: 0)",
         h / 8.0
     );
+    let uniform =
+        |q: &borelink_proto::Quantum, lo: f64, hi: f64| ((hi - lo) / q.quantum + 1.0).log2();
+    let h_rand = 3.0 * uniform(&ACCEL, -16.0 * common::G, 16.0 * common::G)
+        + 3.0 * uniform(&GYRO, -2000.0, 2000.0)
+        + uniform(&borelink_proto::TEMP, -40.0, 125.0);
+    println!(
+        "entropy of the uniform full-scale workload: {h_rand:.1} bit = {:.2} B/sample",
+        h_rand / 8.0
+    );
     println!("anchor: MAVLink 2 RAW_IMU = 41 B/sample (one sample per frame)\n");
     println!(
         "{:<9} {:>3} {:>9} {:>8} {:>8} {:>9} {:>9} {:>9} {:>11} {:>11}",

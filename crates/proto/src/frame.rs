@@ -300,19 +300,30 @@ impl FrameDecoder {
 
     /// Feeds one byte; returns a result when it completes a frame.
     pub fn push_byte(&mut self, byte: u8) -> Option<Result<Frame, DecodeError>> {
-        if byte != FRAME_DELIMITER {
-            if self.discarding {
-                self.discarded += 1;
-            } else if self.buf.len() >= MAX_FRAME_LEN - 1 {
-                // One more byte and the frame cannot be legal: drop it until the delimiter.
-                self.discarding = true;
-                self.discarded = self.buf.len() as u64 + 1;
-                self.buf.clear();
-            } else {
-                self.buf.push(byte);
-            }
-            return None;
+        if byte == FRAME_DELIMITER {
+            self.end_frame()
+        } else {
+            self.absorb(&[byte]);
+            None
         }
+    }
+
+    /// Appends delimiter-free bytes to the current frame, or drops them once it is oversize.
+    fn absorb(&mut self, chunk: &[u8]) {
+        if self.discarding {
+            self.discarded += chunk.len() as u64;
+        } else if self.buf.len() + chunk.len() > MAX_FRAME_LEN - 1 {
+            // The frame cannot be legal any more: drop it until the delimiter.
+            self.discarding = true;
+            self.discarded = (self.buf.len() + chunk.len()) as u64;
+            self.buf.clear();
+        } else {
+            self.buf.extend_from_slice(chunk);
+        }
+    }
+
+    /// Handles a delimiter: decodes the buffered frame, if any.
+    fn end_frame(&mut self) -> Option<Result<Frame, DecodeError>> {
         if self.discarding {
             self.discarding = false;
             self.stats.oversize += 1;
@@ -364,10 +375,19 @@ impl Iterator for Frames<'_> {
     type Item = Result<Frame, DecodeError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        while let Some((&byte, rest)) = self.data.split_first() {
-            self.data = rest;
-            if let Some(result) = self.decoder.push_byte(byte) {
-                return Some(result);
+        while !self.data.is_empty() {
+            match self.data.iter().position(|&b| b == FRAME_DELIMITER) {
+                None => {
+                    self.decoder.absorb(self.data);
+                    self.data = &[];
+                }
+                Some(end) => {
+                    self.decoder.absorb(&self.data[..end]);
+                    self.data = &self.data[end + 1..];
+                    if let Some(result) = self.decoder.end_frame() {
+                        return Some(result);
+                    }
+                }
             }
         }
         None

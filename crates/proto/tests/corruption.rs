@@ -325,3 +325,48 @@ fn corruption_census_per_variant() {
         "{kinds:?}"
     );
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(32))]
+
+    /// Feeding a stream in arbitrary chunks, or byte by byte, gives the same results and
+    /// counters as feeding it whole.
+    #[test]
+    fn chunking_does_not_matter(
+        frames_in in proptest::collection::vec(frame(), 1..4),
+        noise in proptest::collection::vec(any::<u8>(), 0..3000),
+        cuts in proptest::collection::vec(any::<proptest::sample::Index>(), 0..8),
+    ) {
+        let mut stream = noise.clone();
+        for f in &frames_in {
+            stream.push(0);
+            stream.extend_from_slice(&encode_frame(f).unwrap());
+        }
+        stream.extend_from_slice(&noise);
+        let (whole_frames, whole_errors, whole_stats) = decode_stream(&stream);
+        let mut points: Vec<usize> = cuts.iter().map(|c| c.index(stream.len() + 1)).collect();
+        points.push(0);
+        points.push(stream.len());
+        points.sort_unstable();
+        let mut d = FrameDecoder::new();
+        let mut chunked = Vec::new();
+        for w in points.windows(2) {
+            chunked.extend(d.push(&stream[w[0]..w[1]]));
+        }
+        let mut by_byte = FrameDecoder::new();
+        let bytewise: Vec<_> = stream.iter().filter_map(|&b| by_byte.push_byte(b)).collect();
+        let whole: Vec<_> = whole_frames.into_iter().map(Ok)
+            .chain(whole_errors.into_iter().map(Err)).collect();
+        let sorted = |v: &Vec<Result<Frame, DecodeError>>| {
+            let mut oks: Vec<_> = v.iter().filter_map(|r| r.clone().ok()).collect();
+            oks.sort_by_key(|f| format!("{f:?}"));
+            (oks, v.iter().filter(|r| r.is_err()).count())
+        };
+        prop_assert_eq!(sorted(&chunked), sorted(&whole));
+        prop_assert_eq!(&chunked, &bytewise);
+        prop_assert_eq!(d.stats(), &whole_stats);
+        prop_assert_eq!(by_byte.stats(), &whole_stats);
+        let oks: Vec<_> = chunked.into_iter().filter_map(Result::ok).collect();
+        prop_assert_eq!(oks, frames_in);
+    }
+}
