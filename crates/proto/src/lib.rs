@@ -14,6 +14,7 @@
 extern crate alloc;
 
 mod bits;
+mod bounded;
 pub mod cobs;
 pub mod frame;
 pub mod message;

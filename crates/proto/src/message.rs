@@ -126,7 +126,8 @@ pub struct NodeStatus {
     pub queue_bytes: u32,
     /// Frames this node dropped since boot, all reasons.
     pub frames_dropped: u32,
-    /// Per-sensor stream state; at most [`MAX_SENSORS_PER_NODE`].
+    /// Per-sensor stream state; at most [`MAX_SENSORS_PER_NODE`] (checked while decoding).
+    #[serde(deserialize_with = "crate::bounded::sensors")]
     pub sensors: Vec<SensorStatus>,
 }
 
@@ -243,7 +244,8 @@ pub struct EndToEndAck {
     pub boot_epoch: u32,
     /// Every sequence number below this is delivered (or accounted lost).
     pub cumulative: u32,
-    /// Received ranges above `cumulative`; at most [`MAX_SACK_RANGES`].
+    /// Received ranges above `cumulative`; at most [`MAX_SACK_RANGES`] (checked while decoding).
+    #[serde(deserialize_with = "crate::bounded::sack")]
     pub sack: Vec<SeqRange>,
 }
 

@@ -136,12 +136,9 @@ fn decoding_enforces_vec_bounds() {
     payload.extend_from_slice(&CRC32C.checksum(&payload).to_le_bytes());
     let mut wire = Vec::new();
     cobs::encode_into(&payload, &mut wire);
+    // Rejected while reading the sequence (before allocating), as malformed input.
     assert!(matches!(
         decode_datagram(&wire),
-        Err(DecodeError::BoundExceeded {
-            what: "status sensors",
-            len: 5,
-            max: 4
-        })
+        Err(DecodeError::Malformed(_))
     ));
 }
