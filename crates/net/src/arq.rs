@@ -87,6 +87,8 @@ pub struct InFlight<T> {
     /// Encoded datagram (header includes `seq`), reused for retransmissions.
     pub bytes: Vec<u8>,
     pub sent_at: Instant,
+    /// Time of the first transmission.
+    pub first_sent: Instant,
     pub transmissions: u8,
     pub deadline: Instant,
     pub retransmit_due: bool,
@@ -149,6 +151,7 @@ impl<T> TxLink<T> {
             item,
             bytes,
             sent_at: now,
+            first_sent: now,
             transmissions: 1,
             deadline: now + self.rtt.rto(),
             retransmit_due: false,

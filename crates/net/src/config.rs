@@ -32,6 +32,9 @@ pub struct NodeConfig {
     pub neighbor_capacity: usize,
     /// Bound on the downward route table.
     pub route_capacity: usize,
+    /// The uplink queue also never holds more than this much air time at the link bit
+    /// rate (keeps relay queueing delay well below the end-to-end resend timer).
+    pub max_queue_delay: Duration,
 }
 
 impl NodeConfig {
@@ -50,7 +53,16 @@ impl NodeConfig {
             max_batch_samples: borelink_proto::MAX_SAMPLES_PER_BATCH,
             neighbor_capacity: 32,
             route_capacity: 256,
+            max_queue_delay: Duration::from_secs(3),
         }
+    }
+
+    /// The uplink queue bound actually applied: `uplink_queue_bytes`, capped by
+    /// `max_queue_delay` of air time (but never below four large frames).
+    pub fn effective_uplink_bytes(&self, large_frame: usize) -> usize {
+        let by_delay = (u128::from(self.link_bit_rate_bps) * self.max_queue_delay.as_micros()
+            / 8_000_000) as usize;
+        self.uplink_queue_bytes.min(by_delay.max(4 * large_frame))
     }
 }
 

@@ -65,7 +65,7 @@ impl LinkTiming {
     pub fn from_bit_rate(bps: u32, max_frame: usize) -> Self {
         let frame = wire::serialisation_time(max_frame, bps);
         let ack = wire::serialisation_time(24, bps);
-        let ack_delay = (frame * 2).clamp(Duration::from_millis(2), Duration::from_secs(2));
+        let ack_delay = frame.clamp(Duration::from_millis(2), Duration::from_secs(2));
         // One data frame, the receiver finishing a frame of its own, the ack delay, the ack.
         let hop = frame * 2 + ack_delay + ack;
         let cap = Duration::from_secs(3).max(hop * 2);
@@ -73,7 +73,7 @@ impl LinkTiming {
             ack_delay,
             initial_rto: (hop * 2).min(cap),
             min_rto: hop,
-            max_rto: (hop * 16).clamp(Duration::from_secs(1), Duration::from_secs(60)),
+            max_rto: (hop * 8).clamp(Duration::from_secs(1), Duration::from_secs(60)),
         }
     }
 }

@@ -78,7 +78,10 @@ impl Node {
         let max_batch = config.max_batch_samples.clamp(1, MAX_SAMPLES_PER_BATCH);
         Node {
             links: Links::new(config.id, boot_epoch, timing, config.neighbor_capacity),
-            up: Queues::new(config.uplink_queue_bytes, max_frame_bytes()),
+            up: Queues::new(
+                config.effective_uplink_bytes(max_frame_bytes()),
+                max_frame_bytes(),
+            ),
             down: Queues::new(config.downlink_queue_bytes, max_frame_bytes()),
             ring: Ring::new(
                 config.ring_capacity_samples,
@@ -185,7 +188,9 @@ impl Node {
             }
             Message::EndToEndAck(ack) => {
                 if ack.origin == me {
+                    let before = self.ring.fast_resends;
                     self.ring.on_ack(now, &ack);
+                    self.stats.e2e_resends += self.ring.fast_resends - before;
                 } else {
                     let target = ack.origin;
                     self.forward_down(Message::EndToEndAck(ack), target);
@@ -305,6 +310,11 @@ impl Node {
                 self.routes.remove_via(peer);
             }
         }
+        if let Some(p) = self.parent {
+            if self.parent_unresponsive(p) {
+                self.parent_failed(now, p);
+            }
+        }
         if now >= self.next_beacon {
             if self.parent.is_some() {
                 self.beacon_pending = true;
@@ -323,6 +333,17 @@ impl Node {
             self.maintain(now);
             self.next_maintenance = now + maintenance_tick(&self.config);
         }
+    }
+
+    /// The parent has not been heard at all since a frame now retried more than half the
+    /// allowed times was first sent: repair early instead of exhausting every retry.
+    fn parent_unresponsive(&self, parent: NodeId) -> bool {
+        let Some(p) = self.links.get(parent) else {
+            return false;
+        };
+        let half = (self.config.max_link_retries / 2).max(1);
+        p.tx.in_flight()
+            .any(|f| f.transmissions > half && p.last_heard < f.first_sent)
     }
 
     /// The next frame to transmit, if any; call whenever the transmitter is free.
@@ -412,37 +433,48 @@ impl Node {
             return None;
         }
         let me = self.config.id;
-        if self.up.flow_len(me) == 0 && self.ring.has_unsent() {
-            if let Some(batch) = self.ring.take_next(now) {
-                self.enqueue_own(batch);
+        // Keep two own frames queued so the own flow never loses its DRR turn; the rest
+        // waits in the ring, where it can still be merged into larger batches.
+        while self.up.flow_len(me) < 2 && self.ring.has_unsent() {
+            let Some(batch) = self.ring.take_next(now) else {
+                break;
+            };
+            if !self.enqueue_own(batch) {
+                break;
             }
         }
         self.up.pop(|_| true, true)
     }
 
-    fn enqueue_own(&mut self, batch: SampleBatch) {
+    /// Queue one own batch as the own origin's DRR flow. Under pressure it takes room
+    /// like any flow (the longest flow loses a frame); if it cannot enter, it stays in
+    /// the ring unsent.
+    fn enqueue_own(&mut self, batch: SampleBatch) -> bool {
+        let (sensor, first_seq) = (batch.sensor, batch.first_seq);
         let msg = Message::Samples(batch);
         let me = self.config.id;
-        match encoded_size(me, &msg) {
-            Some(size) if self.up.bytes() + size <= self.up.cap_bytes() => {
-                let item = Queued {
-                    msg,
-                    class: Class::Samples,
-                    origin: me,
-                    dest: Dest::Up,
-                    size,
-                    reroutes: 0,
-                };
-                // Cannot overflow: room was checked.
-                let _ = self.up.push(item, false);
+        let Some(size) = encoded_size(me, &msg) else {
+            self.drop_counted(DropReason::Oversize);
+            return false;
+        };
+        let item = Queued {
+            msg,
+            class: Class::Samples,
+            origin: me,
+            dest: Dest::Up,
+            size,
+            reroutes: 0,
+        };
+        let mut entered = true;
+        for d in self.up.push(item, false) {
+            if d.origin == me {
+                entered = false;
+                self.ring.unsend(sensor, first_seq);
+            } else {
+                self.drop_item(d, DropReason::QueueFull);
             }
-            Some(_) => {
-                if let Message::Samples(b) = &msg {
-                    self.ring.unsend(b.sensor, b.first_seq);
-                }
-            }
-            None => self.drop_counted(DropReason::Oversize),
         }
+        entered
     }
 
     fn beacon_frame(&mut self) -> Option<Vec<u8>> {
@@ -479,11 +511,11 @@ impl Node {
     /// the gateway acknowledges it end to end; the oldest are evicted (and reported as
     /// `NodeEvent::SamplesLost`) when the ring is full.
     pub fn submit_samples(&mut self, now: Instant, batch: SampleBatch) {
-        let _ = now;
         let mut evs = VecDeque::new();
         let max = MAX_SAMPLES_PER_BATCH;
+        let mut evicted = false;
         if batch.samples.0.len() <= max {
-            self.ring.submit(batch, &mut evs);
+            evicted |= self.ring.submit(batch, &mut evs);
         } else {
             for (i, chunk) in batch.samples.0.chunks(max).enumerate() {
                 let off = (i * max) as u32;
@@ -493,7 +525,14 @@ impl Node {
                     part.timestamp_ms += u64::from(off) * 1000 / u64::from(batch.rate_hz);
                 }
                 part.samples.0 = chunk.to_vec();
-                self.ring.submit(part, &mut evs);
+                evicted |= self.ring.submit(part, &mut evs);
+            }
+        }
+        if evicted {
+            // Tell the gateway soon what is gone, so it closes the gap instead of waiting.
+            let soon = now + self.config.e2e_resend_timeout / 4;
+            if self.next_status > soon {
+                self.next_status = soon;
             }
         }
         for ev in evs {
@@ -590,6 +629,21 @@ impl Node {
         self.ring.unacked()
     }
 
+    /// End-to-end congestion window of own batches, and how many are in the network.
+    pub fn e2e_window(&self) -> (f64, usize) {
+        (self.ring.cwnd(), self.ring.in_network())
+    }
+
+    /// Current end-to-end resend timeout of own batches.
+    pub fn e2e_rto(&self) -> Duration {
+        self.ring.e2e_rto()
+    }
+
+    /// Bytes queued per sample origin in the uplink queue.
+    pub fn uplink_flows(&self) -> Vec<(NodeId, usize)> {
+        self.up.flow_bytes().collect()
+    }
+
     /// The preferred parent (`None` while orphaned).
     pub fn parent(&self) -> Option<NodeId> {
         self.parent
@@ -641,7 +695,8 @@ impl Node {
         self.up.bytes() + self.down.bytes() + self.links.in_flight_bytes()
     }
 
-    /// Bytes queued for the uplink only (bounded by `uplink_queue_bytes`).
+    /// Bytes queued for the uplink only (bounded by
+    /// [`NodeConfig::effective_uplink_bytes`] ≤ `uplink_queue_bytes`).
     pub fn uplink_queue_bytes(&self) -> usize {
         self.up.bytes()
     }

@@ -66,6 +66,8 @@ pub struct Queues {
     status: VecDeque<Queued>,
     flows: BTreeMap<NodeId, Flow>,
     active: VecDeque<NodeId>,
+    /// The flow at the front of `active` already received this turn's quantum.
+    turn_started: bool,
 }
 
 impl Queues {
@@ -79,6 +81,7 @@ impl Queues {
             status: VecDeque::new(),
             flows: BTreeMap::new(),
             active: VecDeque::new(),
+            turn_started: false,
         }
     }
 
@@ -209,6 +212,9 @@ impl Queues {
 
     fn remove_flow(&mut self, origin: NodeId) {
         self.flows.remove(&origin);
+        if self.active.front() == Some(&origin) {
+            self.turn_started = false;
+        }
         self.active.retain(|o| *o != origin);
     }
 
@@ -234,14 +240,22 @@ impl Queues {
         None
     }
 
+    /// Deficit round robin: a flow receives one quantum at the start of its turn and sends
+    /// while its deficit covers the head frame; then the next flow's turn begins.
     fn pop_drr(&mut self) -> Option<Queued> {
         let rounds = 2 * self.active.len() + 2;
         for _ in 0..rounds {
             let origin = *self.active.front()?;
+            let quantum = self.quantum;
             let Some(flow) = self.flows.get_mut(&origin) else {
                 self.active.pop_front();
+                self.turn_started = false;
                 continue;
             };
+            if !self.turn_started {
+                flow.deficit += quantum;
+                self.turn_started = true;
+            }
             let Some(size) = flow.q.front().map(|q| q.size) else {
                 self.remove_flow(origin);
                 continue;
@@ -256,8 +270,8 @@ impl Queues {
                 }
                 return Some(item);
             }
-            flow.deficit += self.quantum;
             self.active.rotate_left(1);
+            self.turn_started = false;
         }
         None
     }

@@ -3,6 +3,12 @@
 //! resent when its end-to-end timer expires (RFC 6298 estimator over ack latency, binary
 //! backoff) or right away after a route repair. Each sensor's ring is bounded in samples;
 //! overflow evicts the oldest batch and reports it lost (`RingOverflow`).
+//! Congestion control (AIMD over end-to-end acks, like TCP Reno): at most `cwnd` own
+//! batches are in the network (sent, not yet acknowledged) at once; the window grows by one
+//! batch per window of acknowledged batches (doubling below `ssthresh`) and halves when a
+//! loss is detected (a hole below a SACKed batch, or a timer), at most once per round trip.
+//! Excess offered load therefore waits in this ring (where overflow is honest accounting)
+//! instead of filling relay queues with frames that would arrive stale.
 //! Unsent contiguous batches are merged (up to `max_batch_samples`) so a busy uplink
 //! carries few large frames while an idle one sends each batch at once.
 
@@ -10,6 +16,11 @@ use crate::arq::RttEstimator;
 use crate::{Duration, Instant, LossReason, NodeEvent};
 use borelink_proto::{EndToEndAck, SampleBatch, MAX_SENSORS_PER_NODE};
 use std::collections::{BTreeMap, VecDeque};
+
+/// Congestion window bounds, in batches.
+pub const INITIAL_CWND: f64 = 8.0;
+pub const MIN_CWND: f64 = 2.0;
+pub const MAX_CWND: f64 = 256.0;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum State {
@@ -34,9 +45,23 @@ impl Entry {
     }
 }
 
+/// A batch evicted while in the network: it may still arrive, so it keeps occupying the
+/// congestion window (and holds `oldest_retained_seq` back) until acknowledged or its
+/// timer expires. It is never resent.
+#[derive(Clone, Copy, Debug)]
+struct Ghost {
+    first_seq: u32,
+    end: u32,
+    deadline: Instant,
+}
+
+/// Bound on ghosts per sensor.
+const MAX_GHOSTS: usize = MAX_CWND as usize;
+
 #[derive(Debug)]
 struct SensorRing {
     boot_epoch: u32,
+    ghosts: VecDeque<Ghost>,
     entries: VecDeque<Entry>,
     samples: usize,
     /// End of the newest batch submitted.
@@ -51,6 +76,14 @@ pub struct Ring {
     sensors: BTreeMap<u8, SensorRing>,
     rtt: RttEstimator,
     last_served: u8,
+    /// Latest send time of any batch acknowledged so far: an unacknowledged batch sent
+    /// before it was lost on the way (fast resend, no timer wait).
+    acked_sent_hw: Option<Instant>,
+    /// Batches resent because a later batch was acknowledged first.
+    pub fast_resends: u64,
+    cwnd: f64,
+    ssthresh: f64,
+    last_cut: Option<Instant>,
     pub evicted_samples: u64,
     pub rejected_batches: u64,
 }
@@ -63,6 +96,11 @@ impl Ring {
             sensors: BTreeMap::new(),
             rtt: RttEstimator::new(e2e_timeout, e2e_timeout, Duration::from_secs(300)),
             last_served: u8::MAX,
+            acked_sent_hw: None,
+            fast_resends: 0,
+            cwnd: INITIAL_CWND,
+            ssthresh: MAX_CWND,
+            last_cut: None,
             evicted_samples: 0,
             rejected_batches: 0,
         }
@@ -76,7 +114,12 @@ impl Ring {
     /// `(sensor, next_seq, oldest_retained_seq)` of every sensor seen.
     pub fn sensor_states(&self) -> impl Iterator<Item = (u8, u32, u32)> + '_ {
         self.sensors.iter().map(|(id, s)| {
-            let oldest = s.entries.front().map_or(s.next_seq, |e| e.batch.first_seq);
+            let oldest = s
+                .ghosts
+                .front()
+                .map(|g| g.first_seq)
+                .or_else(|| s.entries.front().map(|e| e.batch.first_seq))
+                .unwrap_or(s.next_seq);
             (*id, s.next_seq, oldest)
         })
     }
@@ -85,20 +128,23 @@ impl Ring {
         self.rtt.rto()
     }
 
-    /// Add a batch; evictions are appended to `events`.
-    pub fn submit(&mut self, batch: SampleBatch, events: &mut VecDeque<NodeEvent>) {
+    /// Add a batch; evictions are appended to `events`. Returns whether a batch that was
+    /// never delivered left the ring (the gateway should hear `oldest_retained_seq` soon).
+    pub fn submit(&mut self, batch: SampleBatch, events: &mut VecDeque<NodeEvent>) -> bool {
         if batch.samples.0.is_empty() {
-            return;
+            return false;
         }
         if !self.sensors.contains_key(&batch.sensor) && self.sensors.len() >= MAX_SENSORS_PER_NODE {
             self.rejected_batches += 1;
-            return;
+            return false;
         }
+        let mut evicted = false;
         let ring = self
             .sensors
             .entry(batch.sensor)
             .or_insert_with(|| SensorRing {
                 boot_epoch: batch.boot_epoch,
+                ghosts: VecDeque::new(),
                 entries: VecDeque::new(),
                 samples: 0,
                 next_seq: batch.first_seq,
@@ -137,6 +183,17 @@ impl Ring {
             };
             let count = old.batch.samples.0.len();
             ring.samples -= count;
+            evicted = true;
+            if let State::Sent { deadline, .. } = old.state {
+                if ring.ghosts.len() >= MAX_GHOSTS {
+                    ring.ghosts.pop_front();
+                }
+                ring.ghosts.push_back(Ghost {
+                    first_seq: old.batch.first_seq,
+                    end: old.end(),
+                    deadline,
+                });
+            }
             self.evicted_samples += count as u64;
             events.push_back(NodeEvent::SamplesLost {
                 sensor: old.batch.sensor,
@@ -146,6 +203,7 @@ impl Ring {
                 reason: LossReason::RingOverflow,
             });
         }
+        evicted
     }
 
     /// Whether some batch waits to be sent.
@@ -158,6 +216,9 @@ impl Ring {
     /// The next batch to hand to the uplink (oldest unsent of the next sensor in turn);
     /// marks it sent at `now`.
     pub fn take_next(&mut self, now: Instant) -> Option<SampleBatch> {
+        if self.in_network() as f64 >= self.cwnd.floor() {
+            return None;
+        }
         let ids: Vec<u8> = self.sensors.keys().copied().collect();
         let start = ids.iter().position(|s| *s > self.last_served).unwrap_or(0);
         for k in 0..ids.len() {
@@ -207,6 +268,10 @@ impl Ring {
 
     /// Earliest end-to-end resend deadline.
     pub fn next_deadline(&self) -> Option<Instant> {
+        let ghosts = self
+            .sensors
+            .values()
+            .flat_map(|s| s.ghosts.iter().map(|g| g.deadline));
         self.sensors
             .values()
             .flat_map(|s| s.entries.iter())
@@ -214,13 +279,59 @@ impl Ring {
                 State::Sent { deadline, .. } => Some(deadline),
                 State::Unsent => None,
             })
+            .chain(ghosts)
             .min()
     }
 
-    /// Expired end-to-end timers: those batches become unsent again. Returns how many.
+    /// Own batches sent and not yet acknowledged or timed out.
+    pub fn in_network(&self) -> usize {
+        self.sensors
+            .values()
+            .map(|s| {
+                s.ghosts.len()
+                    + s.entries
+                        .iter()
+                        .filter(|e| matches!(e.state, State::Sent { .. }))
+                        .count()
+            })
+            .sum()
+    }
+
+    /// Congestion window in batches.
+    pub fn cwnd(&self) -> f64 {
+        self.cwnd
+    }
+
+    fn loss_signal(&mut self, now: Instant, timeout: bool) {
+        let rtt = self.rtt.srtt().unwrap_or(self.rtt.rto());
+        if self
+            .last_cut
+            .is_some_and(|t| now.saturating_duration_since(t) < rtt)
+        {
+            return;
+        }
+        self.last_cut = Some(now);
+        self.ssthresh = (self.cwnd / 2.0).max(MIN_CWND);
+        // Multiplicative decrease only: the path's delay varies with relay queues, so a
+        // timer is not proof of collapse (no reset to the minimum as in TCP).
+        let _ = timeout;
+        self.cwnd = self.ssthresh;
+    }
+
+    /// Expire end-to-end timers: those batches become unsent again (returns how many);
+    /// expired ghosts are forgotten.
     pub fn on_timeout(&mut self, now: Instant) -> usize {
+        let n = self.expire(now);
+        if n > 0 {
+            self.loss_signal(now, true);
+        }
+        n
+    }
+
+    fn expire(&mut self, now: Instant) -> usize {
         let mut n = 0;
         for ring in self.sensors.values_mut() {
+            ring.ghosts.retain(|g| g.deadline > now);
             for e in ring.entries.iter_mut() {
                 if let State::Sent { deadline, .. } = e.state {
                     if deadline <= now {
@@ -247,13 +358,19 @@ impl Ring {
                     start.wrapping_sub(r.start) as i32 >= 0 && end.wrapping_sub(r.end) as i32 <= 0
                 })
         };
+        ring.ghosts.retain(|g| !covered(g.first_seq, g.end));
         let mut released = 0u64;
+        let mut released_batches = 0u32;
         let mut keep = VecDeque::with_capacity(ring.entries.len());
         for mut e in ring.entries.drain(..) {
             let (start, end) = (e.batch.first_seq, e.end());
             if covered(start, end) {
-                if let (State::Sent { at, .. }, 1) = (e.state, e.sends) {
-                    self.rtt.sample(now.saturating_duration_since(at));
+                if let State::Sent { at, .. } = e.state {
+                    if e.sends == 1 {
+                        self.rtt.sample(now.saturating_duration_since(at));
+                    }
+                    self.acked_sent_hw = Some(self.acked_sent_hw.map_or(at, |h| h.max(at)));
+                    released_batches += 1;
                 }
                 released += (end.wrapping_sub(start)) as u64;
                 continue;
@@ -271,8 +388,31 @@ impl Ring {
             }
             keep.push_back(e);
         }
+        let mut holes = 0;
+        if let Some(hw) = self.acked_sent_hw {
+            for e in keep.iter_mut() {
+                if let State::Sent { at, .. } = e.state {
+                    if at < hw {
+                        e.state = State::Unsent;
+                        holes += 1;
+                    }
+                }
+            }
+        }
         ring.entries = keep;
         ring.samples -= released as usize;
+        self.fast_resends += holes;
+        for _ in 0..released_batches {
+            self.cwnd += if self.cwnd < self.ssthresh {
+                1.0
+            } else {
+                1.0 / self.cwnd
+            };
+        }
+        self.cwnd = self.cwnd.min(MAX_CWND);
+        if holes > 0 {
+            self.loss_signal(now, false);
+        }
         released
     }
 }
@@ -316,8 +456,14 @@ mod tests {
                 ..
             }
         ));
+        // The evicted batches were in the network: they may still arrive.
         let (_, next, oldest) = r.sensor_states().next().unwrap();
-        assert_eq!((next, oldest), (120, 20));
+        assert_eq!((next, oldest), (120, 0));
+        assert_eq!(r.in_network(), 8);
+        r.on_timeout(Instant::ZERO + Duration::from_secs(6));
+        assert_eq!(r.in_network(), 0);
+        let (_, _, oldest) = r.sensor_states().next().unwrap();
+        assert_eq!(oldest, 20);
     }
 
     #[test]
@@ -359,6 +505,74 @@ mod tests {
             ..ack
         };
         assert_eq!(r.on_ack(Instant(1), &stale), 0);
+    }
+
+    #[test]
+    fn a_hole_below_a_sacked_batch_is_resent_at_once() {
+        let mut r = Ring::new(1000, 10, Duration::from_secs(5));
+        let mut ev = VecDeque::new();
+        for i in 0..3 {
+            r.submit(batch(0, i * 10, 10), &mut ev);
+            r.take_next(Instant(u64::from(i) * 1000)).unwrap();
+        }
+        assert!(!r.has_unsent());
+        // 10..20 was lost; 20..30 arrived and is SACKed.
+        let ack = EndToEndAck {
+            origin: 3,
+            sensor: 0,
+            boot_epoch: 1,
+            cumulative: 10,
+            sack: vec![SeqRange { start: 20, end: 30 }],
+        };
+        r.on_ack(Instant(5000), &ack);
+        assert_eq!(r.fast_resends, 1);
+        let again = r.take_next(Instant(6000)).unwrap();
+        assert_eq!(again.first_seq, 10);
+        // The same ack again does not trigger another resend of the fresh copy.
+        r.on_ack(Instant(7000), &ack);
+        assert!(!r.has_unsent());
+    }
+
+    #[test]
+    fn congestion_window_limits_batches_in_the_network() {
+        let mut r = Ring::new(10_000, 10, Duration::from_secs(5));
+        let mut ev = VecDeque::new();
+        for i in 0..40 {
+            r.submit(batch(0, i * 10, 10), &mut ev);
+            let _ = r.take_next(Instant(u64::from(i) * 1000));
+        }
+        assert_eq!(r.in_network(), INITIAL_CWND as usize);
+        assert!(r.take_next(Instant(50_000)).is_none());
+        // An ack of 4 batches opens the window (slow start: +1 per batch).
+        let ack = EndToEndAck {
+            origin: 3,
+            sensor: 0,
+            boot_epoch: 1,
+            cumulative: 40,
+            sack: vec![],
+        };
+        r.on_ack(Instant(1_000_000), &ack);
+        assert_eq!(r.cwnd(), INITIAL_CWND + 4.0);
+        // A hole halves it.
+        let ack = EndToEndAck {
+            origin: 3,
+            sensor: 0,
+            boot_epoch: 1,
+            cumulative: 40,
+            sack: vec![SeqRange { start: 50, end: 60 }],
+        };
+        r.on_ack(Instant(2_000_000), &ack);
+        assert_eq!(r.cwnd(), (INITIAL_CWND + 5.0) / 2.0);
+        // A timeout (later than one round trip) halves it again, down to the minimum.
+        let t = r.next_deadline().unwrap();
+        r.on_timeout(t + Duration::from_secs(10));
+        assert_eq!(r.cwnd(), (INITIAL_CWND + 5.0) / 4.0);
+        for i in 0..10 {
+            r.resend_all();
+            while r.take_next(Instant(0)).is_some() {}
+            r.on_timeout(t + Duration::from_secs(100 * (i + 1)));
+        }
+        assert_eq!(r.cwnd(), MIN_CWND);
     }
 
     #[test]

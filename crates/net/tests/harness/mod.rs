@@ -151,6 +151,14 @@ impl World {
         w
     }
 
+    /// Rebuild node `id` with a modified configuration (before traffic starts).
+    pub fn reconfigure(&mut self, id: NodeId, f: impl FnOnce(&mut NodeConfig)) {
+        let now = self.now;
+        let slot = self.nodes.get_mut(&id).expect("node exists");
+        f(&mut slot.config);
+        slot.node = Some(Node::new(slot.config.clone(), slot.epoch, now));
+    }
+
     pub fn node(&self, id: NodeId) -> &Node {
         self.nodes[&id].node.as_ref().expect("node is up")
     }
@@ -306,10 +314,15 @@ impl World {
                     gyro_params_version: 0,
                     samples: Samples(
                         (0..src.batch)
-                            .map(|i| QuantSample {
-                                accel: [10, -3, 1000],
-                                gyro: [1, 0, -1],
-                                temp: (src.next_seq as usize + i) as i32,
+                            .map(|i| {
+                                let k = src.next_seq as i32 + i as i32;
+                                // Sensor-like noise: a few bits per channel.
+                                let n = |m: i32| ((k.wrapping_mul(m) >> 3) & 0xFF) - 128;
+                                QuantSample {
+                                    accel: [n(7919), n(104_729), 16_384 + n(1_299_709)],
+                                    gyro: [n(15_485_863), n(32_452_843), n(49_979_687)],
+                                    temp: k,
+                                }
                             })
                             .collect(),
                     ),
