@@ -3,6 +3,11 @@
 //! ([`store`]), signs and pushes parameter sets, and serves the HTTP API ([`api`]).
 
 pub mod api;
+pub mod config;
 pub mod metrics;
+pub mod runtime;
 pub mod store;
 pub mod units;
+
+pub use config::GatewayFileConfig;
+pub use runtime::{start, GatewayError, RunSummary, RunningGateway};

@@ -1,1 +1,345 @@
+//! API tests: the router driven in-process with `tower::ServiceExt::oneshot`.
 
+use super::*;
+use crate::store::{Store, StoreMsg, WriterConfig};
+use axum::body::Body;
+use axum::http::Request;
+use borelink_proto::{NodeStatus, SensorStatus};
+use http_body_util::BodyExt;
+use tower::ServiceExt;
+
+struct Fixture {
+    store: Option<Store>,
+    router: Router,
+    pushes: mpsc::Receiver<PushCommand>,
+    key: SigningKey,
+    metrics: Arc<RuntimeMetrics>,
+}
+
+impl Drop for Fixture {
+    fn drop(&mut self) {
+        if let Some(s) = self.store.take() {
+            // Close on a plain thread: the writer's blocking flush must not run on the runtime.
+            let _ = std::thread::spawn(move || s.close()).join();
+        }
+    }
+}
+
+fn status(node: u16, hops: u8, sensors: &[u8]) -> NodeStatus {
+    NodeStatus {
+        node,
+        boot_epoch: 1,
+        uptime_s: 5,
+        parent: Some(node - 1),
+        rank: 16 * u16::from(hops),
+        hops,
+        parent_link_quality: 200,
+        queue_bytes: 0,
+        frames_dropped: 0,
+        sensors: sensors
+            .iter()
+            .map(|&s| SensorStatus {
+                sensor: s,
+                next_seq: 0,
+                oldest_retained_seq: 0,
+                accel_params_version: 0,
+                gyro_params_version: 0,
+                corrected: None,
+            })
+            .collect(),
+    }
+}
+
+async fn fixture(name: &str) -> Fixture {
+    let path = crate::store::tests::temp_db(&format!("api-{name}"));
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let h = store.handle();
+    // Node 2 at depth 2 and node 1 at depth 1, both with sensor 0 only.
+    h.send(StoreMsg::Status {
+        status: status(2, 2, &[0]),
+        received_ms: unix_ms(),
+    })
+    .await
+    .unwrap();
+    h.send(StoreMsg::Status {
+        status: status(1, 1, &[0]),
+        received_ms: unix_ms(),
+    })
+    .await
+    .unwrap();
+    h.send(StoreMsg::Samples {
+        batch: crate::store::tests::batch(1, 0, 1, 0, 5),
+        received_ms: unix_ms(),
+    })
+    .await
+    .unwrap();
+    h.flush().await.unwrap();
+    let key = borelink_keys::generate();
+    let (tx, rx) = mpsc::channel(8);
+    let metrics = Arc::new(RuntimeMetrics::default());
+    let state = ApiState::new(&path, h, key.clone(), tx, metrics.clone(), Some(100)).unwrap();
+    Fixture {
+        store: Some(store),
+        router: router(state),
+        pushes: rx,
+        key,
+        metrics,
+    }
+}
+
+async fn call(
+    router: &Router,
+    method: &str,
+    uri: &str,
+    body: Option<&str>,
+) -> (StatusCode, String, Option<String>) {
+    let req = Request::builder()
+        .method(method)
+        .uri(uri)
+        .header("content-type", "application/json")
+        .body(
+            body.map(|b| Body::from(b.to_string()))
+                .unwrap_or_else(Body::empty),
+        )
+        .unwrap();
+    let resp = router.clone().oneshot(req).await.unwrap();
+    let status = resp.status();
+    let ctype = resp
+        .headers()
+        .get("content-type")
+        .map(|v| v.to_str().unwrap().to_string());
+    let bytes = resp.into_body().collect().await.unwrap().to_bytes();
+    (status, String::from_utf8(bytes.to_vec()).unwrap(), ctype)
+}
+
+fn json_of(s: &str) -> Value {
+    serde_json::from_str(s).unwrap_or_else(|e| panic!("not JSON ({e}): {s}"))
+}
+
+const IDENTITY_BODY: &str =
+    r#"{"sensor":0,"triad":"accel","m":[[1.01,0,0],[0,0.99,0],[0,0,1]],"b":[0.1,-0.2,0.05]}"#;
+
+#[tokio::test]
+async fn lists_nodes_in_depth_order() {
+    let f = fixture("list").await;
+    let (code, body, _) = call(&f.router, "GET", "/api/v1/nodes", None).await;
+    assert_eq!(code, StatusCode::OK);
+    let v = json_of(&body);
+    let nodes = v["nodes"].as_array().unwrap();
+    let ids: Vec<u64> = nodes.iter().map(|n| n["id"].as_u64().unwrap()).collect();
+    assert_eq!(ids, vec![1, 2]);
+    assert_eq!(nodes[0]["samples_stored"], 5);
+    assert_eq!(nodes[0]["parent"], 0);
+    assert_eq!(nodes[0]["hops"], 1);
+    assert_eq!(nodes[0]["rate_hz"], 100);
+    assert_eq!(nodes[0]["rate_mismatch"], false);
+    assert!(nodes[0]["last_seen_s"].as_f64().unwrap() >= 0.0);
+    assert!(nodes[0]["params"].as_array().unwrap().is_empty());
+
+    let (code, body, _) = call(&f.router, "GET", "/api/v1/nodes/2", None).await;
+    assert_eq!(code, StatusCode::OK);
+    assert_eq!(json_of(&body)["hops"], 2);
+}
+
+#[tokio::test]
+async fn node_errors_are_json_4xx() {
+    let f = fixture("node-errors").await;
+    let (code, body, _) = call(&f.router, "GET", "/api/v1/nodes/42", None).await;
+    assert_eq!(code, StatusCode::NOT_FOUND);
+    assert!(json_of(&body)["error"]
+        .as_str()
+        .unwrap()
+        .contains("unknown node 42"));
+    let (code, body, _) = call(&f.router, "GET", "/api/v1/nodes/abc", None).await;
+    assert_eq!(code, StatusCode::BAD_REQUEST);
+    assert!(json_of(&body)["error"].is_string());
+    let (code, body, _) = call(&f.router, "GET", "/api/v1/nope", None).await;
+    assert_eq!(code, StatusCode::NOT_FOUND);
+    assert!(json_of(&body)["error"].is_string());
+}
+
+#[tokio::test]
+async fn push_is_signed_versioned_recorded_and_handed_to_the_runtime() {
+    let mut f = fixture("push").await;
+    let (code, body, _) = call(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        Some(IDENTITY_BODY),
+    )
+    .await;
+    assert_eq!(code, StatusCode::ACCEPTED, "{body}");
+    let v = json_of(&body);
+    assert_eq!(v["version"], 1);
+    assert_eq!(v["state"], "pending");
+    let push_id = v["push_id"].as_i64().unwrap();
+
+    let cmd = f.pushes.try_recv().expect("push handed to the runtime");
+    assert_eq!(cmd.push_id, push_id);
+    assert_eq!(cmd.set.body.target, 1);
+    assert_eq!(cmd.set.body.version, 1);
+    assert_eq!(cmd.set.body.m[0][0], 1.01f32);
+    assert_eq!(cmd.set.body.b[1], -0.2f32);
+    assert_eq!(cmd.set.body.ref_temp_c, DEFAULT_REF_TEMP_C as f32);
+    borelink_keys::verify(&f.key.verifying_key(), &cmd.set).expect("signed with the gateway key");
+
+    let (code, body, _) = call(&f.router, "GET", &format!("/api/v1/pushes/{push_id}"), None).await;
+    assert_eq!(code, StatusCode::OK);
+    let p = json_of(&body);
+    assert_eq!(p["state"], "pending");
+    assert_eq!(p["attempts"], 0);
+    assert_eq!(p["node"], 1);
+    assert!(p["created_ms"].as_i64().unwrap() > 0);
+
+    // The next push of the same triad gets the next version; the gyro triad starts at 1.
+    let (_, body, _) = call(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        Some(IDENTITY_BODY),
+    )
+    .await;
+    assert_eq!(json_of(&body)["version"], 2);
+    let gyro = IDENTITY_BODY.replace("accel", "gyro");
+    let (_, body, _) = call(&f.router, "POST", "/api/v1/nodes/1/params", Some(&gyro)).await;
+    assert_eq!(json_of(&body)["version"], 1);
+
+    // An explicit version must exceed every known one.
+    let stale = IDENTITY_BODY.replace("\"sensor\":0", "\"sensor\":0,\"version\":2");
+    let (code, body, _) = call(&f.router, "POST", "/api/v1/nodes/1/params", Some(&stale)).await;
+    assert_eq!(code, StatusCode::CONFLICT, "{body}");
+    let ahead = IDENTITY_BODY.replace("\"sensor\":0", "\"sensor\":0,\"version\":10");
+    let (code, body, _) = call(&f.router, "POST", "/api/v1/nodes/1/params", Some(&ahead)).await;
+    assert_eq!(code, StatusCode::ACCEPTED);
+    assert_eq!(json_of(&body)["version"], 10);
+}
+
+#[tokio::test]
+async fn push_rejects_bad_requests() {
+    let mut f = fixture("push-bad").await;
+    let cases: [(&str, String, StatusCode, &str); 8] = [
+        (
+            "/api/v1/nodes/1/params",
+            "{not json".into(),
+            StatusCode::BAD_REQUEST,
+            "bad request body",
+        ),
+        (
+            "/api/v1/nodes/42/params",
+            IDENTITY_BODY.into(),
+            StatusCode::NOT_FOUND,
+            "unknown node 42",
+        ),
+        (
+            "/api/v1/nodes/x/params",
+            IDENTITY_BODY.into(),
+            StatusCode::BAD_REQUEST,
+            "bad node id",
+        ),
+        (
+            "/api/v1/nodes/1/params",
+            IDENTITY_BODY.replace("accel", "mag"),
+            StatusCode::BAD_REQUEST,
+            "bad triad",
+        ),
+        (
+            "/api/v1/nodes/1/params",
+            IDENTITY_BODY.replace("1.01", "1e39"),
+            StatusCode::BAD_REQUEST,
+            "not a finite",
+        ),
+        (
+            "/api/v1/nodes/1/params",
+            IDENTITY_BODY.replace("\"sensor\":0", "\"sensor\":3"),
+            StatusCode::BAD_REQUEST,
+            "no sensor 3",
+        ),
+        (
+            "/api/v1/nodes/1/params",
+            IDENTITY_BODY.replace("\"sensor\":0", "\"sensor\":9"),
+            StatusCode::BAD_REQUEST,
+            "bad sensor",
+        ),
+        (
+            "/api/v1/nodes/1/params",
+            IDENTITY_BODY.replace("\"b\"", "\"bias\""),
+            StatusCode::BAD_REQUEST,
+            "bad request body",
+        ),
+    ];
+    for (uri, body, want, text) in cases {
+        let (code, answer, ctype) = call(&f.router, "POST", uri, Some(&body)).await;
+        assert_eq!(code, want, "{uri} {body}: {answer}");
+        assert_eq!(ctype.as_deref(), Some("application/json"));
+        let msg = json_of(&answer)["error"].as_str().unwrap().to_string();
+        assert!(msg.contains(text), "{msg:?} should mention {text:?}");
+    }
+    assert!(
+        f.pushes.try_recv().is_err(),
+        "no bad request reached the runtime"
+    );
+    let (code, _, _) = call(&f.router, "GET", "/api/v1/pushes/77", None).await;
+    assert_eq!(code, StatusCode::NOT_FOUND);
+    let (code, _, _) = call(&f.router, "GET", "/api/v1/pushes/abc", None).await;
+    assert_eq!(code, StatusCode::NOT_FOUND);
+}
+
+#[tokio::test]
+async fn metrics_are_prometheus_text() {
+    let f = fixture("metrics").await;
+    f.metrics.frame_dropped(borelink_net::DropReason::Corrupt);
+    f.metrics.frame_dropped(borelink_net::DropReason::Corrupt);
+    let (code, _, _) = call(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        Some(IDENTITY_BODY),
+    )
+    .await;
+    assert_eq!(code, StatusCode::ACCEPTED);
+    let (code, body, ctype) = call(&f.router, "GET", "/metrics", None).await;
+    assert_eq!(code, StatusCode::OK);
+    assert!(ctype.unwrap().starts_with("text/plain; version=0.0.4"));
+    for line in body.lines() {
+        if line.starts_with('#') {
+            assert!(
+                line.starts_with("# HELP borelink_") || line.starts_with("# TYPE borelink_"),
+                "{line}"
+            );
+            continue;
+        }
+        let (series, value) = line
+            .rsplit_once(' ')
+            .unwrap_or_else(|| panic!("no value: {line}"));
+        value
+            .parse::<f64>()
+            .unwrap_or_else(|_| panic!("bad value: {line}"));
+        let name = series.split('{').next().unwrap();
+        assert!(
+            name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'),
+            "{line}"
+        );
+        if let Some(labels) = series.strip_prefix(name) {
+            assert!(
+                labels.is_empty() || (labels.starts_with('{') && labels.ends_with('}')),
+                "{line}"
+            );
+        }
+    }
+    for want in [
+        "borelink_samples_stored_total 5",
+        "borelink_duplicate_samples_total 0",
+        "borelink_frames_dropped_total{reason=\"corrupt\"} 2",
+        "borelink_frames_dropped_total{reason=\"queue_full\"} 0",
+        "borelink_samples_lost_total{reason=\"ring_overflow\"} 0",
+        "borelink_pushes{state=\"pending\"} 1",
+        "borelink_pushes{state=\"applied\"} 0",
+        "borelink_node_samples_stored_total{node=\"1\"} 5",
+    ] {
+        assert!(
+            body.lines().any(|l| l == want),
+            "missing {want:?} in\n{body}"
+        );
+    }
+    assert!(body.contains("borelink_node_last_seen_timestamp_seconds{node=\"2\"} "));
+}

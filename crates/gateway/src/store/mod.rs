@@ -16,7 +16,7 @@ mod read;
 pub mod schema;
 mod writer;
 
-pub use read::{ActiveParam, ExportFilter, NodeRow, PushRow, StoreReader, Totals};
+pub use read::{ActiveParam, ExportFilter, NodeRow, PushRow, StoreReader, Totals, EXPORT_HEADER};
 pub use writer::{StoreMsg, WriterConfig};
 
 /// Errors of the store.
@@ -128,6 +128,7 @@ pub struct Store {
     handle: StoreHandle,
     thread: Option<JoinHandle<Result<(), StoreError>>>,
     path: PathBuf,
+    boot_epoch: u32,
 }
 
 /// Cloneable sender to the writer thread.
@@ -168,6 +169,14 @@ impl Store {
                 supported: schema::SCHEMA_VERSION,
             });
         }
+        let boot_epoch = schema::next_boot_epoch(&conn)?;
+        let orphaned = schema::fail_orphaned_pushes(&conn, unix_ms())?;
+        if orphaned > 0 {
+            tracing::warn!(
+                orphaned,
+                "pushes left pending by the previous run marked failed"
+            );
+        }
         let counters = Arc::new(StoreCounters::default());
         let writer = writer::Writer::new(conn, config, counters.clone())?;
         let (tx, rx) = mpsc::channel(CHANNEL_CAPACITY);
@@ -179,11 +188,17 @@ impl Store {
             handle: StoreHandle { tx, counters },
             thread: Some(thread),
             path: path.to_path_buf(),
+            boot_epoch,
         })
     }
 
     pub fn handle(&self) -> StoreHandle {
         self.handle.clone()
+    }
+
+    /// This run's boot epoch (persisted; one more than the previous run's).
+    pub fn boot_epoch(&self) -> u32 {
+        self.boot_epoch
     }
 
     pub fn path(&self) -> &Path {
@@ -199,11 +214,12 @@ impl Store {
         StoreReader::open(&self.path)
     }
 
-    /// Commits everything sent so far and stops the writer thread. Other handles still alive
-    /// keep the thread running until they are dropped; this waits for that.
+    /// Commits everything sent so far and stops the writer thread (other handles' later
+    /// sends fail with [`StoreError::Closed`]). Blocking: call it off the async runtime.
     pub fn close(self) -> Result<(), StoreError> {
         let Store { handle, thread, .. } = self;
         let flushed = handle.blocking_flush();
+        let _ = handle.blocking_send(StoreMsg::Close);
         drop(handle);
         let joined = match thread {
             Some(t) => t
@@ -259,4 +275,4 @@ impl StoreHandle {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

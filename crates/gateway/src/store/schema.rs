@@ -12,6 +12,7 @@
 //! - `param_acks`: every acknowledgement a node sent.
 //! - `active_params` / `param_activations`: the version active per (node, sensor, triad) now,
 //!   and the history of which version became active when.
+//! - `meta`: the gateway's boot epoch (incremented at every start).
 
 use rusqlite::Connection;
 
@@ -124,6 +125,10 @@ CREATE TABLE IF NOT EXISTS active_params (
     source TEXT NOT NULL,
     PRIMARY KEY (node, sensor, triad)
 );
+CREATE TABLE IF NOT EXISTS meta (
+    key TEXT PRIMARY KEY,
+    value INTEGER NOT NULL
+);
 CREATE TABLE IF NOT EXISTS param_activations (
     id INTEGER PRIMARY KEY,
     node INTEGER NOT NULL,
@@ -162,4 +167,27 @@ pub fn migrate(conn: &Connection) -> rusqlite::Result<i64> {
         conn.execute_batch(&format!("PRAGMA user_version = {SCHEMA_VERSION}"))?;
     }
     Ok(found)
+}
+
+/// Increments and returns the gateway's boot epoch (1 on a new database).
+pub fn next_boot_epoch(conn: &Connection) -> rusqlite::Result<u32> {
+    conn.execute(
+        "INSERT INTO meta (key, value) VALUES ('boot_epoch', 1) \
+         ON CONFLICT (key) DO UPDATE SET value = value + 1",
+        [],
+    )?;
+    let v: i64 = conn.query_row("SELECT value FROM meta WHERE key = 'boot_epoch'", [], |r| {
+        r.get(0)
+    })?;
+    Ok(u32::try_from(v).unwrap_or(u32::MAX))
+}
+
+/// Pushes left pending by a previous run can never finish (the protocol machine that tracked
+/// them is gone): mark them failed with that reason. Returns how many.
+pub fn fail_orphaned_pushes(conn: &Connection, now_ms: i64) -> rusqlite::Result<usize> {
+    conn.execute(
+        "UPDATE pushes SET state = 'failed', reason = 'gateway restarted before the push finished', \
+         updated_ms = ?1, finished_ms = ?1 WHERE state = 'pending'",
+        [now_ms],
+    )
 }

@@ -376,6 +376,30 @@ fn pushes_acks_and_parameter_history() {
 }
 
 #[test]
+fn restart_bumps_boot_epoch_and_fails_orphaned_pushes() {
+    let path = temp_db("restart");
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .build()
+        .unwrap();
+    let id = {
+        let store = Store::open(&path, WriterConfig::default()).unwrap();
+        assert_eq!(store.boot_epoch(), 1);
+        let id = rt
+            .block_on(store.handle().new_push(param_set(4, 1)))
+            .unwrap();
+        store.close().unwrap();
+        id
+    };
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    assert_eq!(store.boot_epoch(), 2);
+    let p = store.reader().unwrap().push(id).unwrap().unwrap();
+    assert_eq!(p.state, "failed");
+    assert!(p.reason.unwrap().contains("restarted"));
+    assert!(p.finished_ms.is_some());
+    store.close().unwrap();
+}
+
+#[test]
 fn reader_refuses_missing_or_foreign_files() {
     let path = temp_db("foreign");
     assert!(

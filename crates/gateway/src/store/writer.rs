@@ -66,6 +66,9 @@ pub enum StoreMsg {
     Flush {
         reply: oneshot::Sender<Result<(), StoreError>>,
     },
+    /// Commit and stop the writer, even if other handles still exist (their later sends
+    /// fail with `StoreError::Closed`).
+    Close,
 }
 
 /// Writer tuning.
@@ -174,6 +177,9 @@ impl Writer {
                 }
             };
             let Some(msg) = msg else { break };
+            if matches!(msg, StoreMsg::Close) {
+                break;
+            }
             if let Err(e) = self.handle(msg) {
                 // A commit failed: the open transaction is gone. Count it and keep serving.
                 tracing::error!(error = %e, "store commit failed");
@@ -327,7 +333,10 @@ impl Writer {
                     .execute(params![push_id, name, reason, attempts, at_ms, finished])?;
             }
             StoreMsg::Ack { ack, at_ms } => self.insert_ack(&ack, at_ms)?,
-            StoreMsg::Samples { .. } | StoreMsg::Flush { .. } | StoreMsg::NewPush { .. } => {}
+            StoreMsg::Samples { .. }
+            | StoreMsg::Flush { .. }
+            | StoreMsg::NewPush { .. }
+            | StoreMsg::Close => {}
         }
         Ok(())
     }

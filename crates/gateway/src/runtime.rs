@@ -1,0 +1,430 @@
+//! The gateway daemon: drives the sans-IO `borelink_net::Gateway` over a `borelink_link::Link`
+//! (frames in -> `handle_frame`, timers -> `handle_timeout`, `poll_transmit` whenever the
+//! transmitter is free, events -> the store), serves the HTTP API, and shuts down gracefully
+//! (stop the API, flush and close the store).
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+
+use borelink_link::{Link, LinkSender};
+use borelink_net::{Gateway, GatewayEvent, Instant, PushId, PushState};
+use borelink_proto::ParamOutcome;
+use tokio::sync::{mpsc, watch};
+use tokio::task::JoinHandle;
+
+use crate::api::{self, ApiState, PushCommand};
+use crate::config::GatewayFileConfig;
+use crate::metrics::RuntimeMetrics;
+use crate::store::{unix_ms, PushRecordState, Store, StoreError, StoreHandle, StoreMsg};
+
+/// Errors starting or running the gateway.
+#[derive(Debug, thiserror::Error)]
+pub enum GatewayError {
+    #[error("signing key: {0}")]
+    Key(#[from] borelink_keys::KeyError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("link: {0}")]
+    Link(#[from] borelink_link::LinkError),
+    #[error("HTTP API: cannot listen on {addr}: {source}")]
+    HttpBind {
+        addr: SocketAddr,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("HTTP API: {0}")]
+    Http(std::io::Error),
+    #[error("task failed: {0}")]
+    Task(String),
+}
+
+/// What a run did, reported at shutdown.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RunSummary {
+    pub boot_epoch: u32,
+    pub frames_received: u64,
+    pub frames_transmitted: u64,
+    pub samples_stored: u64,
+    pub duplicates: u64,
+}
+
+/// A started gateway. Call [`RunningGateway::shutdown`] (or await [`RunningGateway::wait`]
+/// after the shutdown signal given to [`start`] fires).
+pub struct RunningGateway {
+    http_addr: SocketAddr,
+    link_addr: Option<SocketAddr>,
+    boot_epoch: u32,
+    stop: watch::Sender<bool>,
+    task: JoinHandle<Result<RunSummary, GatewayError>>,
+}
+
+impl RunningGateway {
+    /// The address the HTTP API listens on (useful with port 0).
+    pub fn http_addr(&self) -> SocketAddr {
+        self.http_addr
+    }
+
+    /// The link's local address (UDP).
+    pub fn link_addr(&self) -> Option<SocketAddr> {
+        self.link_addr
+    }
+
+    pub fn boot_epoch(&self) -> u32 {
+        self.boot_epoch
+    }
+
+    /// Stops everything, flushes the store and reports.
+    pub async fn shutdown(self) -> Result<RunSummary, GatewayError> {
+        let _ = self.stop.send(true);
+        self.wait().await
+    }
+
+    /// Waits until the gateway stops (by [`RunningGateway::shutdown`] or a fatal error).
+    pub async fn wait(self) -> Result<RunSummary, GatewayError> {
+        self.task
+            .await
+            .map_err(|e| GatewayError::Task(e.to_string()))?
+    }
+
+    /// A handle that stops the gateway when `true` is sent.
+    pub fn stopper(&self) -> watch::Sender<bool> {
+        self.stop.clone()
+    }
+}
+
+/// Opens the store, key, link and HTTP listener and starts the gateway. Must run inside a
+/// multi-threaded tokio runtime.
+pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, GatewayError> {
+    let key = borelink_keys::read_signing_key(&config.signing_key)?;
+    let store = {
+        let (db, wc) = (config.db.clone(), config.writer_config());
+        tokio::task::spawn_blocking(move || Store::open(&db, wc))
+            .await
+            .map_err(|e| GatewayError::Task(e.to_string()))??
+    };
+    let boot_epoch = store.boot_epoch();
+    let link = Link::open(&config.link).await?;
+    let link_addr = link.local_addr();
+    let listener = tokio::net::TcpListener::bind(config.http_bind)
+        .await
+        .map_err(|source| GatewayError::HttpBind {
+            addr: config.http_bind,
+            source,
+        })?;
+    let http_addr = listener.local_addr().map_err(GatewayError::Http)?;
+
+    let metrics = Arc::new(RuntimeMetrics::default());
+    let (push_tx, push_rx) = mpsc::channel(64);
+    let state = ApiState::new(
+        store.path(),
+        store.handle(),
+        key.clone(),
+        push_tx,
+        metrics.clone(),
+        config.expect.sample_rate_hz,
+    )?;
+    let (stop, stop_rx) = watch::channel(false);
+    let mut http_stop = stop_rx.clone();
+    let http = tokio::spawn(async move {
+        axum::serve(listener, api::router(state))
+            .with_graceful_shutdown(async move {
+                let _ = http_stop.wait_for(|s| *s).await;
+            })
+            .await
+    });
+    let net = Gateway::new(config.net_config(boot_epoch), Instant::ZERO);
+    let driver = Driver {
+        gw: net,
+        origin: tokio::time::Instant::now(),
+        link,
+        store: store.handle(),
+        metrics: metrics.clone(),
+        pushes: HashMap::new(),
+        expected_rate_hz: config.expect.sample_rate_hz,
+        warned_rate: std::collections::HashSet::new(),
+    };
+    tracing::info!(%http_addr, link = ?link_addr, boot_epoch, db = %config.db.display(), "gateway started");
+    let task = tokio::spawn(run(
+        driver,
+        store,
+        http,
+        push_rx,
+        (stop.clone(), stop_rx),
+        boot_epoch,
+    ));
+    Ok(RunningGateway {
+        http_addr,
+        link_addr,
+        boot_epoch,
+        stop,
+        task,
+    })
+}
+
+type HttpTask = JoinHandle<std::io::Result<()>>;
+
+async fn run(
+    mut driver: Driver,
+    store: Store,
+    http: HttpTask,
+    push_rx: mpsc::Receiver<PushCommand>,
+    (stop, stop_rx): (watch::Sender<bool>, watch::Receiver<bool>),
+    boot_epoch: u32,
+) -> Result<RunSummary, GatewayError> {
+    let loop_result = driver.drive(push_rx, stop_rx).await;
+    // Stop the API too (already asked if we got here by the signal; not if by an error).
+    let _ = stop.send(true);
+    let http_result = match http.await {
+        Ok(r) => r.map_err(GatewayError::Http),
+        Err(e) => Err(GatewayError::Task(e.to_string())),
+    };
+    let flushed = driver.store.flush().await;
+    let summary = RunSummary {
+        boot_epoch,
+        frames_received: driver.metrics.frames_received.load(Ordering::Relaxed),
+        frames_transmitted: driver.metrics.frames_transmitted.load(Ordering::Relaxed),
+        samples_stored: store.counters().samples_stored.load(Ordering::Relaxed),
+        duplicates: store.counters().duplicates.load(Ordering::Relaxed),
+    };
+    drop(driver);
+    let closed = tokio::task::spawn_blocking(move || store.close())
+        .await
+        .map_err(|e| GatewayError::Task(e.to_string()))?;
+    loop_result?;
+    http_result?;
+    flushed?;
+    closed?;
+    tracing::info!(?summary, "gateway stopped; store flushed");
+    Ok(summary)
+}
+
+struct Driver {
+    gw: Gateway,
+    origin: tokio::time::Instant,
+    link: Link,
+    store: StoreHandle,
+    metrics: Arc<RuntimeMetrics>,
+    /// Machine push id -> store push id.
+    pushes: HashMap<PushId, i64>,
+    expected_rate_hz: Option<u16>,
+    warned_rate: std::collections::HashSet<u16>,
+}
+
+impl Driver {
+    fn now(&self) -> Instant {
+        Instant::from_micros(self.origin.elapsed().as_micros() as u64)
+    }
+
+    fn deadline(&self, t: Instant) -> tokio::time::Instant {
+        self.origin + Duration::from_micros(t.as_micros())
+    }
+
+    /// The protocol loop; returns when `stop_rx` says stop (or the store is gone).
+    async fn drive(
+        &mut self,
+        mut push_rx: mpsc::Receiver<PushCommand>,
+        mut stop_rx: watch::Receiver<bool>,
+    ) -> Result<(), GatewayError> {
+        // The transmitter: one frame at a time on its own task, so rate-limit pacing never
+        // stalls reception; `tx_free` says when the next `poll_transmit` may be taken.
+        let (tx_frames, tx_frames_rx) = mpsc::channel::<Vec<u8>>(1);
+        let (tx_done, mut tx_done_rx) = mpsc::channel::<Result<(), String>>(1);
+        let transmitter = tokio::spawn(transmit(self.link.sender(), tx_frames_rx, tx_done));
+        let mut tx_free = true;
+        let result = loop {
+            if tx_free {
+                if let Some(t) = self.gw.poll_transmit(self.now()) {
+                    if tx_frames.send(t.bytes).await.is_err() {
+                        break Err(GatewayError::Task("transmitter stopped".into()));
+                    }
+                    tx_free = false;
+                }
+            }
+            if let Err(e) = self.drain_events().await {
+                break Err(e);
+            }
+            let timer = self.gw.poll_timeout().map(|t| self.deadline(t));
+            let sleep = async {
+                match timer {
+                    Some(t) => tokio::time::sleep_until(t).await,
+                    None => std::future::pending().await,
+                }
+            };
+            tokio::select! {
+                biased;
+                () = stopped(&mut stop_rx) => break Ok(()),
+                done = tx_done_rx.recv() => {
+                    tx_free = true;
+                    match done {
+                        Some(Ok(())) => { self.metrics.frames_transmitted.fetch_add(1, Ordering::Relaxed); }
+                        Some(Err(e)) => {
+                            self.metrics.link_errors.fetch_add(1, Ordering::Relaxed);
+                            tracing::warn!(error = %e, "link send failed");
+                        }
+                        None => break Err(GatewayError::Task("transmitter stopped".into())),
+                    }
+                }
+                received = self.link.recv() => match received {
+                    Ok(bytes) => {
+                        self.metrics.frames_received.fetch_add(1, Ordering::Relaxed);
+                        let now = self.now();
+                        self.gw.handle_frame(now, &bytes);
+                    }
+                    Err(e) => {
+                        self.metrics.link_errors.fetch_add(1, Ordering::Relaxed);
+                        tracing::warn!(error = %e, "link receive failed");
+                        // Do not spin on a persistent error.
+                        tokio::time::sleep(Duration::from_millis(10)).await;
+                    }
+                },
+                cmd = push_rx.recv() => {
+                    if let Some(cmd) = cmd {
+                        let now = self.now();
+                        let id = self.gw.push_params(now, cmd.set);
+                        self.pushes.insert(id, cmd.push_id);
+                    }
+                }
+                _ = sleep => {
+                    let now = self.now();
+                    self.gw.handle_timeout(now);
+                }
+            }
+        };
+        drop(tx_frames);
+        let _ = transmitter.await;
+        // Record what the machine said before stopping.
+        let drained = self.drain_events().await;
+        result.and(drained)
+    }
+
+    async fn drain_events(&mut self) -> Result<(), GatewayError> {
+        while let Some(ev) = self.gw.poll_event() {
+            let at_ms = unix_ms();
+            let msg = match ev {
+                GatewayEvent::Delivered(batch) => {
+                    self.check_rate(batch.origin, batch.rate_hz);
+                    StoreMsg::Samples {
+                        batch,
+                        received_ms: at_ms,
+                    }
+                }
+                GatewayEvent::SamplesLost {
+                    origin,
+                    sensor,
+                    boot_epoch,
+                    first_seq,
+                    count,
+                    reason,
+                } => {
+                    tracing::warn!(
+                        origin,
+                        sensor,
+                        boot_epoch,
+                        first_seq,
+                        count,
+                        ?reason,
+                        "samples lost"
+                    );
+                    StoreMsg::Loss {
+                        origin,
+                        sensor,
+                        boot_epoch,
+                        first_seq,
+                        count,
+                        reason,
+                        at_ms,
+                    }
+                }
+                GatewayEvent::Status(status) => StoreMsg::Status {
+                    status,
+                    received_ms: at_ms,
+                },
+                GatewayEvent::NodeSeen { node, boot_epoch } => {
+                    tracing::info!(node, boot_epoch, "node seen");
+                    StoreMsg::NodeSeen {
+                        node,
+                        boot_epoch,
+                        at_ms,
+                    }
+                }
+                GatewayEvent::FrameDropped { reason } => {
+                    self.metrics.frame_dropped(reason);
+                    continue;
+                }
+                GatewayEvent::PushUpdate { id, state } => {
+                    let Some(&push_id) = self.pushes.get(&id) else {
+                        tracing::warn!(?id, "update for a push this run did not start");
+                        continue;
+                    };
+                    let (state, attempts) = match state {
+                        PushState::Pending { attempts } => (PushRecordState::Pending, attempts),
+                        PushState::Failed { attempts } => {
+                            tracing::warn!(push_id, attempts, "push failed: deadline passed");
+                            self.pushes.remove(&id);
+                            (PushRecordState::Failed, attempts)
+                        }
+                        PushState::Acknowledged(ack) => {
+                            let state = match ack.outcome {
+                                ParamOutcome::Applied => PushRecordState::Applied,
+                                ParamOutcome::Rejected(r) => PushRecordState::Rejected(r),
+                            };
+                            tracing::info!(
+                                push_id,
+                                node = ack.node,
+                                version = ack.version,
+                                ?state,
+                                "push acknowledged"
+                            );
+                            self.store.send(StoreMsg::Ack { ack, at_ms }).await?;
+                            self.pushes.remove(&id);
+                            // Attempts are not in the ack; keep the stored count.
+                            (state, 0)
+                        }
+                    };
+                    StoreMsg::PushUpdate {
+                        push_id,
+                        state,
+                        attempts,
+                        at_ms,
+                    }
+                }
+            };
+            self.store.send(msg).await?;
+        }
+        Ok(())
+    }
+
+    fn check_rate(&mut self, node: u16, rate_hz: u16) {
+        if let Some(exp) = self.expected_rate_hz {
+            if rate_hz != exp && self.warned_rate.insert(node) {
+                tracing::warn!(
+                    node,
+                    rate_hz,
+                    expected = exp,
+                    "node samples at an unexpected rate"
+                );
+            }
+        }
+    }
+}
+
+async fn transmit(
+    sender: LinkSender,
+    mut frames: mpsc::Receiver<Vec<u8>>,
+    done: mpsc::Sender<Result<(), String>>,
+) {
+    while let Some(frame) = frames.recv().await {
+        let r = sender.send(&frame).await.map_err(|e| e.to_string());
+        if done.send(r).await.is_err() {
+            break;
+        }
+    }
+}
+
+/// Resolves once the stop flag is `true` (or its sender is gone).
+async fn stopped(rx: &mut watch::Receiver<bool>) {
+    let _ = rx.wait_for(|s| *s).await;
+}
