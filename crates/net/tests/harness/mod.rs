@@ -64,6 +64,12 @@ pub struct World {
     pub gateway: Gateway,
     pub gw_busy_until: Instant,
     pub gw_events: Vec<GatewayEvent>,
+    /// Virtual time each gateway event was emitted (parallel to `gw_events`).
+    pub gw_event_times: Vec<Instant>,
+    /// When each batch was submitted at its origin: (origin, epoch, first_seq).
+    pub submitted: BTreeMap<(NodeId, u32, u32), Instant>,
+    /// Record submission times (for latency figures).
+    pub track_latency: bool,
     pub nodes: BTreeMap<NodeId, NodeSlot>,
     pub adjacency: BTreeSet<(NodeId, NodeId)>,
     air: BinaryHeap<InAir>,
@@ -86,6 +92,9 @@ impl World {
             gateway: Gateway::new(config, Instant::ZERO),
             gw_busy_until: Instant::ZERO,
             gw_events: Vec::new(),
+            gw_event_times: Vec::new(),
+            submitted: BTreeMap::new(),
+            track_latency: false,
             nodes: BTreeMap::new(),
             adjacency: BTreeSet::new(),
             air: BinaryHeap::new(),
@@ -207,6 +216,7 @@ impl World {
     fn drain_events(&mut self) {
         while let Some(ev) = self.gateway.poll_event() {
             self.gw_events.push(ev);
+            self.gw_event_times.push(self.now);
         }
         let now = self.now;
         for slot in self.nodes.values_mut() {
@@ -294,6 +304,8 @@ impl World {
 
     fn run_sources(&mut self) {
         let now = self.now;
+        let track = self.track_latency;
+        let submitted = &mut self.submitted;
         for (id, slot) in self.nodes.iter_mut() {
             let Some(node) = slot.node.as_mut() else {
                 continue;
@@ -327,6 +339,9 @@ impl World {
                             .collect(),
                     ),
                 };
+                if track {
+                    submitted.insert((*id, slot.epoch, src.next_seq), now);
+                }
                 src.next_seq += src.batch as u32;
                 src.next_at = src.next_at + src.period;
                 node.submit_samples(now, batch);
@@ -480,6 +495,21 @@ impl World {
                 _ => {}
             }
         }
+    }
+
+    /// Latency of every delivered batch whose submission was tracked: (origin, latency).
+    pub fn latencies(&self) -> Vec<(NodeId, Duration)> {
+        self.gw_events
+            .iter()
+            .zip(&self.gw_event_times)
+            .filter_map(|(e, t)| match e {
+                GatewayEvent::Delivered(b) => self
+                    .submitted
+                    .get(&(b.origin, b.boot_epoch, b.first_seq))
+                    .map(|s| (b.origin, t.saturating_duration_since(*s))),
+                _ => None,
+            })
+            .collect()
     }
 
     pub fn generated(&self, id: NodeId) -> u32 {
