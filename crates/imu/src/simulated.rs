@@ -221,3 +221,41 @@ impl Iterator for SimulatedImu {
         Some(self.next_sample())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn forward_model_applies_m_b_and_temperature_terms() {
+        let model = TriadModel {
+            m: [[1.0, 0.1, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 1.0]],
+            b: [1.0, 2.0, 3.0],
+            mt: [[0.01, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+            bt: [0.0, 0.0, 0.5],
+            noise_density: 0.0,
+            bias_walk: 0.0,
+        };
+        // At T0 only m and b act; row-major m[i][j]·true[j].
+        assert_eq!(
+            forward(&model, 20.0, [1.0, 1.0, 1.0], 20.0),
+            [2.1, 4.0, 4.0]
+        );
+        // 10 °C above T0: m00 grows by 0.1, b_z by 5.
+        let out = forward(&model, 20.0, [1.0, 1.0, 1.0], 30.0);
+        assert!((out[0] - 2.2).abs() < 1e-12 && (out[2] - 9.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn normal_draws_have_unit_variance() {
+        let mut imu = SimulatedImu::new(&SimulatedConfig::default()).unwrap();
+        let n = 20_000;
+        let xs: Vec<f64> = (0..n).map(|_| imu.normal()).collect();
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1) as f64;
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.04,
+            "{mean} {var}"
+        );
+    }
+}
