@@ -33,6 +33,22 @@ fn bench_frames(c: &mut Criterion) {
     }
 }
 
+/// The streaming decoder over a long stream of mixed frames, in bytes per second.
+fn bench_stream(c: &mut Criterion) {
+    let mut stream = Vec::new();
+    for seed in 0..100 {
+        let scenario = Scenario::ALL[seed as usize % 3];
+        stream.extend_from_slice(&encode_frame(&frame(quantised(scenario, 10, seed))).unwrap());
+    }
+    let mut g = c.benchmark_group("stream");
+    g.throughput(Throughput::Bytes(stream.len() as u64));
+    g.bench_function("decode_100_frames", |b| {
+        let mut d = FrameDecoder::new();
+        b.iter(|| d.push(black_box(&stream)).filter(|r| r.is_ok()).count())
+    });
+    g.finish();
+}
+
 fn bench_samples(c: &mut Criterion) {
     let mut g = c.benchmark_group("samples/still");
     for n in [10usize, 50] {
@@ -55,6 +71,6 @@ criterion_group! {
         .warm_up_time(std::time::Duration::from_millis(500))
         .measurement_time(std::time::Duration::from_secs(2))
         .sample_size(30);
-    targets = bench_frames, bench_samples
+    targets = bench_frames, bench_stream, bench_samples
 }
 criterion_main!(benches);
