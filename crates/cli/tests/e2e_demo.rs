@@ -1,0 +1,146 @@
+//! End to end: `borelink demo` as a process (it starts a gateway and node agents as its own
+//! child processes on loopback) must see every node, apply every push, correct the sensors
+//! to the rig truth, and stop everything on SIGINT without leaving a process behind.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{bin, run_cli, TempDir};
+use serde_json::Value;
+
+#[test]
+fn demo_five_nodes_json_summary() {
+    let tmp = TempDir::new("demo");
+    let out = run_cli(
+        &["demo", "--nodes", "5", "--duration", "20", "--json"],
+        &tmp.path,
+        Duration::from_secs(90),
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "exit {:?}\nstdout: {stdout}\nstderr: {stderr}",
+        out.status
+    );
+    let v: Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    assert_eq!(v["nodes_seen"], 5, "{v:#}");
+    assert_eq!(v["pushes_applied"], 5, "{v:#}");
+    assert_eq!(v["pushes_failed"], 0, "{v:#}");
+    assert_eq!(v["ok"], true, "{v:#}");
+    assert!(v["samples_stored"].as_u64().unwrap() > 100, "{v:#}");
+    assert!(v["samples_lost"].is_u64(), "{v:#}");
+    // The pushed truth makes the corrected output match the rig: sensor noise only.
+    let worst = v["max_accel_error_after_mg"]
+        .as_f64()
+        .expect("error measured");
+    assert!(worst < 3.0, "corrected accel error {worst} mg\n{v:#}");
+    for n in v["nodes"].as_array().unwrap() {
+        let before = n["accel_error_before_mg"].as_f64().unwrap_or(f64::INFINITY);
+        assert!(
+            before > 10.0,
+            "uncorrected sensor should be off by tens of mg: {n}"
+        );
+        assert_eq!(n["active_accel_version"], n["push_version"], "{n}");
+    }
+    // Every child exited cleanly and the work dir is gone.
+    let procs = v["processes"].as_array().unwrap();
+    assert_eq!(procs.len(), 6);
+    for p in procs {
+        assert_eq!(p["exit_code"], 0, "{p}");
+        assert!(
+            !Path::new(&format!("/proc/{}", p["pid"])).exists(),
+            "{p} still alive"
+        );
+    }
+    assert!(!Path::new(v["work_dir"].as_str().unwrap()).exists());
+}
+
+#[test]
+fn demo_stops_cleanly_on_sigint() {
+    let tmp = TempDir::new("demo-sigint");
+    let keep = tmp.path.join("world");
+    let mut child = Command::new(bin())
+        .args([
+            "demo",
+            "--nodes",
+            "2",
+            "--duration",
+            "300",
+            "--json",
+            "--keep-dir",
+        ])
+        .arg(&keep)
+        .current_dir(&tmp.path)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until both nodes run (their logs exist), then give them a moment.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !keep.join("node-2.log").exists() {
+        assert!(Instant::now() < deadline, "demo did not start its nodes");
+        assert!(child.try_wait().unwrap().is_none(), "demo exited early");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(3));
+    // SAFETY: plain syscall on our unreaped child's pid.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("demo did not stop within 30 s of SIGINT");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let v: Value = serde_json::from_str(stdout.trim())
+        .unwrap_or_else(|e| panic!("{e}: {stdout}\n{}", String::from_utf8_lossy(&out.stderr)));
+    assert_eq!(v["ended_by"], "signal", "{v:#}");
+    let procs = v["processes"].as_array().unwrap();
+    assert_eq!(procs.len(), 3, "{v:#}");
+    for p in procs {
+        assert_eq!(p["exit_code"], 0, "children stop on SIGTERM: {p}");
+        assert!(
+            !Path::new(&format!("/proc/{}", p["pid"])).exists(),
+            "{p} still alive"
+        );
+    }
+    // --keep-dir keeps configs, keys, database and logs.
+    for f in [
+        "gateway.toml",
+        "node-1.toml",
+        "keys/gateway.pub",
+        "gateway.db",
+        "gateway.log",
+    ] {
+        assert!(keep.join(f).exists(), "{f} kept");
+    }
+}
+
+#[test]
+fn demo_rejects_bad_arguments() {
+    let tmp = TempDir::new("demo-args");
+    let out = run_cli(
+        &["demo", "--nodes", "0", "--duration", "5"],
+        &tmp.path,
+        Duration::from_secs(20),
+    );
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--nodes"));
+    let out = run_cli(
+        &["demo", "--duration=0"],
+        &tmp.path,
+        Duration::from_secs(20),
+    );
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--duration"));
+}
