@@ -38,7 +38,8 @@ pub enum CorrectionError {
 }
 
 /// Matrices whose 2-norm condition number exceeds this are treated as singular by
-/// [`Corrector::new`] and [`TriadParams::correct`].
+/// [`TriadParams::validate`]; [`Corrector::new`] and [`TriadParams::correct`] refuse
+/// matrices whose Hadamard ratio `|det M| / Π|row_i|` is below its inverse.
 pub const SINGULAR_CONDITION: f64 = 1e12;
 
 /// A sensible limit for validating a pushed parameter set: a real triad's `M` is a scaled
@@ -169,21 +170,27 @@ pub struct Corrector {
 }
 
 impl Corrector {
-    /// Inverts `m`; refuses singular (condition number above [`SINGULAR_CONDITION`]) or
+    /// Inverts `m`; refuses singular (Hadamard ratio below `1/SINGULAR_CONDITION`) or
     /// non-finite input.
     pub fn new(m: Mat3, b: Vec3) -> Result<Self, CorrectionError> {
         if !m.iter().flatten().all(|v| v.is_finite()) || !b.iter().all(|v| v.is_finite()) {
             return Err(CorrectionError::NonFinite { what: "parameter" });
         }
-        let c = cond3(&m);
-        if !c.is_finite() || c > SINGULAR_CONDITION || det3(&m) == 0.0 {
-            return Err(CorrectionError::SingularMatrix {
-                condition_number: c,
-            });
+        // Cheap singularity test (no SVD, so correcting at a new temperature stays fast):
+        // the Hadamard ratio |det M| / (|row0|·|row1|·|row2|) is 1 for orthogonal rows and
+        // 0 for singular M; below 1/SINGULAR_CONDITION the matrix counts as singular.
+        let norms: f64 = m
+            .iter()
+            .map(|r| libm::sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]))
+            .product();
+        let d = det3(&m);
+        let singular = || CorrectionError::SingularMatrix {
+            condition_number: cond3(&m),
+        };
+        if norms.is_nan() || norms <= 0.0 || libm::fabs(d) < norms / SINGULAR_CONDITION {
+            return Err(singular());
         }
-        let m_inv = inv3(&m).ok_or(CorrectionError::SingularMatrix {
-            condition_number: c,
-        })?;
+        let m_inv = inv3(&m).ok_or_else(singular)?;
         Ok(Corrector { m_inv, b })
     }
 

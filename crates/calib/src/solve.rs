@@ -402,37 +402,36 @@ pub(crate) fn fit(
     let mut y = DVector::<f64>::zeros(rows);
     for (si, s) in stations.iter().enumerate() {
         // Unwhitened 3×p block Π_i (paper (8), row-major θ) and observation.
-        let mut block = DMatrix::<f64>::zeros(3, p);
+        let mut block = [[0.0f64; N_TEMP]; 3];
         for k in 0..3 {
-            block[(k, k)] = 1.0;
+            block[k][k] = 1.0;
             for j in 0..3 {
-                block[(k, 3 + 3 * k + j)] = s.truth[j];
+                block[k][3 + 3 * k + j] = s.truth[j];
             }
             if p == N_TEMP {
-                block[(k, 12 + k)] = dt[si];
+                block[k][12 + k] = dt[si];
                 for j in 0..3 {
-                    block[(k, 15 + 3 * k + j)] = dt[si] * s.truth[j];
+                    block[k][15 + 3 * k + j] = dt[si] * s.truth[j];
                 }
             }
         }
         let obs = Vector3::new(s.mean[0], s.mean[1], s.mean[2]);
-        let (wb, wy) = match &whiten[si] {
+        let wy = match &whiten[si] {
             Some(l) => {
-                let mut wb = DMatrix::<f64>::zeros(3, p);
                 for c in 0..p {
-                    let col = Vector3::new(block[(0, c)], block[(1, c)], block[(2, c)]);
+                    let col = Vector3::new(block[0][c], block[1][c], block[2][c]);
                     let w = forward_sub(l, &col);
                     for k in 0..3 {
-                        wb[(k, c)] = w[k];
+                        block[k][c] = w[k];
                     }
                 }
-                (wb, forward_sub(l, &obs))
+                forward_sub(l, &obs)
             }
-            None => (block, obs),
+            None => obs,
         };
         for k in 0..3 {
             for c in 0..p {
-                a[(3 * si + k, c)] = wb[(k, c)];
+                a[(3 * si + k, c)] = block[k][c];
             }
             y[3 * si + k] = wy[k];
         }

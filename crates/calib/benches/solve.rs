@@ -1,0 +1,133 @@
+//! Solve-time benchmarks: 9 stations × 1000 samples (the seed paper's Table I/II capture),
+//! 100 stations (constant and temperature model), and the per-sample correction.
+
+use borelink_calib::{
+    gravity_truth, solve, Corrector, SolveOptions, Station, StationBuilder, TriadParams,
+};
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn params() -> TriadParams {
+    let mut p = TriadParams::constant(
+        [
+            [0.99, 0.02, -0.01],
+            [-0.015, 1.02, 0.004],
+            [0.01, -0.003, 0.98],
+        ],
+        [0.2, -0.15, 0.3],
+    );
+    p.b_per_c = [0.004, -0.002, 0.006];
+    p.ref_temp_c = 30.0;
+    p
+}
+
+fn noise(rng: &mut ChaCha8Rng) -> f64 {
+    (0..4).map(|_| rng.gen_range(-0.5..0.5)).sum::<f64>() * 0.02
+}
+
+fn samples_9x1000(rng: &mut ChaCha8Rng) -> Vec<(TruthSamples, Vec<[f64; 3]>)> {
+    let p = params();
+    let pos = [
+        (0.0, 0.0),
+        (-10.0, 0.0),
+        (10.0, 0.0),
+        (0.0, -10.0),
+        (0.0, 10.0),
+        (90.0, 0.0),
+        (-90.0, 0.0),
+        (0.0, 90.0),
+        (180.0, 0.0),
+    ];
+    pos.iter()
+        .map(|(pi, ro)| {
+            let t = gravity_truth(*pi, *ro, 9.80665);
+            let m = p.predict(t, 30.0);
+            let s = (0..1000)
+                .map(|_| [m[0] + noise(rng), m[1] + noise(rng), m[2] + noise(rng)])
+                .collect();
+            (t, s)
+        })
+        .collect()
+}
+
+type TruthSamples = [f64; 3];
+
+fn stations_100(rng: &mut ChaCha8Rng, temperature: bool) -> Vec<Station> {
+    let p = params();
+    (0..100)
+        .map(|i| {
+            let t = gravity_truth(
+                rng.gen_range(-180.0..180.0),
+                rng.gen_range(-90.0..90.0),
+                9.80665,
+            );
+            let temp = if temperature {
+                10.0 + 0.4 * i as f64
+            } else {
+                30.0
+            };
+            let m = p.predict(t, temp);
+            let mut b = StationBuilder::new(format!("s{i}"), t);
+            for _ in 0..20 {
+                b.push(
+                    [m[0] + noise(rng), m[1] + noise(rng), m[2] + noise(rng)],
+                    Some(temp),
+                );
+            }
+            b.finish().unwrap()
+        })
+        .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let raw = samples_9x1000(&mut rng);
+    let opts = SolveOptions::default();
+    c.bench_function("9 stations x 1000 samples: accumulate + solve", |b| {
+        b.iter(|| {
+            let st: Vec<Station> = raw
+                .iter()
+                .enumerate()
+                .map(|(i, (t, s))| Station::from_samples(format!("p{i}"), *t, s).unwrap())
+                .collect();
+            black_box(solve(&st, &opts).unwrap())
+        })
+    });
+    let st9: Vec<Station> = raw
+        .iter()
+        .enumerate()
+        .map(|(i, (t, s))| Station::from_samples(format!("p{i}"), *t, s).unwrap())
+        .collect();
+    c.bench_function("9 stations: solve only", |b| {
+        b.iter(|| black_box(solve(black_box(&st9), &opts).unwrap()))
+    });
+    let st100 = stations_100(&mut rng, false);
+    c.bench_function("100 stations: solve (12 parameters)", |b| {
+        b.iter(|| black_box(solve(black_box(&st100), &opts).unwrap()))
+    });
+    let st100t = stations_100(&mut rng, true);
+    c.bench_function("100 stations over 40 °C: solve (24 parameters)", |b| {
+        b.iter(|| {
+            let s = solve(black_box(&st100t), &opts).unwrap();
+            assert!(s.temperature_fitted);
+            black_box(s)
+        })
+    });
+    let p = params();
+    let corr = Corrector::new(p.m, p.b).unwrap();
+    c.bench_function("correct one sample (precomputed inverse)", |b| {
+        b.iter(|| black_box(corr.apply(black_box([0.1, -0.2, 9.8])).unwrap()))
+    });
+    c.bench_function("correct one sample at temperature (invert M(T))", |b| {
+        b.iter(|| {
+            black_box(
+                p.correct(black_box([0.1, -0.2, 9.8]), black_box(41.0))
+                    .unwrap(),
+            )
+        })
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
