@@ -66,7 +66,7 @@ impl Gateway {
             beacon_seq: 0,
             next_beacon: now + jitter(config.beacon_interval, GATEWAY_ID, 0),
             beacon_pending: true,
-            ack_tokens: 0.0,
+            ack_tokens: 256.0,
             tokens_at: now,
             next_ack_check: None,
             events: VecDeque::new(),
@@ -110,7 +110,6 @@ impl Gateway {
             }
             _ => {}
         }
-        self.schedule_acks(now);
     }
 
     fn dispatch(&mut self, now: Instant, from: NodeId, msg: Message) {
@@ -225,14 +224,23 @@ impl Gateway {
             .config
             .reorder_capacity_samples
             .max(MAX_SAMPLES_PER_BATCH);
+        let interval = self.config.e2e_ack_interval;
         let s = self.stream_mut(now, b.origin, b.sensor, b.boot_epoch);
         let before = s.duplicates;
         let mut out = Vec::new();
         s.on_batch(&b, cap, &mut out);
         let dups = s.duplicates - before;
+        let at = ack_due_at(s, interval, now);
         let s = s.clone_meta();
         self.stats.duplicate_samples += dups;
         self.emit(&s, out);
+        self.wake_acks(at);
+    }
+
+    fn wake_acks(&mut self, at: Option<Instant>) {
+        if let Some(at) = at {
+            self.next_ack_check = Some(self.next_ack_check.map_or(at, |n| n.min(at)));
+        }
     }
 
     fn on_status(&mut self, st: NodeStatus) {
@@ -296,17 +304,9 @@ impl Gateway {
         let mut due: Vec<(Instant, (NodeId, u8))> = Vec::new();
         let mut next: Option<Instant> = None;
         for (k, s) in &self.streams {
-            if !s.dirty {
+            let Some(at) = ack_due_at(s, interval, now) else {
                 continue;
-            }
-            let wait = if s.dup_since_ack {
-                interval / 4
-            } else if s.progress_since_ack >= 4 * MAX_SAMPLES_PER_BATCH as u64 {
-                interval / 8
-            } else {
-                interval
             };
-            let at = s.last_ack_at.map_or(now, |t| t + wait);
             if at <= now {
                 due.push((s.last_ack_at.unwrap_or(Instant::ZERO), *k));
             } else {
@@ -428,7 +428,9 @@ impl Gateway {
             self.routes.expire(Instant(before));
             self.links.expire(Instant(before), &[]);
         }
-        self.schedule_acks(now);
+        if self.next_ack_check.is_some_and(|t| t <= now) {
+            self.schedule_acks(now);
+        }
     }
 
     pub fn poll_transmit(&mut self, now: Instant) -> Option<Transmit> {
@@ -573,4 +575,20 @@ impl Gateway {
     pub fn queue_bytes(&self) -> usize {
         self.down.bytes() + self.links.in_flight_bytes()
     }
+}
+
+/// When `s` should next be acknowledged (`None`: nothing new to say). Sooner when the
+/// origin resends (it missed an ack) or much progress accumulated.
+fn ack_due_at(s: &Stream, interval: Duration, now: Instant) -> Option<Instant> {
+    if !s.dirty {
+        return None;
+    }
+    let wait = if s.dup_since_ack {
+        interval / 4
+    } else if s.progress_since_ack >= 4 * MAX_SAMPLES_PER_BATCH as u64 {
+        interval / 8
+    } else {
+        interval
+    };
+    Some(s.last_ack_at.map_or(now, |t| t + wait))
 }

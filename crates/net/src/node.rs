@@ -183,7 +183,7 @@ impl Node {
                 if set.body.target == me {
                     self.on_params(set);
                 } else {
-                    self.forward_down(Message::Params(set.clone()), set.body.target);
+                    self.forward_down(from, Message::Params(set.clone()), set.body.target);
                 }
             }
             Message::EndToEndAck(ack) => {
@@ -193,15 +193,17 @@ impl Node {
                     self.stats.e2e_resends += self.ring.fast_resends - before;
                 } else {
                     let target = ack.origin;
-                    self.forward_down(Message::EndToEndAck(ack), target);
+                    self.forward_down(from, Message::EndToEndAck(ack), target);
                 }
             }
             Message::Beacon(_) | Message::LinkAck(_) => {}
         }
     }
 
-    fn forward_down(&mut self, msg: Message, target: NodeId) {
-        if self.next_hop_down(target).is_none() {
+    fn forward_down(&mut self, from: NodeId, msg: Message, target: NodeId) {
+        // Never hand a downward frame back to the neighbour it came from (stale routes
+        // would otherwise bounce it forever).
+        if self.next_hop_down(target).is_none_or(|hop| hop == from) {
             self.drop_counted(DropReason::NoRoute);
             return;
         }

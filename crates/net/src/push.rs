@@ -158,3 +158,77 @@ impl Pushes {
             .min()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use borelink_proto::{ParamBody, ParamOutcome, Signature, Triad};
+
+    fn set(target: NodeId, version: u64) -> ParamSet {
+        ParamSet {
+            body: ParamBody {
+                target,
+                sensor: 0,
+                triad: Triad::Gyro,
+                version,
+                m: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                b: [0.0; 3],
+                m_per_c: [[0.0; 3]; 3],
+                b_per_c: [0.0; 3],
+                ref_temp_c: 20.0,
+                key_id: [0; 8],
+            },
+            signature: Signature([0; 32], [0; 32]),
+        }
+    }
+
+    fn ack(node: NodeId, version: u64) -> ParamAck {
+        ParamAck {
+            node,
+            sensor: 0,
+            triad: Triad::Gyro,
+            version,
+            digest: [0; 16],
+            outcome: ParamOutcome::Applied,
+        }
+    }
+
+    #[test]
+    fn lifecycle_retries_ack_and_deadline() {
+        let s = Duration::from_secs(1);
+        let mut p = Pushes::new(8, s * 10);
+        let a = p.start(Instant::ZERO, set(4, 1), s * 100).unwrap();
+        let b = p.start(Instant::ZERO, set(5, 1), s * 100).unwrap();
+        assert_eq!(p.due(Instant::ZERO), vec![a, b]);
+        p.sent(a, Instant::ZERO);
+        p.sent(b, Instant::ZERO);
+        assert!(p.due(Instant::ZERO + s * 9).is_empty());
+        assert_eq!(p.due(Instant::ZERO + s * 10), vec![a, b]);
+        // Retry interval doubles: 10, 20, 40, 40 s.
+        let t = Instant::ZERO + s * 10;
+        p.sent(a, t);
+        assert_eq!(p.get(a).unwrap().next_attempt, t + s * 20);
+        // Wrong version does not match; the right one does.
+        assert!(p.on_ack(&ack(4, 2)).is_none());
+        let (id, st) = p.on_ack(&ack(4, 1)).unwrap();
+        assert_eq!(id, a);
+        assert!(matches!(st, PushState::Acknowledged(_)));
+        assert!(p.on_ack(&ack(4, 1)).is_none(), "duplicate ack ignored");
+        // b fails at its deadline with its attempt count.
+        let failed = p.expire(Instant::ZERO + s * 100);
+        assert_eq!(failed, vec![(b, PushState::Failed { attempts: 1 })]);
+        assert_eq!(p.next_timeout(), None);
+    }
+
+    #[test]
+    fn capacity_forgets_finished_first_and_refuses_when_all_pending() {
+        let s = Duration::from_secs(1);
+        let mut p = Pushes::new(2, s);
+        let a = p.start(Instant::ZERO, set(4, 1), s * 100).unwrap();
+        let _b = p.start(Instant::ZERO, set(5, 1), s * 100).unwrap();
+        assert!(p.start(Instant::ZERO, set(6, 1), s * 100).is_err());
+        p.on_ack(&ack(4, 1)).unwrap();
+        let c = p.start(Instant::ZERO, set(6, 1), s * 100).unwrap();
+        assert!(p.state(a).is_none() && p.state(c).is_some());
+    }
+}

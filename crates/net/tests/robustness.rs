@@ -1,0 +1,202 @@
+//! Untrusted input never panics, is counted, and the machines' timers never spin.
+
+mod harness;
+
+use borelink_net::{Gateway, GatewayConfig, Instant, Node, NodeConfig, NodeEvent};
+use borelink_proto::{
+    encode_frame, Beacon, EndToEndAck, Frame, LinkAck, Message, ParamAck, ParamOutcome, SeqRange,
+    Triad, PROTOCOL_VERSION,
+};
+use proptest::prelude::*;
+
+fn frame(sender: u16, receiver: Option<u16>, link_seq: u16, message: Message) -> Vec<u8> {
+    encode_frame(&Frame {
+        version: PROTOCOL_VERSION,
+        sender,
+        receiver,
+        link_seq,
+        message,
+    })
+    .unwrap()
+}
+
+fn arb_message() -> impl Strategy<Value = Message> {
+    prop_oneof![
+        (
+            any::<u16>(),
+            any::<u8>(),
+            proptest::option::of(any::<u16>()),
+            any::<u16>(),
+            any::<u32>()
+        )
+            .prop_map(
+                |(rank, hops, parent, seq, boot_epoch)| Message::Beacon(Beacon {
+                    rank,
+                    hops,
+                    parent,
+                    seq,
+                    boot_epoch
+                })
+            ),
+        (any::<u16>(), any::<u32>()).prop_map(|(cumulative, selective)| Message::LinkAck(
+            LinkAck {
+                cumulative,
+                selective
+            }
+        )),
+        (
+            any::<u16>(),
+            any::<u8>(),
+            any::<u32>(),
+            any::<u32>(),
+            proptest::collection::vec((any::<u32>(), any::<u32>()), 0..8)
+        )
+            .prop_map(
+                |(origin, sensor, boot_epoch, cumulative, r)| Message::EndToEndAck(EndToEndAck {
+                    origin,
+                    sensor,
+                    boot_epoch,
+                    cumulative,
+                    sack: r
+                        .into_iter()
+                        .map(|(start, end)| SeqRange { start, end })
+                        .collect(),
+                })
+            ),
+        (any::<u16>(), any::<u8>(), any::<u64>()).prop_map(|(node, sensor, version)| {
+            Message::ParamAck(ParamAck {
+                node,
+                sensor,
+                triad: Triad::Gyro,
+                version,
+                digest: [0; 16],
+                outcome: ParamOutcome::Applied,
+            })
+        }),
+        (any::<u16>(), any::<u64>()).prop_map(|(t, v)| Message::Params(harness::param_set(t, v))),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(200))]
+
+    #[test]
+    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
+        let mut n = Node::new(NodeConfig::new(3), 1, Instant::ZERO);
+        let mut g = Gateway::new(GatewayConfig::default(), Instant::ZERO);
+        n.handle_frame(Instant(1), &bytes);
+        g.handle_frame(Instant(1), &bytes);
+        while n.poll_transmit(Instant(2)).is_some() {}
+        while g.poll_transmit(Instant(2)).is_some() {}
+    }
+
+    #[test]
+    fn random_valid_frames_never_panic_and_timers_advance(
+        frames in proptest::collection::vec((0u16..6, proptest::option::of(0u16..6), any::<u16>(), arb_message()), 1..40)
+    ) {
+        let mut n = Node::new(NodeConfig::new(3), 1, Instant::ZERO);
+        let mut g = Gateway::new(GatewayConfig::default(), Instant::ZERO);
+        let mut now = Instant::ZERO;
+        for (sender, receiver, seq, msg) in frames {
+            now = now + std::time::Duration::from_millis(37);
+            let bytes = frame(sender, receiver, seq, msg);
+            n.handle_frame(now, &bytes);
+            g.handle_frame(now, &bytes);
+            for _ in 0..100 {
+                if n.poll_transmit(now).is_none() { break; }
+            }
+            for _ in 0..100 {
+                if g.poll_transmit(now).is_none() { break; }
+            }
+            while n.poll_event().is_some() {}
+            while g.poll_event().is_some() {}
+        }
+        // After handling its timeout a machine's next timer lies in the future.
+        for _ in 0..50 {
+            let t = n.poll_timeout().unwrap();
+            n.handle_timeout(t);
+            while n.poll_transmit(t).is_some() {}
+            prop_assert!(n.poll_timeout().unwrap() > t);
+            let t = g.poll_timeout().unwrap();
+            g.handle_timeout(t);
+            while g.poll_transmit(t).is_some() {}
+            prop_assert!(g.poll_timeout().unwrap() > t);
+        }
+    }
+}
+
+#[test]
+fn corrupt_frames_are_counted() {
+    let mut n = Node::new(NodeConfig::new(3), 1, Instant::ZERO);
+    let mut good = frame(
+        2,
+        Some(3),
+        5,
+        Message::LinkAck(LinkAck {
+            cumulative: 1,
+            selective: 0,
+        }),
+    );
+    let mid = good.len() / 2;
+    good[mid] ^= 0x40;
+    n.handle_frame(Instant(1), &good);
+    n.handle_frame(Instant(1), &[]);
+    assert_eq!(n.stats().dropped.corrupt, 2);
+    assert!(matches!(
+        n.poll_event(),
+        Some(NodeEvent::FrameDropped { .. })
+    ));
+}
+
+#[test]
+fn duplicate_parameter_sets_are_applied_once_and_re_acknowledged() {
+    let mut n = Node::new(NodeConfig::new(3), 1, Instant::ZERO);
+    let beacon = Message::Beacon(Beacon {
+        rank: 0,
+        hops: 0,
+        parent: None,
+        seq: 1,
+        boot_epoch: 1,
+    });
+    n.handle_frame(Instant(1), &frame(0, None, 0, beacon));
+    assert_eq!(n.parent(), Some(0));
+    let set = harness::param_set(3, 4);
+    n.handle_frame(
+        Instant(2),
+        &frame(0, Some(3), 100, Message::Params(set.clone())),
+    );
+    n.handle_frame(
+        Instant(3),
+        &frame(0, Some(3), 101, Message::Params(set.clone())),
+    );
+    let received: Vec<_> = std::iter::from_fn(|| n.poll_event())
+        .filter(|e| matches!(e, NodeEvent::ParamsReceived(_)))
+        .collect();
+    assert_eq!(received.len(), 1, "the retry is deduplicated");
+    let ack = ParamAck {
+        node: 3,
+        sensor: 0,
+        triad: Triad::Accel,
+        version: 4,
+        digest: [9; 16],
+        outcome: ParamOutcome::Applied,
+    };
+    n.param_result(Instant(4), ack.clone());
+    let sent_acks = |n: &mut Node, now: Instant| {
+        let mut acks = 0;
+        while let Some(t) = n.poll_transmit(now) {
+            let f = borelink_proto::decode_datagram(&t.bytes).unwrap();
+            if f.message == Message::ParamAck(ack.clone()) {
+                acks += 1;
+            }
+        }
+        acks
+    };
+    assert_eq!(sent_acks(&mut n, Instant(5)), 1);
+    // A later retry (the ack was lost) is answered again without bothering the owner.
+    n.handle_frame(Instant(6), &frame(0, Some(3), 102, Message::Params(set)));
+    assert!(
+        std::iter::from_fn(|| n.poll_event()).all(|e| !matches!(e, NodeEvent::ParamsReceived(_)))
+    );
+    assert_eq!(sent_acks(&mut n, Instant(7)), 1);
+}
