@@ -96,7 +96,7 @@ fn every_truncation_is_rejected(frame: &Frame) -> Result<(), TestCaseError> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(12))]
+    #![proptest_config(ProptestConfig::with_cases(24))]
 
     #[test]
     fn bit_flips_of_any_frame(f in frame()) {
@@ -313,6 +313,11 @@ fn corruption_census_per_variant() {
         kinds.malformed += st.malformed;
         assert_eq!(st.frames, 0);
     }
+    eprintln!(
+        "census: {flips} single-bit flips and {truncations} truncations rejected; flips by kind: \
+         crc {}, cobs {}, too_short {}, version {}, malformed {}",
+        kinds.crc, kinds.cobs, kinds.too_short, kinds.version, kinds.malformed
+    );
     assert!(flips > 3000, "{flips}");
     assert!(truncations > 300, "{truncations}");
     // Every flip lands in some error counter (a flip can split a frame into two errors).
