@@ -140,6 +140,7 @@ impl Gateway {
             }
             Message::ParamAck(a) => {
                 if let Some((id, state)) = self.pushes.on_ack(&a) {
+                    tracing::info!(push = id.0, node = a.node, outcome = ?a.outcome, "push acknowledged");
                     self.stats.pushes_acknowledged += 1;
                     self.push_event(GatewayEvent::PushUpdate { id, state });
                 }
@@ -156,6 +157,11 @@ impl Gateway {
             Some(e) if epoch == e => {}
             _ => {
                 if known.is_some() {
+                    tracing::info!(
+                        node = origin,
+                        boot_epoch = epoch,
+                        "origin restarted: closing old epoch"
+                    );
                     self.close_epoch(origin);
                 }
                 self.push_event(GatewayEvent::NodeSeen {
@@ -392,6 +398,10 @@ impl Gateway {
                 now + jitter(self.config.beacon_interval, GATEWAY_ID, self.beacon_seq);
         }
         for (id, state) in self.pushes.expire(now) {
+            tracing::warn!(
+                push = id.0,
+                "push failed: deadline passed without acknowledgement"
+            );
             self.stats.pushes_failed += 1;
             self.push_event(GatewayEvent::PushUpdate { id, state });
         }

@@ -20,6 +20,7 @@ pub mod arq;
 pub mod config;
 pub mod event;
 pub mod gateway;
+pub mod inspect;
 pub mod links;
 pub mod node;
 pub mod push;
@@ -33,7 +34,8 @@ pub mod wire;
 pub use config::{GatewayConfig, NodeConfig};
 pub use event::{DropReason, GatewayEvent, LossReason, NodeEvent, PushId, PushState};
 pub use gateway::Gateway;
-pub use node::{NeighborInfo, Node};
+pub use inspect::NeighborInfo;
+pub use node::Node;
 pub use stats::{DropCounts, GatewayStats, LossCounts, NodeStats};
 pub use stream::StreamInfo;
 

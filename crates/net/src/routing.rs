@@ -64,6 +64,12 @@ impl Node {
             return;
         }
         self.stats.repairs += 1;
+        tracing::debug!(
+            node = self.config.id,
+            lost = peer,
+            rank = self.rank,
+            "parent lost, repairing"
+        );
         self.rank_before_loss = self.rank;
         self.hold_down_until = Some(now + self.config.beacon_interval);
         self.parent = None;
@@ -75,6 +81,10 @@ impl Node {
         self.reselect(now);
         if self.parent.is_none() {
             // Poison: tell the subtree once that we have no route.
+            tracing::info!(
+                node = self.config.id,
+                "no route to the gateway: orphaned (poison)"
+            );
             self.rank = INFINITE_RANK;
             self.hops = u8::MAX;
             self.backup = None;
@@ -147,6 +157,13 @@ impl Node {
         self.rank = rank;
         self.hops = chosen.hops.saturating_add(1);
         if changed {
+            tracing::debug!(
+                node = self.config.id,
+                parent = chosen.id,
+                rank,
+                hops = self.hops,
+                "parent selected"
+            );
             self.stats.parent_changes += 1;
             self.hold_down_until = None;
             self.beacon_pending = true;
