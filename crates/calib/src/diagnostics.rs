@@ -219,7 +219,9 @@ fn axis_rss(stations: &[Station], raw: &RawFit) -> ([f64; 3], usize) {
 /// Two-sided Student-t quantile with the same tail probability as `z` standard deviations
 /// of a normal (Cornish–Fisher expansion; within a few % for ν ≥ 3).
 pub(crate) fn t_threshold(z: f64, nu: f64) -> f64 {
-    let (z3, z5, z7) = (z * z * z, z.powi(5), z.powi(7));
+    let z3 = z * z * z;
+    let z5 = z3 * z * z;
+    let z7 = z5 * z * z;
     z + (z3 + z) / (4.0 * nu)
         + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * nu * nu)
         + (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / (384.0 * nu * nu * nu)

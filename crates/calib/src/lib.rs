@@ -13,6 +13,7 @@
 
 extern crate alloc;
 
+pub mod allan;
 pub mod diagnostics;
 pub mod linalg;
 pub mod model;
@@ -23,6 +24,7 @@ pub mod solve;
 pub mod station;
 pub mod truth;
 
+pub use allan::{overlapping_adev, AllanPoint};
 pub use diagnostics::{CorrelatedPair, StationResidual, Warning};
 pub use linalg::{Mat3, Vec3};
 pub use model::{
