@@ -8,6 +8,34 @@
 //!
 //! Panic-freedom contract: every decoder in this crate accepts arbitrary bytes and returns a
 //! value or an error; none panics, none allocates more than the largest legal frame.
+//!
+//! ```
+//! use borelink_proto::*;
+//!
+//! let frame = Frame {
+//!     version: PROTOCOL_VERSION,
+//!     sender: 2,
+//!     receiver: Some(1),
+//!     link_seq: 7,
+//!     message: Message::LinkAck(LinkAck { cumulative: 6, selective: 0 }),
+//! };
+//! // Datagram media: one frame per datagram.
+//! let bytes = encode_frame(&frame).unwrap();
+//! assert_eq!(decode_datagram(&bytes).unwrap(), frame);
+//!
+//! // Byte streams: garbage before a frame is rejected and counted, the frame survives.
+//! let mut stream = vec![0x42, 0x17, 0x00];
+//! stream.extend_from_slice(&bytes);
+//! let mut decoder = FrameDecoder::new();
+//! let results: Vec<_> = decoder.push(&stream).collect();
+//! assert!(results[0].is_err());
+//! assert_eq!(results[1], Ok(frame));
+//! assert_eq!(decoder.stats().errors(), 1);
+//!
+//! // Quantisation: physical units to counts and back, within half a quantum.
+//! let counts = ACCEL.to_counts(9.80665).unwrap();
+//! assert!((ACCEL.to_physical(counts) - 9.80665).abs() <= ACCEL.quantum / 2.0);
+//! ```
 #![cfg_attr(not(feature = "std"), no_std)]
 #![forbid(unsafe_code)]
 
