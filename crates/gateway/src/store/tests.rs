@@ -281,6 +281,34 @@ fn nodes_in_depth_order_with_losses() {
 }
 
 #[test]
+fn loss_over_stored_samples_records_only_the_missing_runs() {
+    // A restarted gateway may declare "gone" samples an earlier run stored.
+    let path = temp_db("loss-clip");
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let h = store.handle();
+    send_samples(&h, batch(4, 0, 1, 0, 10));
+    send_samples(&h, batch(4, 0, 1, 15, 5));
+    h.blocking_send(StoreMsg::Loss {
+        origin: 4,
+        sensor: 0,
+        boot_epoch: 1,
+        first_seq: 0,
+        count: 25,
+        reason: LossReason::RingOverflow,
+        at_ms: unix_ms(),
+    })
+    .unwrap();
+    h.blocking_flush().unwrap();
+    let r = store.reader().unwrap();
+    let n = &r.nodes(unix_ms()).unwrap()[0];
+    // Stored 0..10 and 15..20: lost are 10..15 and 20..25.
+    assert_eq!((n.gaps, n.samples_lost), (2, 10));
+    assert_eq!(StoreCounters::get(&store.counters().samples_lost), 10);
+    drop(h);
+    store.close().unwrap();
+}
+
+#[test]
 fn pushes_acks_and_parameter_history() {
     let path = temp_db("history");
     let store = Store::open(&path, WriterConfig::default()).unwrap();

@@ -294,15 +294,35 @@ impl Writer {
                 self.conn
                     .prepare_cached(UPSERT_NODE_SEEN)?
                     .execute(params![origin, boot_epoch, at_ms])?;
-                self.conn
+                // A restarted gateway's protocol machine starts without stream state, so it can
+                // declare "gone" samples that an earlier run stored: record only the runs of
+                // sequence numbers that are not in `samples`.
+                let end = u64::from(first_seq) + u64::from(count);
+                let stored: Vec<u64> = self
+                    .conn
                     .prepare_cached(
-                        "INSERT INTO losses (origin, sensor, boot_epoch, first_seq, count, reason, recorded_ms) \
-                         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                        "SELECT seq FROM samples WHERE origin = ?1 AND sensor = ?2 AND boot_epoch = ?3 \
+                         AND seq >= ?4 AND seq < ?5 ORDER BY seq",
                     )?
-                    .execute(params![origin, sensor, boot_epoch, first_seq, count, loss_reason_name(reason), at_ms])?;
-                self.counters
-                    .samples_lost
-                    .fetch_add(u64::from(count), Ordering::Relaxed);
+                    .query_map(params![origin, sensor, boot_epoch, first_seq, end], |r| r.get(0))?
+                    .collect::<Result<_, _>>()?;
+                let mut runs = Vec::new();
+                let mut next = u64::from(first_seq);
+                for seq in stored.into_iter().chain(std::iter::once(end)) {
+                    if seq > next {
+                        runs.push((next, seq - next));
+                    }
+                    next = next.max(seq + 1);
+                }
+                for (first, n) in runs {
+                    self.conn
+                        .prepare_cached(
+                            "INSERT INTO losses (origin, sensor, boot_epoch, first_seq, count, reason, recorded_ms) \
+                             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                        )?
+                        .execute(params![origin, sensor, boot_epoch, first, n, loss_reason_name(reason), at_ms])?;
+                    self.counters.samples_lost.fetch_add(n, Ordering::Relaxed);
+                }
             }
             StoreMsg::Status {
                 status,
