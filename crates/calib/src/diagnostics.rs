@@ -7,7 +7,8 @@
 //!   the leverage (diagonal of the hat matrix). Weighted fits use `s = 1` (the covariances
 //!   are taken as known); equal-weight fits use the leave-one-out estimate of `s`
 //!   (externally studentized). A station is an outlier when its largest |studentized
-//!   residual| exceeds the threshold (default 3);
+//!   residual| exceeds the family-wise level: the tail probability of 3σ shared among all
+//!   residual components (Bonferroni), turned into a t quantile for equal weights;
 //! - correlation `ρ_ij = C_ij / √(C_ii C_jj)` of the parameter covariance `C`.
 
 use alloc::format;
@@ -216,6 +217,24 @@ fn axis_rss(stations: &[Station], raw: &RawFit) -> ([f64; 3], usize) {
     (rss, stations.len().saturating_sub(raw.n_params / 3))
 }
 
+/// The normal level for testing all `components` residuals at once: the two-sided tail
+/// probability of `z_single` σ (0.27 % for 3σ) is shared among the components (Bonferroni),
+/// so a clean fit raises a false alarm in about that fraction of solves whatever the number
+/// of stations. Solved by bisection on `erfc`.
+pub(crate) fn familywise_z(z_single: f64, components: usize) -> f64 {
+    let p = libm::erfc(z_single / core::f64::consts::SQRT_2) / components.max(1) as f64;
+    let (mut lo, mut hi) = (0.0f64, 40.0f64);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if libm::erfc(mid / core::f64::consts::SQRT_2) > p {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
 /// Two-sided Student-t quantile with the same tail probability as `z` standard deviations
 /// of a normal (Cornish–Fisher expansion; within a few % for ν ≥ 3).
 pub(crate) fn t_threshold(z: f64, nu: f64) -> f64 {
@@ -248,10 +267,11 @@ pub(crate) fn studentized(
         .map(|v| v * v)
         .sum::<f64>();
     let floor2 = 1e-20 * mean_ss / rows.max(1) as f64 + 1e-300;
+    let z = familywise_z(threshold, rows);
     let level = if weighted {
-        threshold
+        z
     } else if dof_axis >= 4 {
-        t_threshold(threshold, (dof_axis - 1) as f64)
+        t_threshold(z, (dof_axis - 1) as f64)
     } else {
         f64::INFINITY
     };
@@ -420,7 +440,16 @@ pub(crate) fn finish(
 
 #[cfg(test)]
 mod tests {
-    use super::t_threshold;
+    use super::{familywise_z, t_threshold};
+
+    #[test]
+    fn familywise_level_grows_with_the_number_of_components() {
+        assert!((familywise_z(3.0, 1) - 3.0).abs() < 1e-9);
+        let z27 = familywise_z(3.0, 27);
+        assert!((3.85..3.95).contains(&z27), "{z27}");
+        let z300 = familywise_z(3.0, 300);
+        assert!((4.35..4.5).contains(&z300), "{z300}");
+    }
 
     #[test]
     fn t_threshold_tends_to_normal_and_is_monotone() {

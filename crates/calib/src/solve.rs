@@ -115,7 +115,8 @@ pub struct SolveOptions {
     pub ref_temp_c: Option<f64>,
     /// |correlation| above which a parameter pair is reported (default 0.95).
     pub correlation_threshold: f64,
-    /// Studentized residual above which a station is an outlier (default 3).
+    /// Outlier level in σ for one residual component (default 3); the level applied is the
+    /// family-wise one: the same tail probability shared among all 3·stations components.
     pub outlier_threshold: f64,
     /// Design condition number above which a warning is issued (default 100).
     pub condition_warning: f64,

@@ -64,6 +64,7 @@ fn weighted_standard_errors_match_actual_errors() {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let g = 9.80665;
     let mut z = Vec::new();
+    let mut false_alarms = 0;
     for trial in 0..200 {
         let truth = random_params(&mut rng, 0.3);
         let mut stations = Vec::new();
@@ -81,9 +82,17 @@ fn weighted_standard_errors_match_actual_errors() {
         let sol = solve(&stations, &SolveOptions::default())
             .unwrap_or_else(|e| panic!("trial {trial}: {e} (seed {seed:#x})"));
         assert!(sol.weighted);
+        if sol.stations.iter().any(|s| s.outlier) {
+            false_alarms += 1;
+        }
         estimates(&sol, &truth, &mut z);
     }
     check(&z, seed, "weighted");
+    // Clean data: the family-wise outlier level keeps false alarms rare (nominal 0.27 %).
+    assert!(
+        false_alarms <= 6,
+        "{false_alarms} of 200 clean fits flagged (seed {seed:#x})"
+    );
 }
 
 #[test]

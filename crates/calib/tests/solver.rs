@@ -93,18 +93,8 @@ fn unsolvable_designs_are_refused_with_a_reason() {
         other => panic!("{other:?}"),
     }
     // Four stations, means only: zero dof, no uncertainty.
-    let four: Vec<Station> = st[..4]
-        .iter()
-        .cloned()
-        .chain(st[4..5].iter().cloned())
-        .take(4)
-        .collect();
-    let four = [
-        four[0].clone(),
-        four[2].clone(),
-        four[3].clone(),
-        st[4].clone(),
-    ];
+    // +x, +y, -y, +z: four non-coplanar truths.
+    let four = [st[0].clone(), st[2].clone(), st[3].clone(), st[4].clone()];
     assert_eq!(
         solve(&four, &SolveOptions::default()),
         Err(SolveError::NoDegreesOfFreedom)
