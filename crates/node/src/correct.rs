@@ -5,7 +5,8 @@
 //! A triad with no parameter set passes through unchanged (version 0). If `M(T)` is singular
 //! at the sample's temperature (temperature terms that extrapolate badly), that sample is
 //! corrected with the reference-temperature parameters `M0`, `b0` instead (which passed
-//! validation, so they always invert) and the fallback is counted.
+//! validation, so they always invert) and the fallback is counted. `T` is taken at the wire's
+//! temperature quantum ([`TEMP_STEP_C`]); `M(T)⁻¹` is computed once per step and cached.
 
 use borelink_calib::model::{Corrector, TriadParams};
 use borelink_imu::Sample;
@@ -18,6 +19,31 @@ struct Active {
     version: u64,
     params: TriadParams,
     reference: Corrector,
+    /// `M(T)⁻¹`, `b(T)` for the last temperature step seen (see [`TEMP_STEP_C`]).
+    cached: Option<(i64, Result<Corrector, ()>)>,
+}
+
+/// Temperature resolution of the correction: `T` is rounded to this step (the wire's
+/// temperature quantum, so the gateway can reproduce a corrected value from the raw one)
+/// and `M(T)⁻¹` is computed once per step, not per sample.
+pub const TEMP_STEP_C: f64 = 0.01;
+
+impl Active {
+    fn correct(&mut self, measured: [f64; 3], temp_c: f64) -> Option<[f64; 3]> {
+        if !temp_c.is_finite() {
+            return None;
+        }
+        let key = (temp_c / TEMP_STEP_C).round() as i64;
+        let corrector = match &self.cached {
+            Some((k, c)) if *k == key => c,
+            _ => {
+                let (m, b) = self.params.at_temperature(key as f64 * TEMP_STEP_C);
+                let c = Corrector::new(m, b).map_err(|_| ());
+                &self.cached.insert((key, c)).1
+            }
+        };
+        corrector.as_ref().ok()?.apply(measured).ok()
+    }
 }
 
 /// One sample after the correction stage, in physical units (f64).
@@ -113,6 +139,7 @@ impl CorrectionStage {
                 version: body.version,
                 params,
                 reference,
+                cached: None,
             },
         })
     }
@@ -145,11 +172,11 @@ impl CorrectionStage {
             gyro: sample.gyro,
             temp_c: sample.temp_c,
         };
-        let Some(entry) = self.sensors.get(usize::from(sensor)) else {
+        let Some(entry) = self.sensors.get_mut(usize::from(sensor)) else {
             return out;
         };
         let mut fallbacks = 0;
-        for (i, active) in entry.iter().enumerate() {
+        for (i, active) in entry.iter_mut().enumerate() {
             let Some(active) = active else { continue };
             let target = if i == 0 {
                 &mut out.accel
@@ -157,9 +184,9 @@ impl CorrectionStage {
                 &mut out.gyro
             };
             let measured = *target;
-            match active.params.correct(measured, sample.temp_c) {
-                Ok(v) => *target = v,
-                Err(_) => {
+            match active.correct(measured, sample.temp_c) {
+                Some(v) => *target = v,
+                None => {
                     fallbacks += 1;
                     if let Ok(v) = active.reference.apply(measured) {
                         *target = v;
@@ -240,6 +267,45 @@ mod tests {
             .unwrap();
         assert!((no_t[0] - truth[0]).abs() > 0.1);
         assert_eq!(stage.fallbacks(), 0);
+    }
+
+    #[test]
+    fn temperature_is_taken_at_the_wire_quantum() {
+        let b = temp_body();
+        let params = triad_params(&b);
+        let mut stage = CorrectionStage::new(1);
+        stage.install(&b).unwrap();
+        let raw = [0.7, -0.4, 9.9];
+        for &t in &[30.004, 30.006, 29.996, 30.0149, -5.333] {
+            let s = Sample {
+                t: 0.0,
+                accel: raw,
+                gyro: [0.0; 3],
+                temp_c: t,
+            };
+            let got = stage.correct(0, &s).accel;
+            let rounded = (t / TEMP_STEP_C).round() * TEMP_STEP_C;
+            let want = params.correct(raw, rounded).unwrap();
+            for k in 0..3 {
+                assert!((got[k] - want[k]).abs() < 1e-12, "T={t}");
+            }
+            // The temperature reported is the measured one, not the rounded one.
+            assert_eq!(stage.correct(0, &s).temp_c, t);
+        }
+        // Non-finite temperature: reference parameters, counted.
+        let s = Sample {
+            t: 0.0,
+            accel: raw,
+            gyro: [0.0; 3],
+            temp_c: f64::NAN,
+        };
+        let before = stage.fallbacks();
+        let got = stage.correct(0, &s).accel;
+        assert_eq!(stage.fallbacks(), before + 1);
+        let want = params.correct(raw, params.ref_temp_c).unwrap();
+        for k in 0..3 {
+            assert!((got[k] - want[k]).abs() < 1e-12);
+        }
     }
 
     #[test]
