@@ -75,6 +75,10 @@ bind = "127.0.0.1:0"
 [[sensor]]
 kind = "simulated"
 rate_hz = 100
+
+[[sensor]]
+kind = "vectornav"
+port = "/dev/nonexistent-borelink-vn100"
 "#,
         dir.join("data").display(),
         dir.join("gw.pub").display()
@@ -130,6 +134,12 @@ rate_hz = 100
         let r = c.cmd(bad).await;
         assert!(r.starts_with("err "), "{bad}: {r}");
     }
+    // A VN-100 whose port does not exist: the node keeps running (it retries the port), the
+    // sensor has no reading and no rig.
+    let r = c.cmd("read 1").await;
+    assert!(r.contains("no sample yet"), "{r}");
+    let r = c.cmd("pose 1 0 0").await;
+    assert!(r.contains("not simulated"), "{r}");
     let long = "x".repeat(1000);
     assert!(c.cmd(&long).await.starts_with("err line longer"));
     assert!(c.cmd("help").await.starts_with("ok "));
