@@ -134,10 +134,28 @@ fn pushes(seeds: u64) {
     );
 }
 
+fn cost() {
+    let mut w = World::chain(57_600, 0.01, 43, 50, 1);
+    for id in 1..=50 {
+        w.set_source(id, ms(1000), 10, secs(10_000));
+    }
+    let t0 = std::time::Instant::now();
+    w.run_for(secs(600));
+    let wall = t0.elapsed().as_secs_f64();
+    let frames: u64 = (1..=50).map(|id| w.node(id).stats().frames_sent).sum();
+    println!(
+        "cost: 50-node string, 10 samples/s per node, 1 % loss, 600 s virtual: {wall:.2} s wall \
+         ({:.1} µs per frame sent, harness included), {} samples delivered",
+        wall * 1e6 / frames as f64,
+        w.gateway.stats().samples_delivered
+    );
+}
+
 fn main() {
     if std::env::args().any(|a| a == "--list") {
         return;
     }
+    cost();
     saturation(57_600, 8, 200, 64);
     saturation(57_600, 20, 500, 64);
     latency(57_600, 10);

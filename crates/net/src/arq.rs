@@ -11,6 +11,7 @@
 
 use crate::{Duration, Instant};
 use borelink_proto::LinkAck;
+use std::cell::Cell;
 use std::collections::VecDeque;
 
 /// Most frames outstanding per link (≤ 32, the selective bitmap width).
@@ -109,6 +110,8 @@ pub struct TxLink<T> {
     pub acked: u64,
     /// Frames given up in a row without any acknowledgement in between.
     pub consecutive_failures: u32,
+    /// Cached `next_deadline` (cleared by every change of the window).
+    deadline_cache: Cell<Option<Option<Instant>>>,
 }
 
 impl<T> TxLink<T> {
@@ -122,6 +125,7 @@ impl<T> TxLink<T> {
             transmissions: 0,
             acked: 0,
             consecutive_failures: 0,
+            deadline_cache: Cell::new(None),
         }
     }
 
@@ -143,6 +147,7 @@ impl<T> TxLink<T> {
 
     /// Record a first transmission of `bytes` (built with `peek_seq()`).
     pub fn sent_new(&mut self, now: Instant, item: T, bytes: Vec<u8>) {
+        self.deadline_cache.set(None);
         let seq = self.next_seq;
         self.next_seq = self.next_seq.wrapping_add(1);
         self.transmissions += 1;
@@ -168,6 +173,7 @@ impl<T> TxLink<T> {
 
     /// Apply a `LinkAck`; returns the acknowledged items.
     pub fn on_ack(&mut self, now: Instant, ack: LinkAck) -> Vec<T> {
+        self.deadline_cache.set(None);
         let mut done = Vec::new();
         let mut keep = VecDeque::with_capacity(self.in_flight.len());
         while let Some(f) = self.in_flight.pop_front() {
@@ -211,11 +217,17 @@ impl<T> TxLink<T> {
 
     /// Earliest retransmission deadline not yet expired.
     pub fn next_deadline(&self) -> Option<Instant> {
-        self.in_flight
+        if let Some(cached) = self.deadline_cache.get() {
+            return cached;
+        }
+        let d = self
+            .in_flight
             .iter()
             .filter(|f| !f.retransmit_due)
             .map(|f| f.deadline)
-            .min()
+            .min();
+        self.deadline_cache.set(Some(d));
+        d
     }
 
     /// Whether some frame waits for retransmission.
@@ -226,6 +238,7 @@ impl<T> TxLink<T> {
     /// Expire deadlines: frames sent `max_retries + 1` times are given up (returned);
     /// the others are marked for retransmission (their next timeout doubles).
     pub fn on_timeout(&mut self, now: Instant, max_retries: u8) -> Vec<T> {
+        self.deadline_cache.set(None);
         let mut given_up = Vec::new();
         let mut keep = VecDeque::with_capacity(self.in_flight.len());
         while let Some(mut f) = self.in_flight.pop_front() {
@@ -246,6 +259,7 @@ impl<T> TxLink<T> {
 
     /// The next retransmission, if one is due: its bytes (the frame is re-armed).
     pub fn take_retransmit(&mut self, now: Instant) -> Option<Vec<u8>> {
+        self.deadline_cache.set(None);
         let f = self.in_flight.iter_mut().find(|f| f.retransmit_due)?;
         f.retransmit_due = false;
         f.transmissions = f.transmissions.saturating_add(1);
@@ -262,6 +276,7 @@ impl<T> TxLink<T> {
 
     /// Take every outstanding frame back (route change): they will be resent elsewhere.
     pub fn drain(&mut self) -> Vec<T> {
+        self.deadline_cache.set(None);
         self.in_flight.drain(..).map(|f| f.item).collect()
     }
 }

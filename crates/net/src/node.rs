@@ -314,8 +314,10 @@ impl Node {
             self.queue_status(now);
             self.next_status = now + self.config.status_interval;
         }
-        let resent = self.ring.on_timeout(now);
-        self.stats.e2e_resends += resent as u64;
+        if self.ring.next_deadline().is_some_and(|t| t <= now) {
+            let resent = self.ring.on_timeout(now);
+            self.stats.e2e_resends += resent as u64;
+        }
         if now >= self.next_maintenance {
             self.maintain(now);
             self.next_maintenance = now + maintenance_tick(&self.config);

@@ -15,6 +15,7 @@
 use crate::arq::RttEstimator;
 use crate::{Duration, Instant, LossReason, NodeEvent};
 use borelink_proto::{EndToEndAck, SampleBatch, MAX_SENSORS_PER_NODE};
+use std::cell::Cell;
 use std::collections::{BTreeMap, VecDeque};
 
 /// Congestion window bounds, in batches.
@@ -86,6 +87,9 @@ pub struct Ring {
     last_cut: Option<Instant>,
     pub evicted_samples: u64,
     pub rejected_batches: u64,
+    /// Cached `next_deadline` (cleared by every mutation): relays poll timers far more
+    /// often than their own ring changes.
+    deadline_cache: Cell<Option<Option<Instant>>>,
 }
 
 impl Ring {
@@ -103,6 +107,7 @@ impl Ring {
             last_cut: None,
             evicted_samples: 0,
             rejected_batches: 0,
+            deadline_cache: Cell::new(None),
         }
     }
 
@@ -131,6 +136,7 @@ impl Ring {
     /// Add a batch; evictions are appended to `events`. Returns whether a batch that was
     /// never delivered left the ring (the gateway should hear `oldest_retained_seq` soon).
     pub fn submit(&mut self, batch: SampleBatch, events: &mut VecDeque<NodeEvent>) -> bool {
+        self.deadline_cache.set(None);
         if batch.samples.0.is_empty() {
             return false;
         }
@@ -216,6 +222,7 @@ impl Ring {
     /// The next batch to hand to the uplink (oldest unsent of the next sensor in turn);
     /// marks it sent at `now`.
     pub fn take_next(&mut self, now: Instant) -> Option<SampleBatch> {
+        self.deadline_cache.set(None);
         if self.in_network() as f64 >= self.cwnd.floor() {
             return None;
         }
@@ -245,6 +252,7 @@ impl Ring {
 
     /// A batch handed out was dropped before leaving this node: send it again.
     pub fn unsend(&mut self, sensor: u8, first_seq: u32) {
+        self.deadline_cache.set(None);
         if let Some(ring) = self.sensors.get_mut(&sensor) {
             if let Some(e) = ring
                 .entries
@@ -259,6 +267,7 @@ impl Ring {
 
     /// Route repaired: everything sent and unacknowledged goes again.
     pub fn resend_all(&mut self) {
+        self.deadline_cache.set(None);
         for ring in self.sensors.values_mut() {
             for e in ring.entries.iter_mut() {
                 e.state = State::Unsent;
@@ -268,6 +277,15 @@ impl Ring {
 
     /// Earliest end-to-end resend deadline.
     pub fn next_deadline(&self) -> Option<Instant> {
+        if let Some(cached) = self.deadline_cache.get() {
+            return cached;
+        }
+        let d = self.compute_next_deadline();
+        self.deadline_cache.set(Some(d));
+        d
+    }
+
+    fn compute_next_deadline(&self) -> Option<Instant> {
         let ghosts = self
             .sensors
             .values()
@@ -329,6 +347,7 @@ impl Ring {
     }
 
     fn expire(&mut self, now: Instant) -> usize {
+        self.deadline_cache.set(None);
         let mut n = 0;
         for ring in self.sensors.values_mut() {
             ring.ghosts.retain(|g| g.deadline > now);
@@ -346,6 +365,7 @@ impl Ring {
 
     /// Apply the gateway's end-to-end ack; returns the samples released.
     pub fn on_ack(&mut self, now: Instant, ack: &EndToEndAck) -> u64 {
+        self.deadline_cache.set(None);
         let Some(ring) = self.sensors.get_mut(&ack.sensor) else {
             return 0;
         };
