@@ -1,5 +1,5 @@
 //! End to end: kill -9 a middle node of a five-node string and restart it. With radio range
-//! ±2 the node below it reroutes around the hole; the restarted node comes back with a new
+//! ±2 the node that relayed through it reroutes around the hole; the restarted node comes back with a new
 //! boot epoch and the parameter version it had persisted; the gateway database never holds a
 //! sample twice and every missing sequence number is accounted for as lost, with a reason.
 
@@ -21,7 +21,22 @@ fn middle_node_crash_reroutes_and_keeps_its_parameters() {
     );
     let mut d = Daemons::new(&world);
     d.start("gateway");
-    d.start_all_nodes(5);
+    // Node 5 hears 3 and 4, which are equally good (both two hops up). Start it before node
+    // 4 so that it attaches to 3; hysteresis keeps it there once 4 appears. Node 4 hears 2
+    // and 3 and always prefers 2 (one hop fewer).
+    for name in ["node-1", "node-2", "node-3", "node-5"] {
+        d.start(name);
+    }
+    wait_for(
+        "node 5 attached to node 3",
+        Duration::from_secs(40),
+        &mut d,
+        || {
+            let n5 = node(&get_json(world.http, "/api/v1/nodes")?, 5)?;
+            (n5["parent"] == 3).then_some(())
+        },
+    );
+    d.start("node-4");
     wait_all_seen(&world, &mut d, Duration::from_secs(45));
 
     // Give node 3 a parameter set first.
@@ -61,17 +76,26 @@ fn middle_node_crash_reroutes_and_keeps_its_parameters() {
     let epoch_before = before["boot_epoch"].as_u64().unwrap();
     assert_eq!(accel_version(&before), Some(1));
 
-    // Make node 4 depend on node 3 as far as possible: it may already use 2 (both are in
-    // range); either way, after the crash its parent must be 2 and samples keep flowing.
+    let v = get_json(world.http, "/api/v1/nodes").unwrap();
+    assert_eq!(
+        node(&v, 5).unwrap()["parent"],
+        3,
+        "node 5 relays through node 3"
+    );
+
     d.kill9("node-3");
     let stored_at_crash = samples_stored(&world);
+    // The string reroutes around the hole where radio range allows: node 5 goes to 4 (which
+    // is in range), node 4 stays on (or moves to) 2.
     wait_for(
-        "node 4 rerouted to node 2",
+        "node 5 rerouted to node 4, node 4 on node 2",
         Duration::from_secs(40),
         &mut d,
         || {
-            let n4 = node(&get_json(world.http, "/api/v1/nodes")?, 4)?;
-            (n4["parent"] == 2 && n4["last_seen_s"].as_f64()? < 3.0).then_some(())
+            let v = get_json(world.http, "/api/v1/nodes")?;
+            let (n4, n5) = (node(&v, 4)?, node(&v, 5)?);
+            (n4["parent"] == 2 && n5["parent"] == 4 && n5["last_seen_s"].as_f64()? < 3.0)
+                .then_some(())
         },
     );
     // Nodes 4 and 5 deliver through the hole.
