@@ -11,7 +11,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use borelink_calib::{
-    solve, ParamFile, Provenance, SolveOptions, TemperatureModel, Triad, Weighting,
+    solve, ParamFile, Provenance, SolveError, SolveOptions, TemperatureModel, Triad, Weighting,
 };
 
 mod csvin;
@@ -80,8 +80,13 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
         ref_temp_c: args.ref_temp,
         ..SolveOptions::default()
     };
-    let sol = solve(&input.stations, &opts)
-        .with_context(|| format!("{}: cannot solve", args.input.display()))?;
+    let sol = solve(&input.stations, &opts).map_err(|e| {
+        let hint = match e {
+            SolveError::SingularWeights { .. } => " (rerun with --unweighted)",
+            _ => "",
+        };
+        anyhow::anyhow!("{}: cannot solve: {e}{hint}", args.input.display())
+    })?;
     tracing::debug!(
         stations = input.stations.len(),
         rows = input.rows,

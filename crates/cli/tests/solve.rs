@@ -221,6 +221,17 @@ fn bad_inputs_fail_with_line_and_column() {
         &format!("{head}\n0,0,1,0,0,1\n1,0,0,1,0,0\n"),
         &["at least 4"],
     );
+    // Stations whose samples never vary cannot weight the fit.
+    let mut csv = format!("station,{head}\n");
+    for (i, t) in ["1,0,0", "-1,0,0", "0,1,0", "0,-1,0", "0,0,1", "0,0,-1"]
+        .iter()
+        .enumerate()
+    {
+        for _ in 0..5 {
+            csv.push_str(&format!("s{i},{t},{t}\n"));
+        }
+    }
+    expect_failure(&csv, &["singular", "--unweighted"]);
     let out = run(&["solve", "--input", "/nonexistent/borelink.csv"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read"));
