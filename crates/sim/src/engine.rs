@@ -268,6 +268,9 @@ impl Sim {
         let mut c = NodeConfig::new(id);
         let n = &self.sc.net;
         c.link_bit_rate_bps = self.sc.link.bit_rate_bps;
+        if self.sc.traffic.status_interval_s > 0.0 {
+            c.status_interval = StdDuration::from_micros(us(self.sc.traffic.status_interval_s));
+        }
         if let Some(v) = n.ring_capacity_samples {
             c.ring_capacity_samples = v;
         }

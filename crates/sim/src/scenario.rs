@@ -93,7 +93,8 @@ pub struct TrafficSpec {
     pub sample_rate_hz: u16,
     #[serde(default = "d_spf")]
     pub samples_per_frame: u16,
-    /// Period of the status report each node's owner submits; 0 = none.
+    /// Period of the nodes' status reports (the machine's `status_interval`; the owner
+    /// refreshes the status template as often). 0 = the machine's default, no template.
     #[serde(default = "d_status")]
     pub status_interval_s: f64,
     /// Time the owner model takes to validate and persist a parameter set.
