@@ -135,8 +135,11 @@ impl Gateway {
             Message::Status(s) => {
                 if self.origin_epoch(now, s.node, s.boot_epoch) {
                     self.on_status(s.clone());
+                    self.push_event(GatewayEvent::Status(s));
+                } else {
+                    // A report from an epoch that has since ended: stale.
+                    self.drop_counted(DropReason::Duplicate);
                 }
-                self.push_event(GatewayEvent::Status(s));
             }
             Message::ParamAck(a) => {
                 if let Some((id, state)) = self.pushes.on_ack(&a) {
