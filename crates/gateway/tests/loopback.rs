@@ -10,7 +10,9 @@ use std::time::Duration;
 use borelink_gateway::store::StoreReader;
 use borelink_gateway::GatewayFileConfig;
 use borelink_net::{Instant, Node, NodeConfig, NodeEvent};
-use borelink_proto::{ParamAck, ParamOutcome, QuantSample, SampleBatch, SampleKind, Samples};
+use borelink_proto::{
+    ParamAck, ParamOutcome, QuantSample, SampleBatch, SampleKind, Samples, SensorStatus,
+};
 use serde_json::Value;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpStream, UdpSocket};
@@ -93,9 +95,13 @@ async fn run_node(
         }
         while let Some(ev) = node.poll_event() {
             if let NodeEvent::ParamsReceived(set) = ev {
+                // The test's stand-in for the node's checks: a bias over 1 m/s² is refused.
                 let outcome = match borelink_keys::verify(&key, &set) {
-                    Ok(()) => ParamOutcome::Applied,
                     Err(_) => ParamOutcome::Rejected(borelink_proto::RejectReason::BadSignature),
+                    Ok(()) if set.body.b[0] > 1.0 => {
+                        ParamOutcome::Rejected(borelink_proto::RejectReason::IllConditioned)
+                    }
+                    Ok(()) => ParamOutcome::Applied,
                 };
                 if outcome == ParamOutcome::Applied {
                     applied = set.body.version;
@@ -110,6 +116,20 @@ async fn run_node(
                     outcome,
                 };
                 node.param_result(now(), ack);
+                // Like the real node agent: status reports carry the active versions.
+                let mut st = node.build_status(now());
+                match st.sensors.iter_mut().find(|x| x.sensor == 0) {
+                    Some(x) => x.accel_params_version = applied,
+                    None => st.sensors.push(SensorStatus {
+                        sensor: 0,
+                        next_seq,
+                        oldest_retained_seq: 0,
+                        accel_params_version: applied,
+                        gyro_params_version: 0,
+                        corrected: None,
+                    }),
+                }
+                node.submit_status(now(), st);
             }
         }
         let timer = node
@@ -231,6 +251,33 @@ async fn samples_stored_and_push_acknowledged_over_loopback_udp() {
     .await;
     assert!(node_view["last_seen_s"].as_f64().unwrap() < 10.0);
 
+    // A set the node refuses: the push ends rejected with the node's reason.
+    let bad = body.replace("[0.01,", "[5.0,");
+    let (code, answer) = http(http_addr, "POST", "/api/v1/nodes/1/params", Some(&bad)).await;
+    assert_eq!(code, 202, "{answer}");
+    let answer: Value = serde_json::from_str(&answer).unwrap();
+    assert_eq!(answer["version"], 2);
+    let rejected_id = answer["push_id"].as_i64().unwrap();
+    let push = wait_json(
+        http_addr,
+        &format!("/api/v1/pushes/{rejected_id}"),
+        "push rejected",
+        |p| p["state"] != "pending",
+    )
+    .await;
+    assert_eq!(push["state"], "rejected", "{push}");
+    assert_eq!(push["reason"], "ill_conditioned");
+    let (_, node_now) = http(http_addr, "GET", "/api/v1/nodes/1", None).await;
+    let node_now: Value = serde_json::from_str(&node_now).unwrap();
+    assert!(
+        node_now["params"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|p| p["triad"] == "accel" && p["version"] == 1),
+        "a rejected set does not become active: {node_now}"
+    );
+
     let (code, metrics) = http(http_addr, "GET", "/metrics", None).await;
     assert_eq!(code, 200);
     assert!(
@@ -245,10 +292,16 @@ async fn samples_stored_and_push_acknowledged_over_loopback_udp() {
             .any(|l| l == "borelink_pushes{state=\"applied\"} 1"),
         "{metrics}"
     );
+    assert!(
+        metrics
+            .lines()
+            .any(|l| l == "borelink_pushes{state=\"rejected\"} 1"),
+        "{metrics}"
+    );
 
     let _ = stop_node.send(true);
     let acks = node.await.unwrap();
-    assert!(acks >= 1);
+    assert!(acks >= 2);
     let summary = gw.shutdown().await.unwrap();
     assert_eq!(summary.samples_stored, 200);
     assert!(summary.frames_received > 0 && summary.frames_transmitted > 0);
