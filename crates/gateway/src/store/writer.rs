@@ -222,10 +222,10 @@ impl Writer {
         &mut self,
         f: impl FnOnce(&mut Self) -> Result<(), StoreError>,
     ) -> Result<(), StoreError> {
-        self.conn.execute_batch("SAVEPOINT msg")?;
+        self.conn.prepare_cached("SAVEPOINT msg")?.execute([])?;
         match f(self) {
             Ok(()) => {
-                self.conn.execute_batch("RELEASE msg")?;
+                self.conn.prepare_cached("RELEASE msg")?.execute([])?;
             }
             Err(e) => {
                 tracing::error!(error = %e, "store write failed; record dropped");
