@@ -222,7 +222,17 @@ pub struct PushRequest {
     pub b_per_c: [f64; 3],
     #[serde(default = "default_ref_temp")]
     pub ref_temp_c: f64,
+    /// Accepted so a parameter file (`borelink solve --output`) converted to JSON can be
+    /// posted as it is: must be `borelink-params/1` when present.
+    #[serde(default)]
+    pub format: Option<String>,
+    /// The parameter file's provenance table: informational, ignored.
+    #[serde(default)]
+    pub provenance: Option<Value>,
 }
+
+/// The parameter-file format tag the API accepts in `format`.
+pub const PARAM_FILE_FORMAT: &str = "borelink-params/1";
 
 /// Reference temperature when a request names none (only matters with temperature terms).
 pub const DEFAULT_REF_TEMP_C: f64 = 25.0;
@@ -277,6 +287,11 @@ async fn post_params(
     let target = parse_node_id(&id)?;
     let req: PushRequest = serde_json::from_slice(&body)
         .map_err(|e| ApiError::bad_request(format!("bad request body: {e}")))?;
+    if let Some(f) = req.format.as_deref().filter(|f| *f != PARAM_FILE_FORMAT) {
+        return Err(ApiError::bad_request(format!(
+            "unsupported format {f:?} (expected {PARAM_FILE_FORMAT:?})"
+        )));
+    }
     let triad = parse_triad(&req.triad).ok_or_else(|| {
         ApiError::bad_request(format!(
             "bad triad {:?}: expected \"accel\" or \"gyro\"",

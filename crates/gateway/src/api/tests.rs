@@ -204,6 +204,24 @@ async fn push_is_signed_versioned_recorded_and_handed_to_the_runtime() {
     let (_, body, _) = call(&f.router, "POST", "/api/v1/nodes/1/params", Some(&gyro)).await;
     assert_eq!(json_of(&body)["version"], 1);
 
+    // A parameter file as JSON (format tag, provenance) plus the sensor is accepted as it is.
+    let file = r#"{"format":"borelink-params/1","triad":"gyro","sensor":0,"m":[[1,0,0],[0,1,0],[0,0,1]],"b":[0.5,0,0],"m_per_c":[[0,0,0],[0,0,0],[0,0,0]],"b_per_c":[0.01,0,0],"ref_temp_c":20.0,"provenance":{"source":"table4.csv","residual_rms":0.01}}"#;
+    let (code, body, _) = call(&f.router, "POST", "/api/v1/nodes/1/params", Some(file)).await;
+    assert_eq!(code, StatusCode::ACCEPTED, "{body}");
+    assert_eq!(json_of(&body)["version"], 2);
+    let (code, body, _) = call(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        Some(&file.replace("params/1", "params/9")),
+    )
+    .await;
+    assert_eq!(code, StatusCode::BAD_REQUEST);
+    assert!(json_of(&body)["error"]
+        .as_str()
+        .unwrap()
+        .contains("unsupported format"));
+
     // An explicit version must exceed every known one.
     let stale = IDENTITY_BODY.replace("\"sensor\":0", "\"sensor\":0,\"version\":2");
     let (code, body, _) = call(&f.router, "POST", "/api/v1/nodes/1/params", Some(&stale)).await;
