@@ -29,5 +29,9 @@ pub fn run(args: SimArgs) -> anyhow::Result<ExitCode> {
     } else {
         print!("{}", report.to_text());
     }
-    Ok(if report.passed { ExitCode::SUCCESS } else { ExitCode::from(2) })
+    Ok(if report.passed {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
 }

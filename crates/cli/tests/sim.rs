@@ -4,7 +4,9 @@ use std::path::PathBuf;
 use std::process::Command;
 
 fn scenario(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/scenarios").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../config/scenarios")
+        .join(name)
 }
 
 #[test]
@@ -16,7 +18,12 @@ fn smoke_json_report_passes() {
         .output()
         .expect("run borelink");
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "exit {:?}\nstdout: {stdout}\nstderr: {}", out.status, String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "exit {:?}\nstdout: {stdout}\nstderr: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_str(&stdout).expect("one JSON object");
     for key in [
         "samples_generated",
@@ -40,7 +47,11 @@ fn smoke_json_report_passes() {
     assert_eq!(v["samples_unaccounted"], 0);
     assert_eq!(v["duplicates_delivered"], 0);
     assert_eq!(v["passed"], true);
-    assert!(v["samples_generated"].as_u64().unwrap() > 5 * 20 * 50, "{}", v["samples_generated"]);
+    assert!(
+        v["samples_generated"].as_u64().unwrap() > 5 * 20 * 50,
+        "{}",
+        v["samples_generated"]
+    );
     // No loss configured: nearly everything generated arrives within the minute.
     let gen = v["samples_generated"].as_u64().unwrap() as f64;
     let del = v["samples_delivered"].as_u64().unwrap() as f64;
@@ -69,7 +80,9 @@ fn unknown_key_is_a_clear_error() {
     let dir = std::env::temp_dir().join(format!("borelink-sim-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("bad.toml");
-    let text = std::fs::read_to_string(scenario("smoke.toml")).unwrap().replace("spacing_m", "spaceing_m");
+    let text = std::fs::read_to_string(scenario("smoke.toml"))
+        .unwrap()
+        .replace("spacing_m", "spaceing_m");
     std::fs::write(&path, text).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_borelink"))
         .args(["sim", "--scenario"])

@@ -81,7 +81,9 @@ fn goodput() {
     );
     println!(
         "fairness: Jain over per-origin delivery ratios under overload = {}; target >= 0.95: {}",
-        r.fairness_jain.map(|v| format!("{v:.3}")).unwrap_or_else(|| "n/a".into()),
+        r.fairness_jain
+            .map(|v| format!("{v:.3}"))
+            .unwrap_or_else(|| "n/a".into()),
         verdict(r.fairness_jain.is_some_and(|v| v >= 0.95))
     );
     println!(
@@ -96,7 +98,12 @@ fn goodput() {
 }
 
 fn memory_from(r: &Report) {
-    let max_unacked = r.hops.iter().filter_map(|h| h.unacked_samples).max().unwrap_or(0);
+    let max_unacked = r
+        .hops
+        .iter()
+        .filter_map(|h| h.unacked_samples)
+        .max()
+        .unwrap_or(0);
     let queue_full = r.drops_node.get("queue_full").copied().unwrap_or(0);
     let ring = r.samples_lost.get("ring_overflow").copied().unwrap_or(0);
     println!(
@@ -109,7 +116,9 @@ fn memory_from(r: &Report) {
 
 /// Encoded size of a batch frame of `spf` samples, as the machines would send it.
 fn batch_frame_bytes(spf: u32) -> usize {
-    let samples: Vec<_> = (0..spf).map(|i| borelink_sim::traffic::sample(1, 5, 1, 0, i)).collect();
+    let samples: Vec<_> = (0..spf)
+        .map(|i| borelink_sim::traffic::sample(1, 5, 1, 0, i))
+        .collect();
     let batch = SampleBatch {
         origin: 5,
         sensor: 0,
@@ -122,8 +131,16 @@ fn batch_frame_bytes(spf: u32) -> usize {
         gyro_params_version: 0,
         samples: Samples(samples),
     };
-    let f = Frame { version: PROTOCOL_VERSION, sender: 5, receiver: Some(4), link_seq: 100, message: Message::Samples(batch) };
-    borelink_proto::encode_frame(&f).map(|b| b.len()).unwrap_or(0)
+    let f = Frame {
+        version: PROTOCOL_VERSION,
+        sender: 5,
+        receiver: Some(4),
+        link_seq: 100,
+        message: Message::Samples(batch),
+    };
+    borelink_proto::encode_frame(&f)
+        .map(|b| b.len())
+        .unwrap_or(0)
 }
 
 fn latency() {
@@ -205,10 +222,20 @@ node = 50
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let quick = args.iter().any(|a| a == "--quick");
-    let what: Vec<&str> = args.iter().map(String::as_str).filter(|a| !a.starts_with("--")).collect();
+    let what: Vec<&str> = args
+        .iter()
+        .map(String::as_str)
+        .filter(|a| !a.starts_with("--"))
+        .collect();
     let all = what.is_empty() || what.contains(&"all");
     let want = |w: &str| all || what.contains(&w);
-    println!("machine: {} cores, {}", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0), std::env::consts::ARCH);
+    println!(
+        "machine: {} cores, {}",
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(0),
+        std::env::consts::ARCH
+    );
     if want("latency") {
         latency();
     }

@@ -21,9 +21,23 @@ pub struct Medium {
 }
 
 impl Medium {
-    pub fn new(bit_rate_bps: u32, latency_us: u64, loss: f64, ber: f64, spacing_m: f64, range_m: f64) -> Self {
+    pub fn new(
+        bit_rate_bps: u32,
+        latency_us: u64,
+        loss: f64,
+        ber: f64,
+        spacing_m: f64,
+        range_m: f64,
+    ) -> Self {
         let reach_slots = ((range_m / spacing_m) + 1e-9).floor().max(1.0) as usize;
-        Medium { bit_rate_bps, latency_us, loss, bit_error_rate: ber, spacing_m, reach_slots }
+        Medium {
+            bit_rate_bps,
+            latency_us,
+            loss,
+            bit_error_rate: ber,
+            spacing_m,
+            reach_slots,
+        }
     }
 
     /// Time to put `bytes` on the wire, µs, rounded up.

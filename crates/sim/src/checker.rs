@@ -111,7 +111,14 @@ impl Checker {
     }
 
     /// A loss report; `by_origin` = the origin's machine reported it, else the gateway.
-    pub fn lost(&mut self, key: StreamKey, first_seq: u32, count: u32, reason: LossReason, by_origin: bool) {
+    pub fn lost(
+        &mut self,
+        key: StreamKey,
+        first_seq: u32,
+        count: u32,
+        reason: LossReason,
+        by_origin: bool,
+    ) {
         let start = u64::from(first_seq);
         let end = start + u64::from(count);
         let Some(s) = self.streams.get_mut(&key) else {
@@ -120,14 +127,28 @@ impl Checker {
         };
         let end_ok = end.min(s.generated).max(start);
         self.phantom_loss_reports += end - end_ok;
-        let map = if by_origin { &mut s.origin_lost } else { &mut s.gateway_lost };
-        map.entry(reason_name(reason)).or_default().insert(start, end_ok);
+        let map = if by_origin {
+            &mut s.origin_lost
+        } else {
+            &mut s.gateway_lost
+        };
+        map.entry(reason_name(reason))
+            .or_default()
+            .insert(start, end_ok);
     }
 
     /// The origin crashed: every stream of its current epoch loses what it held in RAM.
     pub fn origin_crashed(&mut self, origin: NodeId, epoch: u32) {
         for (k, s) in self.streams.range_mut(
-            StreamKey { origin, epoch, sensor: 0 }..=StreamKey { origin, epoch, sensor: u8::MAX },
+            StreamKey {
+                origin,
+                epoch,
+                sensor: 0,
+            }..=StreamKey {
+                origin,
+                epoch,
+                sensor: u8::MAX,
+            },
         ) {
             debug_assert_eq!(k.epoch, epoch);
             s.crashed = true;
@@ -140,8 +161,14 @@ impl Checker {
             .values()
             .map(|s| {
                 s.delivered.range_count()
-                    + s.origin_lost.values().map(RangeSet::range_count).sum::<usize>()
-                    + s.gateway_lost.values().map(RangeSet::range_count).sum::<usize>()
+                    + s.origin_lost
+                        .values()
+                        .map(RangeSet::range_count)
+                        .sum::<usize>()
+                    + s.gateway_lost
+                        .values()
+                        .map(RangeSet::range_count)
+                        .sum::<usize>()
             })
             .sum()
     }
@@ -170,7 +197,8 @@ impl Checker {
             }
             if s.crashed {
                 for set in s.gateway_lost.values() {
-                    a.crash_losses_reported_by_gateway += set.len() - set.intersect_len(&s.delivered);
+                    a.crash_losses_reported_by_gateway +=
+                        set.len() - set.intersect_len(&s.delivered);
                 }
             }
             let remaining = s.generated - covered.len_below(s.generated);
@@ -178,7 +206,9 @@ impl Checker {
                 continue;
             }
             if s.crashed {
-                *a.samples_lost.entry("origin_crashed".to_string()).or_default() += remaining;
+                *a.samples_lost
+                    .entry("origin_crashed".to_string())
+                    .or_default() += remaining;
             } else {
                 *live_remaining.entry(k.origin).or_default() += remaining;
             }
@@ -200,16 +230,26 @@ impl Checker {
         a.corrupted_payload_delivered = self.corrupted_payload;
         a.phantom_loss_reports = self.phantom_loss_reports;
         if self.duplicates > 0 {
-            a.failures.push(format!("{} samples delivered more than once", self.duplicates));
+            a.failures.push(format!(
+                "{} samples delivered more than once",
+                self.duplicates
+            ));
         }
         if self.phantoms > 0 {
-            a.failures.push(format!("{} samples delivered that were never generated", self.phantoms));
+            a.failures.push(format!(
+                "{} samples delivered that were never generated",
+                self.phantoms
+            ));
         }
         if self.corrupted_payload > 0 {
-            a.failures.push(format!("{} delivered samples had corrupted values", self.corrupted_payload));
+            a.failures.push(format!(
+                "{} delivered samples had corrupted values",
+                self.corrupted_payload
+            ));
         }
         if self.non_contiguous_generation > 0 {
-            a.failures.push("simulator bug: non-contiguous sample generation".to_string());
+            a.failures
+                .push("simulator bug: non-contiguous sample generation".to_string());
         }
         a.passed = a.failures.is_empty();
         a
@@ -221,7 +261,11 @@ mod tests {
     use super::*;
 
     fn key(origin: NodeId, epoch: u32) -> StreamKey {
-        StreamKey { origin, epoch, sensor: 0 }
+        StreamKey {
+            origin,
+            epoch,
+            sensor: 0,
+        }
     }
 
     #[test]
@@ -297,7 +341,10 @@ mod tests {
         assert_eq!(a.crash_losses_reported_by_gateway, 30);
         // Each sample exactly once.
         let lost: u64 = a.samples_lost.values().sum();
-        assert_eq!(a.samples_delivered + lost + a.samples_in_flight, a.samples_generated);
+        assert_eq!(
+            a.samples_delivered + lost + a.samples_in_flight,
+            a.samples_generated
+        );
     }
 
     #[test]

@@ -89,13 +89,36 @@ impl Station {
 
 /// Everything that can happen.
 pub(crate) enum Ev {
-    Timer { st: u32, inc: u32 },
-    TxDone { st: u32, inc: u32 },
-    Arrive { st: u32, inc: u32, tx_end: u64, frame: Rc<[u8]> },
-    Batch { st: u32, inc: u32 },
-    Status { st: u32, inc: u32 },
-    ParamApply { st: u32, inc: u32, set: Box<ParamSet> },
-    Restart { st: u32 },
+    Timer {
+        st: u32,
+        inc: u32,
+    },
+    TxDone {
+        st: u32,
+        inc: u32,
+    },
+    Arrive {
+        st: u32,
+        inc: u32,
+        tx_end: u64,
+        frame: Rc<[u8]>,
+    },
+    Batch {
+        st: u32,
+        inc: u32,
+    },
+    Status {
+        st: u32,
+        inc: u32,
+    },
+    ParamApply {
+        st: u32,
+        inc: u32,
+        set: Box<ParamSet>,
+    },
+    Restart {
+        st: u32,
+    },
     FaultStart(u32),
     FaultEnd(u32),
     Push(u32),
@@ -243,7 +266,8 @@ impl Sim {
             in_timer: false,
         };
         let gw = Gateway::new(sim.gateway_config(), Instant::ZERO);
-        sim.st.push(Station::new(0, 0, Machine::Gateway(Box::new(gw))));
+        sim.st
+            .push(Station::new(0, 0, Machine::Gateway(Box::new(gw))));
         sim.ids.insert(0, 0);
         for id in 1..=sc.string.nodes {
             sim.add_node(id, id as usize);
@@ -374,7 +398,12 @@ impl Sim {
                     self.pump(i);
                 }
             }
-            Ev::Arrive { st, inc, tx_end, frame } => self.arrive(st as usize, inc, tx_end, &frame),
+            Ev::Arrive {
+                st,
+                inc,
+                tx_end,
+                frame,
+            } => self.arrive(st as usize, inc, tx_end, &frame),
             Ev::Batch { st, inc } => self.batch(st as usize, inc),
             Ev::Status { st, inc } => self.status(st as usize, inc),
             Ev::ParamApply { st, inc, set } => {
@@ -446,7 +475,11 @@ impl Sim {
             Machine::Node(n) => n.poll_timeout(),
             Machine::Down => None,
         };
-        let floor = if self.in_timer { self.now + 1 } else { self.now };
+        let floor = if self.in_timer {
+            self.now + 1
+        } else {
+            self.now
+        };
         let want = t.map(|t| t.0.max(floor));
         if want != self.st[i].timer_at {
             self.st[i].timer_at = want;
@@ -482,7 +515,12 @@ impl Sim {
         let frame: Rc<[u8]> = bytes.into();
         self.q.push(
             now + dur + self.medium.latency_us,
-            Ev::Arrive { st: i as u32, inc, tx_end: now + dur, frame },
+            Ev::Arrive {
+                st: i as u32,
+                inc,
+                tx_end: now + dur,
+                frame,
+            },
         );
     }
 

@@ -8,7 +8,12 @@ use rand::Rng;
 /// partitions are drawn from the ids present at the start (`1..=nodes`, plus ids inserted
 /// by earlier explicit inserts are not targeted); inserted nodes get fresh ids above
 /// `max_id`.
-pub fn generate(spec: &RandomFaultSpec, nodes: u16, max_id: u16, rng: &mut impl Rng) -> Vec<FaultSpec> {
+pub fn generate(
+    spec: &RandomFaultSpec,
+    nodes: u16,
+    max_id: u16,
+    rng: &mut impl Rng,
+) -> Vec<FaultSpec> {
     let mut out = Vec::with_capacity(spec.count as usize);
     let mut next_id = max_id.saturating_add(1);
     for _ in 0..spec.count {
@@ -34,7 +39,10 @@ pub fn generate(spec: &RandomFaultSpec, nodes: u16, max_id: u16, rng: &mut impl 
             FaultKind::Insert => {
                 let id = next_id;
                 next_id = next_id.saturating_add(1);
-                FaultSpec { node: Some(id), ..FaultSpec::once(at_s, kind) }
+                FaultSpec {
+                    node: Some(id),
+                    ..FaultSpec::once(at_s, kind)
+                }
             }
         };
         out.push(f);
@@ -61,12 +69,28 @@ mod tests {
             count: 50,
             start_s: 10.0,
             end_s: 100.0,
-            kinds: vec![FaultKind::Crash, FaultKind::Outage, FaultKind::Partition, FaultKind::Loss, FaultKind::Insert],
+            kinds: vec![
+                FaultKind::Crash,
+                FaultKind::Outage,
+                FaultKind::Partition,
+                FaultKind::Loss,
+                FaultKind::Insert,
+            ],
             min_duration_s: 5.0,
             max_duration_s: 20.0,
         };
-        let a = generate(&spec, 10, 10, &mut rand_chacha::ChaCha8Rng::seed_from_u64(4));
-        let b = generate(&spec, 10, 10, &mut rand_chacha::ChaCha8Rng::seed_from_u64(4));
+        let a = generate(
+            &spec,
+            10,
+            10,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(4),
+        );
+        let b = generate(
+            &spec,
+            10,
+            10,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(4),
+        );
         assert_eq!(format!("{a:?}"), format!("{b:?}"));
         let mut ids = std::collections::BTreeSet::new();
         for f in &a {

@@ -40,7 +40,11 @@ fn value(i: usize) -> u64 {
 
 impl Histogram {
     pub fn new() -> Self {
-        Histogram { counts: vec![0; index(u64::MAX) + 1], total: 0, max: 0 }
+        Histogram {
+            counts: vec![0; index(u64::MAX) + 1],
+            total: 0,
+            max: 0,
+        }
     }
 
     pub fn record(&mut self, v: u64) {

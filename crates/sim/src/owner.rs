@@ -73,7 +73,9 @@ impl Sim {
         let first = self.batch_done_at(now, phase, 0);
         self.q.push(first, Ev::Batch { st: i as u32, inc });
         if self.sc.traffic.status_interval_s > 0.0 {
-            let jitter = self.rng_misc.gen_range(0..us(self.sc.traffic.status_interval_s).max(1));
+            let jitter = self
+                .rng_misc
+                .gen_range(0..us(self.sc.traffic.status_interval_s).max(1));
             self.q.push(now + jitter, Ev::Status { st: i as u32, inc });
         }
         self.pump(i);
@@ -108,7 +110,15 @@ impl Sim {
         } else {
             return;
         }
-        self.checker.generated(StreamKey { origin: id, epoch, sensor: SENSOR }, first_seq, spf);
+        self.checker.generated(
+            StreamKey {
+                origin: id,
+                epoch,
+                sensor: SENSOR,
+            },
+            first_seq,
+            spf,
+        );
         *self.generated_per_origin.entry(id).or_default() += u64::from(spf);
         let s = &mut self.st[i];
         s.next_seq += spf;
@@ -140,7 +150,9 @@ impl Sim {
             sensors: vec![SensorStatus {
                 sensor: SENSOR,
                 next_seq: s.next_seq,
-                oldest_retained_seq: s.next_seq.saturating_sub(held.min(u64::from(u32::MAX)) as u32),
+                oldest_retained_seq: s
+                    .next_seq
+                    .saturating_sub(held.min(u64::from(u32::MAX)) as u32),
                 accel_params_version: s.params.get(&(SENSOR, 0)).copied().unwrap_or(0),
                 gyro_params_version: s.params.get(&(SENSOR, 1)).copied().unwrap_or(0),
                 corrected: Some(CorrectedReading {
@@ -197,12 +209,26 @@ impl Sim {
                     self.apply_params(i, set.clone());
                 } else {
                     let inc = self.st[i].inc;
-                    let ev = Ev::ParamApply { st: i as u32, inc, set: Box::new(set.clone()) };
+                    let ev = Ev::ParamApply {
+                        st: i as u32,
+                        inc,
+                        set: Box::new(set.clone()),
+                    };
                     self.q.push(self.now + delay, ev);
                 }
             }
-            NodeEvent::SamplesLost { sensor, boot_epoch, first_seq, count, reason } => {
-                let key = StreamKey { origin: self.st[i].id, epoch: *boot_epoch, sensor: *sensor };
+            NodeEvent::SamplesLost {
+                sensor,
+                boot_epoch,
+                first_seq,
+                count,
+                reason,
+            } => {
+                let key = StreamKey {
+                    origin: self.st[i].id,
+                    epoch: *boot_epoch,
+                    sensor: *sensor,
+                };
                 self.checker.lost(key, *first_seq, *count, *reason, true);
             }
             NodeEvent::ParentChanged { .. } => self.c.parent_changes += 1,
@@ -215,8 +241,19 @@ impl Sim {
     pub(crate) fn gateway_event(&mut self, e: &GatewayEvent) {
         match e {
             GatewayEvent::Delivered(b) => self.delivered(b),
-            GatewayEvent::SamplesLost { origin, sensor, boot_epoch, first_seq, count, reason } => {
-                let key = StreamKey { origin: *origin, epoch: *boot_epoch, sensor: *sensor };
+            GatewayEvent::SamplesLost {
+                origin,
+                sensor,
+                boot_epoch,
+                first_seq,
+                count,
+                reason,
+            } => {
+                let key = StreamKey {
+                    origin: *origin,
+                    epoch: *boot_epoch,
+                    sensor: *sensor,
+                };
                 self.checker.lost(key, *first_seq, *count, *reason, false);
             }
             GatewayEvent::Status(_) => self.c.statuses_received += 1,
@@ -246,14 +283,24 @@ impl Sim {
         if n == 0 {
             return;
         }
-        let key = StreamKey { origin: b.origin, epoch: b.boot_epoch, sensor: b.sensor };
+        let key = StreamKey {
+            origin: b.origin,
+            epoch: b.boot_epoch,
+            sensor: b.sensor,
+        };
         let bad = b
             .samples
             .0
             .iter()
             .enumerate()
             .filter(|(j, q)| {
-                **q != traffic::sample(self.seed, b.origin, b.boot_epoch, b.sensor, b.first_seq.wrapping_add(*j as u32))
+                **q != traffic::sample(
+                    self.seed,
+                    b.origin,
+                    b.boot_epoch,
+                    b.sensor,
+                    b.first_seq.wrapping_add(*j as u32),
+                )
             })
             .count();
         self.checker.corrupted_payload(bad as u64);
@@ -264,7 +311,10 @@ impl Sim {
             let done = self.batch_done_at(boot_at, phase, last / spf);
             let lat = self.now.saturating_sub(done);
             self.latency.record(lat);
-            self.latency_by_origin.entry(b.origin).or_default().record(lat);
+            self.latency_by_origin
+                .entry(b.origin)
+                .or_default()
+                .record(lat);
         }
         let bits = crate::wire::payload_bits(&b.samples.0);
         self.c.samples_delivered_payload_bits += bits;
@@ -294,8 +344,15 @@ impl Sim {
                 continue; // not inserted yet
             }
             let n = self.pushes.len() as u64;
-            let triad = if n % 2 == 0 { Triad::Accel } else { Triad::Gyro };
-            let v = self.push_versions.entry((target, triad_code(triad))).or_default();
+            let triad = if n % 2 == 0 {
+                Triad::Accel
+            } else {
+                Triad::Gyro
+            };
+            let v = self
+                .push_versions
+                .entry((target, triad_code(triad)))
+                .or_default();
             *v += 1;
             let s = 1.0 + (n % 7) as f32 * 1e-3;
             let body = ParamBody {
@@ -316,7 +373,15 @@ impl Sim {
                 Machine::Gateway(g) => g.push_params(now, set),
                 _ => continue,
             };
-            self.pushes.insert(id.0, PushRec { target, sent_at: self.now, acked: None, failed: false });
+            self.pushes.insert(
+                id.0,
+                PushRec {
+                    target,
+                    sent_at: self.now,
+                    acked: None,
+                    failed: false,
+                },
+            );
             self.pump(0);
         }
         if let Some(every) = spec.every_s {
@@ -358,7 +423,9 @@ impl Sim {
             FaultKind::Partition => {
                 let cut = match (spec.depth_m, station) {
                     (Some(d), _) => d,
-                    (None, Some(i)) => self.medium.depth_m(self.st[i].slot) + self.medium.spacing_m / 2.0,
+                    (None, Some(i)) => {
+                        self.medium.depth_m(self.st[i].slot) + self.medium.spacing_m / 2.0
+                    }
                     (None, None) => return,
                 };
                 self.c.partitions += 1;

@@ -168,7 +168,10 @@ impl Sim {
         });
         let mut failures = acc.failures.clone();
         if self.c.corrupted_undetected > 0 {
-            failures.push(format!("{} corrupted frames decoded as valid", self.c.corrupted_undetected));
+            failures.push(format!(
+                "{} corrupted frames decoded as valid",
+                self.c.corrupted_undetected
+            ));
         }
         let mut lat: Vec<u64> = Vec::new();
         let mut slowest: Option<(u64, u16)> = None;
@@ -194,11 +197,15 @@ impl Sim {
             .iter()
             .enumerate()
             .filter(|(w, &b)| {
-                (*w as u64 + 1) * WINDOW_US <= self.end && f64::from(b) >= SATURATION_THRESHOLD * WINDOW_US as f64
+                (*w as u64 + 1) * WINDOW_US <= self.end
+                    && f64::from(b) >= SATURATION_THRESHOLD * WINDOW_US as f64
             })
             .map(|(w, _)| w)
             .collect();
-        let sat_bits: u64 = sat.iter().map(|&w| self.payload_bits.get(w).copied().unwrap_or(0)).sum();
+        let sat_bits: u64 = sat
+            .iter()
+            .map(|&w| self.payload_bits.get(w).copied().unwrap_or(0))
+            .sum();
         let ratio_sat = (!sat.is_empty()).then(|| sat_bits as f64 / (rate * sat.len() as f64));
         let sim_s = self.end as f64 / 1e6;
         let ratios: Vec<f64> = self
@@ -228,7 +235,10 @@ impl Sim {
                         _ => None,
                     },
                     up: !matches!(s.machine, Machine::Down),
-                    latency_p50_ms: ms(self.latency_by_origin.get(&s.id).and_then(|h| h.quantile(0.5))),
+                    latency_p50_ms: ms(self
+                        .latency_by_origin
+                        .get(&s.id)
+                        .and_then(|h| h.quantile(0.5))),
                     samples_generated: self.generated_per_origin.get(&s.id).copied().unwrap_or(0),
                     samples_delivered: self.delivered_per_origin.get(&s.id).copied().unwrap_or(0),
                 }
@@ -275,7 +285,9 @@ impl Sim {
                 payload_bits_delivered: self.c.samples_delivered_payload_bits,
                 offered_payload_ratio: self.c.offered_payload_bits as f64 / (rate * sim_s),
                 samples_per_s_while_saturated: (!sat.is_empty()).then(|| {
-                    sat.iter().map(|&w| self.samples_per_window.get(w).copied().unwrap_or(0)).sum::<u64>() as f64
+                    sat.iter()
+                        .map(|&w| self.samples_per_window.get(w).copied().unwrap_or(0))
+                        .sum::<u64>() as f64
                         / sat.len() as f64
                 }),
                 top_link_bit_rate_bps: self.sc.link.bit_rate_bps,
@@ -314,7 +326,8 @@ impl Sim {
 }
 
 fn opt(v: Option<f64>, unit: &str) -> String {
-    v.map(|v| format!("{v:.1} {unit}")).unwrap_or_else(|| "-".into())
+    v.map(|v| format!("{v:.1} {unit}"))
+        .unwrap_or_else(|| "-".into())
 }
 
 impl Report {
@@ -334,7 +347,11 @@ impl Report {
     pub fn to_text(&self) -> String {
         let mut o = String::new();
         let verdict = if self.passed { "PASS" } else { "FAIL" };
-        let _ = writeln!(o, "borelink sim: {} (seed {}): {verdict}", self.scenario, self.seed);
+        let _ = writeln!(
+            o,
+            "borelink sim: {} (seed {}): {verdict}",
+            self.scenario, self.seed
+        );
         let _ = writeln!(
             o,
             "  simulated {:.0} s in {:.2} s wall, {} events",
@@ -343,8 +360,11 @@ impl Report {
         let _ = writeln!(
             o,
             "samples: generated {}, delivered {}, in flight {}, unaccounted {}, duplicates {}",
-            self.samples_generated, self.samples_delivered, self.samples_in_flight,
-            self.samples_unaccounted, self.duplicates_delivered
+            self.samples_generated,
+            self.samples_delivered,
+            self.samples_in_flight,
+            self.samples_unaccounted,
+            self.duplicates_delivered
         );
         for (k, v) in &self.samples_lost {
             let _ = writeln!(o, "  lost ({k}): {v}");
@@ -375,14 +395,19 @@ impl Report {
             self.fairness_jain.map(|v| format!("{v:.3}")).unwrap_or_else(|| "n/a".into())
         );
         let f = &self.frames;
-        let _ = writeln!(
+        let _ =
+            writeln!(
             o,
             "frames: sent {} ({} B), heard {}, lost {}, corrupted {} (detected {}, undetected {})",
             f.sent, f.bytes_sent, f.receptions, f.lost_channel, f.corrupted,
             self.frames_corrupted_detected, self.frames_corrupted_undetected
         );
         if !self.drops_node.is_empty() || !self.drops_gateway.is_empty() {
-            let _ = writeln!(o, "drops: nodes {:?}, gateway {:?}", self.drops_node, self.drops_gateway);
+            let _ = writeln!(
+                o,
+                "drops: nodes {:?}, gateway {:?}",
+                self.drops_node, self.drops_gateway
+            );
         }
         let fa = &self.faults;
         let _ = writeln!(

@@ -202,7 +202,9 @@ pub fn expand_faults(faults: &[FaultSpec]) -> Vec<FaultSpec> {
             g.repeat_every_s = None;
             g.repeat_count = None;
             if f.kind == FaultKind::Insert {
-                g.node = f.node.map(|id| id.saturating_add(k.min(u32::from(u16::MAX)) as u16));
+                g.node = f
+                    .node
+                    .map(|id| id.saturating_add(k.min(u32::from(u16::MAX)) as u16));
             }
             out.push(g);
         }
@@ -303,7 +305,10 @@ impl Scenario {
         }
         let st = &self.string;
         if st.nodes == 0 || st.nodes > 1000 {
-            return invalid(format!("string.nodes must be in 1..=1000, got {}", st.nodes));
+            return invalid(format!(
+                "string.nodes must be in 1..=1000, got {}",
+                st.nodes
+            ));
         }
         if !(st.spacing_m.is_finite() && st.spacing_m > 0.0) {
             return invalid("string.spacing_m must be > 0");
@@ -369,7 +374,10 @@ impl Scenario {
                 return invalid(format!("fault #{}: repeat_count must be <= 10000", i + 1));
             }
             if f.repeat_count.is_some_and(|c| c > 1) && f.repeat_every_s.is_none() {
-                return invalid(format!("fault #{}: repeat_count needs repeat_every_s", i + 1));
+                return invalid(format!(
+                    "fault #{}: repeat_count needs repeat_every_s",
+                    i + 1
+                ));
             }
         }
         let expanded = expand_faults(&self.fault);
@@ -424,13 +432,19 @@ impl Scenario {
             if f.kind == FaultKind::Insert {
                 let id = f.node.unwrap_or(0);
                 if ids.contains(&id) {
-                    return invalid(format!("insert at {} s: node id {id} already exists", f.at_s));
+                    return invalid(format!(
+                        "insert at {} s: node id {id} already exists",
+                        f.at_s
+                    ));
                 }
                 ids.push(id);
             }
         }
         for f in &expanded {
-            if matches!(f.kind, FaultKind::Crash | FaultKind::Outage | FaultKind::Partition) {
+            if matches!(
+                f.kind,
+                FaultKind::Crash | FaultKind::Outage | FaultKind::Partition
+            ) {
                 if let Some(id) = f.node {
                     if !ids.contains(&id) {
                         return invalid(format!(
@@ -476,7 +490,9 @@ impl Scenario {
             check_time("random_faults.min_duration_s", r.min_duration_s)?;
             check_time("random_faults.max_duration_s", r.max_duration_s)?;
             if r.end_s <= r.start_s || r.max_duration_s < r.min_duration_s {
-                return invalid("random_faults: need start_s < end_s and min_duration_s <= max_duration_s");
+                return invalid(
+                    "random_faults: need start_s < end_s and min_duration_s <= max_duration_s",
+                );
             }
             if r.kinds.is_empty() {
                 return invalid("random_faults.kinds must not be empty");
@@ -568,7 +584,10 @@ node = 15
         let bad = EXAMPLE.replace("node = 10", "node = 99");
         let err = Scenario::from_toml(&bad).unwrap_err().to_string();
         assert!(err.contains("unknown node 99"), "{err}");
-        let rep = EXAMPLE.replace("node = 21", "node = 21\nrepeat_every_s = 100\nrepeat_count = 3");
+        let rep = EXAMPLE.replace(
+            "node = 21",
+            "node = 21\nrepeat_every_s = 100\nrepeat_count = 3",
+        );
         let s = Scenario::from_toml(&rep).unwrap();
         let e = expand_faults(&s.fault);
         assert_eq!(e.len(), 4);
@@ -587,7 +606,10 @@ node = 15
         ))
         .unwrap();
         assert_eq!(s.push_targets(&s.push[1]).unwrap(), Targets::All);
-        assert_eq!(s.push_targets(&s.push[2]).unwrap(), Targets::List(vec![1, 2]));
+        assert_eq!(
+            s.push_targets(&s.push[2]).unwrap(),
+            Targets::List(vec![1, 2])
+        );
         let bad = format!("{EXAMPLE}\n[[push]]\nat_s = 5\nnode = \"some\"\n");
         assert!(Scenario::from_toml(&bad).is_err());
     }

@@ -27,7 +27,10 @@ pub const STILL_TEMP: i32 = 2500;
 
 /// The sample a sensor produces.
 pub fn sample(seed: u64, origin: u16, epoch: u32, sensor: u8, seq: u32) -> QuantSample {
-    let h1 = mix64(seed ^ mix64((u64::from(origin) << 40) ^ (u64::from(sensor) << 32) ^ u64::from(epoch)) ^ u64::from(seq));
+    let h1 = mix64(
+        seed ^ mix64((u64::from(origin) << 40) ^ (u64::from(sensor) << 32) ^ u64::from(epoch))
+            ^ u64::from(seq),
+    );
     let h2 = mix64(h1);
     QuantSample {
         accel: [

@@ -30,7 +30,13 @@ mod tests {
             sender: 3,
             receiver: None,
             link_seq: 0,
-            message: Message::Beacon(Beacon { rank: 32, hops: 2, parent: Some(2), seq: 9, boot_epoch: 1 }),
+            message: Message::Beacon(Beacon {
+                rank: 32,
+                hops: 2,
+                parent: Some(2),
+                seq: 9,
+                boot_epoch: 1,
+            }),
         };
         let bytes = borelink_proto::encode_frame(&frame).unwrap();
         assert!(decodes(&bytes));
@@ -43,7 +49,9 @@ mod tests {
 
     #[test]
     fn payload_is_the_encoded_sample_block() {
-        let s: Vec<_> = (0..10).map(|i| crate::traffic::sample(1, 1, 1, 0, i)).collect();
+        let s: Vec<_> = (0..10)
+            .map(|i| crate::traffic::sample(1, 1, 1, 0, i))
+            .collect();
         let bits = payload_bits(&s);
         assert!(bits > 0 && bits < 10 * 7 * 32, "{bits}");
     }

@@ -50,7 +50,13 @@ fn backlog_drains_within_the_bound_after_faults_heal() {
     for seed in 0..5 {
         let r = borelink_sim::run(&sc, Some(seed)).unwrap();
         assert!(r.passed, "seed {seed}: {:?}", r.failures);
-        assert_eq!(r.samples_in_flight, 0, "seed {seed}: backlog not drained by {} s\n{}", r.sim_seconds, r.to_text());
+        assert_eq!(
+            r.samples_in_flight,
+            0,
+            "seed {seed}: backlog not drained by {} s\n{}",
+            r.sim_seconds,
+            r.to_text()
+        );
         assert!(
             r.last_delivery_s - healed <= DRAIN_BOUND_S,
             "seed {seed}: drained {} s after healing (bound {DRAIN_BOUND_S} s)",
@@ -58,7 +64,10 @@ fn backlog_drains_within_the_bound_after_faults_heal() {
         );
         // Only the crash may lose samples (what node 9 held in RAM).
         for (reason, n) in &r.samples_lost {
-            assert_eq!(reason, "origin_crashed", "seed {seed}: {n} lost to {reason}");
+            assert_eq!(
+                reason, "origin_crashed",
+                "seed {seed}: {n} lost to {reason}"
+            );
         }
     }
 }

@@ -10,14 +10,26 @@ fn two_hundred_seeds_pass_the_checker() {
     let mut lost_any = 0;
     for seed in 0..200u64 {
         let r = borelink_sim::run(&sc, Some(seed)).expect("runs");
-        assert!(r.passed, "seed {seed}: checker failed: {:?}\n{}", r.failures, r.to_text());
+        assert!(
+            r.passed,
+            "seed {seed}: checker failed: {:?}\n{}",
+            r.failures,
+            r.to_text()
+        );
         assert_eq!(r.samples_unaccounted, 0, "seed {seed}");
         assert_eq!(r.duplicates_delivered, 0, "seed {seed}");
         assert_eq!(r.frames_corrupted_undetected, 0, "seed {seed}");
         let p = &r.pushes;
         assert!(p.sent >= 8, "seed {seed}: {p:?}");
-        assert_eq!(p.pending, 0, "seed {seed}: a push neither applied nor failed: {p:?}");
-        assert_eq!(p.applied + p.rejected + p.failed, p.sent, "seed {seed}: {p:?}");
+        assert_eq!(
+            p.pending, 0,
+            "seed {seed}: a push neither applied nor failed: {p:?}"
+        );
+        assert_eq!(
+            p.applied + p.rejected + p.failed,
+            p.sent,
+            "seed {seed}: {p:?}"
+        );
         assert_eq!(p.rejected, 0, "seed {seed}: {p:?}");
         crashes += r.faults.crashes;
         lost_any += u64::from(!r.samples_lost.is_empty());
