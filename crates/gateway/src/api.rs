@@ -127,6 +127,12 @@ pub fn router(state: ApiState) -> Router {
         .route("/api/v1/pushes/{id}", get(get_push))
         .route("/metrics", get(get_metrics))
         .fallback(|| async { ApiError::not_found("no such endpoint") })
+        .method_not_allowed_fallback(|| async {
+            ApiError::new(
+                StatusCode::METHOD_NOT_ALLOWED,
+                "method not allowed on this endpoint",
+            )
+        })
         .with_state(state)
 }
 

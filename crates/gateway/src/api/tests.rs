@@ -153,6 +153,9 @@ async fn node_errors_are_json_4xx() {
     let (code, body, _) = call(&f.router, "GET", "/api/v1/nodes/abc", None).await;
     assert_eq!(code, StatusCode::BAD_REQUEST);
     assert!(json_of(&body)["error"].is_string());
+    let (code, body, _) = call(&f.router, "GET", "/api/v1/nodes/1/params", None).await;
+    assert_eq!(code, StatusCode::METHOD_NOT_ALLOWED);
+    assert!(json_of(&body)["error"].is_string());
     let (code, body, _) = call(&f.router, "GET", "/api/v1/nope", None).await;
     assert_eq!(code, StatusCode::NOT_FOUND);
     assert!(json_of(&body)["error"].is_string());
