@@ -24,6 +24,9 @@ const MAX_EVENTS: usize = 4096;
 #[derive(Clone, Debug)]
 pub(crate) struct ParamMemo {
     pub key: (u8, Triad, u64),
+    /// The set's signature: it covers the whole body, so a different body with a version
+    /// already seen is a different set (handed to the owner, never answered from memory).
+    pub signature: Option<borelink_proto::Signature>,
     pub ack: Option<ParamAck>,
 }
 
@@ -205,7 +208,12 @@ impl Node {
 
     fn on_params(&mut self, set: borelink_proto::ParamSet) {
         let key = (set.body.sensor, set.body.triad, set.body.version);
-        if let Some(memo) = self.params.iter().find(|m| m.key == key) {
+        let signature = Some(set.signature);
+        if let Some(memo) = self
+            .params
+            .iter()
+            .find(|m| m.key == key && m.signature == signature)
+        {
             // A retry: re-acknowledge with the owner's answer, or wait for it.
             if let Some(ack) = memo.ack.clone() {
                 self.enqueue(Message::ParamAck(ack), self.config.id, Dest::Up, 0);
@@ -215,7 +223,11 @@ impl Node {
         if self.params.len() >= RECENT_PARAMS {
             self.params.pop_front();
         }
-        self.params.push_back(ParamMemo { key, ack: None });
+        self.params.push_back(ParamMemo {
+            key,
+            signature,
+            ack: None,
+        });
         self.stats.params_received += 1;
         self.push_event(NodeEvent::ParamsReceived(set));
     }
@@ -536,7 +548,14 @@ impl Node {
     pub fn param_result(&mut self, now: Instant, ack: ParamAck) {
         let _ = now;
         let key = (ack.sensor, ack.triad, ack.version);
-        if let Some(memo) = self.params.iter_mut().find(|m| m.key == key) {
+        // The owner answers sets in the order they were handed over: the newest unanswered
+        // memo with this key is the one this verdict belongs to.
+        if let Some(memo) = self
+            .params
+            .iter_mut()
+            .rev()
+            .find(|m| m.key == key && m.ack.is_none())
+        {
             memo.ack = Some(ack.clone());
         } else {
             if self.params.len() >= RECENT_PARAMS {
@@ -544,6 +563,7 @@ impl Node {
             }
             self.params.push_back(ParamMemo {
                 key,
+                signature: None,
                 ack: Some(ack.clone()),
             });
         }

@@ -200,3 +200,47 @@ fn duplicate_parameter_sets_are_applied_once_and_re_acknowledged() {
     );
     assert_eq!(sent_acks(&mut n, Instant(7)), 1);
 }
+
+#[test]
+fn a_different_set_with_a_seen_version_goes_to_the_owner() {
+    let mut n = Node::new(NodeConfig::new(3), 1, Instant::ZERO);
+    let beacon = Message::Beacon(Beacon {
+        rank: 0,
+        hops: 0,
+        parent: None,
+        seq: 1,
+        boot_epoch: 1,
+    });
+    n.handle_frame(Instant(1), &frame(0, None, 0, beacon));
+    let genuine = harness::param_set(3, 4);
+    n.handle_frame(
+        Instant(2),
+        &frame(0, Some(3), 100, Message::Params(genuine.clone())),
+    );
+    n.param_result(
+        Instant(3),
+        ParamAck {
+            node: 3,
+            sensor: 0,
+            triad: Triad::Accel,
+            version: 4,
+            digest: [9; 16],
+            outcome: ParamOutcome::Applied,
+        },
+    );
+    // Same (sensor, triad, version), different body: never answered from memory.
+    let mut forged = genuine.clone();
+    forged.body.b[0] += 1.0;
+    forged.signature.0[0] ^= 1;
+    n.handle_frame(
+        Instant(4),
+        &frame(0, Some(3), 101, Message::Params(forged.clone())),
+    );
+    let received: Vec<_> = std::iter::from_fn(|| n.poll_event())
+        .filter_map(|e| match e {
+            NodeEvent::ParamsReceived(s) => Some(s),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(received, vec![genuine, forged]);
+}
