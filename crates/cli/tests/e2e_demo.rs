@@ -144,3 +144,88 @@ fn demo_rejects_bad_arguments() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--duration"));
 }
+
+/// The pid of the process running in `cwd` whose command line has `arg`.
+fn find_pid(cwd: &Path, arg: &str) -> Option<i32> {
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(dir) = std::fs::read_link(e.path().join("cwd")) else {
+            continue;
+        };
+        let cmdline = std::fs::read(e.path().join("cmdline")).unwrap_or_default();
+        let has_arg = cmdline.split(|b| *b == 0).any(|a| a == arg.as_bytes());
+        if dir == cwd && has_arg {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+#[test]
+fn demo_reports_a_child_that_dies_and_fails() {
+    let tmp = TempDir::new("demo-childdeath");
+    let keep = tmp.path.join("world");
+    let mut child = Command::new(bin())
+        .args([
+            "demo",
+            "--nodes",
+            "2",
+            "--duration",
+            "300",
+            "--json",
+            "--keep-dir",
+        ])
+        .arg(&keep)
+        .current_dir(&tmp.path)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let pid = loop {
+        assert!(
+            Instant::now() < deadline,
+            "node-2 of the demo never started"
+        );
+        assert!(child.try_wait().unwrap().is_none(), "demo exited early");
+        if let Some(pid) = keep
+            .canonicalize()
+            .ok()
+            .and_then(|k| find_pid(&k, "node-2.toml"))
+        {
+            break pid;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    std::thread::sleep(Duration::from_secs(2));
+    // SAFETY: plain syscall; the pid is the demo's node-2 child, found just now.
+    unsafe {
+        libc::kill(pid, libc::SIGKILL);
+    }
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("demo did not stop within 30 s of losing a child");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success(), "a dead child fails the demo");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let v: Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(v["ended_by"], "child exited", "{v:#}");
+    assert_eq!(v["ok"], false);
+    let problems = v["problems"].to_string();
+    assert!(problems.contains("node-2 exited early"), "{problems}");
+    assert!(problems.contains("node-2.log"), "names the log: {problems}");
+    for p in v["processes"].as_array().unwrap() {
+        assert!(
+            !Path::new(&format!("/proc/{}", p["pid"])).exists(),
+            "{p} still alive"
+        );
+    }
+}
