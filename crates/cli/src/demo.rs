@@ -508,6 +508,7 @@ fn supervise(
             samples_lost: u("samples_lost").unwrap_or(0),
             gaps: u("gaps").unwrap_or(0),
             duplicates: u("duplicates").unwrap_or(0),
+            frames_dropped: u("frames_dropped").unwrap_or(0),
             push_id: p.push_id,
             push_state: p.push_state.clone(),
             push_reason: p.push_reason.clone(),
@@ -540,6 +541,7 @@ fn supervise(
         s.samples_stored += ns.samples_stored;
         s.samples_lost += ns.samples_lost;
         s.duplicates += ns.duplicates;
+        s.frames_dropped_at_nodes += ns.frames_dropped;
         s.nodes_seen += usize::from(ns.seen);
         if let Some(e) = ns.accel_error_after_mg {
             s.max_accel_error_after_mg = Some(s.max_accel_error_after_mg.map_or(e, |m| m.max(e)));

@@ -18,6 +18,9 @@ pub struct NodeSummary {
     pub samples_lost: u64,
     pub gaps: u64,
     pub duplicates: u64,
+    /// Frames the node dropped (queue full, no route, retries exhausted, ...) from its last
+    /// status; recovered end to end unless the samples show up in `samples_lost`.
+    pub frames_dropped: u64,
     /// Push of the node's true accelerometer M and b.
     pub push_id: Option<i64>,
     pub push_state: Option<String>,
@@ -52,6 +55,8 @@ pub struct Summary {
     pub duplicates: u64,
     pub losses_by_reason: BTreeMap<String, u64>,
     pub frames_dropped_by_reason: BTreeMap<String, u64>,
+    /// Sum of the nodes' `frames_dropped`.
+    pub frames_dropped_at_nodes: u64,
     pub pushes_applied: usize,
     pub pushes_failed: usize,
     pub pushes_pending: usize,
@@ -164,6 +169,13 @@ impl Summary {
                 s,
                 "frames dropped at the gateway (recovered by retransmission): {}",
                 list.join(", ")
+            );
+        }
+        if self.frames_dropped_at_nodes > 0 {
+            let _ = writeln!(
+                s,
+                "frames dropped at the nodes (recovered end to end): {}",
+                self.frames_dropped_at_nodes
             );
         }
         for p in &self.problems {
