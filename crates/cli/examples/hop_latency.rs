@@ -82,7 +82,7 @@ fn run(a: &Args) -> Result<(), String> {
         a.secs
     );
     println!(
-        "{:>6} {:>4} {:>6} {:>10} {:>10} {:>10} {:>10} {:>12} {:>12} {:>6}",
+        "{:>6} {:>4} {:>6} {:>10} {:>10} {:>10} {:>10} {:>12} {:>12} {:>6} {:>7} {:>5}",
         "relays",
         "hops",
         "n",
@@ -92,14 +92,16 @@ fn run(a: &Args) -> Result<(), String> {
         "max µs",
         "median/hop",
         "p99/hop",
-        "undel"
+        "undel",
+        "warm s",
+        "cwnd"
     );
     for r in 0..=a.max_relays {
         let row = chain(bin.as_deref(), r, a)?;
         let hops = (r + 1) as f64;
         let q = |x: f64| quantile(&row.latencies, x).map_or(f64::NAN, us);
         println!(
-            "{:>6} {:>4} {:>6} {:>10.0} {:>10.0} {:>10.0} {:>10.0} {:>12.0} {:>12.0} {:>6}",
+            "{:>6} {:>4} {:>6} {:>10.0} {:>10.0} {:>10.0} {:>10.0} {:>12.0} {:>12.0} {:>6} {:>7.1} {:>5}",
             r,
             r + 1,
             row.latencies.len(),
@@ -109,7 +111,9 @@ fn run(a: &Args) -> Result<(), String> {
             q(1.0),
             q(0.5) / hops,
             q(0.99) / hops,
-            row.undelivered
+            row.undelivered,
+            row.warmup.as_secs_f64(),
+            row.cwnd
         );
     }
     println!("load average {} (after)", loadavg());
@@ -119,6 +123,8 @@ fn run(a: &Args) -> Result<(), String> {
 struct Row {
     latencies: Vec<Duration>,
     undelivered: usize,
+    warmup: Duration,
+    cwnd: u64,
 }
 
 /// One chain with `r` relay daemons; the origin is node `r + 1`.
@@ -164,12 +170,32 @@ fn chain(bin: Option<&Path>, r: usize, a: &Args) -> Result<Row, String> {
     let joined = wait_until(Duration::from_secs(30), || {
         shared.delivered.load(Ordering::Relaxed) > 0 || kids.check_alive().is_err()
     });
+    let warmup = std::cell::Cell::new(Duration::ZERO);
     let outcome = (|| {
         kids.check_alive()?;
         if !joined {
             return Err(format!("{r} relays: nothing delivered within 30 s"));
         }
-        std::thread::sleep(Duration::from_secs(1));
+        // Warm-up: at least 2 s, and until the origin's backlog is gone (the end-to-end
+        // window starts at 8 batches and grows per ack round; until then batches wait in
+        // the origin's ring), held for 1 s.
+        let t = std::time::Instant::now();
+        let mut calm_since = None;
+        let settled = wait_until(Duration::from_secs(40), || {
+            let backlog =
+                shared.submitted.load(Ordering::Relaxed) - shared.delivered.load(Ordering::Relaxed);
+            if backlog > 2 * SAMPLES_PER_BATCH as u64 {
+                calm_since = None;
+            } else if calm_since.is_none() {
+                calm_since = Some(std::time::Instant::now());
+            }
+            t.elapsed() >= Duration::from_secs(2)
+                && calm_since.is_some_and(|c| c.elapsed() >= Duration::from_secs(1))
+        });
+        if !settled {
+            return Err(format!("{r} relays: origin backlog did not drain in 40 s"));
+        }
+        warmup.set(t.elapsed());
         set_recording(&shared, true);
         std::thread::sleep(Duration::from_secs(a.secs));
         set_recording(&shared, false);
@@ -185,6 +211,8 @@ fn chain(bin: Option<&Path>, r: usize, a: &Args) -> Result<Row, String> {
     Ok(Row {
         latencies: book.samples.clone(),
         undelivered: book.undelivered(),
+        warmup: warmup.get(),
+        cwnd: shared.cwnd.load(Ordering::Relaxed),
     })
 }
 
@@ -203,8 +231,12 @@ mod tests {
         let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
         let a = parse_args(&s(&["--max-relays", "1", "--interval-ms", "20"])).unwrap();
         assert_eq!((a.max_relays, a.interval_ms, a.secs), (1, 20, 10));
-        assert!(parse_args(&s(&["--bogus"])).unwrap_err().contains("--bogus"));
-        assert!(parse_args(&s(&["--secs", "-1"])).unwrap_err().contains("-1"));
+        assert!(parse_args(&s(&["--bogus"]))
+            .unwrap_err()
+            .contains("--bogus"));
+        assert!(parse_args(&s(&["--secs", "-1"]))
+            .unwrap_err()
+            .contains("-1"));
     }
 
     /// The zero-relay chain runs without any daemon and times batches end to end.

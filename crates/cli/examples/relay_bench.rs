@@ -263,10 +263,11 @@ fn relay(bin: &std::path::Path, a: &Args) -> Result<Relay, String> {
     let status = control(spec.control, "status").unwrap_or_else(|| "n/a".into());
     let alive = kids.check_alive();
     stop(&shared);
-    let (gstats, ostats) = (
+    let (gstats, orep) = (
         g.join().map_err(|_| "gateway thread panicked")?,
         o.join().map_err(|_| "origin thread panicked")?,
     );
+    let ostats = orep.stats;
     alive?;
     let dt = t1.duration_since(t0).as_secs_f64();
     let sps = (d1 - d0) as f64 / dt;
@@ -292,11 +293,21 @@ fn relay(bin: &std::path::Path, a: &Args) -> Result<Relay, String> {
         a.ack_interval_ms,
         a.backlog
     );
-    println!("  relay {}; bench (origin + gateway) {}", pct(rc0, rc1), pct(bc0, bc1));
+    println!(
+        "  relay {}; bench (origin + gateway) {}",
+        pct(rc0, rc1),
+        pct(bc0, bc1)
+    );
     println!(
         "  origin: frames sent {}, link retransmissions {}, e2e resends {}, drops {:?}",
         ostats.frames_sent, ostats.retransmissions, ostats.e2e_resends, ostats.dropped
     );
+    for n in &orep.neighbors {
+        println!(
+            "  origin -> neighbour {}: srtt {:?}, rto {:?}, link cost {} (ETX x16); e2e cwnd {:.1} batches, {} in the network",
+            n.id, n.srtt, n.rto, n.link_cost, orep.cwnd.0, orep.cwnd.1
+        );
+    }
     println!(
         "  gateway: samples delivered {}, duplicate samples {}, lost {:?}, e2e acks {}, link acks {}",
         gstats.samples_delivered,
@@ -317,7 +328,10 @@ fn forwarder(args: &[String]) -> ExitCode {
     let parse = |s: &String| s.parse::<SocketAddr>();
     let (Some(bind), Ok(targets)) = (
         args.first().and_then(|s| parse(s).ok()),
-        args.iter().skip(1).map(parse).collect::<Result<Vec<_>, _>>(),
+        args.iter()
+            .skip(1)
+            .map(parse)
+            .collect::<Result<Vec<_>, _>>(),
     ) else {
         eprintln!("usage: relay_bench --forwarder BIND TARGET [TARGET...]");
         return ExitCode::from(2);
@@ -390,7 +404,9 @@ mod tests {
         assert!(parse_args(&s(&["--frobnicate"]))
             .unwrap_err()
             .contains("--frobnicate"));
-        assert!(parse_args(&s(&["--window", "x"])).unwrap_err().contains("x"));
+        assert!(parse_args(&s(&["--window", "x"]))
+            .unwrap_err()
+            .contains("x"));
     }
 
     /// The forwarder loop in-process: every datagram reaches every target unchanged.

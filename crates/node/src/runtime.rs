@@ -234,6 +234,16 @@ impl NodeRuntime {
                     Ok(bytes) => {
                         let now = self.now();
                         self.net.handle_frame(now, &bytes);
+                        // Frames already waiting are handled before transmitting, so the
+                        // machine acknowledges a burst with one link ack (ACK_EVERY) instead
+                        // of one ack per frame; errors are left to the next `recv`.
+                        for _ in 0..RX_BURST {
+                            let Some(Ok(bytes)) = ready_now(self.link.recv()) else {
+                                break;
+                            };
+                            let now = self.now();
+                            self.net.handle_frame(now, &bytes);
+                        }
                     }
                     Err(borelink_link::LinkError::Closed) => {
                         tracing::error!("link closed");
@@ -466,6 +476,19 @@ impl NodeRuntime {
             sensors,
         };
         self.net.submit_status(now, status);
+    }
+}
+
+/// Most extra frames handled after one `recv` before the machine transmits.
+const RX_BURST: usize = 32;
+
+/// Polls `f` once: its output if it is ready right now (cancel-safe futures only).
+fn ready_now<F: Future>(f: F) -> Option<F::Output> {
+    let mut f = std::pin::pin!(f);
+    let mut cx = std::task::Context::from_waker(std::task::Waker::noop());
+    match f.as_mut().poll(&mut cx) {
+        std::task::Poll::Ready(v) => Some(v),
+        std::task::Poll::Pending => None,
     }
 }
 

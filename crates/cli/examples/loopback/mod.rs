@@ -16,7 +16,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use borelink_net::{Gateway, GatewayConfig, GatewayEvent, GatewayStats, Node, NodeConfig};
-use borelink_net::{NodeStats, Transmit};
+use borelink_net::{NeighborInfo, NodeStats, Transmit};
 use borelink_proto::{Message, NodeId, QuantSample, SampleBatch, SampleKind, Samples};
 
 /// Samples per batch: the real frame size the issue asks for (a 10-sample batch).
@@ -114,6 +114,10 @@ pub struct Shared {
     pub delivered: AtomicU64,
     /// Samples of every other origin (the relays' own minimal sensors).
     pub delivered_other: AtomicU64,
+    /// Samples the origin has submitted to its machine so far.
+    pub submitted: AtomicU64,
+    /// The origin's end-to-end congestion window (batches), as last seen.
+    pub cwnd: AtomicU64,
     pub latency: Mutex<LatencyBook>,
 }
 
@@ -134,7 +138,11 @@ impl LatencyBook {
 
     fn delivered(&mut self, first_seq: u32, n: u32, at: Instant) {
         let end = first_seq.saturating_add(n);
-        let keys: Vec<u32> = self.pending.range(first_seq..end).map(|(k, _)| *k).collect();
+        let keys: Vec<u32> = self
+            .pending
+            .range(first_seq..end)
+            .map(|(k, _)| *k)
+            .collect();
         for k in keys {
             if let Some(t) = self.pending.remove(&k) {
                 self.samples.push(at.saturating_duration_since(t));
@@ -198,7 +206,7 @@ pub fn spawn_origin(
     cfg: NodeConfig,
     load: Load,
     shared: Arc<Shared>,
-) -> JoinHandle<NodeStats> {
+) -> JoinHandle<OriginReport> {
     std::thread::spawn(move || {
         let t0 = Instant::now();
         let mut sensor = StillSensor::new(cfg.id, u64::from(cfg.id));
@@ -212,6 +220,9 @@ pub fn spawn_origin(
                     while node.unacked_samples() + SAMPLES_PER_BATCH as u64 <= backlog_samples {
                         let now = machine_now(t0);
                         node.submit_samples(now, sensor.batch(now.as_micros() / 1000));
+                        shared
+                            .submitted
+                            .fetch_add(SAMPLES_PER_BATCH as u64, Ordering::Relaxed);
                     }
                 }
                 Load::Periodic { interval } if joined && Instant::now() >= next_submit => {
@@ -221,6 +232,9 @@ pub fn spawn_origin(
                         book.submitted(b.first_seq, Instant::now());
                     }
                     node.submit_samples(now, b);
+                    shared
+                        .submitted
+                        .fetch_add(SAMPLES_PER_BATCH as u64, Ordering::Relaxed);
                     next_submit += interval;
                     if next_submit < Instant::now() {
                         next_submit = Instant::now() + interval;
@@ -233,6 +247,9 @@ pub fn spawn_origin(
                 send_all(&sock, &peers, &t);
             }
             while node.poll_event().is_some() {}
+            shared
+                .cwnd
+                .store(node.e2e_window().0 as u64, Ordering::Relaxed);
             let mut wait = wait_for(node.poll_timeout(), machine_now(t0));
             if let Load::Periodic { .. } = load {
                 wait = wait.min(next_submit.saturating_duration_since(Instant::now()));
@@ -245,8 +262,20 @@ pub fn spawn_origin(
                 node.handle_timeout(now);
             }
         }
-        node.stats()
+        OriginReport {
+            stats: node.stats(),
+            neighbors: node.neighbors(),
+            cwnd: node.e2e_window(),
+        }
     })
+}
+
+/// What the origin machine reports when it stops.
+pub struct OriginReport {
+    pub stats: NodeStats,
+    pub neighbors: Vec<NeighborInfo>,
+    /// End-to-end congestion window (batches) and batches in the network.
+    pub cwnd: (f64, usize),
 }
 
 /// Runs the gateway machine on `sock` until `shared.stop`, counting the samples of `track`.
@@ -595,7 +624,7 @@ mod tests {
             shared.delivered.load(Ordering::Relaxed) >= 100
         });
         shared.stop.store(true, Ordering::Relaxed);
-        let (gstats, ostats) = (g.join().unwrap(), o.join().unwrap());
+        let (gstats, ostats) = (g.join().unwrap(), o.join().unwrap().stats);
         assert!(ok, "delivered {}", shared.delivered.load(Ordering::Relaxed));
         assert!(gstats.samples_delivered >= 100);
         assert!(ostats.frames_sent >= 10);
