@@ -344,7 +344,7 @@ impl Sim {
                 continue; // not inserted yet
             }
             let n = self.pushes.len() as u64;
-            let triad = if n % 2 == 0 {
+            let triad = if n & 1 == 0 {
                 Triad::Accel
             } else {
                 Triad::Gyro

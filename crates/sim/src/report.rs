@@ -181,7 +181,7 @@ impl Sim {
                 (Some((t, true)), _) => {
                     applied += 1;
                     lat.push(t - p.sent_at);
-                    if slowest.map_or(true, |(l, _)| t - p.sent_at > l) {
+                    if !matches!(slowest, Some((l, _)) if t - p.sent_at <= l) {
                         slowest = Some((t - p.sent_at, p.target));
                     }
                 }
