@@ -15,7 +15,11 @@ mod solve;
 mod status;
 
 #[derive(Parser)]
-#[command(name = "borelink", version, about = "Drill-string IMU telemetry, calibration and network tools")]
+#[command(
+    name = "borelink",
+    version,
+    about = "Drill-string IMU telemetry, calibration and network tools"
+)]
 struct Cli {
     /// Log output format.
     #[arg(long, global = true, value_enum, default_value_t = logging::LogFormat::Text)]
