@@ -28,6 +28,7 @@ use std::time::Duration;
 
 use loopback::*;
 
+#[derive(Debug)]
 struct Args {
     bin: Option<PathBuf>,
     secs: u64,

@@ -36,6 +36,7 @@ use std::time::{Duration, Instant};
 
 use loopback::*;
 
+#[derive(Debug)]
 struct Args {
     bin: Option<PathBuf>,
     secs: u64,
