@@ -521,3 +521,41 @@ pub async fn shutdown_signal() {
         let _ = tokio::signal::ctrl_c().await;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::ready_now;
+
+    /// The burst drain of the daemon loop: `ready_now(link.recv())` returns each datagram
+    /// already waiting, then `None` without blocking, and a later `recv` still gets the next.
+    #[tokio::test]
+    async fn ready_now_drains_waiting_datagrams_without_blocking() {
+        assert_eq!(ready_now(async { 7 }), Some(7));
+        assert_eq!(ready_now(std::future::pending::<()>()), None);
+        let rx = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let tx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let to = rx.local_addr().unwrap();
+        let mut buf = [0u8; 16];
+        assert!(ready_now(rx.recv_from(&mut buf)).is_none());
+        for i in 0..3u8 {
+            tx.send_to(&[i], to).unwrap();
+        }
+        // The first arrives through the normal (waking) path, like the loop's select.
+        let (n, _) = rx.recv_from(&mut buf).await.unwrap();
+        assert_eq!(&buf[..n], &[0]);
+        let mut drained = Vec::new();
+        for _ in 0..50 {
+            match ready_now(rx.recv_from(&mut buf)) {
+                Some(Ok((n, _))) => drained.push(buf[..n].to_vec()),
+                _ if drained.len() == 2 => break,
+                // Loopback delivery is synchronous, but let the reactor see readiness.
+                _ => tokio::task::yield_now().await,
+            }
+        }
+        assert_eq!(drained, vec![vec![1u8], vec![2u8]]);
+        assert!(ready_now(rx.recv_from(&mut buf)).is_none());
+        tx.send_to(&[9], to).unwrap();
+        let (n, _) = rx.recv_from(&mut buf).await.unwrap();
+        assert_eq!(&buf[..n], &[9]);
+    }
+}
