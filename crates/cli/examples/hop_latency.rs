@@ -83,7 +83,7 @@ fn run(a: &Args) -> Result<(), String> {
         a.secs
     );
     println!(
-        "{:>6} {:>4} {:>6} {:>10} {:>10} {:>10} {:>10} {:>12} {:>12} {:>6} {:>7} {:>5}",
+        "{:>6} {:>4} {:>6} {:>10} {:>10} {:>10} {:>10} {:>12} {:>12} {:>6} {:>7} {:>5} {:>5} {:>5}",
         "relays",
         "hops",
         "n",
@@ -95,14 +95,16 @@ fn run(a: &Args) -> Result<(), String> {
         "p99/hop",
         "undel",
         "warm s",
-        "cwnd"
+        "cwnd",
+        "oretx",
+        "gdup"
     );
     for r in 0..=a.max_relays {
         let row = chain(bin.as_deref(), r, a)?;
         let hops = (r + 1) as f64;
         let q = |x: f64| quantile(&row.latencies, x).map_or(f64::NAN, us);
         println!(
-            "{:>6} {:>4} {:>6} {:>10.0} {:>10.0} {:>10.0} {:>10.0} {:>12.0} {:>12.0} {:>6} {:>7.1} {:>5}",
+            "{:>6} {:>4} {:>6} {:>10.0} {:>10.0} {:>10.0} {:>10.0} {:>12.0} {:>12.0} {:>6} {:>7.1} {:>5} {:>5} {:>5}",
             r,
             r + 1,
             row.latencies.len(),
@@ -114,7 +116,9 @@ fn run(a: &Args) -> Result<(), String> {
             q(0.99) / hops,
             row.undelivered,
             row.warmup.as_secs_f64(),
-            row.cwnd
+            row.cwnd,
+            row.origin_retx,
+            row.gateway_dups
         );
     }
     println!("load average {} (after)", loadavg());
@@ -126,6 +130,9 @@ struct Row {
     undelivered: usize,
     warmup: Duration,
     cwnd: u64,
+    /// Link retransmissions by the origin, duplicate frames dropped by the gateway.
+    origin_retx: u64,
+    gateway_dups: u64,
 }
 
 /// One chain with `r` relay daemons; the origin is node `r + 1`.
@@ -205,8 +212,8 @@ fn chain(bin: Option<&Path>, r: usize, a: &Args) -> Result<Row, String> {
         kids.check_alive()
     })();
     shared.stop.store(true, Ordering::Relaxed);
-    let _ = g.join();
-    let _ = o.join();
+    let gstats = g.join().map_err(|_| "gateway thread panicked")?;
+    let orep = o.join().map_err(|_| "origin thread panicked")?;
     outcome?;
     let book = shared.latency.lock().map_err(|_| "latency book poisoned")?;
     Ok(Row {
@@ -214,6 +221,8 @@ fn chain(bin: Option<&Path>, r: usize, a: &Args) -> Result<Row, String> {
         undelivered: book.undelivered(),
         warmup: warmup.get(),
         cwnd: shared.cwnd.load(Ordering::Relaxed),
+        origin_retx: orep.stats.retransmissions,
+        gateway_dups: gstats.dropped.duplicate,
     })
 }
 
