@@ -80,6 +80,24 @@ impl Gateway {
     }
 
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
+        // Overheard unicast between nodes: the header (sender alive) is all we use.
+        let header = match wire::decode_header(bytes) {
+            Ok(h) => h,
+            Err(_) => {
+                self.drop_counted(DropReason::Corrupt);
+                return;
+            }
+        };
+        if header.sender == GATEWAY_ID {
+            return;
+        }
+        if wire::overheard(&header, GATEWAY_ID) {
+            self.stats.frames_received += 1;
+            for item in self.links.heard(now, header.sender, &[]) {
+                self.push_down(item);
+            }
+            return;
+        }
         let frame = match wire::decode(bytes) {
             Ok(f) => f,
             Err(_) => {

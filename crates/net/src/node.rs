@@ -109,6 +109,24 @@ impl Node {
 
     /// A frame heard on the medium (datagram form, framing included).
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
+        let me = self.config.id;
+        // A unicast frame for another node only tells us its sender is alive: check the
+        // header alone and never parse the message (most receptions are overheard).
+        let header = match wire::decode_header(bytes) {
+            Ok(h) => h,
+            Err(_) => {
+                self.drop_counted(DropReason::Corrupt);
+                return;
+            }
+        };
+        if header.sender == me {
+            return;
+        }
+        if wire::overheard(&header, me) {
+            self.stats.frames_received += 1;
+            self.heard(now, header.sender);
+            return;
+        }
         let frame = match wire::decode(bytes) {
             Ok(f) => f,
             Err(_) => {
@@ -116,21 +134,8 @@ impl Node {
                 return;
             }
         };
-        let me = self.config.id;
-        if frame.sender == me {
-            return;
-        }
         self.stats.frames_received += 1;
-        let protect: Vec<NodeId> = self
-            .parent
-            .iter()
-            .chain(self.backup.iter())
-            .copied()
-            .collect();
-        let evicted = self.links.heard(now, frame.sender, &protect);
-        for item in evicted {
-            self.requeue(item);
-        }
+        self.heard(now, frame.sender);
         match (frame.receiver, frame.message) {
             (None, Message::Beacon(b)) => self.on_beacon(now, frame.sender, &b),
             (Some(r), Message::LinkAck(ack)) if r == me => {
@@ -144,6 +149,20 @@ impl Node {
                 self.dispatch(now, frame.sender, msg);
             }
             _ => {}
+        }
+    }
+
+    /// `sender` was heard on the medium: refresh its link (evictions are requeued).
+    fn heard(&mut self, now: Instant, sender: NodeId) {
+        let protect: Vec<NodeId> = self
+            .parent
+            .iter()
+            .chain(self.backup.iter())
+            .copied()
+            .collect();
+        let evicted = self.links.heard(now, sender, &protect);
+        for item in evicted {
+            self.requeue(item);
         }
     }
 

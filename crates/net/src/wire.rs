@@ -3,7 +3,7 @@
 //! the bit rate (serialisation time of a frame).
 
 use crate::Duration;
-use borelink_proto::{Frame, Message, NodeId, PROTOCOL_VERSION};
+use borelink_proto::{Frame, FrameHeader, Message, NodeId, PROTOCOL_VERSION};
 
 /// Why received bytes were not a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -28,6 +28,17 @@ pub fn decode(bytes: &[u8]) -> Result<Frame, WireError> {
         return Err(WireError::Version(frame.version));
     }
     Ok(frame)
+}
+
+/// Decode only the header of one datagram (COBS, CRC and version checked, message not
+/// parsed): enough for a frame overheard on the way to another node.
+pub fn decode_header(bytes: &[u8]) -> Result<FrameHeader, WireError> {
+    borelink_proto::decode_datagram_header(bytes).map_err(|_| WireError::Malformed)
+}
+
+/// The header says the frame is unicast to someone other than `me`.
+pub fn overheard(header: &FrameHeader, me: NodeId) -> bool {
+    header.receiver.is_some_and(|r| r != me)
 }
 
 /// Build a frame with this machine's header.

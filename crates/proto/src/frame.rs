@@ -13,7 +13,7 @@ use crc::{Crc, CRC_32_ISCSI};
 
 use crate::cobs;
 use crate::message::{
-    Frame, Message, ParamBody, MAX_SACK_RANGES, MAX_SENSORS_PER_NODE, PROTOCOL_VERSION,
+    Frame, Message, NodeId, ParamBody, MAX_SACK_RANGES, MAX_SENSORS_PER_NODE, PROTOCOL_VERSION,
 };
 use crate::samples::MAX_SAMPLES_PER_BATCH;
 
@@ -147,8 +147,9 @@ pub fn encode_frame_into(frame: &Frame, out: &mut Vec<u8>) -> Result<(), EncodeE
     Ok(())
 }
 
-/// Decodes a COBS block (no delimiter) in place and parses the frame.
-pub(crate) fn decode_block(block: &mut [u8]) -> Result<Frame, DecodeError> {
+/// Decodes a COBS block (no delimiter) in place and checks length, CRC and version; returns
+/// the postcard body (without the CRC).
+fn checked_body(block: &mut [u8]) -> Result<&[u8], DecodeError> {
     if block.is_empty() {
         return Err(DecodeError::Empty);
     }
@@ -172,6 +173,12 @@ pub(crate) fn decode_block(block: &mut [u8]) -> Result<Frame, DecodeError> {
     if body[0] != PROTOCOL_VERSION {
         return Err(DecodeError::UnsupportedVersion(body[0]));
     }
+    Ok(body)
+}
+
+/// Decodes a COBS block (no delimiter) in place and parses the frame.
+pub(crate) fn decode_block(block: &mut [u8]) -> Result<Frame, DecodeError> {
+    let body = checked_body(block)?;
     let (frame, rest) = postcard::take_from_bytes::<Frame>(body).map_err(DecodeError::Malformed)?;
     if !rest.is_empty() {
         return Err(DecodeError::TrailingBytes);
@@ -184,9 +191,17 @@ pub(crate) fn decode_block(block: &mut [u8]) -> Result<Frame, DecodeError> {
     Ok(frame)
 }
 
-/// Decodes one frame carried alone in a datagram. The trailing `0x00` is optional; anything
-/// after it is an error.
-pub fn decode_datagram(bytes: &[u8]) -> Result<Frame, DecodeError> {
+/// The link-layer header of a [`Frame`]: its fields before the message, in encoding order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Deserialize)]
+pub struct FrameHeader {
+    pub version: u8,
+    pub sender: NodeId,
+    pub receiver: Option<NodeId>,
+    pub link_seq: u16,
+}
+
+/// The datagram's COBS block (delimiter stripped), copied into a scratch buffer.
+fn datagram_block(bytes: &[u8]) -> Result<Vec<u8>, DecodeError> {
     let block = match bytes.iter().position(|&b| b == FRAME_DELIMITER) {
         Some(end) if end + 1 != bytes.len() => return Err(DecodeError::TrailingBytes),
         Some(end) => &bytes[..end],
@@ -197,6 +212,24 @@ pub fn decode_datagram(bytes: &[u8]) -> Result<Frame, DecodeError> {
     }
     let mut buf = Vec::with_capacity(block.len());
     buf.extend_from_slice(block);
+    Ok(buf)
+}
+
+/// Decodes only the header of one datagram: COBS, length, CRC-32C and version are checked
+/// like [`decode_datagram`], but the message is not parsed (so a frame whose message is
+/// malformed may still yield a header). For frames addressed to someone else.
+pub fn decode_datagram_header(bytes: &[u8]) -> Result<FrameHeader, DecodeError> {
+    let mut buf = datagram_block(bytes)?;
+    let body = checked_body(&mut buf)?;
+    let (header, _message) =
+        postcard::take_from_bytes::<FrameHeader>(body).map_err(DecodeError::Malformed)?;
+    Ok(header)
+}
+
+/// Decodes one frame carried alone in a datagram. The trailing `0x00` is optional; anything
+/// after it is an error.
+pub fn decode_datagram(bytes: &[u8]) -> Result<Frame, DecodeError> {
+    let mut buf = datagram_block(bytes)?;
     decode_block(&mut buf)
 }
 
@@ -236,6 +269,28 @@ mod tests {
                 boot_epoch: 5,
             }),
         }
+    }
+
+    #[test]
+    fn header_decode_matches_full_decode_and_checks_crc() {
+        for f in [beacon(), big_batch()] {
+            let bytes = encode_frame(&f).unwrap();
+            let h = decode_datagram_header(&bytes).unwrap();
+            assert_eq!(
+                h,
+                FrameHeader {
+                    version: f.version,
+                    sender: f.sender,
+                    receiver: f.receiver,
+                    link_seq: f.link_seq,
+                }
+            );
+            let mut bad = bytes.clone();
+            bad[bytes.len() / 2] ^= 0x01;
+            assert!(decode_datagram_header(&bad).is_err());
+        }
+        assert!(decode_datagram_header(&[]).is_err());
+        assert!(decode_datagram_header(&[0x01, 0x00]).is_err());
     }
 
     fn big_batch() -> Frame {

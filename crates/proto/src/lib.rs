@@ -51,8 +51,9 @@ pub mod samples;
 pub mod stream;
 
 pub use frame::{
-    decode_datagram, encode_frame, encode_frame_into, DecodeError, EncodeError, CRC32C,
-    FRAME_DELIMITER, MAX_FRAME_LEN, MAX_PAYLOAD_LEN, PARAMS_SIGNING_DOMAIN,
+    decode_datagram, decode_datagram_header, encode_frame, encode_frame_into, DecodeError,
+    EncodeError, FrameHeader, CRC32C, FRAME_DELIMITER, MAX_FRAME_LEN, MAX_PAYLOAD_LEN,
+    PARAMS_SIGNING_DOMAIN,
 };
 pub use message::*;
 pub use quant::{PhysicalSample, QuantError, Quantum, ACCEL, GYRO, TEMP};
