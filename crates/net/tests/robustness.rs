@@ -244,3 +244,32 @@ fn a_different_set_with_a_seen_version_goes_to_the_owner() {
         .collect();
     assert_eq!(received, vec![genuine, forged]);
 }
+
+/// Valid COBS + CRC + header around a message that does not decode (unknown variant).
+fn frame_with_bad_message(sender: u8, receiver: u8) -> Vec<u8> {
+    let mut body = vec![PROTOCOL_VERSION, sender, 1, receiver, 5, 0x7f];
+    let crc = borelink_proto::CRC32C.checksum(&body);
+    body.extend_from_slice(&crc.to_le_bytes());
+    let mut out = Vec::new();
+    borelink_proto::cobs::encode_into(&body, &mut out);
+    out.push(0);
+    out
+}
+
+#[test]
+fn overheard_frames_are_checked_by_header_only() {
+    let mut n = Node::new(NodeConfig::new(3), 1, Instant::ZERO);
+    // For node 9: only the header is used (sender alive), the message is never parsed.
+    n.handle_frame(Instant(1), &frame_with_bad_message(2, 9));
+    assert_eq!(n.stats().frames_received, 1);
+    assert_eq!(n.stats().dropped.corrupt, 0);
+    // The same message addressed to this node is parsed and refused.
+    n.handle_frame(Instant(2), &frame_with_bad_message(2, 3));
+    assert_eq!(n.stats().frames_received, 1);
+    assert_eq!(n.stats().dropped.corrupt, 1);
+    // A corrupted overheard frame still fails the header's CRC check.
+    let mut bad = frame_with_bad_message(2, 9);
+    bad[2] ^= 0x40;
+    n.handle_frame(Instant(3), &bad);
+    assert_eq!(n.stats().dropped.corrupt, 2);
+}
