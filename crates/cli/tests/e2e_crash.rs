@@ -8,7 +8,7 @@ mod common;
 use std::time::Duration;
 
 use common::{
-    accel_version, check_accounting, get_json, node, run_cli, samples_stored, status,
+    accel_version, check_accounting, get_json, node, push_wait, run_cli, samples_stored, status,
     wait_all_seen, wait_for, Daemons, World,
 };
 
@@ -46,26 +46,7 @@ fn middle_node_crash_reroutes_and_keeps_its_parameters() {
         "format = \"borelink-params/1\"\nm = [[1.02, 0.01, 0.0], [0.0, 0.98, 0.0], [0.0, 0.0, 1.01]]\nb = [0.3, -0.2, 0.4]\n",
     )
     .unwrap();
-    let url = world.gateway_url();
-    let out = run_cli(
-        &[
-            "push",
-            "--gateway",
-            &url,
-            "--node",
-            "3",
-            "--sensor",
-            "0",
-            "--triad",
-            "accel",
-            "--wait",
-            "--timeout",
-            "45",
-            params.to_str().unwrap(),
-        ],
-        &world.dir,
-        Duration::from_secs(60),
-    );
+    let out = push_wait(&world, "3", &params);
     assert!(
         out.status.success(),
         "push: {}\n{}",

@@ -5,10 +5,12 @@
 
 mod common;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use common::{accel_version, node, run_cli, status, wait_all_seen, wait_for, Daemons, World};
+use common::{
+    accel_version, node, push_wait, run_cli, status, wait_all_seen, wait_for, Daemons, World,
+};
 
 fn example(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -48,28 +50,7 @@ fn push_acknowledged_and_errors_are_clear() {
         "solve: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let url = world.gateway_url();
-    let push = |node: &str, file: &str| {
-        run_cli(
-            &[
-                "push",
-                "--gateway",
-                &url,
-                "--node",
-                node,
-                "--sensor",
-                "0",
-                "--triad",
-                "accel",
-                "--wait",
-                "--timeout",
-                "45",
-                file,
-            ],
-            &world.dir,
-            Duration::from_secs(60),
-        )
-    };
+    let push = |node: &str, file: &str| push_wait(&world, node, Path::new(file));
     let out = push("3", params.to_str().unwrap());
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);

@@ -9,7 +9,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{
-    accel_version, node, run_cli, samples_stored, status, wait_all_seen, wait_for, Daemons, World,
+    accel_version, node, push_wait, samples_stored, status, wait_all_seen, wait_for, Daemons, World,
 };
 
 /// `socat -d -d pty,raw,echo=0 pty,raw,echo=0`, killed on drop.
@@ -108,26 +108,7 @@ fn gateway_and_node_over_a_pty_pair() {
         "format = \"borelink-params/1\"\nm = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.1, 0.1, 0.1]\n",
     )
     .unwrap();
-    let url = world.gateway_url();
-    let out = run_cli(
-        &[
-            "push",
-            "--gateway",
-            &url,
-            "--node",
-            "1",
-            "--sensor",
-            "0",
-            "--triad",
-            "accel",
-            "--wait",
-            "--timeout",
-            "45",
-            params.to_str().unwrap(),
-        ],
-        &world.dir,
-        Duration::from_secs(60),
-    );
+    let out = push_wait(&world, "1", &params);
     assert!(
         out.status.success(),
         "push over serial: {}\n{}",

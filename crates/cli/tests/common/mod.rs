@@ -441,3 +441,28 @@ pub fn check_accounting(db: &Path) -> BTreeMap<Stream, i64> {
     }
     out
 }
+
+/// `borelink push --wait` of accelerometer parameters for sensor 0 of `node` through the
+/// world's gateway, bounded by a 45 s push timeout (60 s for the whole command).
+pub fn push_wait(world: &World, node: &str, params: &Path) -> Output {
+    let url = world.gateway_url();
+    run_cli(
+        &[
+            "push",
+            "--gateway",
+            &url,
+            "--node",
+            node,
+            "--sensor",
+            "0",
+            "--triad",
+            "accel",
+            "--wait",
+            "--timeout",
+            "45",
+            params.to_str().unwrap(),
+        ],
+        &world.dir,
+        Duration::from_secs(60),
+    )
+}
