@@ -28,7 +28,7 @@ pub const CRC_LEN: usize = 4;
 
 /// Largest `postcard(frame) ++ CRC` (before COBS). Fits a full batch of
 /// [`MAX_SAMPLES_PER_BATCH`] samples of arbitrary `i32` values with any header.
-pub const MAX_PAYLOAD_LEN: usize = 2048;
+pub const MAX_PAYLOAD_LEN: usize = 8192;
 
 /// Largest frame on the wire: COBS of [`MAX_PAYLOAD_LEN`] bytes plus the delimiter.
 pub const MAX_FRAME_LEN: usize = cobs::max_encoded_len(MAX_PAYLOAD_LEN) + 1;
@@ -327,8 +327,8 @@ mod tests {
     #[test]
     fn crc_is_crc32c_and_bounds_are_as_documented() {
         assert_eq!(CRC32C.checksum(b"123456789"), 0xE306_9283);
-        assert_eq!(MAX_FRAME_LEN, 2058);
-        assert_eq!(crate::samples::MAX_SAMPLES_ENCODED_LEN, 1951);
+        assert_eq!(MAX_FRAME_LEN, 8226);
+        assert_eq!(crate::samples::MAX_SAMPLES_ENCODED_LEN, 7663);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //!
 //! ```text
 //! empty byte string                      -> zero samples
-//! n-1                  6 bits            -> n in 1..=MAX_SAMPLES_PER_BATCH
+//! n-1                  8 bits            -> n in 1..=MAX_SAMPLES_PER_BATCH
 //! for each channel (ax, ay, az, gx, gy, gz, temp):
 //!     mode             (omitted when n = 1: always Const)
 //!         "0"          Rice(k = previous k)          (previous k starts at DEFAULT_K)
@@ -37,7 +37,10 @@ use crate::bits::{BitReader, BitWriter};
 use crate::message::{QuantSample, Samples};
 
 /// Most samples in one [`SampleBatch`](crate::SampleBatch).
-pub const MAX_SAMPLES_PER_BATCH: usize = 64;
+pub const MAX_SAMPLES_PER_BATCH: usize = 256;
+
+/// Bits of the `n - 1` field that opens a non-empty sample block.
+const COUNT_BITS: u32 = 8;
 
 /// Channels per sample: accel x, y, z, gyro x, y, z, temperature.
 pub const CHANNELS: usize = 7;
@@ -51,7 +54,7 @@ pub const DEFAULT_K: u32 = 4;
 /// Largest encoded `Samples` byte string: every channel at `k = MAX_K` with a full base.
 pub const MAX_SAMPLES_ENCODED_LEN: usize = {
     let per_channel_bits = 9 + 11 + 32 + MAX_SAMPLES_PER_BATCH * (1 + MAX_K as usize);
-    (6 + CHANNELS * per_channel_bits).div_ceil(8)
+    (COUNT_BITS as usize + CHANNELS * per_channel_bits).div_ceil(8)
 };
 
 /// Why a `Samples` byte string was refused.
@@ -262,7 +265,7 @@ pub fn encode_samples(samples: &[QuantSample]) -> Result<Vec<u8>, SampleCodecErr
         return Ok(Vec::new());
     }
     let mut w = BitWriter::with_capacity(8 + n * 5);
-    w.write((n - 1) as u64, 6);
+    w.write((n - 1) as u64, COUNT_BITS);
     let mut values = [0i32; MAX_SAMPLES_PER_BATCH];
     let mut prev_k = DEFAULT_K;
     for c in 0..CHANNELS {
@@ -352,7 +355,7 @@ pub fn decode_samples(bytes: &[u8]) -> Result<Vec<QuantSample>, SampleCodecError
     }
     let t = SampleCodecError::Truncated;
     let mut r = BitReader::new(bytes);
-    let n = r.read(6).ok_or(t)? as usize + 1;
+    let n = r.read(COUNT_BITS).ok_or(t)? as usize + 1;
     let mut out = Vec::with_capacity(n);
     out.resize(n, QuantSample::default());
     let mut prev_k = DEFAULT_K;
@@ -464,7 +467,7 @@ mod tests {
         assert_eq!(round_trip(&[]), 0);
         round_trip(&[sample(19_613)]);
         let constant = vec![sample(123); 10];
-        // 6 bits of n, then 7 channels of "110" + Elias-gamma base: 124 bits.
+        // 8 bits of n, then 7 channels of "110" + Elias-gamma base: 126 bits.
         assert_eq!(round_trip(&constant), 16);
     }
 
