@@ -78,6 +78,41 @@ impl BitWriter {
         }
     }
 
+    /// Writes the Rice code of every value of `zs` with parameter `k`, as repeated
+    /// [`write_rice`](Self::write_rice) calls would, keeping the bit accumulator in
+    /// registers across the run.
+    #[inline]
+    pub(crate) fn write_rice_run(&mut self, zs: impl Iterator<Item = u64>, k: u32) {
+        let low_mask = (1u64 << k) - 1;
+        let mut acc = self.acc;
+        let mut nacc = self.nacc;
+        for z in zs {
+            let q = z >> k;
+            if q + 1 + u64::from(k) <= 32 {
+                // q ones, a zero, then the low k bits: at most 32 bits, so with fewer than
+                // 32 pending the accumulator cannot overflow.
+                let len = q as u32 + 1 + k;
+                let code = ((((1u64 << q) - 1) << 1) << k) | (z & low_mask);
+                acc = (acc << len) | code;
+                nacc += len;
+                if nacc >= 32 {
+                    nacc -= 32;
+                    let word = (acc >> nacc) as u32;
+                    self.bytes.extend_from_slice(&word.to_be_bytes());
+                    acc &= (1u64 << nacc) - 1;
+                }
+            } else {
+                self.acc = acc;
+                self.nacc = nacc;
+                self.write_rice(z, k);
+                acc = self.acc;
+                nacc = self.nacc;
+            }
+        }
+        self.acc = acc;
+        self.nacc = nacc;
+    }
+
     /// Pads the last byte with zero bits and returns the bytes.
     pub(crate) fn finish(mut self) -> Vec<u8> {
         while self.nacc >= 8 {
@@ -115,6 +150,23 @@ impl<'a> BitReader<'a> {
 
     #[inline]
     fn refill(&mut self) {
+        if self.nacc <= 56 {
+            if let Some(chunk) = self.bytes.get(self.next..self.next + 8) {
+                // The same bytes the loop below would load, in one 8-byte read.
+                let mut word = [0u8; 8];
+                word.copy_from_slice(chunk);
+                let loaded = (64 - self.nacc) / 8;
+                let bits = self.nacc + loaded * 8;
+                let mut v = u64::from_be_bytes(word) >> self.nacc;
+                if bits < 64 {
+                    v &= !(u64::MAX >> bits);
+                }
+                self.acc |= v;
+                self.nacc = bits;
+                self.next += loaded as usize;
+                return;
+            }
+        }
         while self.nacc <= 56 {
             let Some(&b) = self.bytes.get(self.next) else {
                 return;
@@ -189,6 +241,30 @@ impl<'a> BitReader<'a> {
         }
     }
 
+    /// Reads a Rice code with parameter `k <= 56`: unary `q` (`None` past `max_q` ones, as
+    /// [`read_unary`](Self::read_unary)) then `k` low bits; returns `(q << k) | low`.
+    #[inline]
+    pub(crate) fn read_rice(&mut self, k: u32, max_q: u64) -> Option<u64> {
+        if self.nacc <= 56 {
+            self.refill();
+        }
+        let ones = self.acc.leading_ones();
+        if ones + 1 + k <= self.nacc {
+            // The whole code is loaded.
+            let q = u64::from(ones);
+            if q > max_q {
+                return None;
+            }
+            self.consume(ones + 1);
+            let low = if k == 0 { 0 } else { self.acc >> (64 - k) };
+            self.consume(k);
+            return Some((q << k) | low);
+        }
+        let q = self.read_unary(max_q)?;
+        let low = self.read(k)?;
+        Some((q << k) | low)
+    }
+
     /// Reads zero bits up to and including the next one bit; returns the number of zeros, or
     /// `None` if it exceeds `max` or the input ends.
     pub(crate) fn read_unary_zeros(&mut self, max: u32) -> Option<u32> {
@@ -237,6 +313,47 @@ mod tests {
         let q = r.read_unary(u64::MAX).unwrap();
         assert_eq!((q << 2) | r.read(2).unwrap(), (40 << 2) | 3);
         assert!(r.at_clean_end());
+    }
+
+    #[test]
+    fn rice_runs_match_single_codes_and_read_back() {
+        let mut x: u64 = 99;
+        for k in [0u32, 1, 3, 7, 20, 31, 33] {
+            let zs: Vec<u64> = (0..300)
+                .map(|i| {
+                    x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+                    let spread = if i % 17 == 0 { k + 12 } else { k + 2 };
+                    (x >> 20) & ((1u64 << spread.min(33)) - 1)
+                })
+                .collect();
+            let mut one = BitWriter::default();
+            let mut run = BitWriter::default();
+            one.write(0b10110, 5);
+            run.write(0b10110, 5);
+            for &z in &zs {
+                one.write_rice(z, k);
+            }
+            run.write_rice_run(zs.iter().copied(), k);
+            let bytes = one.finish();
+            assert_eq!(run.finish(), bytes, "k {k}");
+            let mut r = BitReader::new(&bytes);
+            let mut slow = BitReader::new(&bytes);
+            assert_eq!(r.read(5), Some(0b10110));
+            assert_eq!(slow.read(5), Some(0b10110));
+            for &z in &zs {
+                assert_eq!(r.read_rice(k, u64::MAX), Some(z));
+                let q = slow.read_unary(u64::MAX).unwrap();
+                assert_eq!((q << k) | slow.read(k).unwrap(), z);
+                assert_eq!(r.remaining(), slow.remaining());
+            }
+            assert!(r.at_clean_end());
+        }
+        // A unary part over the limit is refused by both paths.
+        let mut w = BitWriter::default();
+        w.write_rice(9 << 2, 2);
+        let bytes = w.finish();
+        assert_eq!(BitReader::new(&bytes).read_rice(2, 8), None);
+        assert_eq!(BitReader::new(&bytes).read_rice(2, 9), Some(9 << 2));
     }
 
     #[test]

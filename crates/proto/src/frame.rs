@@ -9,7 +9,7 @@
 
 use alloc::vec::Vec;
 
-use crc::{Crc, CRC_32_ISCSI};
+use crc::{Crc, Table, CRC_32_ISCSI};
 
 use crate::cobs;
 use crate::message::{
@@ -17,8 +17,9 @@ use crate::message::{
 };
 use crate::samples::MAX_SAMPLES_PER_BATCH;
 
-/// CRC-32C (Castagnoli, the iSCSI polynomial).
-pub const CRC32C: Crc<u32> = Crc::<u32>::new(&CRC_32_ISCSI);
+/// CRC-32C (Castagnoli, the iSCSI polynomial), slice-by-16 tables (same checksum as the
+/// bytewise table, several times faster on frames of a few hundred bytes).
+pub static CRC32C: Crc<u32, Table<16>> = Crc::<u32, Table<16>>::new(&CRC_32_ISCSI);
 
 /// The frame delimiter on byte streams.
 pub const FRAME_DELIMITER: u8 = 0x00;

@@ -147,7 +147,8 @@ fn shift_for(mode: Mode, n: usize) -> u32 {
 /// Base nearest `mean` whose low `shift` bits are zero, inside the `i32` range.
 fn base_near(mean: i64, shift: u32, step_offset: i64) -> i64 {
     let step = 1i64 << shift;
-    let q = (mean + step / 2).div_euclid(step) + step_offset;
+    // Floor division by a power of two is an arithmetic shift.
+    let q = ((mean + step / 2) >> shift) + step_offset;
     let mut base = q * step;
     while base > i64::from(i32::MAX) {
         base -= step;
@@ -158,11 +159,38 @@ fn base_near(mean: i64, shift: u32, step_offset: i64) -> i64 {
     base
 }
 
-fn rice_cost(values: &[i32], base: i64, k: u32) -> u64 {
+/// Residual magnitude below which [`shifted_sum`] runs in 32-bit lanes: `|v - base| < 2^22`
+/// gives `zigzag < 2^23`, and 256 of those sum below `2^31`.
+const FAST_BITS: u32 = 22;
+
+/// `Σ zigzag(v - base) >> k` over `values`, whose extremes are `min` and `max`. Exact: the
+/// 32-bit path (which the compiler vectorises) is taken only when it cannot overflow.
+fn shifted_sum(values: &[i32], min: i64, max: i64, base: i64, k: u32) -> u64 {
+    let lim = 1i64 << FAST_BITS;
+    if values.len() <= MAX_SAMPLES_PER_BATCH && min - base > -lim && max - base < lim {
+        if k > FAST_BITS {
+            return 0;
+        }
+        // |v - base| < 2^22, so the i32 difference is exact.
+        let b = base as i32;
+        let s: u32 = values
+            .iter()
+            .map(|&v| {
+                let d = v.wrapping_sub(b);
+                (((d << 1) ^ (d >> 31)) as u32) >> k
+            })
+            .sum();
+        return u64::from(s);
+    }
     values
         .iter()
-        .map(|&v| (zigzag(i64::from(v) - base) >> k) + 1 + u64::from(k))
+        .map(|&v| zigzag(i64::from(v) - base) >> k)
         .sum()
+}
+
+/// Bits of the Rice codes of `values` against `base` with parameter `k`.
+fn rice_cost(values: &[i32], min: i64, max: i64, base: i64, k: u32) -> u64 {
+    shifted_sum(values, min, max, base, k) + values.len() as u64 * (1 + u64::from(k))
 }
 
 struct Choice {
@@ -173,29 +201,32 @@ struct Choice {
 
 fn choose(values: &[i32], prev_k: u32) -> Choice {
     let n = values.len();
-    let first = values[0];
-    if values.iter().all(|&v| v == first) {
-        let base = i64::from(first);
+    let (mut min, mut max, mut sum) = (i32::MAX, i32::MIN, 0i64);
+    for &v in values {
+        min = min.min(v);
+        max = max.max(v);
+        sum += i64::from(v);
+    }
+    if min == max {
+        let base = i64::from(min);
         return Choice {
             mode: Mode::Const,
             base,
             bits: mode_bits(Mode::Const, prev_k) + base_bits(base),
         };
     }
-    let sum: i64 = values.iter().map(|&v| i64::from(v)).sum();
+    let (min, max) = (i64::from(min), i64::from(max));
     let mean = (2 * sum + n as i64).div_euclid(2 * n as i64);
-    let mean_z: u64 = values
-        .iter()
-        .map(|&v| zigzag(i64::from(v) - mean))
-        .sum::<u64>()
-        / n as u64;
+    let mean_z: u64 = shifted_sum(values, min, max, mean, 0) / n as u64;
     // Rice optimum is near log2(mean zigzag value · ln 2).
     let guess = bit_len(mean_z * 7 / 10).min(MAX_K);
     let cost = |k: u32, offset: i64| -> Choice {
         let mode = Mode::Rice(k);
         let shift = shift_for(mode, n);
         let base = base_near(mean, shift, offset);
-        let bits = mode_bits(mode, prev_k) + base_bits(base >> shift) + rice_cost(values, base, k);
+        let bits = mode_bits(mode, prev_k)
+            + base_bits(base >> shift)
+            + rice_cost(values, min, max, base, k);
         Choice { mode, base, bits }
     };
     // Best k around the guess with the base nearest the mean ...
@@ -288,9 +319,8 @@ pub fn encode_samples(samples: &[QuantSample]) -> Result<Vec<u8>, SampleCodecErr
         let shift = shift_for(choice.mode, n);
         write_base(&mut w, choice.base >> shift);
         if let Mode::Rice(k) = choice.mode {
-            for &v in values {
-                w.write_rice(zigzag(i64::from(v) - choice.base), k);
-            }
+            let base = choice.base;
+            w.write_rice_run(values.iter().map(|&v| zigzag(i64::from(v) - base)), k);
             prev_k = k;
         }
     }
@@ -375,8 +405,7 @@ pub fn decode_samples(bytes: &[u8]) -> Result<Vec<QuantSample>, SampleCodecError
             Mode::Rice(k) => {
                 let max_q = ((1u64 << MAX_K) - 1) >> k;
                 for s in out.iter_mut() {
-                    let q = r.read_unary(max_q).ok_or(t)?;
-                    let z = (q << k) | r.read(k).ok_or(t)?;
+                    let z = r.read_rice(k, max_q).ok_or(t)?;
                     let v = base + unzigzag(z);
                     *channel_mut(s, c) =
                         i32::try_from(v).map_err(|_| SampleCodecError::OutOfRange)?;
