@@ -1,6 +1,7 @@
 //! Hop-by-hop ARQ: the per-neighbour transmit window (RFC 6298 retransmission timer with
-//! binary backoff, Karn's rule, ETX learned from acknowledgements) and the receive side's
-//! duplicate filter and `LinkAck` (cumulative + 32-bit selective bitmap) generation.
+//! binary backoff, Karn's rule, selective-ack fast retransmit, ETX learned from
+//! acknowledgements) and the receive side's duplicate filter and `LinkAck` (cumulative +
+//! 32-bit selective bitmap) generation.
 //!
 //! Sequence arithmetic is modulo 2¹⁶. The sender never has more than [`LINK_WINDOW`]
 //! consecutive sequence numbers outstanding, so a receiver that sees `s` knows every
@@ -14,8 +15,13 @@ use borelink_proto::LinkAck;
 use std::cell::Cell;
 use std::collections::VecDeque;
 
-/// Most frames outstanding per link (≤ 32, the selective bitmap width).
-pub const LINK_WINDOW: u16 = 16;
+/// Most frames outstanding per link: 32, the selective bitmap width (the most a receiver can
+/// report without a wire change; a frame `LINK_WINDOW` numbers after the cumulative point is
+/// bit 31).
+pub const LINK_WINDOW: u16 = 32;
+/// A frame is retransmitted before its timer when this many frames sent after it were
+/// acknowledged (selective-ack fast retransmit, the hole is a loss rather than a delay).
+pub const FAST_RETRANSMIT_AFTER: u8 = 3;
 /// A receiver acknowledges at the latest after this many new frames.
 pub const ACK_EVERY: u16 = 4;
 /// ETX is kept in 1/16 transmissions (rank units); a perfect link costs this much.
@@ -24,6 +30,12 @@ pub const ETX_UNIT: u32 = 16;
 /// `a − b` as a signed distance modulo 2¹⁶.
 pub fn seq_diff(a: u16, b: u16) -> i32 {
     i32::from(a.wrapping_sub(b) as i16)
+}
+
+/// Whether `ack` acknowledges `seq` (cumulatively or by its selective bit).
+fn covers(ack: LinkAck, seq: u16) -> bool {
+    let d = seq_diff(seq, ack.cumulative);
+    d <= 0 || (d <= 32 && ack.selective & (1u32 << (d - 1)) != 0)
 }
 
 /// RFC 6298 round-trip estimator with binary exponential backoff.
@@ -93,6 +105,8 @@ pub struct InFlight<T> {
     pub transmissions: u8,
     pub deadline: Instant,
     pub retransmit_due: bool,
+    /// Frames sent after this one and acknowledged while it was not (first send only).
+    pub later_acked: u8,
 }
 
 /// Transmit side of one link (this node → one neighbour).
@@ -160,6 +174,7 @@ impl<T> TxLink<T> {
             transmissions: 1,
             deadline: now + self.rtt.rto(),
             retransmit_due: false,
+            later_acked: 0,
         });
     }
 
@@ -171,16 +186,36 @@ impl<T> TxLink<T> {
         self.in_flight.len()
     }
 
-    /// Apply a `LinkAck`; returns the acknowledged items.
+    /// Apply a `LinkAck`; returns the acknowledged items. A frame sent once and still
+    /// unacknowledged after [`FAST_RETRANSMIT_AFTER`] later frames were acknowledged is
+    /// marked for retransmission at once (its timer would fire only after a whole RTO);
+    /// later retransmissions of it wait for the timer, so this adds at most one send.
     pub fn on_ack(&mut self, now: Instant, ack: LinkAck) -> Vec<T> {
         self.deadline_cache.set(None);
+        // Newest first, counting acknowledged frames: a hole learns how many later ones
+        // arrived. Numbers are sent in order, so a later number was first sent after it.
+        let mut later = 0u8;
+        for f in self.in_flight.iter_mut().rev() {
+            if covers(ack, f.seq) {
+                later = later.saturating_add(1);
+            } else if later > 0 && !f.retransmit_due && f.transmissions == 1 {
+                f.later_acked = f.later_acked.saturating_add(later);
+                if f.later_acked >= FAST_RETRANSMIT_AFTER {
+                    f.retransmit_due = true;
+                }
+            }
+        }
         let mut done = Vec::new();
-        let mut keep = VecDeque::with_capacity(self.in_flight.len());
-        while let Some(f) = self.in_flight.pop_front() {
-            let d = seq_diff(f.seq, ack.cumulative);
-            let acked = d <= 0 || (d <= 32 && ack.selective & (1u32 << (d - 1)) != 0);
-            if !acked {
-                keep.push_back(f);
+        if later == 0 {
+            return done;
+        }
+        // Remove the acknowledged frames in place, keeping the others in order.
+        for _ in 0..self.in_flight.len() {
+            let Some(f) = self.in_flight.pop_front() else {
+                break;
+            };
+            if !covers(ack, f.seq) {
+                self.in_flight.push_back(f);
                 continue;
             }
             if f.transmissions == 1 {
@@ -191,7 +226,6 @@ impl<T> TxLink<T> {
             self.etx_sample(u32::from(f.transmissions) * ETX_UNIT);
             done.push(f.item);
         }
-        self.in_flight = keep;
         done
     }
 
@@ -240,8 +274,11 @@ impl<T> TxLink<T> {
     pub fn on_timeout(&mut self, now: Instant, max_retries: u8) -> Vec<T> {
         self.deadline_cache.set(None);
         let mut given_up = Vec::new();
-        let mut keep = VecDeque::with_capacity(self.in_flight.len());
-        while let Some(mut f) = self.in_flight.pop_front() {
+        // In place, keeping the order (no allocation unless a frame is given up).
+        for _ in 0..self.in_flight.len() {
+            let Some(mut f) = self.in_flight.pop_front() else {
+                break;
+            };
             if !f.retransmit_due && f.deadline <= now {
                 if f.transmissions > max_retries {
                     self.consecutive_failures += 1;
@@ -251,9 +288,8 @@ impl<T> TxLink<T> {
                 }
                 f.retransmit_due = true;
             }
-            keep.push_back(f);
+            self.in_flight.push_back(f);
         }
-        self.in_flight = keep;
         given_up
     }
 
@@ -445,12 +481,13 @@ mod tests {
             n += 1;
         }
         assert_eq!(n, LINK_WINDOW);
+        assert_eq!(n, 32);
         // Selective ack of all but the first keeps the window blocked by the oldest.
         let ack = LinkAck {
             cumulative: 65529,
-            selective: 0xFFFE,
+            selective: 0xFFFF_FFFE,
         };
-        assert_eq!(tx.on_ack(Instant(1000), ack).len(), 15);
+        assert_eq!(tx.on_ack(Instant(1000), ack).len(), 31);
         assert!(!tx.can_send_new() && tx.in_flight_len() == 1);
         let ack = LinkAck {
             cumulative: 65530,
@@ -461,8 +498,76 @@ mod tests {
     }
 
     fn acks(ack: LinkAck, seq: u16) -> bool {
-        let d = seq_diff(seq, ack.cumulative);
-        d <= 0 || (d <= 32 && ack.selective & (1 << (d - 1)) != 0)
+        covers(ack, seq)
+    }
+
+    /// A full window of 32 with its oldest frame lost: the receiver's bitmap reports all 31
+    /// others (the newest is bit 31), the sender keeps exactly the hole, and across the
+    /// 2¹⁶ wrap the receiver neither stalls nor takes the next window for duplicates.
+    #[test]
+    fn full_window_of_32_round_trips_through_the_receiver_bitmap() {
+        let mut tx: TxLink<u16> = TxLink::new(65520, RttEstimator::new(ms(100), ms(10), ms(1000)));
+        let mut rx = RxLink::default();
+        let t = Instant::ZERO;
+        for round in 0..3u16 {
+            let mut seqs = Vec::new();
+            while tx.can_send_new() {
+                let s = tx.peek_seq();
+                tx.sent_new(t, s, vec![]);
+                seqs.push(s);
+            }
+            assert_eq!(seqs.len(), 32, "round {round}");
+            let (lost, rest) = seqs.split_first().unwrap();
+            for &s in rest {
+                assert!(rx.on_frame(t, s), "{s} new");
+            }
+            let ack = rx.take_ack();
+            assert!(!acks(ack, *lost) && rest.iter().all(|&s| acks(ack, s)));
+            assert_eq!(ack.selective, 0xFFFF_FFFE, "round {round}");
+            assert_eq!(tx.on_ack(Instant(1000), ack).len(), 31);
+            assert_eq!(
+                tx.in_flight().map(|f| f.seq).collect::<Vec<_>>(),
+                vec![*lost]
+            );
+            // The hole is resent (fast retransmit) and now arrives.
+            assert!(tx.take_retransmit(Instant(1000)).is_some());
+            assert!(rx.on_frame(t, *lost));
+            let ack = rx.take_ack();
+            assert_eq!((ack.cumulative, ack.selective), (*rest.last().unwrap(), 0));
+            assert_eq!(tx.on_ack(Instant(2000), ack), vec![*lost]);
+            assert!(!rx.on_frame(t, *lost), "late copy is a duplicate");
+        }
+    }
+
+    #[test]
+    fn a_hole_is_resent_once_three_later_frames_are_acked() {
+        let mut tx: TxLink<u16> = TxLink::new(10, RttEstimator::new(ms(100), ms(10), ms(1000)));
+        for s in 10..20 {
+            tx.sent_new(Instant::ZERO, s, vec![s as u8]);
+        }
+        // 10 lost; 11 and 12 acked: not yet (could be late).
+        let sel = |bits: u32| LinkAck {
+            cumulative: 9,
+            selective: bits,
+        };
+        assert_eq!(tx.on_ack(Instant(500), sel(0b110)).len(), 2);
+        assert!(!tx.has_retransmit());
+        // A third later frame (13) in a later ack: 10 is due without waiting for its timer.
+        assert_eq!(tx.on_ack(Instant(600), sel(0b1110)), vec![13]);
+        assert!(tx.has_retransmit());
+        assert_eq!(tx.take_retransmit(Instant(600)), Some(vec![10]));
+        // Once resent, later acks leave it to the (backed-off) timer: one extra send at most.
+        assert_eq!(tx.on_ack(Instant(700), sel(0b1111_1110)).len(), 4);
+        assert!(!tx.has_retransmit());
+        let f = tx.in_flight().next().unwrap();
+        assert_eq!((f.seq, f.transmissions), (10, 2));
+        // A delay rather than a loss (ack of 10 and everything after) completes normally.
+        let all = LinkAck {
+            cumulative: 19,
+            selective: 0,
+        };
+        assert_eq!(tx.on_ack(Instant(800), all).len(), 3);
+        assert_eq!(tx.in_flight_len(), 0);
     }
 
     #[test]

@@ -51,6 +51,15 @@ impl Peer {
     }
 }
 
+/// Least retransmission timeout of any link, however fast. On a fast link (loopback, a LAN)
+/// the round trip is dominated not by air time but by the hosts: a woken process can wait a
+/// scheduler time slice (≈ 4 ms) for a CPU on a loaded machine, and an RTO below that resends
+/// frames that were only late (each costs a window slot and a duplicate at the receiver).
+/// A real loss does not wait for this floor: selective-ack fast retransmit
+/// ([`crate::arq::FAST_RETRANSMIT_AFTER`]) resends a hole as soon as later frames are acked.
+/// Slow links are unaffected (their one-hop time is far above it: 83 ms at 57.6 kbit/s).
+pub const RTO_FLOOR: Duration = Duration::from_millis(10);
+
 /// Timing derived from the link bit rate.
 #[derive(Clone, Copy, Debug)]
 pub struct LinkTiming {
@@ -71,8 +80,8 @@ impl LinkTiming {
         let cap = Duration::from_secs(3).max(hop * 2);
         LinkTiming {
             ack_delay,
-            initial_rto: (hop * 2).min(cap),
-            min_rto: hop,
+            initial_rto: (hop * 2).min(cap).max(RTO_FLOOR),
+            min_rto: hop.max(RTO_FLOOR),
             max_rto: (hop * 8).clamp(Duration::from_secs(1), Duration::from_secs(60)),
         }
     }
@@ -387,6 +396,27 @@ mod tests {
         assert!(slow.initial_rto > Duration::from_secs(40));
         let mid = LinkTiming::from_bit_rate(9_600, 64);
         assert!(mid.initial_rto <= Duration::from_secs(3));
+    }
+
+    #[test]
+    fn fast_links_keep_the_rto_floor_slow_links_their_hop_time() {
+        // 1 Gbit/s: the hop time is the 2 ms ack-delay clamp, below the floor.
+        let fast = LinkTiming::from_bit_rate(1_000_000_000, 256);
+        assert_eq!(fast.min_rto, RTO_FLOOR);
+        assert!(fast.initial_rto >= RTO_FLOOR && fast.max_rto >= fast.initial_rto);
+        // A measured loopback round trip of 0.8 ms does not pull the timeout below it.
+        let mut rtt = RttEstimator::new(fast.initial_rto, fast.min_rto, fast.max_rto);
+        for _ in 0..50 {
+            rtt.sample(Duration::from_micros(800));
+        }
+        assert_eq!(rtt.rto(), RTO_FLOOR);
+        // 57.6 kbit/s: one hop of a 256-byte frame is far above the floor and unchanged.
+        let slow = LinkTiming::from_bit_rate(57_600, 256);
+        let frame = wire::serialisation_time(256, 57_600);
+        assert!(
+            slow.min_rto > frame * 2 && slow.min_rto > RTO_FLOOR * 4,
+            "{slow:?}"
+        );
     }
 
     #[test]
