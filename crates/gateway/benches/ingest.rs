@@ -48,6 +48,7 @@ fn batches(total: usize, per_batch: usize, origins: u16) -> Vec<SampleBatch> {
                 kind: SampleKind::Raw,
                 accel_params_version: 3,
                 gyro_params_version: 2,
+                retained_span: None,
                 samples: Samples(samples),
             });
             *s += per_batch as u32;

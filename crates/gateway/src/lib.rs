@@ -1,10 +1,12 @@
 //! borelink surface gateway runtime: drives the sans-IO `borelink_net::Gateway` over a
 //! `borelink-link` medium, stores every delivered sample and protocol record in SQLite
-//! ([`store`]), signs and pushes parameter sets, and serves the HTTP API ([`api`]).
+//! ([`store`]), signs and pushes parameter sets (resumed across restarts: [`pushes`]), and
+//! serves the HTTP API ([`api`]).
 
 pub mod api;
 pub mod config;
 pub mod metrics;
+pub mod pushes;
 pub mod runtime;
 pub mod store;
 pub mod units;

@@ -1,23 +1,23 @@
 //! The gateway daemon: drives the sans-IO `borelink_net::Gateway` over a `borelink_link::Link`
 //! (frames in -> `handle_frame`, timers -> `handle_timeout`, `poll_transmit` whenever the
-//! transmitter is free, events -> the store), serves the HTTP API, and shuts down gracefully
-//! (stop the API, flush and close the store).
+//! transmitter is free, events -> the store), serves the HTTP API, resumes the pushes a
+//! previous run left pending ([`crate::pushes`]), and shuts down gracefully (stop the API,
+//! flush and close the store).
 
-use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
 use borelink_link::{Link, LinkSender};
-use borelink_net::{Gateway, GatewayEvent, Instant, PushId, PushState};
-use borelink_proto::ParamOutcome;
+use borelink_net::{Gateway, GatewayEvent, Instant};
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
 
 use crate::api::{self, ApiState, PushCommand};
 use crate::config::GatewayFileConfig;
 use crate::metrics::RuntimeMetrics;
+use crate::pushes::{plan_resume, PushTable, Update};
 use crate::store::{unix_ms, PushRecordState, Store, StoreError, StoreHandle, StoreMsg};
 
 /// Errors starting or running the gateway.
@@ -106,6 +106,27 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
             .map_err(|e| GatewayError::Task(e.to_string()))??
     };
     let boot_epoch = store.boot_epoch();
+    let net_config = config.net_config(boot_epoch);
+    let pending = {
+        let reader = store.reader()?;
+        tokio::task::spawn_blocking(move || reader.pending_pushes_with_sets())
+            .await
+            .map_err(|e| GatewayError::Task(e.to_string()))??
+    };
+    let plan = plan_resume(pending, unix_ms(), net_config.push_deadline);
+    for (push_id, attempts, reason) in plan.fail {
+        tracing::warn!(push_id, %reason, "push left pending by the previous run: failed");
+        store
+            .handle()
+            .send(StoreMsg::PushUpdate {
+                push_id,
+                state: PushRecordState::FailedWith(reason),
+                attempts,
+                at_ms: unix_ms(),
+            })
+            .await?;
+    }
+    store.handle().flush().await?;
     let link = Link::open(&config.link).await?;
     let link_addr = link.local_addr();
     let listener = tokio::net::TcpListener::bind(config.http_bind)
@@ -135,17 +156,28 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
             })
             .await
     });
-    let net = Gateway::new(config.net_config(boot_epoch), Instant::ZERO);
-    let driver = Driver {
+    let net = Gateway::new(net_config, Instant::ZERO);
+    let mut driver = Driver {
         gw: net,
         origin: tokio::time::Instant::now(),
         link,
         store: store.handle(),
         metrics: metrics.clone(),
-        pushes: HashMap::new(),
+        pushes: PushTable::default(),
         expected_rate_hz: config.expect.sample_rate_hz,
         warned_rate: std::collections::HashSet::new(),
     };
+    for r in plan.resume {
+        let now = driver.now();
+        let id = driver.gw.push_params(now, r.set);
+        let due = tokio::time::Instant::now() + r.remaining;
+        driver.pushes.resumed(id, r.push_id, r.attempts, due);
+        tracing::info!(
+            push_id = r.push_id,
+            remaining_s = r.remaining.as_secs_f64(),
+            "resuming a push left pending by the previous run"
+        );
+    }
     tracing::info!(%http_addr, link = ?link_addr, boot_epoch, db = %config.db.display(), "gateway started");
     let task = tokio::spawn(run(
         driver,
@@ -207,8 +239,8 @@ struct Driver {
     link: Link,
     store: StoreHandle,
     metrics: Arc<RuntimeMetrics>,
-    /// Machine push id -> store push id.
-    pushes: HashMap<PushId, i64>,
+    /// Machine push id -> stored push.
+    pushes: PushTable,
     expected_rate_hz: Option<u16>,
     warned_rate: std::collections::HashSet<u16>,
 }
@@ -247,12 +279,8 @@ impl Driver {
                 break Err(e);
             }
             let timer = self.gw.poll_timeout().map(|t| self.deadline(t));
-            let sleep = async {
-                match timer {
-                    Some(t) => tokio::time::sleep_until(t).await,
-                    None => std::future::pending().await,
-                }
-            };
+            let sleep = sleep_until(timer);
+            let push_expiry = sleep_until(self.pushes.next_deadline());
             tokio::select! {
                 biased;
                 () = stopped(&mut stop_rx) => break Ok(()),
@@ -284,7 +312,12 @@ impl Driver {
                     if let Some(cmd) = cmd {
                         let now = self.now();
                         let id = self.gw.push_params(now, cmd.set);
-                        self.pushes.insert(id, cmd.push_id);
+                        self.pushes.started(id, cmd.push_id);
+                    }
+                }
+                () = push_expiry => {
+                    if let Err(e) = self.expire_resumed_pushes().await {
+                        break Err(e);
                     }
                 }
                 _ = sleep => {
@@ -354,23 +387,14 @@ impl Driver {
                     self.metrics.frame_dropped(reason);
                     continue;
                 }
-                GatewayEvent::PushUpdate { id, state } => {
-                    let Some(&push_id) = self.pushes.get(&id) else {
-                        tracing::warn!(?id, "update for a push this run did not start");
-                        continue;
-                    };
-                    let (state, attempts) = match state {
-                        PushState::Pending { attempts } => (PushRecordState::Pending, attempts),
-                        PushState::Failed { attempts } => {
-                            tracing::warn!(push_id, attempts, "push failed: deadline passed");
-                            self.pushes.remove(&id);
-                            (PushRecordState::Failed, attempts)
-                        }
-                        PushState::Acknowledged(ack) => {
-                            let state = match ack.outcome {
-                                ParamOutcome::Applied => PushRecordState::Applied,
-                                ParamOutcome::Rejected(r) => PushRecordState::Rejected(r),
-                            };
+                GatewayEvent::PushUpdate { id, state } => match self.pushes.update(id, &state) {
+                    Update::Record {
+                        push_id,
+                        state,
+                        attempts,
+                        ack,
+                    } => {
+                        if let Some(ack) = ack {
                             tracing::info!(
                                 push_id,
                                 node = ack.node,
@@ -379,20 +403,48 @@ impl Driver {
                                 "push acknowledged"
                             );
                             self.store.send(StoreMsg::Ack { ack, at_ms }).await?;
-                            self.pushes.remove(&id);
-                            // Attempts are not in the ack; keep the stored count.
-                            (state, 0)
+                        } else if state == PushRecordState::Failed {
+                            tracing::warn!(push_id, attempts, "push failed: deadline passed");
                         }
-                    };
-                    StoreMsg::PushUpdate {
-                        push_id,
-                        state,
-                        attempts,
-                        at_ms,
+                        StoreMsg::PushUpdate {
+                            push_id,
+                            state,
+                            attempts,
+                            at_ms,
+                        }
                     }
-                }
+                    Update::LateAck(ack) => {
+                        tracing::info!(
+                            node = ack.node,
+                            version = ack.version,
+                            "acknowledgement of a push that already failed at its deadline"
+                        );
+                        StoreMsg::Ack { ack, at_ms }
+                    }
+                    Update::Ignore => continue,
+                    Update::Unknown => {
+                        tracing::warn!(?id, "update for a push this run did not start");
+                        continue;
+                    }
+                },
             };
             self.store.send(msg).await?;
+        }
+        Ok(())
+    }
+
+    /// Resumed pushes whose remaining deadline ran out fail, like the machine's own.
+    async fn expire_resumed_pushes(&mut self) -> Result<(), GatewayError> {
+        for (push_id, attempts) in self.pushes.expire(tokio::time::Instant::now()) {
+            tracing::warn!(push_id, attempts, "resumed push failed: deadline passed");
+            self.store
+                .send(StoreMsg::PushUpdate {
+                    push_id,
+                    state: PushRecordState::Failed,
+                    attempts,
+                    at_ms: unix_ms(),
+                })
+                .await?;
         }
         Ok(())
     }
@@ -421,6 +473,14 @@ async fn transmit(
         if done.send(r).await.is_err() {
             break;
         }
+    }
+}
+
+/// Sleeps until `t`, or forever if `None`.
+async fn sleep_until(t: Option<tokio::time::Instant>) {
+    match t {
+        Some(t) => tokio::time::sleep_until(t).await,
+        None => std::future::pending().await,
     }
 }
 

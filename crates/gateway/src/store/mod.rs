@@ -12,10 +12,12 @@ use borelink_proto::{ParamSet, RejectReason, Triad};
 use rusqlite::Connection;
 use tokio::sync::{mpsc, oneshot};
 
+mod pending;
 mod read;
 pub mod schema;
 mod writer;
 
+pub use pending::PendingPush;
 pub use read::{ActiveParam, ExportFilter, NodeRow, PushRow, StoreReader, Totals, EXPORT_HEADER};
 pub use writer::{StoreMsg, WriterConfig};
 
@@ -75,7 +77,10 @@ pub enum PushRecordState {
     Pending,
     Applied,
     Rejected(RejectReason),
+    /// The push deadline passed without an acknowledgement.
     Failed,
+    /// Failed for the reason given (e.g. the deadline passed while the gateway was down).
+    FailedWith(String),
 }
 
 impl PushRecordState {
@@ -89,6 +94,7 @@ impl PushRecordState {
                 "failed",
                 Some("deadline passed without an acknowledgement".into()),
             ),
+            PushRecordState::FailedWith(reason) => ("failed", Some(reason.clone())),
         }
     }
 
@@ -170,13 +176,8 @@ impl Store {
             });
         }
         let boot_epoch = schema::next_boot_epoch(&conn)?;
-        let orphaned = schema::fail_orphaned_pushes(&conn, unix_ms())?;
-        if orphaned > 0 {
-            tracing::warn!(
-                orphaned,
-                "pushes left pending by the previous run marked failed"
-            );
-        }
+        // Pushes a previous run left pending stay pending: the runtime resumes them (or fails
+        // those whose deadline passed meanwhile), see `crate::pushes`.
         let counters = Arc::new(StoreCounters::default());
         let writer = writer::Writer::new(conn, config, counters.clone())?;
         let (tx, rx) = mpsc::channel(CHANNEL_CAPACITY);

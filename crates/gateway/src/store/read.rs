@@ -86,7 +86,7 @@ pub struct ExportFilter {
 
 /// A read-only connection.
 pub struct StoreReader {
-    conn: Connection,
+    pub(super) conn: Connection,
 }
 
 const NODE_COLUMNS: &str = "SELECT n.id, n.boot_epoch, n.parent, n.hops, n.rank, n.link_quality, \

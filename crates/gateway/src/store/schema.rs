@@ -183,13 +183,3 @@ pub fn next_boot_epoch(conn: &Connection) -> rusqlite::Result<u32> {
     })?;
     Ok(u32::try_from(v).unwrap_or(u32::MAX))
 }
-
-/// Pushes left pending by a previous run can never finish (the protocol machine that tracked
-/// them is gone): mark them failed with that reason. Returns how many.
-pub fn fail_orphaned_pushes(conn: &Connection, now_ms: i64) -> rusqlite::Result<usize> {
-    conn.execute(
-        "UPDATE pushes SET state = 'failed', reason = 'gateway restarted before the push finished', \
-         updated_ms = ?1, finished_ms = ?1 WHERE state = 'pending'",
-        [now_ms],
-    )
-}

@@ -25,6 +25,7 @@ pub(crate) fn batch(origin: u16, sensor: u8, epoch: u32, first_seq: u32, n: usiz
         kind: SampleKind::Raw,
         accel_params_version: 0,
         gyro_params_version: 0,
+        retained_span: None,
         samples: Samples(
             (0..n)
                 .map(|i| QuantSample {
@@ -242,15 +243,15 @@ fn nodes_in_depth_order_with_losses() {
         at_ms: now,
     })
     .unwrap();
-    for (count, reason) in [
-        (5, LossReason::RingOverflow),
-        (2, LossReason::OriginRestarted),
+    for (first_seq, count, reason) in [
+        (100, 5, LossReason::RingOverflow),
+        (200, 2, LossReason::OriginRestarted),
     ] {
         h.blocking_send(StoreMsg::Loss {
             origin: 3,
             sensor: 0,
             boot_epoch: 1,
-            first_seq: 100,
+            first_seq,
             count,
             reason,
             at_ms: now,
@@ -304,6 +305,49 @@ fn loss_over_stored_samples_records_only_the_missing_runs() {
     // Stored 0..10 and 15..20: lost are 10..15 and 20..25.
     assert_eq!((n.gaps, n.samples_lost), (2, 10));
     assert_eq!(StoreCounters::get(&store.counters().samples_lost), 10);
+    drop(h);
+    store.close().unwrap();
+}
+
+#[test]
+fn a_restarted_gateway_does_not_count_a_recorded_gap_twice() {
+    // Run 1 stores 0..10 and 15..20 and records the gap 10..15. After a restart the protocol
+    // machine's stream starts at 0 again, so it declares everything below the origin's
+    // oldest retained sample (25) gone: only 20..25 is news. Totals, per-node figures and the
+    // writer's counter must agree with the distinct lost sequence numbers (10).
+    let path = temp_db("loss-restart");
+    let loss = |first_seq, count| StoreMsg::Loss {
+        origin: 4,
+        sensor: 0,
+        boot_epoch: 1,
+        first_seq,
+        count,
+        reason: LossReason::RingOverflow,
+        at_ms: unix_ms(),
+    };
+    {
+        let store = Store::open(&path, WriterConfig::default()).unwrap();
+        let h = store.handle();
+        send_samples(&h, batch(4, 0, 1, 0, 10));
+        h.blocking_send(loss(10, 5)).unwrap();
+        send_samples(&h, batch(4, 0, 1, 15, 5));
+        drop(h);
+        store.close().unwrap();
+    }
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let h = store.handle();
+    h.blocking_send(loss(0, 25)).unwrap();
+    // The same declaration again (e.g. a second status report): nothing new.
+    h.blocking_send(loss(0, 25)).unwrap();
+    h.blocking_flush().unwrap();
+    let r = store.reader().unwrap();
+    let n = &r.nodes(unix_ms()).unwrap()[0];
+    assert_eq!((n.gaps, n.samples_lost), (2, 10), "{n:?}");
+    assert_eq!(
+        r.totals().unwrap().losses_by_reason.get("ring_overflow"),
+        Some(&10)
+    );
+    assert_eq!(StoreCounters::get(&store.counters().samples_lost), 5);
     drop(h);
     store.close().unwrap();
 }
@@ -404,27 +448,101 @@ fn pushes_acks_and_parameter_history() {
 }
 
 #[test]
-fn restart_bumps_boot_epoch_and_fails_orphaned_pushes() {
+fn restart_bumps_boot_epoch_and_keeps_pending_pushes_resumable() {
     let path = temp_db("restart");
     let rt = tokio::runtime::Builder::new_current_thread()
         .build()
         .unwrap();
-    let id = {
+    let mut set = param_set(4, 1);
+    // Values that are not exact in decimal: the rebuilt set must be bit-identical.
+    set.body.m[0][0] = 1.01;
+    set.body.b = [0.1, -0.2, 1.0e-7];
+    set.body.ref_temp_c = 21.3;
+    let (id, done) = {
         let store = Store::open(&path, WriterConfig::default()).unwrap();
         assert_eq!(store.boot_epoch(), 1);
-        let id = rt
-            .block_on(store.handle().new_push(param_set(4, 1)))
-            .unwrap();
+        let h = store.handle();
+        let id = rt.block_on(h.new_push(set.clone())).unwrap();
+        let done = rt.block_on(h.new_push(param_set(5, 1))).unwrap();
+        h.blocking_send(StoreMsg::PushUpdate {
+            push_id: id,
+            state: PushRecordState::Pending,
+            attempts: 3,
+            at_ms: unix_ms(),
+        })
+        .unwrap();
+        h.blocking_send(StoreMsg::PushUpdate {
+            push_id: done,
+            state: PushRecordState::Applied,
+            attempts: 1,
+            at_ms: unix_ms(),
+        })
+        .unwrap();
+        drop(h);
         store.close().unwrap();
-        id
+        (id, done)
     };
     let store = Store::open(&path, WriterConfig::default()).unwrap();
     assert_eq!(store.boot_epoch(), 2);
-    let p = store.reader().unwrap().push(id).unwrap().unwrap();
-    assert_eq!(p.state, "failed");
-    assert!(p.reason.unwrap().contains("restarted"));
+    let r = store.reader().unwrap();
+    let p = r.push(id).unwrap().unwrap();
+    assert_eq!(
+        p.state, "pending",
+        "a restart leaves pending pushes pending"
+    );
+    let pending = r.pending_pushes_with_sets().unwrap();
+    assert_eq!(pending.len(), 1, "{pending:?}");
+    assert_eq!(pending[0].push_id, id);
+    assert_eq!(pending[0].attempts, 3);
+    assert_eq!(pending[0].created_ms, p.created_ms);
+    assert_eq!(pending[0].set.as_ref().unwrap(), &set);
+    assert_eq!(r.push(done).unwrap().unwrap().state, "applied");
+    // Failing it with a reason of its own.
+    store
+        .handle()
+        .blocking_send(StoreMsg::PushUpdate {
+            push_id: id,
+            state: PushRecordState::FailedWith("deadline passed while the gateway was down".into()),
+            attempts: 3,
+            at_ms: unix_ms(),
+        })
+        .unwrap();
+    store.handle().blocking_flush().unwrap();
+    let p = r.push(id).unwrap().unwrap();
+    assert_eq!(
+        (p.state.as_str(), p.reason.as_deref()),
+        ("failed", Some("deadline passed while the gateway was down"))
+    );
     assert!(p.finished_ms.is_some());
+    assert!(r.pending_pushes_with_sets().unwrap().is_empty());
+    drop(r);
     store.close().unwrap();
+}
+
+#[test]
+fn a_damaged_stored_set_is_reported_not_resent() {
+    let path = temp_db("damaged-set");
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .build()
+        .unwrap();
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let id = rt
+        .block_on(store.handle().new_push(param_set(4, 1)))
+        .unwrap();
+    store.close().unwrap();
+    let conn = Connection::open(&path).unwrap();
+    conn.execute(
+        "UPDATE param_sets SET params_json = replace(params_json, '0.1', '0.2')",
+        [],
+    )
+    .unwrap();
+    drop(conn);
+    let r = StoreReader::open(&path).unwrap();
+    let pending = r.pending_pushes_with_sets().unwrap();
+    assert_eq!(pending.len(), 1);
+    assert_eq!(pending[0].push_id, id);
+    let err = pending[0].set.as_ref().unwrap_err();
+    assert!(err.contains("digest"), "{err}");
 }
 
 #[test]

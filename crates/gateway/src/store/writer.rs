@@ -295,25 +295,45 @@ impl Writer {
                     .prepare_cached(UPSERT_NODE_SEEN)?
                     .execute(params![origin, boot_epoch, at_ms])?;
                 // A restarted gateway's protocol machine starts without stream state, so it can
-                // declare "gone" samples that an earlier run stored: record only the runs of
-                // sequence numbers that are not in `samples`.
+                // declare "gone" samples that an earlier run stored, or gaps an earlier run
+                // already recorded: record only the runs of sequence numbers that are neither
+                // in `samples` nor in `losses` (so every loss is counted once, all time).
                 let end = u64::from(first_seq) + u64::from(count);
-                let stored: Vec<u64> = self
+                let mut covered: Vec<(u64, u64)> = self
                     .conn
                     .prepare_cached(
+                        "SELECT first_seq, first_seq + count FROM losses WHERE origin = ?1 AND sensor = ?2 \
+                         AND boot_epoch = ?3 AND first_seq < ?5 AND first_seq + count > ?4",
+                    )?
+                    .query_map(params![origin, sensor, boot_epoch, first_seq, end], |r| {
+                        Ok((r.get::<_, i64>(0)?.max(0) as u64, r.get::<_, i64>(1)?.max(0) as u64))
+                    })?
+                    .collect::<Result<_, _>>()?;
+                {
+                    let mut stmt = self.conn.prepare_cached(
                         "SELECT seq FROM samples WHERE origin = ?1 AND sensor = ?2 AND boot_epoch = ?3 \
                          AND seq >= ?4 AND seq < ?5 ORDER BY seq",
-                    )?
-                    .query_map(params![origin, sensor, boot_epoch, first_seq, end], |r| r.get(0))?
-                    .collect::<Result<_, _>>()?;
-                let mut runs = Vec::new();
-                let mut next = u64::from(first_seq);
-                for seq in stored.into_iter().chain(std::iter::once(end)) {
-                    if seq > next {
-                        runs.push((next, seq - next));
+                    )?;
+                    let seqs = stmt
+                        .query_map(params![origin, sensor, boot_epoch, first_seq, end], |r| {
+                            r.get::<_, i64>(0)
+                        })?;
+                    // Consecutive stored seqs as one run each.
+                    let mut run: Option<(u64, u64)> = None;
+                    for seq in seqs {
+                        let seq = seq?.max(0) as u64;
+                        run = match run {
+                            Some((a, b)) if seq == b => Some((a, b + 1)),
+                            Some(r) => {
+                                covered.push(r);
+                                Some((seq, seq + 1))
+                            }
+                            None => Some((seq, seq + 1)),
+                        };
                     }
-                    next = next.max(seq + 1);
+                    covered.extend(run);
                 }
+                let runs = uncovered_runs(u64::from(first_seq), end, covered);
                 for (first, n) in runs {
                     self.conn
                         .prepare_cached(
@@ -589,5 +609,42 @@ impl Writer {
             self.activate(ack.node, ack.sensor, triad, ack.version, at_ms, "ack")?;
         }
         Ok(())
+    }
+}
+
+/// The runs `(first, count)` of `[from, to)` outside every interval of `covered`.
+fn uncovered_runs(from: u64, to: u64, mut covered: Vec<(u64, u64)>) -> Vec<(u64, u64)> {
+    covered.sort_unstable();
+    let mut runs = Vec::new();
+    let mut next = from;
+    for (a, b) in covered {
+        if a > next {
+            runs.push((next, a.min(to) - next));
+        }
+        next = next.max(b);
+        if next >= to {
+            return runs;
+        }
+    }
+    if to > next {
+        runs.push((next, to - next));
+    }
+    runs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::uncovered_runs;
+
+    #[test]
+    fn uncovered_runs_skip_overlapping_and_nested_intervals() {
+        assert_eq!(uncovered_runs(0, 10, vec![]), vec![(0, 10)]);
+        assert_eq!(
+            uncovered_runs(0, 25, vec![(15, 20), (0, 10), (3, 5)]),
+            vec![(10, 5), (20, 5)]
+        );
+        assert_eq!(uncovered_runs(5, 10, vec![(0, 7), (6, 12)]), vec![]);
+        assert_eq!(uncovered_runs(5, 10, vec![(8, 30)]), vec![(5, 3)]);
+        assert_eq!(uncovered_runs(5, 10, vec![(12, 30)]), vec![(5, 5)]);
     }
 }
