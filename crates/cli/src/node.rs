@@ -30,8 +30,9 @@ pub fn run(args: NodeArgs) -> anyhow::Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     }
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
+    // One thread: the daemon loop is one task, and on a multi-thread runtime `block_on`'s
+    // thread is woken by a worker for every datagram (two context switches per wake-up).
+    let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .context("starting the tokio runtime")?;

@@ -1,6 +1,7 @@
 //! Shared loopback harness of the `relay_bench` and `hop_latency` examples: a realistic
 //! still-sensor batch generator, real `borelink_net::{Node, Gateway}` machines driven on
-//! blocking loopback UDP sockets in bench threads (the origin and the gateway), `borelink
+//! non-blocking loopback UDP sockets in bench threads (the origin and the gateway; each
+//! wake-up handles every datagram waiting, up to [`RX_BURST`], before transmitting), `borelink
 //! node` daemon processes (config rendering, spawning, a Drop guard that stops them, CPU
 //! accounting from `/proc`), and percentile statistics.
 #![allow(dead_code)]
@@ -177,17 +178,53 @@ fn send_all(sock: &UdpSocket, peers: &[SocketAddr], t: &Transmit) {
     }
 }
 
-/// Waits for one datagram from a listed peer until `timeout`; `None` on timeout.
+/// Most datagrams handled per wake-up before the machine transmits (like the daemon's
+/// `RX_BURST`): a burst is acknowledged with one link ack instead of one ack per frame.
+pub const RX_BURST: usize = 64;
+
+/// One datagram from a listed peer if one is waiting (the socket is non-blocking).
+fn try_recv_listed(sock: &UdpSocket, peers: &[SocketAddr], buf: &mut [u8]) -> Option<usize> {
+    // Bounded: unlisted senders are skipped, at most a burst of them.
+    for _ in 0..RX_BURST {
+        match sock.recv_from(buf) {
+            Ok((n, from)) if peers.contains(&from) => return Some(n),
+            Ok(_) => continue,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return None,
+            // ICMP-reported refusals (a peer not up yet) and the like: skip.
+            Err(_) => continue,
+        }
+    }
+    None
+}
+
+/// Waits for one datagram from a listed peer until `timeout` (µs resolution, `ppoll`);
+/// `None` on timeout. The socket must be non-blocking.
 fn recv_listed(
     sock: &UdpSocket,
     peers: &[SocketAddr],
     buf: &mut [u8],
     timeout: Duration,
 ) -> Option<usize> {
-    let _ = sock.set_read_timeout(Some(timeout.max(Duration::from_micros(20))));
-    match sock.recv_from(buf) {
-        Ok((n, from)) if peers.contains(&from) => Some(n),
-        _ => None,
+    if let Some(n) = try_recv_listed(sock, peers, buf) {
+        return Some(n);
+    }
+    use std::os::fd::AsRawFd;
+    let mut pfd = libc::pollfd {
+        fd: sock.as_raw_fd(),
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let t = timeout.max(Duration::from_micros(20));
+    let ts = libc::timespec {
+        tv_sec: t.as_secs() as libc::time_t,
+        tv_nsec: t.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: one valid pollfd for the call's duration, a valid timespec, no signal mask.
+    let ready = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+    if ready > 0 {
+        try_recv_listed(sock, peers, buf)
+    } else {
+        None
     }
 }
 
@@ -211,6 +248,8 @@ pub fn spawn_origin(
         let t0 = Instant::now();
         let mut sensor = StillSensor::new(cfg.id, u64::from(cfg.id));
         let mut node = Node::new(cfg, 1, machine_now(t0));
+        // Waits are `ppoll`s; reads never block (a burst is drained per wake-up).
+        let _ = sock.set_nonblocking(true);
         let mut next_submit = Instant::now();
         let mut buf = vec![0u8; 4096];
         while !shared.stop.load(Ordering::Relaxed) {
@@ -256,6 +295,12 @@ pub fn spawn_origin(
             }
             if let Some(n) = recv_listed(&sock, &peers, &mut buf, wait) {
                 node.handle_frame(machine_now(t0), &buf[..n]);
+                for _ in 0..RX_BURST {
+                    let Some(n) = try_recv_listed(&sock, &peers, &mut buf) else {
+                        break;
+                    };
+                    node.handle_frame(machine_now(t0), &buf[..n]);
+                }
             }
             let now = machine_now(t0);
             if node.poll_timeout().is_some_and(|t| t <= now) {
@@ -289,6 +334,7 @@ pub fn spawn_gateway(
     std::thread::spawn(move || {
         let t0 = Instant::now();
         let mut gw = Gateway::new(cfg, machine_now(t0));
+        let _ = sock.set_nonblocking(true);
         let mut buf = vec![0u8; 4096];
         while !shared.stop.load(Ordering::Relaxed) {
             let now = machine_now(t0);
@@ -298,6 +344,12 @@ pub fn spawn_gateway(
             let wait = wait_for(gw.poll_timeout(), machine_now(t0));
             if let Some(n) = recv_listed(&sock, &peers, &mut buf, wait) {
                 gw.handle_frame(machine_now(t0), &buf[..n]);
+                for _ in 0..RX_BURST {
+                    let Some(n) = try_recv_listed(&sock, &peers, &mut buf) else {
+                        break;
+                    };
+                    gw.handle_frame(machine_now(t0), &buf[..n]);
+                }
                 gateway_events(&mut gw, track, &shared);
             }
             let now = machine_now(t0);
