@@ -352,14 +352,16 @@ impl Driver {
                     count,
                     reason,
                 } => {
-                    tracing::warn!(
+                    // The store warns for what is really lost: after a restart much of a
+                    // declaration covers samples an earlier run stored.
+                    tracing::debug!(
                         origin,
                         sensor,
                         boot_epoch,
                         first_seq,
                         count,
                         ?reason,
-                        "samples lost"
+                        "samples declared lost"
                     );
                     StoreMsg::Loss {
                         origin,

@@ -45,9 +45,9 @@ pub struct NodeRow {
     pub rate_hz: Option<u16>,
     pub samples_stored: u64,
     pub duplicates: u64,
-    /// Number of loss records (gaps declared lost for good).
+    /// Number of loss records (gaps declared lost for good) that add lost samples.
     pub gaps: u64,
-    /// Samples in those gaps.
+    /// Distinct samples in those gaps.
     pub samples_lost: u64,
     pub params: Vec<ActiveParam>,
 }
@@ -91,9 +91,7 @@ pub struct StoreReader {
 
 const NODE_COLUMNS: &str = "SELECT n.id, n.boot_epoch, n.parent, n.hops, n.rank, n.link_quality, \
     n.first_seen_ms, n.last_seen_ms, n.uptime_s, n.queue_bytes, n.frames_dropped, n.rate_hz, \
-    n.samples_stored, n.duplicates, \
-    (SELECT COUNT(*) FROM losses l WHERE l.origin = n.id), \
-    (SELECT COALESCE(SUM(l.count), 0) FROM losses l WHERE l.origin = n.id) FROM nodes n";
+    n.samples_stored, n.duplicates FROM nodes n";
 
 impl StoreReader {
     /// Opens `path` read-only. Fails if the file does not exist (never creates it).
@@ -138,8 +136,10 @@ impl StoreReader {
             .query_map([], |r| node_row(r, now_ms))?
             .collect::<Result<_, _>>()?;
         let mut all = self.active_params(None)?;
+        let losses = self.loss_tally(None)?;
         for row in &mut rows {
             row.params = all.remove(&row.id).unwrap_or_default();
+            (row.gaps, row.samples_lost) = losses.by_origin.get(&row.id).copied().unwrap_or((0, 0));
         }
         Ok(rows)
     }
@@ -154,6 +154,12 @@ impl StoreReader {
             .active_params(Some(id))?
             .remove(&id)
             .unwrap_or_default();
+        (row.gaps, row.samples_lost) = self
+            .loss_tally(Some(id))?
+            .by_origin
+            .get(&id)
+            .copied()
+            .unwrap_or((0, 0));
         Ok(Some(row))
     }
 
@@ -271,13 +277,7 @@ impl StoreReader {
             duplicates: duplicates as u64,
             ..Totals::default()
         };
-        let mut stmt = self
-            .conn
-            .prepare_cached("SELECT reason, SUM(count) FROM losses GROUP BY reason")?;
-        for row in stmt.query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?)))? {
-            let (k, v) = row?;
-            t.losses_by_reason.insert(k, v as u64);
-        }
+        t.losses_by_reason = self.loss_tally(None)?.by_reason;
         let mut stmt = self
             .conn
             .prepare_cached("SELECT state, COUNT(*) FROM pushes GROUP BY state")?;
@@ -364,8 +364,9 @@ fn node_row(r: &rusqlite::Row<'_>, now_ms: i64) -> rusqlite::Result<NodeRow> {
         rate_hz: r.get(11)?,
         samples_stored: r.get::<_, i64>(12)? as u64,
         duplicates: r.get::<_, i64>(13)? as u64,
-        gaps: r.get::<_, i64>(14)? as u64,
-        samples_lost: r.get::<_, i64>(15)? as u64,
+        // Filled in from the loss tally (each lost sample counted once).
+        gaps: 0,
+        samples_lost: 0,
         params: Vec::new(),
     })
 }

@@ -353,6 +353,38 @@ fn a_restarted_gateway_does_not_count_a_recorded_gap_twice() {
 }
 
 #[test]
+fn overlapping_loss_records_of_an_older_gateway_count_once() {
+    // Rows an older gateway wrote after a restart: 10..15 recorded twice, 12..20 overlapping.
+    let path = temp_db("loss-overlap");
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    send_samples(&store.handle(), batch(6, 0, 1, 0, 10));
+    store.close().unwrap();
+    let conn = Connection::open(&path).unwrap();
+    for (sensor, first, count, reason) in [
+        (0, 10, 5, "ring_overflow"),
+        (0, 10, 5, "ring_overflow"),
+        (0, 12, 8, "reorder_overflow"),
+        (1, 10, 5, "ring_overflow"),
+    ] {
+        conn.execute(
+            "INSERT INTO losses (origin, sensor, boot_epoch, first_seq, count, reason, recorded_ms) \
+             VALUES (6, ?1, 1, ?2, ?3, ?4, 0)",
+            rusqlite::params![sensor, first, count, reason],
+        )
+        .unwrap();
+    }
+    drop(conn);
+    let r = StoreReader::open(&path).unwrap();
+    let n = r.node(6, unix_ms()).unwrap().unwrap();
+    // Sensor 0: 10..20 (two records add samples); sensor 1: 10..15.
+    assert_eq!((n.gaps, n.samples_lost), (3, 15), "{n:?}");
+    assert_eq!(r.nodes(unix_ms()).unwrap()[0].samples_lost, 15);
+    let t = r.totals().unwrap();
+    assert_eq!(t.losses_by_reason.get("ring_overflow"), Some(&10));
+    assert_eq!(t.losses_by_reason.get("reorder_overflow"), Some(&5));
+}
+
+#[test]
 fn pushes_acks_and_parameter_history() {
     let path = temp_db("history");
     let store = Store::open(&path, WriterConfig::default()).unwrap();

@@ -342,6 +342,15 @@ impl Writer {
                         )?
                         .execute(params![origin, sensor, boot_epoch, first, n, loss_reason_name(reason), at_ms])?;
                     self.counters.samples_lost.fetch_add(n, Ordering::Relaxed);
+                    tracing::warn!(
+                        origin,
+                        sensor,
+                        boot_epoch,
+                        first_seq = first,
+                        count = n,
+                        ?reason,
+                        "samples lost"
+                    );
                 }
             }
             StoreMsg::Status {
