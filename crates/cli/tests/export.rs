@@ -33,6 +33,7 @@ fn batch(origin: u16, first_seq: u32, n: usize) -> SampleBatch {
         kind: SampleKind::Corrected,
         accel_params_version: 2,
         gyro_params_version: 1,
+        retained_span: None,
         samples: Samples(
             (0..n)
                 .map(|i| QuantSample {

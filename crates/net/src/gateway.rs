@@ -255,6 +255,15 @@ impl Gateway {
         let s = self.stream_mut(now, b.origin, b.sensor, b.boot_epoch);
         let before = s.duplicates;
         let mut out = Vec::new();
+        if s.boot_epoch == b.boot_epoch {
+            if let Some(span) = b.retained_span {
+                // The origin no longer holds anything below this: close those gaps now.
+                let oldest = b.first_seq.saturating_sub(span);
+                if oldest > s.next_expected() {
+                    s.declare_gone(oldest, crate::LossReason::RingOverflow, &mut out);
+                }
+            }
+        }
         s.on_batch(&b, cap, &mut out);
         let dups = s.duplicates - before;
         let at = ack_due_at(s, interval, now);

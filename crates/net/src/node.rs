@@ -51,6 +51,8 @@ pub struct Node {
     pub(crate) beacon_pending: bool,
     pub(crate) last_beacon_rank: u16,
     pub(crate) next_status: Instant,
+    /// When the ring last lost samples (early status only at the start of an episode).
+    pub(crate) last_loss_at: Option<Instant>,
     pub(crate) next_maintenance: Instant,
     pub(crate) status_template: Option<NodeStatus>,
     pub(crate) params: VecDeque<ParamMemo>,
@@ -88,6 +90,7 @@ impl Node {
             beacon_pending: false,
             last_beacon_rank: INFINITE_RANK,
             next_status: now + jitter(config.status_interval, config.id, 0),
+            last_loss_at: None,
             next_maintenance: now + maintenance_tick(&config),
             status_template: None,
             params: VecDeque::new(),
@@ -196,8 +199,12 @@ impl Node {
             Message::EndToEndAck(ack) => {
                 if ack.origin == me {
                     let before = self.ring.fast_resends;
+                    let ghosts_before = self.ring.ghosts_proven_lost;
                     self.ring.on_ack(now, &ack);
                     self.stats.e2e_resends += self.ring.fast_resends - before;
+                    if self.ring.ghosts_proven_lost > ghosts_before {
+                        self.status_soon(now);
+                    }
                 } else {
                     let target = ack.origin;
                     self.forward_down(from, Message::EndToEndAck(ack), target);
@@ -470,13 +477,14 @@ impl Node {
     /// like any flow (the longest flow loses a frame); if it cannot enter, it stays in
     /// the ring unsent.
     fn enqueue_own(&mut self, batch: SampleBatch) -> bool {
-        let (sensor, first_seq) = (batch.sensor, batch.first_seq);
+        let (sensor, first_seq, n) = (batch.sensor, batch.first_seq, batch.samples.0.len());
         let msg = Message::Samples(batch);
         let me = self.config.id;
         let Some(size) = encoded_size(me, &msg) else {
             self.drop_counted(DropReason::Oversize);
             return false;
         };
+        self.ring.set_merge_cap(sensor, merge_cap(n, size));
         let item = Queued {
             msg,
             class: Class::Samples,
@@ -549,17 +557,32 @@ impl Node {
             }
         }
         if evicted {
-            // Tell the gateway soon what is gone, so it closes the gap instead of waiting.
-            let soon = now + self.config.e2e_resend_timeout / 4;
-            if self.next_status > soon {
-                self.next_status = soon;
-            }
+            self.status_soon(now);
         }
         for ev in evs {
             if let NodeEvent::SamplesLost { count, reason, .. } = &ev {
                 self.stats.samples_lost.add(*reason, u64::from(*count));
             }
             self.push_event(ev);
+        }
+    }
+
+    /// Samples left the ring undelivered: at the start of a loss episode tell the gateway
+    /// soon what is gone, so it closes the gap instead of waiting. While losses go on
+    /// (sustained overload: the ring evicts every few hundred milliseconds) the periodic
+    /// status carries the news; early reports would crowd out the samples the link is
+    /// short of.
+    fn status_soon(&mut self, now: Instant) {
+        let episode_start = self
+            .last_loss_at
+            .is_none_or(|t| now.saturating_duration_since(t) >= self.config.status_interval);
+        self.last_loss_at = Some(now);
+        if !episode_start {
+            return;
+        }
+        let soon = now + self.config.e2e_resend_timeout / 4;
+        if self.next_status > soon {
+            self.next_status = soon;
         }
     }
 
@@ -599,11 +622,24 @@ fn upward_origin(msg: &Message) -> Option<NodeId> {
     }
 }
 
-/// Largest frame the machines send (bounded by the codec).
+/// A large realistic frame: the DRR quantum and the link timers are sized for it.
+/// A full batch of [`MAX_SAMPLES_PER_BATCH`] still samples (about 2.3 B each) plus its
+/// header fits; the codec's worst case ([`MAX_FRAME_LEN`]) is far larger but never seen
+/// from real sensors.
 pub(crate) fn max_frame_bytes() -> usize {
-    // A full batch of still samples encodes far below the codec's worst case; size the
-    // DRR quantum and timers for a large realistic frame, capped by the codec bound.
-    (MAX_FRAME_LEN / 4).max(256)
+    768.min(MAX_FRAME_LEN)
+}
+
+/// Bytes of a sample frame that do not depend on the samples (framing, header), roughly.
+const SAMPLE_FRAME_OVERHEAD: usize = 32;
+
+/// Most samples worth merging into one frame, given that `n` samples encoded to a frame of
+/// `size` bytes: as many as fit a [`max_frame_bytes`] frame at that density (a vibrating
+/// sensor's samples cost several times a still one's).
+fn merge_cap(n: usize, size: usize) -> usize {
+    let per_frame = max_frame_bytes().saturating_sub(SAMPLE_FRAME_OVERHEAD);
+    let used = size.saturating_sub(SAMPLE_FRAME_OVERHEAD).max(1);
+    (n.max(1) * per_frame / used).max(1)
 }
 
 /// Encoded size of `msg` in a unicast frame, `None` if it does not encode.
@@ -625,4 +661,71 @@ pub(crate) fn jitter(base: Duration, id: NodeId, seq: u16) -> Duration {
 
 fn maintenance_tick(c: &NodeConfig) -> Duration {
     (c.parent_timeout / 4).max(Duration::from_millis(100))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use borelink_proto::{QuantSample, SampleKind, Samples};
+
+    fn batch(first_seq: u32, n: usize) -> SampleBatch {
+        SampleBatch {
+            origin: 4,
+            sensor: 0,
+            boot_epoch: 1,
+            first_seq,
+            timestamp_ms: u64::from(first_seq) * 10,
+            rate_hz: 100,
+            kind: SampleKind::Raw,
+            accel_params_version: 0,
+            gyro_params_version: 0,
+            retained_span: None,
+            samples: Samples(vec![QuantSample::default(); n]),
+        }
+    }
+
+    #[test]
+    fn merging_stops_at_a_large_frame_of_the_samples_actual_density() {
+        // Still samples (~2.3 B): a large frame holds about 300.
+        assert!(
+            (280..=320).contains(&merge_cap(50, 32 + 115)),
+            "{}",
+            merge_cap(50, 147)
+        );
+        // Vibrating samples (~12.7 B): about 58.
+        assert!((50..=65).contains(&merge_cap(50, 32 + 635)));
+        // Degenerate sizes never give zero.
+        assert_eq!(merge_cap(1, 100_000), 1);
+        assert!(merge_cap(10, 0) >= 10);
+    }
+
+    #[test]
+    fn ring_losses_pull_the_status_forward_only_at_the_start_of_an_episode() {
+        let mut c = NodeConfig::new(4);
+        c.ring_capacity_samples = 20;
+        c.status_interval = Duration::from_secs(10);
+        c.e2e_resend_timeout = Duration::from_secs(8);
+        let t0 = Instant::ZERO;
+        let mut n = Node::new(c, 1, t0);
+        n.next_status = t0 + Duration::from_secs(10);
+        // Fill the ring (no parent: nothing leaves), then overflow it.
+        n.submit_samples(t0, batch(0, 10));
+        n.submit_samples(t0, batch(10, 10));
+        assert_eq!(n.next_status, t0 + Duration::from_secs(10));
+        let t1 = t0 + Duration::from_secs(1);
+        n.submit_samples(t1, batch(20, 10));
+        assert_eq!(n.next_status, t1 + Duration::from_secs(2), "early report");
+        // The losses go on: no earlier report than the periodic one.
+        n.next_status = t1 + Duration::from_secs(10);
+        for i in 0..8u32 {
+            let t = t1 + Duration::from_secs(u64::from(i) + 1);
+            n.submit_samples(t, batch(30 + 10 * i, 10));
+        }
+        assert_eq!(n.next_status, t1 + Duration::from_secs(10));
+        // Quiet for a whole status interval: the next loss starts a new episode.
+        let t2 = t1 + Duration::from_secs(8 + 10);
+        n.next_status = t2 + Duration::from_secs(5);
+        n.submit_samples(t2, batch(110, 10));
+        assert_eq!(n.next_status, t2 + Duration::from_secs(2));
+    }
 }

@@ -340,6 +340,7 @@ mod tests {
                 kind: SampleKind::Raw,
                 accel_params_version: 0,
                 gyro_params_version: 0,
+                retained_span: None,
                 samples: Samples::default(),
             }),
             class: Class::Samples,

@@ -9,7 +9,8 @@
 //! loss is detected (a hole below a SACKed batch, or a timer), at most once per round trip.
 //! Excess offered load therefore waits in this ring (where overflow is honest accounting)
 //! instead of filling relay queues with frames that would arrive stale.
-//! Unsent contiguous batches are merged (up to `max_batch_samples`) so a busy uplink
+//! Unsent contiguous batches are merged (up to `max_batch_samples`, and up to the per-sensor
+//! cap the node derives from the frame size its samples actually encode to) so a busy uplink
 //! carries few large frames while an idle one sends each batch at once.
 
 use crate::arq::RttEstimator;
@@ -53,11 +54,24 @@ impl Entry {
 struct Ghost {
     first_seq: u32,
     end: u32,
+    /// When it was last sent: a newer acknowledged batch proves it lost.
+    at: Instant,
     deadline: Instant,
 }
 
 /// Bound on ghosts per sensor.
 const MAX_GHOSTS: usize = MAX_CWND as usize;
+
+impl SensorRing {
+    /// Nothing below this is held (nor possibly still in the network as a ghost).
+    fn oldest_retained(&self) -> u32 {
+        self.ghosts
+            .front()
+            .map(|g| g.first_seq)
+            .or_else(|| self.entries.front().map(|e| e.batch.first_seq))
+            .unwrap_or(self.next_seq)
+    }
+}
 
 #[derive(Debug)]
 struct SensorRing {
@@ -67,6 +81,8 @@ struct SensorRing {
     samples: usize,
     /// End of the newest batch submitted.
     next_seq: u32,
+    /// Most samples merged into one batch (from the encoded size of recent frames).
+    merge_cap: usize,
 }
 
 /// Every own sensor's resend ring.
@@ -82,6 +98,9 @@ pub struct Ring {
     acked_sent_hw: Option<Instant>,
     /// Batches resent because a later batch was acknowledged first.
     pub fast_resends: u64,
+    /// Evicted batches proven lost by a newer acknowledged batch (the gateway should
+    /// hear the new `oldest_retained_seq` soon).
+    pub ghosts_proven_lost: u64,
     cwnd: f64,
     ssthresh: f64,
     last_cut: Option<Instant>,
@@ -102,6 +121,7 @@ impl Ring {
             last_served: u8::MAX,
             acked_sent_hw: None,
             fast_resends: 0,
+            ghosts_proven_lost: 0,
             cwnd: INITIAL_CWND,
             ssthresh: MAX_CWND,
             last_cut: None,
@@ -118,15 +138,9 @@ impl Ring {
 
     /// `(sensor, next_seq, oldest_retained_seq)` of every sensor seen.
     pub fn sensor_states(&self) -> impl Iterator<Item = (u8, u32, u32)> + '_ {
-        self.sensors.iter().map(|(id, s)| {
-            let oldest = s
-                .ghosts
-                .front()
-                .map(|g| g.first_seq)
-                .or_else(|| s.entries.front().map(|e| e.batch.first_seq))
-                .unwrap_or(s.next_seq);
-            (*id, s.next_seq, oldest)
-        })
+        self.sensors
+            .iter()
+            .map(|(id, s)| (*id, s.next_seq, s.oldest_retained()))
     }
 
     pub fn e2e_rto(&self) -> Duration {
@@ -154,6 +168,7 @@ impl Ring {
                 entries: VecDeque::new(),
                 samples: 0,
                 next_seq: batch.first_seq,
+                merge_cap: usize::MAX,
             });
         ring.boot_epoch = batch.boot_epoch;
         let n = batch.samples.0.len();
@@ -169,7 +184,8 @@ impl Ring {
                     && last.batch.kind == batch.kind
                     && last.batch.accel_params_version == batch.accel_params_version
                     && last.batch.gyro_params_version == batch.gyro_params_version
-                    && last.batch.samples.0.len() + n <= self.max_batch_samples =>
+                    && last.batch.samples.0.len() + n
+                        <= self.max_batch_samples.min(ring.merge_cap) =>
             {
                 last.batch.samples.0.extend_from_slice(&batch.samples.0);
                 true
@@ -190,13 +206,14 @@ impl Ring {
             let count = old.batch.samples.0.len();
             ring.samples -= count;
             evicted = true;
-            if let State::Sent { deadline, .. } = old.state {
+            if let State::Sent { at, deadline } = old.state {
                 if ring.ghosts.len() >= MAX_GHOSTS {
                     ring.ghosts.pop_front();
                 }
                 ring.ghosts.push_back(Ghost {
                     first_seq: old.batch.first_seq,
                     end: old.end(),
+                    at,
                     deadline,
                 });
             }
@@ -210,6 +227,13 @@ impl Ring {
             });
         }
         evicted
+    }
+
+    /// Merge at most `cap` samples into one batch of `sensor` (at least one).
+    pub fn set_merge_cap(&mut self, sensor: u8, cap: usize) {
+        if let Some(ring) = self.sensors.get_mut(&sensor) {
+            ring.merge_cap = cap.max(1);
+        }
     }
 
     /// Whether some batch waits to be sent.
@@ -233,6 +257,7 @@ impl Ring {
             let Some(ring) = self.sensors.get_mut(&id) else {
                 continue;
             };
+            let oldest = ring.oldest_retained();
             if let Some(e) = ring.entries.iter_mut().find(|e| e.state == State::Unsent) {
                 e.sends += 1;
                 let mut backed = self.rtt.clone();
@@ -244,7 +269,9 @@ impl Ring {
                     deadline: now + backed.rto(),
                 };
                 self.last_served = id;
-                return Some(e.batch.clone());
+                let mut out = e.batch.clone();
+                out.retained_span = Some(out.first_seq.wrapping_sub(oldest));
+                return Some(out);
             }
         }
         None
@@ -349,13 +376,28 @@ impl Ring {
     fn expire(&mut self, now: Instant) -> usize {
         self.deadline_cache.set(None);
         let mut n = 0;
+        let mut backed = self.rtt.clone();
+        backed.backoff();
+        let retry = now + backed.rto();
         for ring in self.sensors.values_mut() {
             ring.ghosts.retain(|g| g.deadline > now);
+            // Like TCP's retransmission timer: only the oldest expired batch goes again;
+            // the rest wait one backed-off timeout more (an ack, or a hole behind a newer
+            // acknowledged batch, settles them without a burst of spurious resends).
+            let mut first = true;
             for e in ring.entries.iter_mut() {
-                if let State::Sent { deadline, .. } = e.state {
+                if let State::Sent { at, deadline } = e.state {
                     if deadline <= now {
-                        e.state = State::Unsent;
-                        n += 1;
+                        if first {
+                            e.state = State::Unsent;
+                            n += 1;
+                            first = false;
+                        } else {
+                            e.state = State::Sent {
+                                at,
+                                deadline: retry,
+                            };
+                        }
                     }
                 }
             }
@@ -410,11 +452,33 @@ impl Ring {
         }
         let mut holes = 0;
         if let Some(hw) = self.acked_sent_hw {
+            // An evicted batch sent before one now acknowledged will not arrive: stop
+            // waiting for it, so `oldest_retained_seq` moves on and the gateway closes
+            // the gap at the next status instead of holding later samples back.
+            let before = ring.ghosts.len();
+            ring.ghosts.retain(|g| g.at >= hw);
+            self.ghosts_proven_lost += (before - ring.ghosts.len()) as u64;
             for e in keep.iter_mut() {
                 if let State::Sent { at, .. } = e.state {
                     if at < hw {
                         e.state = State::Unsent;
                         holes += 1;
+                    }
+                }
+            }
+        }
+        if released_batches > 0 {
+            // RFC 6298 (5.3): an ack for new data restarts the timer. The path delivers;
+            // what is still outstanding is queued behind, not lost (a real loss shows as a
+            // hole below a newer acknowledged batch, handled above).
+            let restart = now + self.rtt.rto();
+            for e in keep.iter_mut() {
+                if let State::Sent { at, deadline } = e.state {
+                    if deadline < restart {
+                        e.state = State::Sent {
+                            at,
+                            deadline: restart,
+                        };
                     }
                 }
             }
@@ -453,6 +517,7 @@ mod tests {
             kind: SampleKind::Raw,
             accel_params_version: 0,
             gyro_params_version: 0,
+            retained_span: None,
             samples: Samples(vec![QuantSample::default(); n]),
         }
     }
@@ -481,7 +546,9 @@ mod tests {
         assert_eq!((next, oldest), (120, 0));
         assert_eq!(r.in_network(), 8);
         r.on_timeout(Instant::ZERO + Duration::from_secs(6));
-        assert_eq!(r.in_network(), 0);
+        // Ghosts expired; of the six sent batches only the oldest goes again, the other
+        // five wait one backed-off timeout more.
+        assert_eq!(r.in_network(), 5);
         let (_, _, oldest) = r.sensor_states().next().unwrap();
         assert_eq!(oldest, 20);
     }
@@ -608,5 +675,82 @@ mod tests {
         r.take_next(d1).unwrap();
         let d2 = r.next_deadline().unwrap();
         assert_eq!(d2.saturating_duration_since(d1), Duration::from_secs(10));
+    }
+
+    fn ack_upto(cumulative: u32, sack: Vec<SeqRange>) -> EndToEndAck {
+        EndToEndAck {
+            origin: 3,
+            sensor: 0,
+            boot_epoch: 1,
+            cumulative,
+            sack,
+        }
+    }
+
+    #[test]
+    fn timeout_resends_only_the_oldest_expired_batch() {
+        let mut r = Ring::new(1000, 10, Duration::from_secs(5));
+        let mut ev = VecDeque::new();
+        for i in 0..3 {
+            r.submit(batch(0, i * 10, 10), &mut ev);
+            r.take_next(Instant::ZERO).unwrap();
+        }
+        let d = r.next_deadline().unwrap();
+        assert_eq!(r.on_timeout(d), 1);
+        assert_eq!(r.take_next(d).unwrap().first_seq, 0);
+        assert!(r.take_next(d).is_none(), "the younger two wait");
+        // They go again only after one more backed-off timeout.
+        let d2 = r.next_deadline().unwrap();
+        assert!(d2 >= d + Duration::from_secs(10), "{d2:?}");
+    }
+
+    #[test]
+    fn an_ack_for_new_data_restarts_the_timers_of_the_rest() {
+        let mut r = Ring::new(1000, 10, Duration::from_secs(5));
+        let mut ev = VecDeque::new();
+        for i in 0..3 {
+            r.submit(batch(0, i * 10, 10), &mut ev);
+            r.take_next(Instant::ZERO).unwrap();
+        }
+        // At 4 s the first batch is acknowledged: the others are queued, not lost.
+        let t = Instant::ZERO + Duration::from_secs(4);
+        assert_eq!(r.on_ack(t, &ack_upto(10, vec![])), 10);
+        let d = r.next_deadline().unwrap();
+        assert!(d >= t + Duration::from_secs(5), "timer restarted: {d:?}");
+        assert_eq!(r.on_timeout(Instant::ZERO + Duration::from_secs(6)), 0);
+    }
+
+    #[test]
+    fn sent_batches_state_how_much_the_origin_still_holds() {
+        let mut r = Ring::new(30, 10, Duration::from_secs(5));
+        let mut ev = VecDeque::new();
+        r.submit(batch(0, 0, 10), &mut ev);
+        assert_eq!(r.take_next(Instant::ZERO).unwrap().retained_span, Some(0));
+        r.submit(batch(0, 10, 10), &mut ev);
+        assert_eq!(r.take_next(Instant::ZERO).unwrap().retained_span, Some(10));
+        // Acknowledging the first moves the oldest retained sample to 10.
+        r.on_ack(Instant(1_000), &ack_upto(10, vec![]));
+        r.submit(batch(0, 20, 10), &mut ev);
+        assert_eq!(r.take_next(Instant(2_000)).unwrap().retained_span, Some(10));
+    }
+
+    #[test]
+    fn a_newer_acknowledged_batch_proves_an_evicted_one_lost() {
+        let mut r = Ring::new(20, 10, Duration::from_secs(5));
+        let mut ev = VecDeque::new();
+        r.submit(batch(0, 0, 10), &mut ev);
+        r.take_next(Instant(0)).unwrap();
+        r.submit(batch(0, 10, 10), &mut ev);
+        r.take_next(Instant(1)).unwrap();
+        // A third batch evicts the first (sent: it becomes a ghost and holds oldest back).
+        r.submit(batch(0, 20, 10), &mut ev);
+        assert_eq!(r.sensor_states().next().unwrap().2, 0);
+        // The gateway acknowledges [10, 20) but not [0, 10): the ghost will never come.
+        r.on_ack(
+            Instant(2),
+            &ack_upto(0, vec![SeqRange { start: 10, end: 20 }]),
+        );
+        assert_eq!(r.ghosts_proven_lost, 1);
+        assert_eq!(r.sensor_states().next().unwrap().2, 20);
     }
 }

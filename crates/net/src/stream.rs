@@ -299,6 +299,7 @@ mod tests {
             kind: SampleKind::Raw,
             accel_params_version: 0,
             gyro_params_version: 0,
+            retained_span: None,
             samples: Samples(
                 (0..n)
                     .map(|i| QuantSample {

@@ -19,6 +19,7 @@ fn batch(origin: u16, epoch: u32, first_seq: u32, n: usize) -> SampleBatch {
         kind: SampleKind::Raw,
         accel_params_version: 0,
         gyro_params_version: 0,
+        retained_span: None,
         samples: Samples(vec![QuantSample::default(); n]),
     }
 }
@@ -162,4 +163,31 @@ fn e2e_acks_respect_the_air_time_budget() {
         "acks still flow: {ack_bytes} B, {} acks",
         g.stats().e2e_acks_sent
     );
+}
+
+#[test]
+fn a_batch_stating_what_its_origin_still_holds_closes_older_gaps() {
+    let mut g = Gateway::new(GatewayConfig::default(), Instant::ZERO);
+    let t = Instant(1_000);
+    g.handle_frame(t, &up(1, 1, batch(5, 1, 0, 10)));
+    // [10, 30) never arrives; a batch from 30 on without the statement waits for it.
+    g.handle_frame(t, &up(1, 2, batch(5, 1, 30, 10)));
+    let s = g.stream(5, 0).unwrap();
+    assert_eq!((s.next_expected, s.buffered), (10, 10));
+    // The next batch says the origin holds only from 25 on: [10, 25) is gone, and what
+    // is buffered behind the rest of the gap still waits for [25, 30).
+    let mut b = batch(5, 1, 40, 10);
+    b.retained_span = Some(15);
+    g.handle_frame(t, &up(1, 3, b));
+    let evs: Vec<_> = std::iter::from_fn(|| g.poll_event()).collect();
+    assert!(evs.contains(&GatewayEvent::SamplesLost {
+        origin: 5,
+        sensor: 0,
+        boot_epoch: 1,
+        first_seq: 10,
+        count: 15,
+        reason: LossReason::RingOverflow,
+    }));
+    let s = g.stream(5, 0).unwrap();
+    assert_eq!((s.next_expected, s.buffered, s.lost), (25, 20, 15));
 }

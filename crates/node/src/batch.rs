@@ -138,6 +138,7 @@ impl Batcher {
             kind: self.kind,
             accel_params_version: self.versions.0,
             gyro_params_version: self.versions.1,
+            retained_span: None,
             samples: Samples(samples),
         })
     }

@@ -35,9 +35,9 @@ pub const MAX_PAYLOAD_LEN: usize = 8192;
 pub const MAX_FRAME_LEN: usize = cobs::max_encoded_len(MAX_PAYLOAD_LEN) + 1;
 
 /// Largest postcard header of a `Samples` frame: every integer at its longest varint
-/// (frame 1 + 3 + 4 + 3, message index 1, batch 3 + 1 + 5 + 5 + 10 + 3 + 1 + 10 + 10) plus the
-/// byte-string length prefix (2).
-const MAX_SAMPLES_HEADER_LEN: usize = 11 + 1 + 48 + 2;
+/// (frame 1 + 3 + 4 + 3, message index 1, batch 3 + 1 + 5 + 5 + 10 + 3 + 1 + 10 + 10 + 6) plus
+/// the byte-string length prefix (2).
+const MAX_SAMPLES_HEADER_LEN: usize = 11 + 1 + 54 + 2;
 
 // The largest legal batch always fits one frame.
 const _: () = assert!(
@@ -320,6 +320,7 @@ mod tests {
                 kind: SampleKind::Corrected,
                 accel_params_version: u64::MAX,
                 gyro_params_version: u64::MAX,
+                retained_span: None,
                 samples: Samples(samples),
             }),
         }

@@ -90,6 +90,11 @@ pub struct SampleBatch {
     pub accel_params_version: u64,
     /// Gyroscope parameter-set version active when the samples were taken (0 = none).
     pub gyro_params_version: u64,
+    /// `Some(n)`: when this batch left the origin it still held (and would resend) every
+    /// sample of the stream from `first_seq - n` on; anything older that has not arrived
+    /// is gone (the same news as a status's `oldest_retained_seq`, but on every frame, so
+    /// the gateway closes such gaps at once). `None`: not stated.
+    pub retained_span: Option<u32>,
     /// The quantised samples (their encoding is in the codec module).
     pub samples: Samples,
 }

@@ -123,6 +123,7 @@ fn decoders_stay_within_the_frame_bound() {
             kind: SampleKind::Raw,
             accel_params_version: 0,
             gyro_params_version: 0,
+            retained_span: None,
             samples: Samples(samples),
         }),
     };

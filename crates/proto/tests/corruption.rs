@@ -226,6 +226,7 @@ fn corruption_census_per_variant() {
             kind: SampleKind::Raw,
             accel_params_version: 2,
             gyro_params_version: 2,
+            retained_span: None,
             samples: Samples(samples),
         }),
         Message::Status(NodeStatus {

@@ -129,6 +129,7 @@ fn batch_frame_bytes(spf: u32) -> usize {
         kind: SampleKind::Raw,
         accel_params_version: 0,
         gyro_params_version: 0,
+        retained_span: None,
         samples: Samples(samples),
     };
     let f = Frame {

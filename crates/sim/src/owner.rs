@@ -102,6 +102,7 @@ impl Sim {
             kind: SampleKind::Raw,
             accel_params_version: s.params.get(&(SENSOR, 0)).copied().unwrap_or(0),
             gyro_params_version: s.params.get(&(SENSOR, 1)).copied().unwrap_or(0),
+            retained_span: None,
             samples: Samples(samples),
         };
         let now = Instant(self.now);

@@ -79,6 +79,7 @@ impl StillSensor {
             kind: SampleKind::Raw,
             accel_params_version: 0,
             gyro_params_version: 0,
+            retained_span: None,
             samples: Samples(samples),
         };
         self.next_seq = self.next_seq.wrapping_add(SAMPLES_PER_BATCH as u32);

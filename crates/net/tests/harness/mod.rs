@@ -106,6 +106,10 @@ impl World {
     pub fn node_config(&self, id: NodeId) -> NodeConfig {
         NodeConfig {
             link_bit_rate_bps: self.bps,
+            // The test sources send constant samples, which code to a few bytes whatever
+            // their number: unbounded merging would make byte-fair queues look unfair in
+            // samples. Real sensors' noise keeps bytes and samples proportional.
+            max_batch_samples: 64,
             ..NodeConfig::new(id)
         }
     }
@@ -324,6 +328,7 @@ impl World {
                     kind: SampleKind::Raw,
                     accel_params_version: 0,
                     gyro_params_version: 0,
+                    retained_span: None,
                     samples: Samples(
                         (0..src.batch)
                             .map(|i| {

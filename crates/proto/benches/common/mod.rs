@@ -117,6 +117,7 @@ pub fn frame(samples: Vec<QuantSample>) -> Frame {
             kind: SampleKind::Raw,
             accel_params_version: 2,
             gyro_params_version: 2,
+            retained_span: None,
             samples: Samples(samples),
         }),
     }

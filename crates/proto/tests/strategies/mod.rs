@@ -70,13 +70,19 @@ pub fn sample_batch() -> impl Strategy<Value = SampleBatch> {
             any::<u32>(),
             any::<u64>(),
         ),
-        (any::<u16>(), sample_kind(), any::<u64>(), any::<u64>()),
+        (
+            any::<u16>(),
+            sample_kind(),
+            any::<u64>(),
+            any::<u64>(),
+            any::<Option<u32>>(),
+        ),
         samples(),
     )
         .prop_map(
             |(
                 (origin, sensor, boot_epoch, first_seq, timestamp_ms),
-                (rate_hz, kind, accel_params_version, gyro_params_version),
+                (rate_hz, kind, accel_params_version, gyro_params_version, retained_span),
                 samples,
             )| SampleBatch {
                 origin,
@@ -88,6 +94,7 @@ pub fn sample_batch() -> impl Strategy<Value = SampleBatch> {
                 kind,
                 accel_params_version,
                 gyro_params_version,
+                retained_span,
                 samples,
             },
         )
