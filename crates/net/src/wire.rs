@@ -9,8 +9,8 @@
 
 use crate::Duration;
 use borelink_proto::{
-    cobs, Frame, FrameHeader, Message, NodeId, CRC32C, FRAME_DELIMITER, MAX_PAYLOAD_LEN,
-    PROTOCOL_VERSION,
+    cobs, Frame, FrameHeader, Message, NodeId, CRC32C, FRAME_DELIMITER, MAX_FRAME_LEN,
+    MAX_PAYLOAD_LEN, PROTOCOL_VERSION,
 };
 
 /// Why received bytes were not a frame.
@@ -39,9 +39,95 @@ pub fn decode(bytes: &[u8]) -> Result<Frame, WireError> {
 }
 
 /// Decode only the header of one datagram (COBS, CRC and version checked, message not
-/// parsed): enough for a frame overheard on the way to another node.
+/// parsed): enough for a frame overheard on the way to another node. Accepts exactly the
+/// datagrams `borelink_proto::decode_datagram_header` accepts, with the same header, but
+/// decodes COBS a block at a time into a reused buffer (no allocation per frame).
 pub fn decode_header(bytes: &[u8]) -> Result<FrameHeader, WireError> {
-    borelink_proto::decode_datagram_header(bytes).map_err(|_| WireError::Malformed)
+    SCRATCH.with(|buf| {
+        let mut buf = buf.borrow_mut();
+        let body = checked_body(bytes, &mut buf).ok_or(WireError::Malformed)?;
+        parse_header(body).ok_or(WireError::Malformed)
+    })
+}
+
+std::thread_local! {
+    /// The COBS-decoded payload of the datagram being checked.
+    static SCRATCH: std::cell::RefCell<Vec<u8>> = std::cell::RefCell::new(Vec::with_capacity(1024));
+}
+
+/// The checks of the codec's datagram decoder, in its order: delimiter (only as the last
+/// byte), block length, COBS, payload length, CRC-32C, version. Returns the postcard body
+/// (CRC stripped).
+fn checked_body<'a>(bytes: &[u8], buf: &'a mut Vec<u8>) -> Option<&'a [u8]> {
+    let block = match bytes.iter().position(|&b| b == FRAME_DELIMITER) {
+        Some(end) if end + 1 != bytes.len() => return None,
+        Some(end) => &bytes[..end],
+        None => bytes,
+    };
+    if block.is_empty() || block.len() >= MAX_FRAME_LEN {
+        return None;
+    }
+    buf.clear();
+    // COBS. The block holds no zero byte (the delimiter search stopped at the first), so
+    // every code is non-zero and only an overrun can fail.
+    let mut read = 0;
+    while read < block.len() {
+        let code = usize::from(block[read]);
+        let end = read + code;
+        if end > block.len() {
+            return None;
+        }
+        buf.extend_from_slice(&block[read + 1..end]);
+        read = end;
+        // A code below 0xff marks a zero in the payload, except at the very end.
+        if code != 0xff && read < block.len() {
+            buf.push(0);
+        }
+    }
+    let n = buf.len();
+    if !(1 + CRC_LEN..=MAX_PAYLOAD_LEN).contains(&n) {
+        return None;
+    }
+    let (body, crc) = buf.split_at(n - CRC_LEN);
+    let received = u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]);
+    if received != CRC32C.checksum(body) || body[0] != PROTOCOL_VERSION {
+        return None;
+    }
+    Some(body)
+}
+
+/// Parse the header fields at the start of `body` the way postcard does (a `u16` varint
+/// takes at most 3 bytes, the last at most `0b11`; an `Option` tag is 0 or 1).
+fn parse_header(body: &[u8]) -> Option<FrameHeader> {
+    fn varint(body: &[u8], at: &mut usize) -> Option<u16> {
+        let mut out = 0u16;
+        for i in 0..3 {
+            let val = *body.get(*at)?;
+            *at += 1;
+            out |= u16::from(val & 0x7f) << (7 * i);
+            if val & 0x80 == 0 {
+                return (i < 2 || val <= 0b11).then_some(out);
+            }
+        }
+        None
+    }
+    let version = *body.first()?;
+    let mut at = 1;
+    let sender = varint(body, &mut at)?;
+    let tag = *body.get(at)?;
+    at += 1;
+    let receiver = match tag {
+        0 => None,
+        1 => Some(varint(body, &mut at)?),
+        _ => return None,
+    };
+    let link_seq = varint(body, &mut at)?;
+    Some(FrameHeader {
+        version,
+        sender,
+        receiver,
+        link_seq,
+    })
 }
 
 /// The header says the frame is unicast to someone other than `me`.
@@ -316,6 +402,91 @@ mod tests {
         assert!(decode_with_body(&[1, 2, 3]).is_err());
     }
 
+    /// A datagram around an arbitrary postcard body (valid COBS and CRC).
+    fn datagram(body: &[u8]) -> Vec<u8> {
+        let mut payload = body.to_vec();
+        let crc = CRC32C.checksum(&payload);
+        payload.extend_from_slice(&crc.to_le_bytes());
+        let mut out = Vec::new();
+        cobs::encode_into(&payload, &mut out);
+        out.push(FRAME_DELIMITER);
+        out
+    }
+
+    fn same_as_codec(bytes: &[u8]) {
+        let want = borelink_proto::decode_datagram_header(bytes).ok();
+        assert_eq!(decode_header(bytes).ok(), want, "{bytes:?}");
+    }
+
+    #[test]
+    fn header_decoder_agrees_with_the_codec() {
+        let mut x: u64 = 11;
+        let mut next = || {
+            x = x
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1442695040888963407);
+            (x >> 33) as usize
+        };
+        let mut frames = Vec::new();
+        for msg in messages() {
+            for (s, r, q) in [
+                (0, None, 0),
+                (300, Some(7), 200),
+                (u16::MAX, Some(u16::MAX), u16::MAX),
+            ] {
+                frames.push(encode(&frame(s, r, q, msg.clone())).unwrap());
+            }
+        }
+        // Hand-made headers: overlong and overflowing varints, bad option tags, short bodies.
+        for body in [
+            vec![PROTOCOL_VERSION],
+            vec![PROTOCOL_VERSION, 0x80, 0x00, 0, 5],
+            vec![
+                PROTOCOL_VERSION,
+                0xff,
+                0xff,
+                0x03,
+                1,
+                0x80,
+                0x80,
+                0x00,
+                9,
+                9,
+            ],
+            vec![PROTOCOL_VERSION, 0xff, 0xff, 0x04, 0, 1],
+            vec![PROTOCOL_VERSION, 0xff, 0xff, 0x83, 0, 1],
+            vec![PROTOCOL_VERSION, 5, 2, 1],
+            vec![PROTOCOL_VERSION, 5, 1],
+            vec![PROTOCOL_VERSION, 5, 0],
+            vec![PROTOCOL_VERSION + 1, 5, 0, 1],
+            vec![PROTOCOL_VERSION; 600],
+            vec![],
+        ] {
+            frames.push(datagram(&body));
+        }
+        for f in &frames {
+            same_as_codec(f);
+            same_as_codec(&f[..f.len() - 1]);
+            let mut extra = f.clone();
+            extra.push(1);
+            same_as_codec(&extra);
+            for _ in 0..64 {
+                let mut c = f.clone();
+                let bit = next() % (c.len() * 8);
+                c[bit / 8] ^= 1 << (bit % 8);
+                same_as_codec(&c);
+                let cut = next() % c.len();
+                same_as_codec(&c[..cut]);
+            }
+        }
+        for len in [0usize, 1, 2, 5, 40, 300, MAX_FRAME_LEN, MAX_FRAME_LEN + 3] {
+            let junk: Vec<u8> = (0..len).map(|_| next() as u8).collect();
+            same_as_codec(&junk);
+            let nonzero: Vec<u8> = junk.iter().map(|&b| b | 1).collect();
+            same_as_codec(&nonzero);
+        }
+    }
+
     #[test]
     fn cobs_length_matches_the_encoder() {
         let mut x: u32 = 5;
@@ -324,7 +495,7 @@ mod tests {
                 let data: Vec<u8> = (0..len)
                     .map(|_| {
                         x = x.wrapping_mul(1_103_515_245).wrapping_add(12_345);
-                        if zero_every > 0 && (x >> 8) % zero_every == 0 {
+                        if zero_every > 0 && (x >> 8).is_multiple_of(zero_every) {
                             0
                         } else {
                             (x >> 16) as u8 | 1

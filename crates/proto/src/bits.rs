@@ -245,10 +245,11 @@ impl<'a> BitReader<'a> {
     /// [`read_unary`](Self::read_unary)) then `k` low bits; returns `(q << k) | low`.
     #[inline]
     pub(crate) fn read_rice(&mut self, k: u32, max_q: u64) -> Option<u64> {
-        if self.nacc <= 56 {
+        let mut ones = self.acc.leading_ones();
+        if ones + 1 + k > self.nacc && self.nacc <= 56 {
             self.refill();
+            ones = self.acc.leading_ones();
         }
-        let ones = self.acc.leading_ones();
         if ones + 1 + k <= self.nacc {
             // The whole code is loaded.
             let q = u64::from(ones);

@@ -18,7 +18,13 @@ pub struct Medium {
     pub spacing_m: f64,
     /// How many slots away a station hears (radio range / spacing, rounded down).
     pub reach_slots: usize,
+    /// `exp(-bytes · 8 · BER)` (no bit flipped) by frame length, computed once: the same
+    /// values [`Medium::draw_flips`] would compute on every reception.
+    no_flip: Vec<f64>,
 }
+
+/// Frame lengths with a precomputed no-flip probability (longer ones compute it).
+const NO_FLIP_TABLE: usize = borelink_proto::MAX_FRAME_LEN + 1;
 
 impl Medium {
     pub fn new(
@@ -30,7 +36,15 @@ impl Medium {
         range_m: f64,
     ) -> Self {
         let reach_slots = ((range_m / spacing_m) + 1e-9).floor().max(1.0) as usize;
+        let no_flip = if ber > 0.0 {
+            (0..NO_FLIP_TABLE)
+                .map(|bytes| (-(bytes as f64 * 8.0 * ber)).exp())
+                .collect()
+        } else {
+            Vec::new()
+        };
         Medium {
+            no_flip,
             bit_rate_bps,
             latency_us,
             loss,
@@ -63,7 +77,10 @@ impl Medium {
         }
         let lambda = bytes as f64 * 8.0 * self.bit_error_rate;
         let u: f64 = rng.gen();
-        let mut p = (-lambda).exp();
+        let mut p = match self.no_flip.get(bytes) {
+            Some(&p) => p,
+            None => (-lambda).exp(),
+        };
         let mut cdf = p;
         let mut k = 0u32;
         while u > cdf && k < 64 {
@@ -117,6 +134,10 @@ mod tests {
         let flips: u32 = (0..n).map(|_| m.draw_flips(&mut rng, 100)).sum();
         let mean = f64::from(flips) / n as f64;
         assert!((mean - 0.08).abs() < 0.005, "{mean}");
+        // The table holds exactly what the direct computation gives.
+        for bytes in [0usize, 1, 99, 100, 4000] {
+            assert_eq!(m.no_flip[bytes], (-(bytes as f64 * 8.0 * 1e-4)).exp());
+        }
         let mut frame = vec![0u8; 50];
         flip_bits(&mut rng, &mut frame, 3);
         assert_eq!(frame.iter().map(|b| b.count_ones()).sum::<u32>(), 3);

@@ -1,18 +1,19 @@
-//! The event queue: a binary min-heap keyed by (virtual time, insertion sequence), so events
-//! at the same instant run in the order they were scheduled, deterministically.
+//! The event queue: a binary min-heap keyed by (virtual time, insertion sequence), packed in
+//! one `u128` so each sift step is a single integer comparison; events at the same instant
+//! run in the order they were scheduled, deterministically.
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
 struct Entry<E> {
-    at: u64,
-    seq: u64,
+    /// `time << 64 | sequence`: one integer comparison orders by time, then sequence.
+    key: u128,
     ev: E,
 }
 
 impl<E> PartialEq for Entry<E> {
     fn eq(&self, o: &Self) -> bool {
-        self.at == o.at && self.seq == o.seq
+        self.key == o.key
     }
 }
 impl<E> Eq for Entry<E> {}
@@ -24,7 +25,7 @@ impl<E> PartialOrd for Entry<E> {
 impl<E> Ord for Entry<E> {
     fn cmp(&self, o: &Self) -> Ordering {
         // Reversed: BinaryHeap is a max-heap, we want the earliest first.
-        (o.at, o.seq).cmp(&(self.at, self.seq))
+        o.key.cmp(&self.key)
     }
 }
 
@@ -51,19 +52,18 @@ impl<E> EventQueue<E> {
     pub fn push(&mut self, at: u64, ev: E) {
         self.seq += 1;
         self.heap.push(Entry {
-            at,
-            seq: self.seq,
+            key: (u128::from(at) << 64) | u128::from(self.seq),
             ev,
         });
     }
 
     /// The earliest event and its time.
     pub fn pop(&mut self) -> Option<(u64, E)> {
-        self.heap.pop().map(|e| (e.at, e.ev))
+        self.heap.pop().map(|e| ((e.key >> 64) as u64, e.ev))
     }
 
     pub fn peek_time(&self) -> Option<u64> {
-        self.heap.peek().map(|e| e.at)
+        self.heap.peek().map(|e| (e.key >> 64) as u64)
     }
 
     pub fn len(&self) -> usize {
@@ -89,6 +89,34 @@ mod tests {
         q.push(5, "e");
         let order: Vec<_> = std::iter::from_fn(|| q.pop()).map(|(_, e)| e).collect();
         assert_eq!(order, ["a", "b", "c", "d", "e"]);
+        assert!(q.is_empty());
+    }
+
+    #[test]
+    fn order_matches_a_sorted_list() {
+        let mut q = EventQueue::new();
+        let mut want = Vec::new();
+        let mut x: u64 = 3;
+        let mut seq = 0u64;
+        for round in 0..50u64 {
+            for _ in 0..20 {
+                x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+                let at = round * 10 + (x >> 60);
+                seq += 1;
+                q.push(at, seq);
+                want.push((at, seq));
+            }
+            want.sort();
+            for _ in 0..15 {
+                let (at, s) = want.remove(0);
+                assert_eq!(q.pop(), Some((at, s)));
+            }
+        }
+        assert_eq!(q.len(), want.len());
+        for (at, s) in want {
+            assert_eq!(q.peek_time(), Some(at));
+            assert_eq!(q.pop(), Some((at, s)));
+        }
         assert!(q.is_empty());
     }
 }
