@@ -40,6 +40,7 @@ async fn samples_stored_and_push_acknowledged_over_loopback_udp() {
         gw_link,
         key.verifying_key(),
         1,
+        0..200,
         stop_rx,
     ));
 

@@ -1,7 +1,9 @@
 //! Gateway restarts with parameter pushes still pending (real runtime, loopback UDP, in-test
 //! node): a push the node had not acknowledged yet is resumed under the same push id and
 //! completes once the node is back; a push whose deadline passed while the gateway was down
-//! fails with that reason; a resumed push gets only what is left of its deadline.
+//! fails with that reason; a resumed push gets only what is left of its deadline. Loss figures
+//! agree with the database after a restart even though the restarted protocol machine
+//! declares everything below the node's oldest retained sample gone.
 
 mod common;
 
@@ -24,6 +26,7 @@ fn spawn_node(
     gw: &RunningGateway,
     key: &borelink_keys::SigningKey,
     epoch: u32,
+    seqs: std::ops::Range<u32>,
 ) -> (watch::Sender<bool>, tokio::task::JoinHandle<u32>) {
     let (stop, rx) = watch::channel(false);
     let task = tokio::spawn(run_node(
@@ -31,6 +34,7 @@ fn spawn_node(
         gw.link_addr().unwrap(),
         key.verifying_key(),
         epoch,
+        seqs,
         rx,
     ));
     (stop, task)
@@ -62,7 +66,7 @@ async fn pending_push_is_resumed_under_its_id_and_applied() {
     let sock = Arc::new(UdpSocket::bind("127.0.0.1:0").await.unwrap());
     let (config, key) = gateway_config(&dir, sock.local_addr().unwrap(), "push_deadline_s = 60");
     let gw = borelink_gateway::start(&config).await.unwrap();
-    let (stop, node) = spawn_node(&sock, &gw, &key, 1);
+    let (stop, node) = spawn_node(&sock, &gw, &key, 1, 0..200);
     wait_heard(gw.http_addr()).await;
     // The node goes quiet: the push is sent but never acknowledged in this run.
     let _ = stop.send(true);
@@ -83,7 +87,7 @@ async fn pending_push_is_resumed_under_its_id_and_applied() {
     let p = get_push(addr, id).await;
     assert_eq!(p["state"], "pending", "resumed, not failed: {p}");
     // The node is back (a new boot epoch): the resumed push reaches it and is applied.
-    let (stop, node) = spawn_node(&sock, &gw, &key, 2);
+    let (stop, node) = spawn_node(&sock, &gw, &key, 2, 0..200);
     let done = wait_json(addr, &format!("/api/v1/pushes/{id}"), "push applied", |p| {
         p["state"] != "pending"
     })
@@ -112,7 +116,7 @@ async fn deadlines_count_from_creation_across_a_restart() {
     let sock = Arc::new(UdpSocket::bind("127.0.0.1:0").await.unwrap());
     let (config, key) = gateway_config(&dir, sock.local_addr().unwrap(), "push_deadline_s = 4");
     let gw = borelink_gateway::start(&config).await.unwrap();
-    let (stop, node) = spawn_node(&sock, &gw, &key, 1);
+    let (stop, node) = spawn_node(&sock, &gw, &key, 1, 0..200);
     wait_heard(gw.http_addr()).await;
     let _ = stop.send(true);
     node.await.unwrap();
@@ -157,4 +161,76 @@ async fn deadlines_count_from_creation_across_a_restart() {
         "{metrics}"
     );
     gw.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn loss_figures_after_a_restart_count_each_lost_sample_once() {
+    use borelink_gateway::store::{Store, StoreMsg, WriterConfig};
+    let dir = temp_dir("restart-losses");
+    let sock = Arc::new(UdpSocket::bind("127.0.0.1:0").await.unwrap());
+    let (config, key) = gateway_config(&dir, sock.local_addr().unwrap(), "");
+    // An earlier run stored 0..40 and 60..100 of node 1 and recorded 40..60 lost.
+    {
+        let store = Store::open(&config.db, WriterConfig::default()).unwrap();
+        let h = store.handle();
+        for (first, n) in [(0, 40), (60, 40)] {
+            let batch = common::batch(first, n, 0);
+            h.send(StoreMsg::Samples {
+                batch,
+                received_ms: 1,
+            })
+            .await
+            .unwrap();
+        }
+        h.send(StoreMsg::Loss {
+            origin: 1,
+            sensor: 0,
+            boot_epoch: 1,
+            first_seq: 40,
+            count: 20,
+            reason: borelink_net::LossReason::RingOverflow,
+            at_ms: 1,
+        })
+        .await
+        .unwrap();
+        drop(h);
+        tokio::task::spawn_blocking(move || store.close())
+            .await
+            .unwrap()
+            .unwrap();
+    }
+    // The restarted gateway hears the node from seq 100 on (everything older was
+    // acknowledged by the earlier run and left its ring): its stream starts at 0, so it
+    // declares 0..100 gone before it can deliver 100.. (all 100 new samples stored implies
+    // that declaration happened).
+    let gw = borelink_gateway::start(&config).await.unwrap();
+    let addr = gw.http_addr();
+    let (stop, node) = spawn_node(&sock, &gw, &key, 1, 100..200);
+    let n = wait_json(addr, "/api/v1/nodes/1", "samples 100..200 stored", |v| {
+        v["samples_stored"] == 180
+    })
+    .await;
+    let _ = stop.send(true);
+    node.await.unwrap();
+    assert_eq!(
+        (n["gaps"].as_u64(), n["samples_lost"].as_u64()),
+        (Some(1), Some(20)),
+        "{n}"
+    );
+    let (_, metrics) = http(addr, "GET", "/metrics", None).await;
+    for line in [
+        "borelink_samples_lost_total{reason=\"ring_overflow\"} 20",
+        "borelink_node_samples_lost_total{node=\"1\"} 20",
+    ] {
+        assert!(metrics.lines().any(|l| l == line), "{line}\n{metrics}");
+    }
+    gw.shutdown().await.unwrap();
+    // The database holds the one original loss record, nothing declared again.
+    let conn = rusqlite::Connection::open(&config.db).unwrap();
+    let (rows, lost): (i64, i64) = conn
+        .query_row("SELECT COUNT(*), SUM(count) FROM losses", [], |r| {
+            Ok((r.get(0)?, r.get(1)?))
+        })
+        .unwrap();
+    assert_eq!((rows, lost), (1, 20));
 }

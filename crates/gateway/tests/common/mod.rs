@@ -71,7 +71,8 @@ pub fn batch(first_seq: u32, n: usize, accel_version: u64) -> SampleBatch {
     }
 }
 
-/// Drives a node machine (boot epoch `boot_epoch`) on `sock` until `stop` says so; returns
+/// Drives a node machine (boot epoch `boot_epoch`, submitting samples `seqs` of sensor 0 in
+/// batches of 20, 10 per second) on `sock` until `stop` says so; returns
 /// the number of acks it sent. Parameter sets are verified with
 /// the gateway's public key and acknowledged as applied.
 pub async fn run_node(
@@ -79,6 +80,7 @@ pub async fn run_node(
     gateway: SocketAddr,
     key: borelink_keys::VerifyingKey,
     boot_epoch: u32,
+    seqs: std::ops::Range<u32>,
     mut stop: watch::Receiver<bool>,
 ) -> u32 {
     let origin = tokio::time::Instant::now();
@@ -89,7 +91,7 @@ pub async fn run_node(
     cfg.parent_timeout = Duration::from_secs(5);
     let mut node = Node::new(cfg, boot_epoch, now());
     let mut buf = vec![0u8; 4096];
-    let mut next_seq = 0u32;
+    let mut next_seq = seqs.start;
     let mut submit_at = origin + Duration::from_millis(300);
     let mut applied = 0u64;
     let mut acks = 0u32;
@@ -150,11 +152,11 @@ pub async fn run_node(
                 }
             }
             _ = tokio::time::sleep_until(until) => {
-                if tokio::time::Instant::now() >= submit_at && next_seq < 200 {
+                if tokio::time::Instant::now() >= submit_at && next_seq < seqs.end {
                     node.submit_samples(now(), batch(next_seq, 20, applied));
                     next_seq += 20;
                     submit_at += Duration::from_millis(100);
-                } else if next_seq >= 200 {
+                } else if next_seq >= seqs.end {
                     // Done submitting: only the protocol timer wakes us from now on.
                     submit_at = origin + Duration::from_secs(3600);
                 }
