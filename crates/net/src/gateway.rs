@@ -5,7 +5,7 @@
 //! ([`crate::push`]).
 
 use crate::links::{LinkTiming, Links, RouteTable};
-use crate::node::{encoded_size, jitter, max_frame_bytes};
+use crate::node::{encode_queued, jitter, max_frame_bytes};
 use crate::push::Pushes;
 use crate::queue::{Class, Dest, Queued, Queues};
 use crate::stats::GatewayStats;
@@ -356,7 +356,7 @@ impl Gateway {
             };
             let ack = s.ack();
             let msg = Message::EndToEndAck(ack);
-            let Some(size) = encoded_size(GATEWAY_ID, &msg) else {
+            let Some((body, size)) = encode_queued(GATEWAY_ID, &msg) else {
                 continue;
             };
             if self.ack_tokens < size as f64 {
@@ -375,6 +375,7 @@ impl Gateway {
             });
             self.push_down(Queued {
                 msg,
+                body,
                 class: Class::Control,
                 origin: GATEWAY_ID,
                 dest: Dest::Down(key.0),
@@ -445,13 +446,14 @@ impl Gateway {
                 continue;
             }
             let msg = Message::Params(p.set.clone());
-            let Some(size) = encoded_size(GATEWAY_ID, &msg) else {
+            let Some((body, size)) = encode_queued(GATEWAY_ID, &msg) else {
                 self.drop_counted(DropReason::Oversize);
                 self.pushes.defer(id, now);
                 continue;
             };
             self.push_down(Queued {
                 msg,
+                body,
                 class: Class::Control,
                 origin: GATEWAY_ID,
                 dest: Dest::Down(target),

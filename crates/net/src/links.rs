@@ -293,8 +293,7 @@ impl Links {
         let Some(p) = self.peers.get_mut(&to) else {
             return Err(Box::new(item));
         };
-        let frame = wire::frame(me, Some(to), p.tx.peek_seq(), item.msg.clone());
-        match wire::encode(&frame) {
+        match wire::encode_with_body(me, Some(to), p.tx.peek_seq(), &item.body) {
             Ok(bytes) => {
                 p.tx.sent_new(now, item, bytes.clone());
                 Ok(bytes)

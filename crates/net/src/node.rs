@@ -130,7 +130,14 @@ impl Node {
             self.heard(now, header.sender);
             return;
         }
-        let frame = match wire::decode(bytes) {
+        // Frames for this node keep their message bytes: what is relayed goes on without
+        // being encoded again.
+        let decoded = if header.receiver.is_some() {
+            wire::decode_with_body(bytes)
+        } else {
+            wire::decode(bytes).map(|f| (f, Vec::new()))
+        };
+        let (frame, body) = match decoded {
             Ok(f) => f,
             Err(_) => {
                 self.drop_counted(DropReason::Corrupt);
@@ -149,7 +156,7 @@ impl Node {
                     self.stats.dropped.add(DropReason::Duplicate);
                     return;
                 }
-                self.dispatch(now, frame.sender, msg);
+                self.dispatch(now, frame.sender, msg, body);
             }
             _ => {}
         }
@@ -169,7 +176,8 @@ impl Node {
         }
     }
 
-    fn dispatch(&mut self, now: Instant, from: NodeId, msg: Message) {
+    /// Act on a message addressed to this node; `body` is its encoding (relayed as is).
+    fn dispatch(&mut self, now: Instant, from: NodeId, msg: Message, body: Vec<u8>) {
         let me = self.config.id;
         match msg {
             Message::Samples(_) | Message::Status(_) | Message::ParamAck(_) => {
@@ -187,13 +195,14 @@ impl Node {
                     self.parent_failed(now, from);
                 }
                 self.stats.frames_forwarded_up += 1;
-                self.enqueue(msg, origin, Dest::Up, 0);
+                self.enqueue_body(msg, body, origin, Dest::Up, 0);
             }
             Message::Params(set) => {
                 if set.body.target == me {
                     self.on_params(set);
                 } else {
-                    self.forward_down(from, Message::Params(set.clone()), set.body.target);
+                    let target = set.body.target;
+                    self.forward_down(from, Message::Params(set), body, target);
                 }
             }
             Message::EndToEndAck(ack) => {
@@ -207,14 +216,14 @@ impl Node {
                     }
                 } else {
                     let target = ack.origin;
-                    self.forward_down(from, Message::EndToEndAck(ack), target);
+                    self.forward_down(from, Message::EndToEndAck(ack), body, target);
                 }
             }
             Message::Beacon(_) | Message::LinkAck(_) => {}
         }
     }
 
-    fn forward_down(&mut self, from: NodeId, msg: Message, target: NodeId) {
+    fn forward_down(&mut self, from: NodeId, msg: Message, body: Vec<u8>, target: NodeId) {
         // Never hand a downward frame back to the neighbour it came from (stale routes
         // would otherwise bounce it forever).
         if self.next_hop_down(target).is_none_or(|hop| hop == from) {
@@ -222,7 +231,7 @@ impl Node {
             return;
         }
         self.stats.frames_forwarded_down += 1;
-        self.enqueue(msg, target, Dest::Down(target), 0);
+        self.enqueue_body(msg, body, target, Dest::Down(target), 0);
     }
 
     pub(crate) fn next_hop_down(&self, target: NodeId) -> Option<NodeId> {
@@ -260,13 +269,30 @@ impl Node {
 
     /// Queue `msg`; drops (this frame or evicted ones) are counted.
     pub(crate) fn enqueue(&mut self, msg: Message, origin: NodeId, dest: Dest, reroutes: u8) {
-        let Some(size) = encoded_size(self.config.id, &msg) else {
+        let Ok(body) = wire::encode_message(&msg) else {
+            self.drop_counted(DropReason::Oversize);
+            return;
+        };
+        self.enqueue_body(msg, body, origin, dest, reroutes);
+    }
+
+    /// Queue `msg` whose encoding `body` is already known (a frame being relayed).
+    fn enqueue_body(
+        &mut self,
+        msg: Message,
+        body: Vec<u8>,
+        origin: NodeId,
+        dest: Dest,
+        reroutes: u8,
+    ) {
+        let Some(size) = frame_size(self.config.id, &body) else {
             self.drop_counted(DropReason::Oversize);
             return;
         };
         let class = Class::of(&msg);
         let item = Queued {
             msg,
+            body,
             class,
             origin,
             dest,
@@ -480,13 +506,14 @@ impl Node {
         let (sensor, first_seq, n) = (batch.sensor, batch.first_seq, batch.samples.0.len());
         let msg = Message::Samples(batch);
         let me = self.config.id;
-        let Some(size) = encoded_size(me, &msg) else {
+        let Some((body, size)) = encode_queued(me, &msg) else {
             self.drop_counted(DropReason::Oversize);
             return false;
         };
         self.ring.set_merge_cap(sensor, merge_cap(n, size));
         let item = Queued {
             msg,
+            body,
             class: Class::Samples,
             origin: me,
             dest: Dest::Up,
@@ -642,11 +669,17 @@ fn merge_cap(n: usize, size: usize) -> usize {
     (n.max(1) * per_frame / used).max(1)
 }
 
-/// Encoded size of `msg` in a unicast frame, `None` if it does not encode.
-pub(crate) fn encoded_size(me: NodeId, msg: &Message) -> Option<usize> {
-    wire::encode(&wire::frame(me, Some(me), u16::MAX, msg.clone()))
-        .ok()
-        .map(|b| b.len())
+/// Size on the medium of a unicast frame from `me` carrying the message encoded as `body`
+/// (largest link sequence number), `None` if too large.
+pub(crate) fn frame_size(me: NodeId, body: &[u8]) -> Option<usize> {
+    wire::encoded_len_with_body(me, Some(me), u16::MAX, body).ok()
+}
+
+/// `msg` encoded once, with the size of a unicast frame carrying it.
+pub(crate) fn encode_queued(me: NodeId, msg: &Message) -> Option<(Vec<u8>, usize)> {
+    let body = wire::encode_message(msg).ok()?;
+    let size = frame_size(me, &body)?;
+    Some((body, size))
 }
 
 /// `base` scaled by a deterministic factor in [0.75, 1.25) (no RNG in the machine).

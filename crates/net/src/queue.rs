@@ -39,6 +39,9 @@ pub enum Dest {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Queued {
     pub msg: Message,
+    /// `msg` encoded once (`wire::encode_message`, or the bytes it arrived in): every hop
+    /// frames these bytes under its own header instead of running the codec again.
+    pub body: Vec<u8>,
     pub class: Class,
     /// Origin of the traffic (fairness key for samples).
     pub origin: NodeId,
@@ -343,6 +346,7 @@ mod tests {
                 retained_span: None,
                 samples: Samples::default(),
             }),
+            body: Vec::new(),
             class: Class::Samples,
             origin,
             dest: Dest::Up,
@@ -357,6 +361,7 @@ mod tests {
                 cumulative: 0,
                 selective: 0,
             }),
+            body: Vec::new(),
             class: Class::Control,
             origin: 0,
             dest: Dest::Up,
