@@ -699,22 +699,9 @@ fn maintenance_tick(c: &NodeConfig) -> Duration {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use borelink_proto::{QuantSample, SampleKind, Samples};
 
     fn batch(first_seq: u32, n: usize) -> SampleBatch {
-        SampleBatch {
-            origin: 4,
-            sensor: 0,
-            boot_epoch: 1,
-            first_seq,
-            timestamp_ms: u64::from(first_seq) * 10,
-            rate_hz: 100,
-            kind: SampleKind::Raw,
-            accel_params_version: 0,
-            gyro_params_version: 0,
-            retained_span: None,
-            samples: Samples(vec![QuantSample::default(); n]),
-        }
+        crate::ring::tests::batch(0, first_seq, n)
     }
 
     #[test]

@@ -502,7 +502,7 @@ impl Ring {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use borelink_proto::{QuantSample, SampleKind, Samples, SeqRange};
 
