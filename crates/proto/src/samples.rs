@@ -327,6 +327,37 @@ pub fn encode_samples(samples: &[QuantSample]) -> Result<Vec<u8>, SampleCodecErr
     Ok(w.finish())
 }
 
+/// `encode_samples(samples)?.len()`, computed without writing the bit stream: the same
+/// per-channel choices, summed as bits.
+pub fn encoded_samples_len(samples: &[QuantSample]) -> Result<usize, SampleCodecError> {
+    let n = samples.len();
+    if n > MAX_SAMPLES_PER_BATCH {
+        return Err(SampleCodecError::TooManySamples(n));
+    }
+    if n == 0 {
+        return Ok(0);
+    }
+    let mut bits = u64::from(COUNT_BITS);
+    let mut values = [0i32; MAX_SAMPLES_PER_BATCH];
+    let mut prev_k = DEFAULT_K;
+    for c in 0..CHANNELS {
+        for (slot, s) in values.iter_mut().zip(samples) {
+            *slot = channel(s, c);
+        }
+        if n == 1 {
+            // Const without a mode field.
+            bits += base_bits(i64::from(values[0]));
+            continue;
+        }
+        let choice = choose(&values[..n], prev_k);
+        bits += choice.bits;
+        if let Mode::Rice(k) = choice.mode {
+            prev_k = k;
+        }
+    }
+    Ok(bits.div_ceil(8) as usize)
+}
+
 fn read_mode(r: &mut BitReader<'_>, prev_k: u32) -> Result<Mode, SampleCodecError> {
     let t = SampleCodecError::Truncated;
     if !r.bit().ok_or(t)? {
@@ -486,6 +517,7 @@ mod tests {
 
     fn round_trip(s: &[QuantSample]) -> usize {
         let bytes = encode_samples(s).unwrap();
+        assert_eq!(encoded_samples_len(s), Ok(bytes.len()));
         assert!(bytes.len() <= MAX_SAMPLES_ENCODED_LEN);
         assert_eq!(decode_samples(&bytes).unwrap(), s);
         bytes.len()
@@ -523,6 +555,10 @@ mod tests {
         let s = vec![sample(1); MAX_SAMPLES_PER_BATCH + 1];
         assert_eq!(
             encode_samples(&s),
+            Err(SampleCodecError::TooManySamples(MAX_SAMPLES_PER_BATCH + 1))
+        );
+        assert_eq!(
+            encoded_samples_len(&s),
             Err(SampleCodecError::TooManySamples(MAX_SAMPLES_PER_BATCH + 1))
         );
         // n = 2 then mode "111" with k = 63 (> MAX_K).

@@ -3,6 +3,7 @@
 //! slow way, as the encoder was first written) produces. The fast paths of the real encoder
 //! (32-bit cost sums, run writes) must never change a single output bit.
 
+use borelink_proto::samples::encoded_samples_len;
 use borelink_proto::{encode_samples, QuantSample, MAX_SAMPLES_PER_BATCH};
 use proptest::prelude::*;
 
@@ -215,11 +216,9 @@ fn fixed_batches_match_the_reference() {
                     temp: 2500 + next(spread / 100),
                 })
                 .collect();
-            assert_eq!(
-                encode_samples(&s).unwrap(),
-                reference_encode(&s),
-                "n {n} spread {spread}"
-            );
+            let want = reference_encode(&s);
+            assert_eq!(encode_samples(&s).unwrap(), want, "n {n} spread {spread}");
+            assert_eq!(encoded_samples_len(&s), Ok(want.len()));
         }
     }
 }
@@ -240,7 +239,9 @@ proptest! {
         (any::<[i32; 3]>(), any::<[i32; 3]>(), any::<i32>()).prop_map(sample),
         0..=MAX_SAMPLES_PER_BATCH,
     )) {
-        prop_assert_eq!(encode_samples(&s).unwrap(), reference_encode(&s));
+        let want = reference_encode(&s);
+        prop_assert_eq!(encoded_samples_len(&s), Ok(want.len()));
+        prop_assert_eq!(encode_samples(&s).unwrap(), want);
     }
 
     #[test]

@@ -10,10 +10,11 @@ pub fn decodes(bytes: &[u8]) -> bool {
 }
 
 /// Sample payload bits of a batch: the size of its compact sample block as the codec
-/// encodes it (headers, framing, COBS, CRC, acks and beacons are all overhead).
+/// encodes it (headers, framing, COBS, CRC, acks and beacons are all overhead). Measured
+/// by the codec's own length function, without writing the block.
 pub fn payload_bits(samples: &[QuantSample]) -> u64 {
-    match borelink_proto::encode_samples(samples) {
-        Ok(v) => v.len() as u64 * 8,
+    match borelink_proto::samples::encoded_samples_len(samples) {
+        Ok(len) => len as u64 * 8,
         Err(_) => 0,
     }
 }
@@ -54,5 +55,7 @@ mod tests {
             .collect();
         let bits = payload_bits(&s);
         assert!(bits > 0 && bits < 10 * 7 * 32, "{bits}");
+        let encoded = borelink_proto::encode_samples(&s).unwrap();
+        assert_eq!(bits, encoded.len() as u64 * 8);
     }
 }
