@@ -619,6 +619,10 @@ impl Gateway {
     }
 }
 
+/// New samples of one stream after which its ack comes at `e2e_ack_interval / 8` (a fast
+/// origin's window must not wait a whole interval).
+const FAST_ACK_SAMPLES: u64 = 256;
+
 /// When `s` should next be acknowledged (`None`: nothing new to say). Sooner when the
 /// origin resends (it missed an ack) or much progress accumulated.
 fn ack_due_at(s: &Stream, interval: Duration, now: Instant) -> Option<Instant> {
@@ -627,7 +631,7 @@ fn ack_due_at(s: &Stream, interval: Duration, now: Instant) -> Option<Instant> {
     }
     let wait = if s.dup_since_ack {
         interval / 4
-    } else if s.progress_since_ack >= 4 * MAX_SAMPLES_PER_BATCH as u64 {
+    } else if s.progress_since_ack >= FAST_ACK_SAMPLES {
         interval / 8
     } else {
         interval

@@ -22,7 +22,7 @@ use std::collections::{BTreeMap, VecDeque};
 /// Congestion window bounds, in batches.
 pub const INITIAL_CWND: f64 = 8.0;
 pub const MIN_CWND: f64 = 2.0;
-pub const MAX_CWND: f64 = 256.0;
+pub const MAX_CWND: f64 = 1024.0;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum State {
