@@ -641,6 +641,49 @@ mod tests {
         assert_eq!(cfg.sensors.len(), 1);
     }
 
+    /// The machines' receive path: a wait returns the first datagram from a listed peer,
+    /// the burst drain returns the others without blocking (skipping unlisted senders),
+    /// then `None` at once; an empty wait ends at its timeout.
+    #[test]
+    fn burst_drain_returns_waiting_datagrams_then_none_without_blocking() {
+        let rx = bind_loopback().unwrap();
+        rx.set_nonblocking(true).unwrap();
+        let (peer, stranger) = (bind_loopback().unwrap(), bind_loopback().unwrap());
+        let peers = vec![peer.local_addr().unwrap()];
+        let to = rx.local_addr().unwrap();
+        let mut buf = [0u8; 64];
+        let t = Instant::now();
+        assert_eq!(
+            recv_listed(&rx, &peers, &mut buf, Duration::from_millis(30)),
+            None
+        );
+        assert!(
+            t.elapsed() >= Duration::from_millis(25),
+            "{:?}",
+            t.elapsed()
+        );
+        peer.send_to(&[1], to).unwrap();
+        stranger.send_to(&[99], to).unwrap();
+        peer.send_to(&[2, 2], to).unwrap();
+        peer.send_to(&[3, 3, 3], to).unwrap();
+        assert_eq!(
+            recv_listed(&rx, &peers, &mut buf, Duration::from_secs(2)),
+            Some(1)
+        );
+        let mut got = Vec::new();
+        for _ in 0..200 {
+            match try_recv_listed(&rx, &peers, &mut buf) {
+                Some(n) => got.push(buf[..n].to_vec()),
+                None if got.len() == 2 => break,
+                // Loopback delivery is synchronous, but do not depend on it.
+                None => std::thread::sleep(Duration::from_millis(1)),
+            }
+        }
+        assert_eq!(got, vec![vec![2u8, 2], vec![3u8, 3, 3]]);
+        // Nothing more will come: a blocking read would hang here.
+        assert_eq!(try_recv_listed(&rx, &peers, &mut buf), None);
+    }
+
     #[test]
     fn latency_book_matches_delivery_to_completion() {
         let mut book = LatencyBook::default();
