@@ -4,7 +4,8 @@
 //!
 //! Exit codes: 0 applied (or, without `--wait`, accepted by the gateway); 1 other errors
 //! (bad file or arguments); 3 rejected by the node; 4 failed (deadline passed without an
-//! acknowledgement); 5 still pending when `--timeout` ran out; 6 gateway unreachable;
+//! acknowledgement); 5 still pending when `--timeout` ran out; 6 gateway unreachable (while
+//! waiting: unreachable for longer than `--reconnect-for`, e.g. not restarted);
 //! 7 the gateway refused the request (unknown node, bad values, stale version).
 
 use std::path::PathBuf;
@@ -61,6 +62,10 @@ pub struct PushArgs {
     /// With --wait: give up (exit 5) after this many seconds.
     #[arg(long, default_value_t = 600.0)]
     timeout: f64,
+    /// With --wait: keep polling through a gateway restart for up to this many seconds of
+    /// unreachability (the gateway resumes pending pushes under the same id) before exit 6.
+    #[arg(long, default_value_t = 60.0)]
+    reconnect_for: f64,
     /// Parameter-set file (`format = "borelink-params/1"`, from `borelink solve --output`).
     file: PathBuf,
 }
@@ -195,6 +200,10 @@ pub fn run(args: PushArgs) -> anyhow::Result<ExitCode> {
         args.timeout.is_finite() && args.timeout > 0.0,
         "--timeout must be a positive number of seconds"
     );
+    anyhow::ensure!(
+        args.reconnect_for.is_finite() && args.reconnect_for >= 0.0,
+        "--reconnect-for must be a non-negative number of seconds"
+    );
     let body = request_body(&args)?;
     let client = Client::new(&args.gateway)?;
     runtime()?.block_on(async move {
@@ -218,17 +227,51 @@ pub fn run(args: PushArgs) -> anyhow::Result<ExitCode> {
         if !args.wait {
             return Ok(ExitCode::SUCCESS);
         }
-        wait(&client, id, Duration::from_secs_f64(args.timeout)).await
+        let patience = Patience {
+            timeout: Duration::from_secs_f64(args.timeout),
+            reconnect_for: Duration::from_secs_f64(args.reconnect_for),
+        };
+        wait(&client, id, patience).await
     })
 }
 
-/// Polls the push until it is final or `timeout` passes.
-async fn wait(client: &Client, id: i64, timeout: Duration) -> anyhow::Result<ExitCode> {
+/// How long `--wait` keeps going.
+#[derive(Clone, Copy, Debug)]
+struct Patience {
+    /// Overall: still pending after this is exit 5.
+    timeout: Duration,
+    /// Gateway unreachable for this long without a break is exit 6.
+    reconnect_for: Duration,
+}
+
+/// Polls the push until it is final or the patience runs out.
+async fn wait(client: &Client, id: i64, patience: Patience) -> anyhow::Result<ExitCode> {
+    let timeout = patience.timeout;
     let start = Instant::now();
     let mut last = (String::new(), -1i64);
+    let mut unreachable_since: Option<Instant> = None;
     loop {
         let p = match client.get(&format!("/api/v1/pushes/{id}")).await {
-            Ok(p) => p,
+            Ok(p) => {
+                if unreachable_since.take().is_some() {
+                    println!("push {id}: gateway reachable again");
+                }
+                p
+            }
+            Err(HttpFailure::Unreachable(msg)) => {
+                let since = *unreachable_since.get_or_insert_with(|| {
+                    eprintln!(
+                        "push {id}: {msg}; retrying for up to {:.0} s (a restarted gateway resumes the push)",
+                        patience.reconnect_for.as_secs_f64()
+                    );
+                    Instant::now()
+                });
+                if since.elapsed() >= patience.reconnect_for || start.elapsed() >= timeout {
+                    return exit_for(HttpFailure::Unreachable(msg));
+                }
+                tokio::time::sleep(Duration::from_millis(500)).await;
+                continue;
+            }
             Err(f) => return exit_for(f),
         };
         let state = p["state"].as_str().unwrap_or("unknown").to_string();

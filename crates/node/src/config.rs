@@ -441,7 +441,7 @@ port = "/dev/ttyUSB0"
         assert!(e.contains("protocol.route_capacity"), "{e}");
         let e = err(&GOOD.replace(
             "max_link_retries = 3",
-            "max_link_retries = 3\nmax_batch_samples = 65",
+            "max_link_retries = 3\nmax_batch_samples = 257",
         ));
         assert!(e.contains("protocol.max_batch_samples"), "{e}");
         let e = err(&GOOD.replace("max_link_retries = 3", "max_link_retry = 3"));
