@@ -87,6 +87,13 @@ impl LinkTiming {
     }
 }
 
+/// Which link-layer frame [`Links::poll_urgent`] produced (for the machines' counters).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LinkFrame {
+    Ack,
+    Retransmit,
+}
+
 /// The neighbour table.
 #[derive(Debug)]
 pub struct Links {
@@ -252,6 +259,16 @@ impl Links {
         let p = self.peers.get_mut(&to)?;
         let ack = p.rx.take_ack();
         wire::encode(&wire::frame(me, Some(to), 0, Message::LinkAck(ack))).ok()
+    }
+
+    /// The link layer's own frames that go before any queued message: an acknowledgement
+    /// that is due, then a retransmission whose timer fired.
+    pub fn poll_urgent(&mut self, now: Instant) -> Option<(Vec<u8>, LinkFrame)> {
+        if let Some(b) = self.poll_due_ack(now) {
+            return Some((b, LinkFrame::Ack));
+        }
+        self.poll_retransmit(now)
+            .map(|b| (b, LinkFrame::Retransmit))
     }
 
     /// An acknowledgement that is due now (count reached, duplicate seen, delay over).

@@ -2,7 +2,7 @@
 //! hop-by-hop ARQ, bounded priority queues with per-origin fairness, and the origin's
 //! end-to-end resend ring. Parent selection and repair live in [`crate::routing`].
 
-use crate::links::{LinkTiming, Links, RouteTable, INFINITE_RANK};
+use crate::links::{LinkFrame, LinkTiming, Links, RouteTable, INFINITE_RANK};
 use crate::queue::{Class, Dest, Queued, Queues};
 use crate::ring::Ring;
 use crate::stats::NodeStats;
@@ -408,12 +408,11 @@ impl Node {
     }
 
     fn next_frame(&mut self, now: Instant) -> Option<Vec<u8>> {
-        if let Some(b) = self.links.poll_due_ack(now) {
-            self.stats.acks_sent += 1;
-            return Some(b);
-        }
-        if let Some(b) = self.links.poll_retransmit(now) {
-            self.stats.retransmissions += 1;
+        if let Some((b, kind)) = self.links.poll_urgent(now) {
+            match kind {
+                LinkFrame::Ack => self.stats.acks_sent += 1,
+                LinkFrame::Retransmit => self.stats.retransmissions += 1,
+            }
             return Some(b);
         }
         if self.beacon_pending {
