@@ -4,7 +4,7 @@
 //! from upward traffic, and parameter pushes with retries until acknowledged or failed
 //! ([`crate::push`]).
 
-use crate::links::{LinkFrame, LinkTiming, Links, RouteTable};
+use crate::links::{LinkTiming, Links, RouteTable};
 use crate::node::{encode_queued, jitter, max_frame_bytes};
 use crate::push::Pushes;
 use crate::queue::{Class, Dest, Queued, Queues};
@@ -483,11 +483,10 @@ impl Gateway {
     }
 
     fn next_frame(&mut self, now: Instant) -> Option<Vec<u8>> {
-        if let Some((b, kind)) = self.links.poll_urgent(now) {
-            match kind {
-                LinkFrame::Ack => self.stats.acks_sent += 1,
-                LinkFrame::Retransmit => self.stats.retransmissions += 1,
-            }
+        let stats = &mut self.stats;
+        if let Some(b) =
+            (self.links).poll_urgent(now, &mut stats.acks_sent, &mut stats.retransmissions)
+        {
             return Some(b);
         }
         if self.beacon_pending {

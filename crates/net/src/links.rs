@@ -87,13 +87,6 @@ impl LinkTiming {
     }
 }
 
-/// Which link-layer frame [`Links::poll_urgent`] produced (for the machines' counters).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum LinkFrame {
-    Ack,
-    Retransmit,
-}
-
 /// The neighbour table.
 #[derive(Debug)]
 pub struct Links {
@@ -262,13 +255,21 @@ impl Links {
     }
 
     /// The link layer's own frames that go before any queued message: an acknowledgement
-    /// that is due, then a retransmission whose timer fired.
-    pub fn poll_urgent(&mut self, now: Instant) -> Option<(Vec<u8>, LinkFrame)> {
+    /// that is due, then a retransmission whose timer fired (each counted in the caller's
+    /// statistics).
+    pub fn poll_urgent(
+        &mut self,
+        now: Instant,
+        acks_sent: &mut u64,
+        retransmissions: &mut u64,
+    ) -> Option<Vec<u8>> {
         if let Some(b) = self.poll_due_ack(now) {
-            return Some((b, LinkFrame::Ack));
+            *acks_sent += 1;
+            return Some(b);
         }
-        self.poll_retransmit(now)
-            .map(|b| (b, LinkFrame::Retransmit))
+        let b = self.poll_retransmit(now)?;
+        *retransmissions += 1;
+        Some(b)
     }
 
     /// An acknowledgement that is due now (count reached, duplicate seen, delay over).

@@ -2,7 +2,7 @@
 //! hop-by-hop ARQ, bounded priority queues with per-origin fairness, and the origin's
 //! end-to-end resend ring. Parent selection and repair live in [`crate::routing`].
 
-use crate::links::{LinkFrame, LinkTiming, Links, RouteTable, INFINITE_RANK};
+use crate::links::{LinkTiming, Links, RouteTable, INFINITE_RANK};
 use crate::queue::{Class, Dest, Queued, Queues};
 use crate::ring::Ring;
 use crate::stats::NodeStats;
@@ -408,11 +408,10 @@ impl Node {
     }
 
     fn next_frame(&mut self, now: Instant) -> Option<Vec<u8>> {
-        if let Some((b, kind)) = self.links.poll_urgent(now) {
-            match kind {
-                LinkFrame::Ack => self.stats.acks_sent += 1,
-                LinkFrame::Retransmit => self.stats.retransmissions += 1,
-            }
+        let stats = &mut self.stats;
+        if let Some(b) =
+            (self.links).poll_urgent(now, &mut stats.acks_sent, &mut stats.retransmissions)
+        {
             return Some(b);
         }
         if self.beacon_pending {
