@@ -83,6 +83,10 @@ struct SensorRing {
     next_seq: u32,
     /// Most samples merged into one batch (from the encoded size of recent frames).
     merge_cap: usize,
+    /// Highest cumulative point the gateway acknowledged (this epoch): while the oldest
+    /// sample held is no higher, the gateway has no gap the origin gave up on, and batches
+    /// need not say what is retained.
+    acked_cum: u32,
 }
 
 /// Every own sensor's resend ring.
@@ -169,7 +173,11 @@ impl Ring {
                 samples: 0,
                 next_seq: batch.first_seq,
                 merge_cap: usize::MAX,
+                acked_cum: 0,
             });
+        if ring.boot_epoch != batch.boot_epoch {
+            ring.acked_cum = 0;
+        }
         ring.boot_epoch = batch.boot_epoch;
         let n = batch.samples.0.len();
         let end = batch.first_seq.wrapping_add(n as u32);
@@ -270,7 +278,10 @@ impl Ring {
                 };
                 self.last_served = id;
                 let mut out = e.batch.clone();
-                out.retained_span = Some(out.first_seq.wrapping_sub(oldest));
+                // Only news costs bytes: the span is stated while the origin holds nothing
+                // from somewhere above the gateway's acknowledged point.
+                out.retained_span =
+                    (oldest > ring.acked_cum).then(|| out.first_seq.wrapping_sub(oldest));
                 return Some(out);
             }
         }
@@ -414,6 +425,7 @@ impl Ring {
         if ring.boot_epoch != ack.boot_epoch {
             return 0;
         }
+        ring.acked_cum = ring.acked_cum.max(ack.cumulative);
         let covered = |start: u32, end: u32| {
             end.wrapping_sub(ack.cumulative) as i32 <= 0
                 || ack.sack.iter().any(|r| {
@@ -721,17 +733,34 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn sent_batches_state_how_much_the_origin_still_holds() {
+    fn sent_batches_state_what_the_origin_still_holds_only_when_it_is_news() {
         let mut r = Ring::new(30, 10, Duration::from_secs(5));
         let mut ev = VecDeque::new();
+        // Nothing given up: the gateway's gaps (none) will all be filled.
         r.submit(batch(0, 0, 10), &mut ev);
-        assert_eq!(r.take_next(Instant::ZERO).unwrap().retained_span, Some(0));
+        assert_eq!(r.take_next(Instant::ZERO).unwrap().retained_span, None);
         r.submit(batch(0, 10, 10), &mut ev);
-        assert_eq!(r.take_next(Instant::ZERO).unwrap().retained_span, Some(10));
-        // Acknowledging the first moves the oldest retained sample to 10.
+        assert_eq!(r.take_next(Instant::ZERO).unwrap().retained_span, None);
         r.on_ack(Instant(1_000), &ack_upto(10, vec![]));
+        // The ring overflows: [10, 20) is evicted (a ghost until its timer), then
+        // forgotten; batches now say the origin holds only from 30 on.
         r.submit(batch(0, 20, 10), &mut ev);
-        assert_eq!(r.take_next(Instant(2_000)).unwrap().retained_span, Some(10));
+        r.submit(batch(0, 30, 10), &mut ev);
+        r.submit(batch(0, 40, 10), &mut ev);
+        r.on_timeout(Instant::ZERO + Duration::from_secs(60));
+        let b = r
+            .take_next(Instant::ZERO + Duration::from_secs(60))
+            .unwrap();
+        assert_eq!((b.first_seq, b.retained_span), (20, Some(0)), "{b:?}");
+        // ... until the gateway's cumulative point passes the gap.
+        r.on_ack(
+            Instant::ZERO + Duration::from_secs(61),
+            &ack_upto(30, vec![]),
+        );
+        let b = r
+            .take_next(Instant::ZERO + Duration::from_secs(61))
+            .unwrap();
+        assert_eq!((b.first_seq, b.retained_span), (30, None), "{b:?}");
     }
 
     #[test]
