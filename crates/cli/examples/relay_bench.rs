@@ -26,6 +26,9 @@
 //! Children are stopped on exit (SIGTERM, then kill). Figures: docs/PERFORMANCE.md.
 
 mod loopback;
+/// The bare baseline: exactly the loop of borelink-link's `udp_forwarder` example.
+#[path = "../../link/examples/udp_forwarder.rs"]
+mod udp_forwarder;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -347,47 +350,11 @@ fn forwarder(args: &[String]) -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    match rt.block_on(forward(bind, targets)) {
+    match rt.block_on(udp_forwarder::forward(bind, targets)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("forwarder: {e}");
             ExitCode::FAILURE
-        }
-    }
-}
-
-async fn forward(bind: SocketAddr, targets: Vec<SocketAddr>) -> std::io::Result<()> {
-    let sock = tokio::net::UdpSocket::bind(bind).await?;
-    eprintln!("forwarding {} -> {:?}", sock.local_addr()?, targets);
-    let mut buf = vec![0u8; 65_536];
-    let (mut n_dgrams, mut n_bytes) = (0u64, 0u64);
-    let mut report = tokio::time::interval(Duration::from_secs(1));
-    let mut last = 0u64;
-    loop {
-        tokio::select! {
-            r = sock.recv_from(&mut buf) => {
-                let (n, _src) = match r {
-                    Ok(x) => x,
-                    Err(e) => { eprintln!("recv: {e}"); continue; }
-                };
-                for t in &targets {
-                    if let Err(e) = sock.send_to(&buf[..n], t).await {
-                        eprintln!("send to {t}: {e}");
-                    }
-                }
-                n_dgrams += 1;
-                n_bytes += n as u64;
-            }
-            _ = report.tick() => {
-                if n_dgrams != last {
-                    println!("forwarded {n_dgrams} datagrams, {n_bytes} bytes");
-                    last = n_dgrams;
-                }
-            }
-            _ = tokio::signal::ctrl_c() => {
-                println!("forwarded {n_dgrams} datagrams, {n_bytes} bytes");
-                return Ok(());
-            }
         }
     }
 }
@@ -421,7 +388,7 @@ mod tests {
                 .enable_all()
                 .build()
                 .unwrap();
-            let _ = rt.block_on(forward(fwd, targets));
+            let _ = rt.block_on(udp_forwarder::forward(fwd, targets));
         });
         let tx = bind_loopback().unwrap();
         a.set_read_timeout(Some(Duration::from_millis(50))).unwrap();

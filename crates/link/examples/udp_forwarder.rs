@@ -13,6 +13,7 @@ use std::time::Duration;
 
 use tokio::net::UdpSocket;
 
+#[allow(dead_code)] // unused when included by relay_bench
 #[tokio::main(flavor = "current_thread")]
 async fn main() -> std::io::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -26,6 +27,12 @@ async fn main() -> std::io::Result<()> {
     }
     let bind = parse(&args[0])?;
     let targets = args[1..].iter().map(parse).collect::<Result<Vec<_>, _>>()?;
+    forward(bind, targets).await
+}
+
+/// The forwarding loop (also what `relay_bench` in crates/cli measures, which includes this
+/// file as a module): until Ctrl-C.
+pub async fn forward(bind: SocketAddr, targets: Vec<SocketAddr>) -> std::io::Result<()> {
     let sock = UdpSocket::bind(bind).await?;
     eprintln!("forwarding {} -> {:?}", sock.local_addr()?, targets);
     let mut buf = vec![0u8; 65_536];
