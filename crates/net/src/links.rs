@@ -60,10 +60,21 @@ impl Peer {
 /// Slow links are unaffected (their one-hop time is far above it: 83 ms at 57.6 kbit/s).
 pub const RTO_FLOOR: Duration = Duration::from_millis(10);
 
+/// Least delay of a link acknowledgement (the delayed-ack timer on fast links).
+pub const ACK_DELAY_FLOOR: Duration = Duration::from_millis(2);
+
 /// Timing derived from the link bit rate.
 #[derive(Clone, Copy, Debug)]
 pub struct LinkTiming {
     pub ack_delay: Duration,
+    /// Whether an owed acknowledgement goes out as soon as the transmitter is idle (rather
+    /// than only when due: every [`crate::arq::ACK_EVERY`] frames, on a duplicate, or after
+    /// `ack_delay`). True where the largest frame's air time is at least
+    /// [`ACK_DELAY_FLOOR`] (below ≈ 3 Mbit/s): there air time is the scarce resource and an
+    /// idle transmitter sends the ack for free, so the sender's window reopens early. On a
+    /// faster link (loopback, a LAN) each datagram costs the hosts more than its air time,
+    /// so acks are not spent on idleness: one ack then covers 4 frames instead of about 2.
+    pub ack_on_idle: bool,
     pub initial_rto: Duration,
     pub min_rto: Duration,
     pub max_rto: Duration,
@@ -74,12 +85,13 @@ impl LinkTiming {
     pub fn from_bit_rate(bps: u32, max_frame: usize) -> Self {
         let frame = wire::serialisation_time(max_frame, bps);
         let ack = wire::serialisation_time(24, bps);
-        let ack_delay = frame.clamp(Duration::from_millis(2), Duration::from_secs(2));
+        let ack_delay = frame.clamp(ACK_DELAY_FLOOR, Duration::from_secs(2));
         // One data frame, the receiver finishing a frame of its own, the ack delay, the ack.
         let hop = frame * 2 + ack_delay + ack;
         let cap = Duration::from_secs(3).max(hop * 2);
         LinkTiming {
             ack_delay,
+            ack_on_idle: frame >= ACK_DELAY_FLOOR,
             initial_rto: (hop * 2).min(cap).max(RTO_FLOOR),
             min_rto: hop.max(RTO_FLOOR),
             max_rto: (hop * 8).clamp(Duration::from_secs(1), Duration::from_secs(60)),
@@ -279,8 +291,12 @@ impl Links {
         self.ack_frame(id)
     }
 
-    /// Any owed acknowledgement (the transmitter is otherwise idle).
+    /// Any owed acknowledgement (the transmitter is otherwise idle), on links that ack on
+    /// idle ([`LinkTiming::ack_on_idle`]).
     pub fn poll_owed_ack(&mut self) -> Option<Vec<u8>> {
+        if !self.timing.ack_on_idle {
+            return None;
+        }
         let id = self.peers.values().find(|p| p.rx.owes_ack())?.id;
         self.ack_frame(id)
     }
@@ -434,6 +450,32 @@ mod tests {
             slow.min_rto > frame * 2 && slow.min_rto > RTO_FLOOR * 4,
             "{slow:?}"
         );
+    }
+
+    #[test]
+    fn fast_links_ack_when_due_slow_links_also_on_idle() {
+        let slow = LinkTiming::from_bit_rate(57_600, 768);
+        let fast = LinkTiming::from_bit_rate(1_000_000_000, 768);
+        assert!(slow.ack_on_idle && !fast.ack_on_idle);
+        for (timing, idle_ack) in [(slow, true), (fast, false)] {
+            let mut l = Links::new(1, 1, timing, 4);
+            let t0 = Instant(0);
+            l.heard(t0, 2, &[]);
+            assert!(l.on_unicast(t0, 2, 100));
+            assert!(l.poll_due_ack(t0).is_none());
+            assert_eq!(l.poll_owed_ack().is_some(), idle_ack, "{timing:?}");
+            if idle_ack {
+                continue;
+            }
+            // Fast: due after the delay, or at once when ACK_EVERY frames are owed.
+            assert!(l.poll_due_ack(t0 + timing.ack_delay).is_some());
+            for seq in 101..101 + crate::arq::ACK_EVERY {
+                assert!(l.poll_due_ack(t0).is_none());
+                assert!(l.on_unicast(t0, 2, seq));
+            }
+            assert!(l.poll_due_ack(t0).is_some());
+            assert!(l.poll_owed_ack().is_none());
+        }
     }
 
     #[test]

@@ -63,6 +63,21 @@ struct Ghost {
 const MAX_GHOSTS: usize = MAX_CWND as usize;
 
 impl SensorRing {
+    /// Recompute the state counters from the entries (after an O(n) pass over them).
+    fn recount(&mut self) {
+        self.sent = self
+            .entries
+            .iter()
+            .filter(|e| matches!(e.state, State::Sent { .. }))
+            .count();
+        self.unsent = self.entries.len() - self.sent;
+        self.unsent_from = self
+            .entries
+            .iter()
+            .position(|e| e.state == State::Unsent)
+            .unwrap_or(self.entries.len());
+    }
+
     /// Nothing below this is held (nor possibly still in the network as a ghost).
     fn oldest_retained(&self) -> u32 {
         self.ghosts
@@ -78,6 +93,12 @@ struct SensorRing {
     boot_epoch: u32,
     ghosts: VecDeque<Ghost>,
     entries: VecDeque<Entry>,
+    /// Entries in state `Sent` and `Unsent` (kept so the per-frame questions "anything to
+    /// send?" and "how many in the network?" do not scan a ring of hundreds of batches).
+    sent: usize,
+    unsent: usize,
+    /// No entry before this index is `Unsent` (where `take_next` starts looking).
+    unsent_from: usize,
     samples: usize,
     /// End of the newest batch submitted.
     next_seq: u32,
@@ -170,6 +191,9 @@ impl Ring {
                 boot_epoch: batch.boot_epoch,
                 ghosts: VecDeque::new(),
                 entries: VecDeque::new(),
+                sent: 0,
+                unsent: 0,
+                unsent_from: 0,
                 samples: 0,
                 next_seq: batch.first_seq,
                 merge_cap: usize::MAX,
@@ -206,11 +230,17 @@ impl Ring {
                 state: State::Unsent,
                 sends: 0,
             });
+            ring.unsent += 1;
         }
         while ring.samples > self.cap_samples {
             let Some(old) = ring.entries.pop_front() else {
                 break;
             };
+            match old.state {
+                State::Sent { .. } => ring.sent -= 1,
+                State::Unsent => ring.unsent -= 1,
+            }
+            ring.unsent_from = ring.unsent_from.saturating_sub(1);
             let count = old.batch.samples.0.len();
             ring.samples -= count;
             evicted = true;
@@ -246,9 +276,7 @@ impl Ring {
 
     /// Whether some batch waits to be sent.
     pub fn has_unsent(&self) -> bool {
-        self.sensors
-            .values()
-            .any(|s| s.entries.iter().any(|e| e.state == State::Unsent))
+        self.sensors.values().any(|s| s.unsent > 0)
     }
 
     /// The next batch to hand to the uplink (oldest unsent of the next sensor in turn);
@@ -258,15 +286,28 @@ impl Ring {
         if self.in_network() as f64 >= self.cwnd.floor() {
             return None;
         }
-        let ids: Vec<u8> = self.sensors.keys().copied().collect();
-        let start = ids.iter().position(|s| *s > self.last_served).unwrap_or(0);
-        for k in 0..ids.len() {
-            let id = ids[(start + k) % ids.len()];
-            let Some(ring) = self.sensors.get_mut(&id) else {
-                continue;
-            };
+        // Round robin: the first sensor after the last one served that has something unsent.
+        use std::ops::Bound::{Excluded, Unbounded};
+        let next = self
+            .sensors
+            .range((Excluded(self.last_served), Unbounded))
+            .chain(self.sensors.range(..=self.last_served))
+            .find(|(_, r)| r.unsent > 0)
+            .map(|(id, _)| *id);
+        if let Some(id) = next {
+            let ring = self.sensors.get_mut(&id)?;
             let oldest = ring.oldest_retained();
-            if let Some(e) = ring.entries.iter_mut().find(|e| e.state == State::Unsent) {
+            let from = ring.unsent_from;
+            if let Some((i, e)) = ring
+                .entries
+                .iter_mut()
+                .enumerate()
+                .skip(from)
+                .find(|(_, e)| e.state == State::Unsent)
+            {
+                ring.sent += 1;
+                ring.unsent -= 1;
+                ring.unsent_from = i + 1;
                 e.sends += 1;
                 let mut backed = self.rtt.clone();
                 for _ in 1..e.sends.min(8) {
@@ -292,12 +333,18 @@ impl Ring {
     pub fn unsend(&mut self, sensor: u8, first_seq: u32) {
         self.deadline_cache.set(None);
         if let Some(ring) = self.sensors.get_mut(&sensor) {
-            if let Some(e) = ring
+            if let Some((i, e)) = ring
                 .entries
                 .iter_mut()
-                .find(|e| e.batch.first_seq == first_seq)
+                .enumerate()
+                .find(|(_, e)| e.batch.first_seq == first_seq)
             {
-                e.state = State::Unsent;
+                if e.state != State::Unsent {
+                    e.state = State::Unsent;
+                    ring.sent -= 1;
+                    ring.unsent += 1;
+                    ring.unsent_from = ring.unsent_from.min(i);
+                }
                 e.sends = e.sends.saturating_sub(1);
             }
         }
@@ -310,6 +357,7 @@ impl Ring {
             for e in ring.entries.iter_mut() {
                 e.state = State::Unsent;
             }
+            ring.recount();
         }
     }
 
@@ -341,16 +389,7 @@ impl Ring {
 
     /// Own batches sent and not yet acknowledged or timed out.
     pub fn in_network(&self) -> usize {
-        self.sensors
-            .values()
-            .map(|s| {
-                s.ghosts.len()
-                    + s.entries
-                        .iter()
-                        .filter(|e| matches!(e.state, State::Sent { .. }))
-                        .count()
-            })
-            .sum()
+        self.sensors.values().map(|s| s.ghosts.len() + s.sent).sum()
     }
 
     /// Congestion window in batches.
@@ -412,6 +451,7 @@ impl Ring {
                     }
                 }
             }
+            ring.recount();
         }
         n
     }
@@ -496,6 +536,7 @@ impl Ring {
             }
         }
         ring.entries = keep;
+        ring.recount();
         ring.samples -= released as usize;
         self.fast_resends += holes;
         for _ in 0..released_batches {
@@ -687,6 +728,85 @@ pub(crate) mod tests {
         r.take_next(d1).unwrap();
         let d2 = r.next_deadline().unwrap();
         assert_eq!(d2.saturating_duration_since(d1), Duration::from_secs(10));
+    }
+
+    /// The O(1) counters agree with a scan of the entries.
+    fn assert_counters(r: &Ring, step: usize, seed: u64) {
+        for (id, ring) in &r.sensors {
+            let sent = ring
+                .entries
+                .iter()
+                .filter(|e| matches!(e.state, State::Sent { .. }))
+                .count();
+            let ctx = format!("seed {seed} step {step} sensor {id}");
+            assert_eq!(ring.sent, sent, "{ctx}");
+            assert_eq!(ring.unsent, ring.entries.len() - sent, "{ctx}");
+            assert!(
+                ring.entries
+                    .iter()
+                    .take(ring.unsent_from)
+                    .all(|e| e.state != State::Unsent),
+                "{ctx}: an unsent entry before index {}",
+                ring.unsent_from
+            );
+        }
+    }
+
+    #[test]
+    fn state_counters_match_the_entries_through_random_operations() {
+        for seed in 1..=20u64 {
+            let mut rng = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+            let mut next = move |n: u64| {
+                rng ^= rng << 13;
+                rng ^= rng >> 7;
+                rng ^= rng << 17;
+                rng % n
+            };
+            // Small cap so evictions of sent and unsent batches happen.
+            let mut r = Ring::new(300, 30, Duration::from_millis(50));
+            let mut ev = VecDeque::new();
+            let mut seqs = [0u32; 2];
+            let mut now = Instant(0);
+            for step in 0..2000 {
+                now = now + Duration::from_millis(next(20));
+                let sensor = next(2) as u8;
+                match next(8) {
+                    0..=2 => {
+                        let n = 1 + next(12) as usize;
+                        r.submit(batch(sensor, seqs[sensor as usize], n), &mut ev);
+                        seqs[sensor as usize] += n as u32;
+                    }
+                    3 | 4 => {
+                        let _ = r.take_next(now);
+                    }
+                    5 => {
+                        let cum = seqs[sensor as usize].saturating_sub(150 + next(300) as u32);
+                        let mut ack = ack_upto(cum, vec![]);
+                        ack.sensor = sensor;
+                        if next(2) == 0 {
+                            ack.sack.push(SeqRange {
+                                start: cum + 10,
+                                end: cum + 20,
+                            });
+                        }
+                        r.on_ack(now, &ack);
+                    }
+                    6 => {
+                        r.on_timeout(now);
+                    }
+                    _ => {
+                        if next(10) == 0 {
+                            r.resend_all();
+                        } else {
+                            let back = next(100) as u32;
+                            r.unsend(sensor, seqs[sensor as usize].saturating_sub(back));
+                        }
+                    }
+                }
+                assert_counters(&r, step, seed);
+            }
+            assert!(r.evicted_samples > 0, "seed {seed}: no eviction exercised");
+        }
     }
 
     fn ack_upto(cumulative: u32, sack: Vec<SeqRange>) -> EndToEndAck {

@@ -28,45 +28,64 @@ pub const FAST_BPS: u32 = 1_000_000_000;
 
 /// Deterministic still sensor in wire counts: gravity on z, 1 mg rms accel noise
 /// (19.6 counts), 0.03 deg/s rms gyro noise (6 counts), 41.37 °C (the proto bench's "still").
+/// The noise is drawn once into a table of [`NOISE_TABLE`] samples that batches cycle
+/// through: the frames code exactly as freshly drawn noise would (same distribution, same
+/// sizes), but a saturating origin does not spend its CPU (which it shares with the relay
+/// under test) on `ln`/`cos` for every value.
 pub struct StillSensor {
-    state: u64,
+    table: Vec<QuantSample>,
+    cursor: usize,
     pub next_seq: u32,
     origin: NodeId,
 }
 
+/// Samples in a [`StillSensor`]'s noise table (a prime, so batches of 10 do not repeat
+/// in step with it).
+pub const NOISE_TABLE: usize = 4099;
+
+/// xorshift64* uniform in (0, 1].
+fn uniform(state: &mut u64) -> f64 {
+    *state ^= *state >> 12;
+    *state ^= *state << 25;
+    *state ^= *state >> 27;
+    let x = state.wrapping_mul(0x2545_F491_4F6C_DD1D);
+    ((x >> 11) as f64 + 1.0) / (1u64 << 53) as f64
+}
+
+/// Standard normal (Box-Muller).
+fn gauss(state: &mut u64) -> f64 {
+    let (u1, u2) = (uniform(state), uniform(state));
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
 impl StillSensor {
     pub fn new(origin: NodeId, seed: u64) -> Self {
+        let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let table = (0..NOISE_TABLE)
+            .map(|_| {
+                let mut n = |rms: f64| (rms * gauss(&mut state)).round() as i32;
+                QuantSample {
+                    accel: [n(19.6), n(19.6), 19_613 + n(19.6)],
+                    gyro: [n(6.0), n(6.0), n(6.0)],
+                    temp: 4137,
+                }
+            })
+            .collect();
         StillSensor {
-            state: seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1,
+            table,
+            cursor: 0,
             next_seq: 0,
             origin,
         }
-    }
-
-    fn uniform(&mut self) -> f64 {
-        // xorshift64*: uniform in (0, 1].
-        self.state ^= self.state >> 12;
-        self.state ^= self.state << 25;
-        self.state ^= self.state >> 27;
-        let x = self.state.wrapping_mul(0x2545_F491_4F6C_DD1D);
-        ((x >> 11) as f64 + 1.0) / (1u64 << 53) as f64
-    }
-
-    fn gauss(&mut self) -> f64 {
-        let (u1, u2) = (self.uniform(), self.uniform());
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
 
     /// The next 10-sample batch (boot epoch 1, sample rate 1 kHz nominal).
     pub fn batch(&mut self, timestamp_ms: u64) -> SampleBatch {
         let samples = (0..SAMPLES_PER_BATCH)
             .map(|_| {
-                let mut n = |rms: f64| (rms * self.gauss()).round() as i32;
-                QuantSample {
-                    accel: [n(19.6), n(19.6), 19_613 + n(19.6)],
-                    gyro: [n(6.0), n(6.0), n(6.0)],
-                    temp: 4137,
-                }
+                let s = self.table[self.cursor];
+                self.cursor = (self.cursor + 1) % self.table.len();
+                s
             })
             .collect();
         let b = SampleBatch {
