@@ -152,6 +152,7 @@ fn chain(bin: Option<&Path>, r: usize, a: &Args) -> Result<Row, String> {
             bind: addrs[i],
             peers: vec![addrs[i - 1], addrs[i + 1]],
             control: free_tcp_port().map_err(io)?,
+            pack_bytes: DEFAULT_PACK_BYTES,
         };
         let bin = bin.ok_or("relays need the borelink binary")?;
         kids.spawn_relay(bin, &spec).map_err(io)?;
@@ -161,6 +162,7 @@ fn chain(bin: Option<&Path>, r: usize, a: &Args) -> Result<Row, String> {
     let g = spawn_gateway(
         gs,
         vec![addrs[1]],
+        DEFAULT_PACK_BYTES,
         gateway_config(Duration::from_secs(2)),
         origin,
         shared.clone(),
@@ -171,6 +173,7 @@ fn chain(bin: Option<&Path>, r: usize, a: &Args) -> Result<Row, String> {
     let o = spawn_origin(
         os,
         vec![addrs[r]],
+        DEFAULT_PACK_BYTES,
         origin_config(origin),
         load,
         shared.clone(),

@@ -13,7 +13,9 @@
 //!    batch frames to it and receives them from it in one thread, at most `--window`
 //!    datagrams in flight (closed loop: saturation without loss). Measured with one target
 //!    (the receiver) and with two (receiver + a sink), since the relay's UDP link sends
-//!    every frame to both its peers (radio range = child and parent).
+//!    every frame to both its peers (radio range = child and parent); then with two
+//!    targets and datagrams of as many frames as fit in 1472 bytes (the like-for-like
+//!    baseline for a packing relay).
 //! 2. Relay: one `borelink node` daemon (id 1; peers: the bench gateway and the bench
 //!    origin; link bit rate 1 Gbit/s; one 1 Hz simulated sensor) between a real
 //!    `borelink_net::Node` machine (id 2, the origin; every frame one 10-sample batch;
@@ -21,7 +23,10 @@
 //!    and a real `borelink_net::Gateway` machine (link acks, end-to-end acks every
 //!    `--ack-interval-ms`, or an eighth of it once 256 samples arrived), each on its own
 //!    loopback socket and thread. Counted: deduplicated `Delivered` samples of the origin
-//!    over `--secs` after a 2 s warm-up.
+//!    over `--secs` after a 2 s warm-up. Run twice: with every UDP link sending one frame
+//!    per datagram (`pack_bytes = 0`, as the bare forwarder does), then with the default
+//!    packing (frames ready together share a datagram of at most 1472 bytes; the bench's
+//!    machines pack and split exactly as `borelink-link` does).
 //!
 //! Children are stopped on exit (SIGTERM, then kill). Figures: docs/PERFORMANCE.md.
 
@@ -96,14 +101,28 @@ fn run(a: &Args) -> Result<(), String> {
     );
     let frame_len = frame_bytes(StillSensor::new(2, 2).batch(0), 2, 1, 0).len();
     println!("frame: real 10-sample still batch, {frame_len} B on the wire");
-    let bare1 = bare(1, a)?;
-    let bare2 = bare(2, a)?;
-    let relay = relay(&bin, a)?;
-    let r = |b: &Bare| relay.samples_per_s / (b.frames_per_s * 10.0);
+    let bare1 = bare(1, 1, a)?;
+    let bare2 = bare(2, 1, a)?;
+    let full = DEFAULT_PACK_BYTES / frame_len;
+    let bare2_packed = bare(2, full, a)?;
+    let unpacked = relay(&bin, a, 0)?;
+    let packed = relay(&bin, a, DEFAULT_PACK_BYTES)?;
+    let r = |relay: &Relay, b: &Bare| relay.samples_per_s / (b.frames_per_s * 10.0);
     println!(
-        "ratio relay / bare (1 target): {:.3}   relay / bare (2 targets): {:.3}   (target >= 0.5)",
-        r(&bare1),
-        r(&bare2)
+        "ratio, one frame per datagram everywhere (like for like): relay / bare {:.3} against 1 target, \
+         {:.3} against 2 targets (target >= 0.5)",
+        r(&unpacked, &bare1),
+        r(&unpacked, &bare2)
+    );
+    println!(
+        "ratio, relay packing (default) / bare forwarding one frame per datagram: {:.3} against 1 target, \
+         {:.3} against 2 targets",
+        r(&packed, &bare1),
+        r(&packed, &bare2)
+    );
+    println!(
+        "ratio, relay packing (default) / bare forwarding datagrams of {full} frames: {:.3} against 2 targets",
+        r(&packed, &bare2_packed)
     );
     println!("load average {} (after)", loadavg());
     Ok(())
@@ -113,8 +132,10 @@ struct Bare {
     frames_per_s: f64,
 }
 
-/// The bare forwarder process with `targets` targets, closed loop of `a.window` datagrams.
-fn bare(targets: usize, a: &Args) -> Result<Bare, String> {
+/// The bare forwarder process with `targets` targets, closed loop of `a.window` datagrams,
+/// each carrying `per_datagram` frames (packed as `borelink-link` packs them).
+fn bare(targets: usize, per_datagram: usize, a: &Args) -> Result<Bare, String> {
+    let per_datagram = per_datagram.max(1);
     let io = |e: std::io::Error| e.to_string();
     let mut kids = Children::new("relaybench-fwd").map_err(io)?;
     let fwd = free_port().map_err(io)?;
@@ -133,13 +154,22 @@ fn bare(targets: usize, a: &Args) -> Result<Bare, String> {
     let pid = kids.spawn("forwarder", cmd).map_err(io)?;
     let frames: Vec<Vec<u8>> = {
         let mut s = StillSensor::new(2, 7);
-        (0..256u16)
-            .map(|i| frame_bytes(s.batch(u64::from(i)), 2, 1, i))
+        let mut seq = 0u16;
+        (0..256)
+            .map(|_| {
+                (0..per_datagram)
+                    .map(|_| {
+                        seq = seq.wrapping_add(1);
+                        frame_bytes(s.batch(u64::from(seq)), 2, 1, seq)
+                    })
+                    .collect::<Vec<_>>()
+                    .concat()
+            })
             .collect()
     };
     rx.set_read_timeout(Some(Duration::from_millis(50)))
         .map_err(io)?;
-    let mut buf = vec![0u8; 4096];
+    let mut buf = vec![0u8; 65_536];
     // Until the forwarder is up.
     let up = wait_until(Duration::from_secs(5), || {
         let _ = tx.send_to(&frames[0], fwd);
@@ -193,7 +223,8 @@ fn bare(targets: usize, a: &Args) -> Result<Bare, String> {
     }
     let (r0, t0, cpu0) = at_warm.ok_or("no warm-up point")?;
     let dt = t1.duration_since(t0).as_secs_f64();
-    let fps = (r1 - r0) as f64 / dt;
+    let dps = (r1 - r0) as f64 / dt;
+    let fps = dps * per_datagram as f64;
     let cpu = match (cpu0, cpu1) {
         (Some(c0), Some(c1)) => format!(
             "{:.1} µs CPU per datagram ({:.0} % of a core)",
@@ -203,7 +234,8 @@ fn bare(targets: usize, a: &Args) -> Result<Bare, String> {
         _ => "CPU n/a".into(),
     };
     println!(
-        "bare forwarder, {targets} target(s), window {}: {:.0} frames/s = {:.0} samples/s over {:.1} s; \
+        "bare forwarder, {targets} target(s), {per_datagram} frame(s) per datagram, window {}: \
+         {dps:.0} datagrams/s = {:.0} frames/s = {:.0} samples/s over {:.1} s; \
          lost {} of {} (timeouts {}); forwarder {cpu}",
         a.window,
         fps,
@@ -220,7 +252,9 @@ struct Relay {
     samples_per_s: f64,
 }
 
-fn relay(bin: &std::path::Path, a: &Args) -> Result<Relay, String> {
+/// The relay phase; every machine's UDP link packs frames ready together into datagrams of
+/// at most `pack_bytes` (0 = one frame per datagram, like the bare forwarder).
+fn relay(bin: &std::path::Path, a: &Args, pack_bytes: usize) -> Result<Relay, String> {
     let io = |e: std::io::Error| e.to_string();
     let mut kids = Children::new("relaybench-relay").map_err(io)?;
     let (gs, os) = (bind_loopback().map_err(io)?, bind_loopback().map_err(io)?);
@@ -230,15 +264,30 @@ fn relay(bin: &std::path::Path, a: &Args) -> Result<Relay, String> {
         bind: free_port().map_err(io)?,
         peers: vec![ga, oa],
         control: free_tcp_port().map_err(io)?,
+        pack_bytes,
     };
     let pid = kids.spawn_relay(bin, &spec).map_err(io)?;
     let shared = Arc::new(Shared::default());
     let ack = Duration::from_millis(a.ack_interval_ms);
-    let g = spawn_gateway(gs, vec![spec.bind], gateway_config(ack), 2, shared.clone());
+    let g = spawn_gateway(
+        gs,
+        vec![spec.bind],
+        pack_bytes,
+        gateway_config(ack),
+        2,
+        shared.clone(),
+    );
     let load = Load::Saturate {
         backlog_samples: a.backlog,
     };
-    let o = spawn_origin(os, vec![spec.bind], origin_config(2), load, shared.clone());
+    let o = spawn_origin(
+        os,
+        vec![spec.bind],
+        pack_bytes,
+        origin_config(2),
+        load,
+        shared.clone(),
+    );
     let stop = |shared: &Shared| shared.stop.store(true, Ordering::Relaxed);
     let joined = wait_until(Duration::from_secs(30), || {
         shared.delivered.load(Ordering::Relaxed) > 0 || kids.check_alive().is_err()
@@ -287,12 +336,18 @@ fn relay(bin: &std::path::Path, a: &Args) -> Result<Relay, String> {
         }
         _ => "CPU n/a".into(),
     };
+    let (dgrams, frames_in) = (
+        shared.datagrams_in.load(Ordering::Relaxed),
+        shared.frames_in.load(Ordering::Relaxed),
+    );
     println!(
-        "relay daemon: {:.0} samples/s = {:.0} frames/s delivered over {:.1} s \
-         (link bit rate {} bit/s, gateway e2e ack interval {} ms, origin backlog {} samples)",
+        "relay daemon, pack_bytes {pack_bytes}: {:.0} samples/s = {:.0} frames/s delivered over {:.1} s \
+         ({:.2} frames per datagram into the gateway; link bit rate {} bit/s, gateway e2e ack \
+         interval {} ms, origin backlog {} samples)",
         sps,
         sps / 10.0,
         dt,
+        frames_in as f64 / dgrams.max(1) as f64,
         FAST_BPS,
         a.ack_interval_ms,
         a.backlog

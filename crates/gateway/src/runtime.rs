@@ -9,7 +9,7 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
-use borelink_link::{Link, LinkSender};
+use borelink_link::{Link, LinkSender, Packer};
 use borelink_net::{Gateway, GatewayEvent, Instant};
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
@@ -260,16 +260,28 @@ impl Driver {
         mut push_rx: mpsc::Receiver<PushCommand>,
         mut stop_rx: watch::Receiver<bool>,
     ) -> Result<(), GatewayError> {
-        // The transmitter: one frame at a time on its own task, so rate-limit pacing never
-        // stalls reception; `tx_free` says when the next `poll_transmit` may be taken.
-        let (tx_frames, tx_frames_rx) = mpsc::channel::<Vec<u8>>(1);
+        // The transmitter: one batch at a time on its own task, so rate-limit pacing never
+        // stalls reception; `tx_free` says when the next `poll_transmit` may be taken. A
+        // batch is the frames ready together that fit one datagram of a packing UDP link
+        // (one frame otherwise); a frame polled that did not fit waits for the next batch.
+        let (tx_frames, tx_frames_rx) = mpsc::channel::<Vec<Vec<u8>>>(1);
         let (tx_done, mut tx_done_rx) = mpsc::channel::<Result<(), String>>(1);
+        let mut packer = Packer::new(self.link.sender().pack_budget());
         let transmitter = tokio::spawn(transmit(self.link.sender(), tx_frames_rx, tx_done));
         let mut tx_free = true;
+        let mut in_flight = 0u64;
         let result = loop {
             if tx_free {
-                if let Some(t) = self.gw.poll_transmit(self.now()) {
-                    if tx_frames.send(t.bytes).await.is_err() {
+                let mut full = None;
+                while full.is_none() {
+                    let Some(t) = self.gw.poll_transmit(self.now()) else {
+                        break;
+                    };
+                    full = packer.push(t.bytes);
+                }
+                if let Some(batch) = full.or_else(|| packer.take()) {
+                    in_flight = batch.len() as u64;
+                    if tx_frames.send(batch).await.is_err() {
                         break Err(GatewayError::Task("transmitter stopped".into()));
                     }
                     tx_free = false;
@@ -287,7 +299,7 @@ impl Driver {
                 done = tx_done_rx.recv() => {
                     tx_free = true;
                     match done {
-                        Some(Ok(())) => { self.metrics.frames_transmitted.fetch_add(1, Ordering::Relaxed); }
+                        Some(Ok(())) => { self.metrics.frames_transmitted.fetch_add(in_flight, Ordering::Relaxed); }
                         Some(Err(e)) => {
                             self.metrics.link_errors.fetch_add(1, Ordering::Relaxed);
                             tracing::warn!(error = %e, "link send failed");
@@ -467,11 +479,11 @@ impl Driver {
 
 async fn transmit(
     sender: LinkSender,
-    mut frames: mpsc::Receiver<Vec<u8>>,
+    mut batches: mpsc::Receiver<Vec<Vec<u8>>>,
     done: mpsc::Sender<Result<(), String>>,
 ) {
-    while let Some(frame) = frames.recv().await {
-        let r = sender.send(&frame).await.map_err(|e| e.to_string());
+    while let Some(batch) = batches.recv().await {
+        let r = sender.send_batch(batch).await.map_err(|e| e.to_string());
         if done.send(r).await.is_err() {
             break;
         }

@@ -15,7 +15,7 @@ pub const MAX_FRAME_LIMIT: usize = 65_507;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum LinkConfig {
-    /// UDP datagrams, one frame each, sent to every listed peer.
+    /// UDP datagrams (frames ready together packed into one), sent to every listed peer.
     Udp(UdpConfig),
     /// A serial port carrying `0x00`-delimited frames.
     Serial(SerialConfig),
@@ -65,12 +65,24 @@ pub struct UdpConfig {
     /// Accept datagrams from unlisted sources too (default false: drop and count them).
     #[serde(default)]
     pub accept_unlisted: bool,
-    /// Largest frame in bytes; bigger datagrams are dropped and counted.
+    /// Largest frame in bytes; bigger frames are dropped and counted.
     #[serde(default = "default_max_frame")]
     pub max_frame: usize,
-    /// Channel impairment applied to frames this side sends.
+    /// Frames ready at the same moment are packed into one datagram of at most this many
+    /// bytes (each ends with its `0x00`, as on a serial line); 0 = one frame per datagram.
+    /// A frame larger than this goes alone. Receivers accept either way.
+    #[serde(default = "default_pack_bytes")]
+    pub pack_bytes: usize,
+    /// Channel impairment applied to what this side sends (per datagram).
     #[serde(default)]
     pub impairment: Impairment,
+}
+
+/// Default packing bound: the UDP payload of one 1500-byte Ethernet MTU.
+pub const DEFAULT_PACK_BYTES: usize = 1472;
+
+fn default_pack_bytes() -> usize {
+    DEFAULT_PACK_BYTES
 }
 
 impl UdpConfig {
@@ -81,6 +93,7 @@ impl UdpConfig {
             peers,
             accept_unlisted: false,
             max_frame: DEFAULT_MAX_FRAME,
+            pack_bytes: DEFAULT_PACK_BYTES,
             impairment: Impairment::default(),
         }
     }
@@ -88,6 +101,12 @@ impl UdpConfig {
     /// Check the values: no duplicate peer, no peer equal to the bind address.
     pub fn validate(&self) -> Result<(), LinkError> {
         check_max_frame(self.max_frame)?;
+        if self.pack_bytes > MAX_FRAME_LIMIT {
+            return Err(LinkError::Config(format!(
+                "pack_bytes {} above {MAX_FRAME_LIMIT} (0 = no packing)",
+                self.pack_bytes
+            )));
+        }
         for (i, p) in self.peers.iter().enumerate() {
             if self.peers[..i].contains(p) {
                 return Err(LinkError::Config(format!("peer {p} listed twice")));

@@ -1,21 +1,24 @@
-//! borelink tokio media. A [`Link`] moves opaque frames: one frame per datagram on UDP
-//! (broadcast to every configured peer, as a radio modem would), or delimited by `0x00` on a
-//! serial byte stream (the wire format's COBS framing guarantees the only `0x00` in a frame is
+//! borelink tokio media. A [`Link`] moves opaque frames: on UDP one datagram per send,
+//! broadcast to every configured peer as a radio modem would (frames ready together may be
+//! packed into one datagram, [`pack`]), or delimited by `0x00` on a serial byte stream (the wire format's COBS framing guarantees the only `0x00` in a frame is
 //! its last byte). It does not decode frames; `borelink-proto` does that above it.
 //!
 //! Modules: [`config`] (the `[link]` TOML the daemons embed), [`impair`] (the sans-IO
 //! impairment model: loss, corruption, duplication, delay, jitter, rate limit), [`split`]
-//! (the `0x00` stream splitter) and [`link`] (the tokio runtime side, counters).
+//! (the `0x00` stream splitter), [`pack`] (frames ready together packed into one UDP
+//! datagram, and split again) and [`link`] (the tokio runtime side, counters).
 #![forbid(unsafe_code)]
 
 pub mod config;
 pub mod impair;
 pub mod link;
+pub mod pack;
 pub mod split;
 
-pub use config::{Impairment, LinkConfig, SerialConfig, UdpConfig};
+pub use config::{Impairment, LinkConfig, SerialConfig, UdpConfig, DEFAULT_PACK_BYTES};
 pub use impair::{ImpairStats, Impairer, Plan};
 pub use link::{Link, LinkSender, LinkStats};
+pub use pack::{packable, split_datagram, Packer};
 pub use split::FrameSplitter;
 
 /// Default bound on one frame's bytes (including the trailing `0x00` delimiter): the wire
@@ -53,8 +56,8 @@ pub enum LinkError {
         /// The bound.
         max: usize,
     },
-    /// On a byte stream a frame must end with its only `0x00`.
-    #[error("stream frame must end with its only 0x00 delimiter")]
+    /// A frame may hold `0x00` only as its last byte (on a byte stream it must end with it).
+    #[error("frame must hold 0x00 only as its last byte (a stream frame must end with it)")]
     NotDelimited,
     /// The medium failed.
     #[error("link I/O: {0}")]

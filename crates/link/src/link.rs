@@ -3,9 +3,11 @@
 //! pacing; delayed copies are delivered by a background task in arrival order) and keeps
 //! counters ([`LinkStats`]).
 //!
-//! - UDP: `send` transmits one datagram to every configured peer; `recv` returns one datagram
-//!   from a listed peer (others dropped and counted unless `accept_unlisted`). Datagrams
-//!   longer than `max_frame` or empty are dropped and counted.
+//! - UDP: `send` transmits one datagram to every configured peer; `send_batch` packs frames
+//!   ready together into datagrams of at most `pack_bytes` ([`crate::pack`]); `recv` returns
+//!   the frames of each datagram from a listed peer (others dropped and counted unless
+//!   `accept_unlisted`), one by one. Frames longer than `max_frame` or empty are dropped
+//!   and counted.
 //! - Byte stream (serial, pseudo-terminal, any `AsyncRead + AsyncWrite`): `send` writes the
 //!   frame, which must end with its only `0x00`; `recv` returns the next `0x00`-delimited
 //!   chunk via [`FrameSplitter`].
@@ -28,11 +30,16 @@ use tokio::time::{sleep_until, Instant};
 
 use crate::config::{Impairment, LinkConfig, SerialConfig, UdpConfig};
 use crate::impair::{ImpairStats, Impairer};
+use crate::pack::{packable, split_datagram, Packer};
 use crate::split::FrameSplitter;
 use crate::LinkError;
 
 /// Most delayed copies in flight at once; more are dropped and counted (`delay_overflow`).
 pub const MAX_IN_FLIGHT: usize = 4096;
+
+/// Receive buffer of a UDP link: the largest UDP payload, so a datagram is never cut
+/// whatever its sender packs (frames in it are still bounded by `max_frame`).
+const MAX_DATAGRAM: usize = 65_536;
 
 type BoxRead = Box<dyn AsyncRead + Send + Unpin>;
 type BoxWrite = Box<dyn AsyncWrite + Send + Unpin>;
@@ -40,16 +47,21 @@ type BoxWrite = Box<dyn AsyncWrite + Send + Unpin>;
 /// A snapshot of a link's counters.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct LinkStats {
-    /// Frames accepted by `send`.
+    /// Frames accepted by `send` and `send_batch`.
     pub frames_sent: u64,
-    /// Bytes accepted by `send`.
+    /// Bytes accepted by `send` and `send_batch`.
     pub bytes_sent: u64,
+    /// Units handed to the impairment and the medium (UDP: datagrams, each to every
+    /// peer; a stream: frames). Below `frames_sent` when frames were packed.
+    pub datagrams_sent: u64,
     /// Copies put on the medium (UDP: one per peer per copy; stream: one per copy).
     pub transmissions: u64,
     /// Medium write failures (UDP: per peer).
     pub tx_errors: u64,
     /// Frames returned by `recv`.
     pub frames_received: u64,
+    /// UDP datagrams received from listed peers (each one or more frames).
+    pub datagrams_received: u64,
     /// Bytes returned by `recv`.
     pub bytes_received: u64,
     /// UDP datagrams from sources not in `peers`, dropped.
@@ -70,9 +82,11 @@ pub struct LinkStats {
 struct Counters {
     frames_sent: AtomicU64,
     bytes_sent: AtomicU64,
+    datagrams_sent: AtomicU64,
     transmissions: AtomicU64,
     tx_errors: AtomicU64,
     frames_received: AtomicU64,
+    datagrams_received: AtomicU64,
     bytes_received: AtomicU64,
     dropped_unlisted: AtomicU64,
     dropped_oversize: AtomicU64,
@@ -140,6 +154,8 @@ impl TxCore {
 struct Shared {
     core: Arc<TxCore>,
     max_frame: usize,
+    /// Packing bound of a UDP link (0: none, and always 0 on a stream).
+    pack_bytes: usize,
     stream: bool,
     impairer: Option<Mutex<Impairer>>,
     origin: Instant,
@@ -153,6 +169,53 @@ pub struct LinkSender(Arc<Shared>);
 impl LinkSender {
     /// Broadcast one frame on the medium (subject to the impairment).
     pub async fn send(&self, frame: &[u8]) -> Result<(), LinkError> {
+        self.check(frame)?;
+        let c = &self.0.core.counters;
+        bump(&c.frames_sent, 1);
+        bump(&c.bytes_sent, frame.len() as u64);
+        self.send_unit(frame).await
+    }
+
+    /// Largest datagram `send_batch` packs frames into (0: one frame per send, as on a
+    /// stream or with `pack_bytes = 0`). Callers collecting ready frames cut their batches
+    /// with a [`crate::Packer`] of this budget.
+    pub fn pack_budget(&self) -> usize {
+        self.0.pack_bytes
+    }
+
+    /// Broadcast frames that are ready together: on a packing UDP link as few datagrams as
+    /// [`crate::Packer`] cuts them into (the impairment applies per datagram), otherwise
+    /// one frame at a time. Every frame is checked first; if one is refused, none is sent.
+    pub async fn send_batch(&self, frames: Vec<Vec<u8>>) -> Result<(), LinkError> {
+        for f in &frames {
+            self.check(f)?;
+        }
+        let c = &self.0.core.counters;
+        bump(&c.frames_sent, frames.len() as u64);
+        bump(
+            &c.bytes_sent,
+            frames.iter().map(|f| f.len() as u64).sum::<u64>(),
+        );
+        let mut packer = Packer::new(self.0.pack_bytes);
+        let mut result = Ok(());
+        let send = |batch: Vec<Vec<u8>>| async move {
+            match batch.as_slice() {
+                [one] => self.send_unit(one).await,
+                many => self.send_unit(&many.concat()).await,
+            }
+        };
+        for f in frames {
+            if let Some(batch) = packer.push(f) {
+                result = result.and(send(batch).await);
+            }
+        }
+        if let Some(batch) = packer.take() {
+            result = result.and(send(batch).await);
+        }
+        result
+    }
+
+    fn check(&self, frame: &[u8]) -> Result<(), LinkError> {
         let s = &*self.0;
         if frame.is_empty() || frame.len() > s.max_frame {
             return Err(LinkError::FrameSize {
@@ -160,12 +223,20 @@ impl LinkSender {
                 max: s.max_frame,
             });
         }
-        if s.stream && (frame.last() != Some(&0) || frame[..frame.len() - 1].contains(&0)) {
+        // A stream needs the delimiter; a datagram may omit it, but a 0x00 inside a frame
+        // would make the receiver split it there.
+        let inner_zero = frame[..frame.len() - 1].contains(&0);
+        if inner_zero || (s.stream && !packable(frame)) {
             return Err(LinkError::NotDelimited);
         }
+        Ok(())
+    }
+
+    /// One datagram (or stream frame) through the impairment onto the medium.
+    async fn send_unit(&self, frame: &[u8]) -> Result<(), LinkError> {
+        let s = &*self.0;
         let c = &s.core.counters;
-        bump(&c.frames_sent, 1);
-        bump(&c.bytes_sent, frame.len() as u64);
+        bump(&c.datagrams_sent, 1);
         let Some(imp) = &s.impairer else {
             return s.core.transmit(frame).await;
         };
@@ -197,9 +268,11 @@ impl LinkSender {
         LinkStats {
             frames_sent: g(&c.frames_sent),
             bytes_sent: g(&c.bytes_sent),
+            datagrams_sent: g(&c.datagrams_sent),
             transmissions: g(&c.transmissions),
             tx_errors: g(&c.tx_errors),
             frames_received: g(&c.frames_received),
+            datagrams_received: g(&c.datagrams_received),
             bytes_received: g(&c.bytes_received),
             dropped_unlisted: g(&c.dropped_unlisted),
             dropped_oversize: g(&c.dropped_oversize),
@@ -259,6 +332,8 @@ enum Rx {
         peers: HashSet<SocketAddr>,
         accept_unlisted: bool,
         buf: Vec<u8>,
+        /// Frames of the last datagram not yet returned, with its source.
+        pending: VecDeque<(Bytes, SocketAddr)>,
     },
     Stream {
         rd: BoxRead,
@@ -303,14 +378,16 @@ impl Link {
             sock,
             peers: cfg.peers.iter().copied().collect(),
             accept_unlisted: cfg.accept_unlisted,
-            buf: vec![0; cfg.max_frame + 1],
+            // Any datagram, whatever the sender packs; frames are bounded one by one.
+            buf: vec![0; MAX_DATAGRAM],
+            pending: VecDeque::new(),
         };
-        tracing::info!(bind = %local, peers = cfg.peers.len(), "udp link up");
+        tracing::info!(bind = %local, peers = cfg.peers.len(), pack_bytes = cfg.pack_bytes, "udp link up");
         Ok(Link::build(
             tx,
             rx,
             Some(local),
-            cfg.max_frame,
+            (cfg.max_frame, cfg.pack_bytes),
             &cfg.impairment,
         ))
     }
@@ -358,14 +435,15 @@ impl Link {
             splitter: FrameSplitter::new(max_frame),
             pending: VecDeque::new(),
         };
-        Ok(Link::build(tx, rx, None, max_frame, impairment))
+        Ok(Link::build(tx, rx, None, (max_frame, 0), impairment))
     }
 
+    /// `(max_frame, pack_bytes)` are the frame bound and the packing bound.
     fn build(
         tx: Tx,
         rx: Rx,
         local_addr: Option<SocketAddr>,
-        max_frame: usize,
+        (max_frame, pack_bytes): (usize, usize),
         impairment: &Impairment,
     ) -> Link {
         let stream = matches!(tx, Tx::Stream(_));
@@ -387,6 +465,7 @@ impl Link {
             sender: LinkSender(Arc::new(Shared {
                 core,
                 max_frame,
+                pack_bytes,
                 stream,
                 impairer,
                 origin,
@@ -460,7 +539,13 @@ impl Link {
                 peers,
                 accept_unlisted,
                 buf,
+                pending,
             } => loop {
+                if let Some((f, src)) = pending.pop_front() {
+                    bump(&c.frames_received, 1);
+                    bump(&c.bytes_received, f.len() as u64);
+                    return Ok((f, Some(src)));
+                }
                 let (n, src) = match sock.recv_from(buf).await {
                     Ok(x) => x,
                     Err(e)
@@ -480,17 +565,24 @@ impl Link {
                     tracing::trace!(%src, "datagram from unlisted source dropped");
                     continue;
                 }
+                bump(&c.datagrams_received, 1);
                 if n == 0 {
                     bump(&c.dropped_empty, 1);
                     continue;
                 }
-                if n > max {
-                    bump(&c.dropped_oversize, 1);
-                    continue;
+                let datagram = Bytes::copy_from_slice(&buf[..n]);
+                let mut at = 0;
+                for chunk in split_datagram(&datagram) {
+                    let len = chunk.len();
+                    if chunk == [0] {
+                        bump(&c.dropped_empty, 1);
+                    } else if len > max {
+                        bump(&c.dropped_oversize, 1);
+                    } else {
+                        pending.push_back((datagram.slice(at..at + len), src));
+                    }
+                    at += len;
                 }
-                bump(&c.frames_received, 1);
-                bump(&c.bytes_received, n as u64);
-                return Ok((Bytes::copy_from_slice(&buf[..n]), Some(src)));
             },
             Rx::Stream {
                 rd,

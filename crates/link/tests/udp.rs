@@ -1,5 +1,6 @@
 //! UDP link integration tests on loopback (ephemeral ports): broadcast to the listed peers,
 //! range modelled by the peer lists, unlisted/oversize datagrams dropped and counted,
+//! frames packed into datagrams and split again,
 //! impairment over a real socket (exact, seeded), rate-limit pacing on the paused tokio clock.
 
 use std::net::SocketAddr;
@@ -87,9 +88,99 @@ async fn oversize_and_empty_datagrams_dropped() {
         (s.dropped_oversize, s.dropped_empty, s.frames_received),
         (1, 1, 1)
     );
-    // Sending beyond the bound is refused.
-    assert!(a.send(&[0u8; 101]).await.is_err());
+    // Sending beyond the bound is refused, and so is a 0x00 inside a frame (the receiver
+    // would split it there).
+    assert!(a.send(&[1u8; 101]).await.is_err());
     assert!(a.send(&[]).await.is_err());
+    assert!(matches!(
+        a.send(&[1, 0, 2]).await,
+        Err(borelink_link::LinkError::NotDelimited)
+    ));
+}
+
+fn delimited(len: usize, fill: u8) -> Vec<u8> {
+    let mut f = vec![fill; len - 1];
+    f.push(0);
+    f
+}
+
+#[tokio::test]
+async fn frames_ready_together_share_a_datagram_and_arrive_one_by_one() {
+    let raw = tokio::net::UdpSocket::bind(any()).await.unwrap();
+    let mut cfg = UdpConfig::new(any(), vec![raw.local_addr().unwrap()]);
+    cfg.pack_bytes = 200;
+    let a = Link::udp(&cfg).await.unwrap();
+    assert_eq!(a.sender().pack_budget(), 200);
+    let frames: Vec<Vec<u8>> = (1..=5).map(|i| delimited(60, i)).collect();
+    a.sender().send_batch(frames.clone()).await.unwrap();
+    // 5 × 60 bytes in datagrams of at most 200: 3 + 2 frames.
+    let mut buf = [0u8; 2048];
+    let (n, _) = timeout(WAIT, raw.recv_from(&mut buf))
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(&buf[..n], frames[..3].concat().as_slice());
+    let (n, _) = timeout(WAIT, raw.recv_from(&mut buf))
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(&buf[..n], frames[3..].concat().as_slice());
+    let s = a.stats();
+    assert_eq!((s.frames_sent, s.datagrams_sent, s.bytes_sent), (5, 2, 300));
+
+    // The receiving side: a packed datagram yields its frames in order; an empty frame and
+    // one over `max_frame` inside it are dropped and counted, the rest still arrive.
+    let mut rcfg = UdpConfig::new(any(), vec![raw.local_addr().unwrap()]);
+    rcfg.max_frame = 100;
+    let mut b = Link::udp(&rcfg).await.unwrap();
+    let datagram = [
+        delimited(10, 1),
+        vec![0],
+        delimited(101, 2),
+        delimited(100, 3),
+        vec![4, 4],
+    ]
+    .concat();
+    raw.send_to(&datagram, addr(&b)).await.unwrap();
+    let mut got = Vec::new();
+    for _ in 0..3 {
+        got.push(timeout(WAIT, b.recv()).await.unwrap().unwrap().to_vec());
+    }
+    assert_eq!(got, vec![delimited(10, 1), delimited(100, 3), vec![4, 4]]);
+    assert!(timeout(QUIET, b.recv()).await.is_err());
+    let s = b.stats();
+    assert_eq!(
+        (
+            s.datagrams_received,
+            s.frames_received,
+            s.dropped_empty,
+            s.dropped_oversize
+        ),
+        (1, 3, 1, 1)
+    );
+}
+
+#[tokio::test]
+async fn without_packing_every_frame_is_its_own_datagram() {
+    let raw = tokio::net::UdpSocket::bind(any()).await.unwrap();
+    let mut cfg = UdpConfig::new(any(), vec![raw.local_addr().unwrap()]);
+    cfg.pack_bytes = 0;
+    let a = Link::udp(&cfg).await.unwrap();
+    let frames: Vec<Vec<u8>> = (1..=3).map(|i| delimited(20, i)).collect();
+    a.sender().send_batch(frames.clone()).await.unwrap();
+    let mut buf = [0u8; 256];
+    for f in &frames {
+        let (n, _) = timeout(WAIT, raw.recv_from(&mut buf))
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(&buf[..n], f.as_slice());
+    }
+    assert_eq!(a.stats().datagrams_sent, 3);
+    // A refused frame refuses the whole batch: nothing is sent.
+    let bad = vec![delimited(20, 1), vec![]];
+    assert!(a.sender().send_batch(bad).await.is_err());
+    assert!(timeout(QUIET, raw.recv_from(&mut buf)).await.is_err());
 }
 
 #[tokio::test]
@@ -116,10 +207,13 @@ async fn lossy_run(seed: u64) -> (u64, Vec<u32>) {
     let mut arrived = Vec::new();
     for i in 0..1000u32 {
         let lost_before = a.stats().impairment.lost;
-        a.send(&i.to_le_bytes()).await.unwrap();
+        // Frames carry no 0x00 but their delimiter (COBS guarantees it for real ones).
+        a.send(&[1 + (i % 200) as u8, 1 + (i / 200) as u8, 0])
+            .await
+            .unwrap();
         if a.stats().impairment.lost == lost_before {
             let f = timeout(WAIT, b.recv()).await.unwrap().unwrap();
-            arrived.push(u32::from_le_bytes(f[..4].try_into().unwrap()));
+            arrived.push(u32::from(f[0] - 1) + 200 * u32::from(f[1] - 1));
         }
     }
     assert!(
@@ -154,7 +248,8 @@ async fn corruption_flips_exactly_one_bit_on_the_wire() {
     let mut b = link(Impairment::default()).await;
     a.set_peers(vec![addr(&b)]).unwrap();
     b.set_peers(vec![addr(&a)]).unwrap();
-    let frame: Vec<u8> = (0..64u8).collect();
+    // No byte can become 0x00 by one bit flip (which would split the frame in two).
+    let frame: Vec<u8> = (0..64u8).map(|b| b | 0x81).collect();
     for _ in 0..50 {
         a.send(&frame).await.unwrap();
         let got = timeout(WAIT, b.recv()).await.unwrap().unwrap();
@@ -182,14 +277,14 @@ async fn rate_limit_paces_on_virtual_time() {
     let start = Instant::now();
     let sender = a.sender();
     let tx = tokio::spawn(async move {
-        for i in 0..10u8 {
+        for i in 1..=10u8 {
             sender.send(&[i; 100]).await.unwrap();
         }
         // Each send returns when its frame is serialised: the sender is held back.
         start.elapsed()
     });
     let mut times = Vec::new();
-    for i in 0..10u8 {
+    for i in 1..=10u8 {
         let f = timeout(Duration::from_secs(10), b.recv())
             .await
             .unwrap()
@@ -209,7 +304,7 @@ async fn rate_limit_paces_on_virtual_time() {
     // Ten frames offered at once by concurrent senders queue behind each other.
     let mut set = tokio::task::JoinSet::new();
     let t0 = Instant::now();
-    for i in 0..10u8 {
+    for i in 1..=10u8 {
         let s = a.sender();
         set.spawn(async move { s.send(&[i; 100]).await.unwrap() });
     }
@@ -237,7 +332,7 @@ async fn delay_and_jitter_on_virtual_time() {
     a.set_peers(vec![addr(&b)]).unwrap();
     b.set_peers(vec![addr(&a)]).unwrap();
     let start = Instant::now();
-    for i in 0..20u8 {
+    for i in 1..=20u8 {
         a.send(&[i]).await.unwrap();
     }
     // Sending returns at once; copies arrive 200–250 ms later.
@@ -255,7 +350,7 @@ async fn delay_and_jitter_on_virtual_time() {
             t >= Duration::from_millis(200) && t <= Duration::from_millis(255),
             "{t:?}"
         );
-        seen[f[0] as usize] += 1;
+        seen[f[0] as usize - 1] += 1;
     }
     assert!(seen.iter().all(|&n| n == 1 || n == 2));
     assert!(timeout(Duration::from_secs(1), b.recv()).await.is_err());

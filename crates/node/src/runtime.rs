@@ -285,11 +285,17 @@ impl NodeRuntime {
         loop {
             let now = self.now();
             let mut progressed = false;
+            // Frames ready together share datagrams on a packing UDP link; at most one
+            // datagram's worth is held back while polling (a rate-limited link paces each).
+            let mut packer = borelink_link::Packer::new(self.tx.pack_budget());
             while let Some(t) = self.net.poll_transmit(now) {
                 progressed = true;
-                if let Err(e) = self.tx.send(&t.bytes).await {
-                    tracing::warn!(error = %e, "link send failed");
+                if let Some(batch) = packer.push(t.bytes) {
+                    send_logged(&self.tx, batch).await;
                 }
+            }
+            if let Some(batch) = packer.take() {
+                send_logged(&self.tx, batch).await;
             }
             while let Some(ev) = self.net.poll_event() {
                 progressed = true;
@@ -483,6 +489,14 @@ impl NodeRuntime {
 const RX_BURST: usize = 32;
 
 /// Polls `f` once: its output if it is ready right now (cancel-safe futures only).
+/// Sends frames ready together (see [`borelink_link::LinkSender::send_batch`]); a failure
+/// is logged, the frames are left to the protocol's retransmission.
+async fn send_logged(tx: &borelink_link::LinkSender, frames: Vec<Vec<u8>>) {
+    if let Err(e) = tx.send_batch(frames).await {
+        tracing::warn!(error = %e, "link send failed");
+    }
+}
+
 fn ready_now<F: Future>(f: F) -> Option<F::Output> {
     let mut f = std::pin::pin!(f);
     let mut cx = std::task::Context::from_waker(std::task::Waker::noop());

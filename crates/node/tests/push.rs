@@ -1,7 +1,8 @@
 //! A node runtime against an in-test gateway (`borelink_net::Gateway` driven over loopback
 //! UDP): samples are delivered, a signed push is applied and persisted, bad pushes are
 //! rejected with the old set kept, and after a restart the set is still active and the boot
-//! epoch has advanced.
+//! epoch has advanced. The node's UDP link packs frames that are ready together (after the
+//! gateway stalls) into shared datagrams, which the gateway splits back into frames.
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -20,9 +21,39 @@ struct TestGateway {
     node_addr: SocketAddr,
     origin: tokio::time::Instant,
     events: Vec<GatewayEvent>,
+    /// Datagrams received, the frames they carried, and the most frames in one.
+    datagrams: u64,
+    frames: u64,
+    most_frames: u64,
 }
 
 impl TestGateway {
+    fn new(gw: Gateway, sock: UdpSocket, node_addr: SocketAddr) -> Self {
+        TestGateway {
+            gw,
+            sock,
+            node_addr,
+            origin: tokio::time::Instant::now(),
+            events: Vec::new(),
+            datagrams: 0,
+            frames: 0,
+            most_frames: 0,
+        }
+    }
+
+    /// One datagram: each of its frames goes to the machine.
+    fn take(&mut self, datagram: &[u8]) {
+        let now = self.now();
+        let mut n = 0;
+        for f in borelink_link::split_datagram(datagram) {
+            self.gw.handle_frame(now, f);
+            n += 1;
+        }
+        self.datagrams += 1;
+        self.frames += n;
+        self.most_frames = self.most_frames.max(n);
+    }
+
     fn now(&self) -> Instant {
         Instant::from_micros(self.origin.elapsed().as_micros() as u64)
     }
@@ -34,7 +65,7 @@ impl TestGateway {
         mut done: impl FnMut(&[GatewayEvent]) -> bool,
     ) -> bool {
         let end = tokio::time::Instant::now() + limit;
-        let mut buf = vec![0u8; 4096];
+        let mut buf = vec![0u8; 65_536];
         loop {
             let now = self.now();
             while let Some(t) = self.gw.poll_transmit(now) {
@@ -58,8 +89,15 @@ impl TestGateway {
             tokio::select! {
                 r = self.sock.recv_from(&mut buf) => {
                     let (n, _) = r.unwrap();
-                    let now = self.now();
-                    self.gw.handle_frame(now, &buf[..n]);
+                    self.take(&buf[..n]);
+                    // The rest of a burst before transmitting, as the daemons do (one
+                    // link ack then covers it).
+                    for _ in 0..64 {
+                        let Ok((n, _)) = self.sock.try_recv_from(&mut buf) else {
+                            break;
+                        };
+                        self.take(&buf[..n]);
+                    }
                 }
                 _ = tokio::time::sleep_until(wake) => {
                     let now = self.now();
@@ -120,6 +158,15 @@ fn free_udp_port() -> SocketAddr {
 }
 
 fn node_config(dir: &Path, node_addr: SocketAddr, gw_addr: SocketAddr) -> NodeConfig {
+    node_config_at(dir, node_addr, gw_addr, 50)
+}
+
+fn node_config_at(
+    dir: &Path,
+    node_addr: SocketAddr,
+    gw_addr: SocketAddr,
+    rate_hz: u32,
+) -> NodeConfig {
     let text = format!(
         r#"
 id = 4
@@ -140,7 +187,7 @@ parent_timeout_s = 5
 [[sensor]]
 kind = "simulated"
 send = "corrected"
-rate_hz = 50
+rate_hz = {rate_hz}
 seed = 11
 temperature = {{ kind = "constant", celsius = 30.0 }}
 "#,
@@ -183,7 +230,11 @@ async fn stop(r: Running) {
 }
 
 fn tempdir() -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("borelink-node-it-{}", std::process::id()));
+    tempdir_named("push")
+}
+
+fn tempdir_named(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("borelink-node-it-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
@@ -204,13 +255,7 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
         beacon_interval: Duration::from_millis(500),
         ..GatewayConfig::default()
     };
-    let mut gw = TestGateway {
-        gw: Gateway::new(gw_cfg, Instant::ZERO),
-        sock,
-        node_addr,
-        origin: tokio::time::Instant::now(),
-        events: Vec::new(),
-    };
+    let mut gw = TestGateway::new(Gateway::new(gw_cfg, Instant::ZERO), sock, node_addr);
 
     let node = start(cfg.clone()).await;
     assert_eq!(node.boot_epoch, 1);
@@ -316,6 +361,52 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
         ParamOutcome::Rejected(RejectReason::StaleVersion)
     );
     assert_eq!(node.handle.snapshot().versions[0], (5, 0));
+    stop(node).await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn frames_ready_together_share_a_datagram() {
+    let dir = tempdir_named("pack");
+    let key = SigningKey::from_bytes(&[5; 32]);
+    borelink_keys::write_verifying_key(&dir.join("gateway.pub"), &key.verifying_key(), true)
+        .unwrap();
+    let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let gw_addr = sock.local_addr().unwrap();
+    let node_addr = free_udp_port();
+    // 250 Hz in 5-sample frames: 50 frames/s.
+    let cfg = node_config_at(&dir, node_addr, gw_addr, 250);
+    let gw_cfg = GatewayConfig {
+        beacon_interval: Duration::from_millis(500),
+        ..GatewayConfig::default()
+    };
+    let mut gw = TestGateway::new(Gateway::new(gw_cfg, Instant::ZERO), sock, node_addr);
+    let node = start(cfg).await;
+    let joined = gw
+        .drive_until(Duration::from_secs(20), |evs| {
+            evs.iter()
+                .any(|e| matches!(e, GatewayEvent::Delivered(b) if b.origin == 4))
+        })
+        .await;
+    assert!(joined, "no samples delivered: {:?}", gw.events);
+    // The gateway stalls for a second: the node fills its link window (32 frames) and
+    // queues the rest. One ack for the burst then frees the window at once, and the
+    // queued frames leave together.
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let before = gw.events.len();
+    gw.drive_until(Duration::from_secs(2), |_| false).await;
+    assert!(
+        gw.most_frames >= 4,
+        "no datagram carried several frames: {} frames in {} datagrams",
+        gw.frames,
+        gw.datagrams
+    );
+    assert!(gw.frames > gw.datagrams);
+    // Every frame of a packed datagram decodes (none counted corrupt) and samples flow.
+    assert_eq!(gw.gw.stats().dropped.corrupt, 0, "{:?}", gw.gw.stats());
+    assert!(gw.events[before..]
+        .iter()
+        .any(|e| matches!(e, GatewayEvent::Delivered(b) if b.origin == 4)));
     stop(node).await;
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -16,6 +16,8 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+pub use borelink_link::DEFAULT_PACK_BYTES;
+use borelink_link::{split_datagram, Packer};
 use borelink_net::{Gateway, GatewayConfig, GatewayEvent, GatewayStats, Node, NodeConfig};
 use borelink_net::{NeighborInfo, NodeStats, Transmit};
 use borelink_proto::{Message, NodeId, QuantSample, SampleBatch, SampleKind, Samples};
@@ -139,6 +141,9 @@ pub struct Shared {
     pub submitted: AtomicU64,
     /// The origin's end-to-end congestion window (batches), as last seen.
     pub cwnd: AtomicU64,
+    /// Datagrams the gateway received from its peers, and the frames they carried.
+    pub datagrams_in: AtomicU64,
+    pub frames_in: AtomicU64,
     pub latency: Mutex<LatencyBook>,
 }
 
@@ -191,10 +196,47 @@ fn machine_now(t0: Instant) -> borelink_net::Instant {
     borelink_net::Instant::from_micros(t0.elapsed().as_micros() as u64)
 }
 
-fn send_all(sock: &UdpSocket, peers: &[SocketAddr], t: &Transmit) {
+/// Transmits everything `poll` yields as the daemons' UDP link does: frames ready together
+/// packed into datagrams of at most `pack_bytes` (0 = one frame per datagram), each sent to
+/// every peer.
+fn transmit_all(
+    sock: &UdpSocket,
+    peers: &[SocketAddr],
+    pack_bytes: usize,
+    mut poll: impl FnMut() -> Option<Transmit>,
+) {
+    let mut packer = Packer::new(pack_bytes);
+    while let Some(t) = poll() {
+        if let Some(batch) = packer.push(t.bytes) {
+            send_datagram(sock, peers, &batch);
+        }
+    }
+    if let Some(batch) = packer.take() {
+        send_datagram(sock, peers, &batch);
+    }
+}
+
+fn send_datagram(sock: &UdpSocket, peers: &[SocketAddr], frames: &[Vec<u8>]) {
+    let joined;
+    let bytes = match frames {
+        [one] => one.as_slice(),
+        many => {
+            joined = many.concat();
+            joined.as_slice()
+        }
+    };
     for p in peers {
         // Refusals (a peer not up yet) are the medium's business, like a lost frame.
-        let _ = sock.send_to(&t.bytes, p);
+        let _ = sock.send_to(bytes, p);
+    }
+}
+
+/// Hands every frame of one datagram to `handle` (empty frames skipped).
+fn each_frame(datagram: &[u8], mut handle: impl FnMut(&[u8])) {
+    for f in split_datagram(datagram) {
+        if f != [0] {
+            handle(f);
+        }
     }
 }
 
@@ -260,6 +302,7 @@ fn wait_for(deadline: Option<borelink_net::Instant>, now: borelink_net::Instant)
 pub fn spawn_origin(
     sock: UdpSocket,
     peers: Vec<SocketAddr>,
+    pack_bytes: usize,
     cfg: NodeConfig,
     load: Load,
     shared: Arc<Shared>,
@@ -271,7 +314,7 @@ pub fn spawn_origin(
         // Waits are `ppoll`s; reads never block (a burst is drained per wake-up).
         let _ = sock.set_nonblocking(true);
         let mut next_submit = Instant::now();
-        let mut buf = vec![0u8; 4096];
+        let mut buf = vec![0u8; 65_536];
         while !shared.stop.load(Ordering::Relaxed) {
             let joined = node.parent().is_some();
             match load {
@@ -302,9 +345,7 @@ pub fn spawn_origin(
                 _ => {}
             }
             let now = machine_now(t0);
-            while let Some(t) = node.poll_transmit(now) {
-                send_all(&sock, &peers, &t);
-            }
+            transmit_all(&sock, &peers, pack_bytes, || node.poll_transmit(now));
             while node.poll_event().is_some() {}
             shared
                 .cwnd
@@ -314,12 +355,12 @@ pub fn spawn_origin(
                 wait = wait.min(next_submit.saturating_duration_since(Instant::now()));
             }
             if let Some(n) = recv_listed(&sock, &peers, &mut buf, wait) {
-                node.handle_frame(machine_now(t0), &buf[..n]);
+                each_frame(&buf[..n], |f| node.handle_frame(machine_now(t0), f));
                 for _ in 0..RX_BURST {
                     let Some(n) = try_recv_listed(&sock, &peers, &mut buf) else {
                         break;
                     };
-                    node.handle_frame(machine_now(t0), &buf[..n]);
+                    each_frame(&buf[..n], |f| node.handle_frame(machine_now(t0), f));
                 }
             }
             let now = machine_now(t0);
@@ -347,6 +388,7 @@ pub struct OriginReport {
 pub fn spawn_gateway(
     sock: UdpSocket,
     peers: Vec<SocketAddr>,
+    pack_bytes: usize,
     cfg: GatewayConfig,
     track: NodeId,
     shared: Arc<Shared>,
@@ -355,20 +397,25 @@ pub fn spawn_gateway(
         let t0 = Instant::now();
         let mut gw = Gateway::new(cfg, machine_now(t0));
         let _ = sock.set_nonblocking(true);
-        let mut buf = vec![0u8; 4096];
+        let mut buf = vec![0u8; 65_536];
+        let handle = |gw: &mut Gateway, datagram: &[u8]| {
+            shared.datagrams_in.fetch_add(1, Ordering::Relaxed);
+            each_frame(datagram, |f| {
+                shared.frames_in.fetch_add(1, Ordering::Relaxed);
+                gw.handle_frame(machine_now(t0), f);
+            });
+        };
         while !shared.stop.load(Ordering::Relaxed) {
             let now = machine_now(t0);
-            while let Some(t) = gw.poll_transmit(now) {
-                send_all(&sock, &peers, &t);
-            }
+            transmit_all(&sock, &peers, pack_bytes, || gw.poll_transmit(now));
             let wait = wait_for(gw.poll_timeout(), machine_now(t0));
             if let Some(n) = recv_listed(&sock, &peers, &mut buf, wait) {
-                gw.handle_frame(machine_now(t0), &buf[..n]);
+                handle(&mut gw, &buf[..n]);
                 for _ in 0..RX_BURST {
                     let Some(n) = try_recv_listed(&sock, &peers, &mut buf) else {
                         break;
                     };
-                    gw.handle_frame(machine_now(t0), &buf[..n]);
+                    handle(&mut gw, &buf[..n]);
                 }
                 gateway_events(&mut gw, track, &shared);
             }
@@ -445,6 +492,8 @@ pub struct RelaySpec {
     pub bind: SocketAddr,
     pub peers: Vec<SocketAddr>,
     pub control: SocketAddr,
+    /// The link's `pack_bytes` (0 = one frame per datagram).
+    pub pack_bytes: usize,
 }
 
 /// The TOML config of a relay daemon: fast link, 1 s beacons, one minimal simulated
@@ -455,7 +504,7 @@ pub fn relay_config_toml(spec: &RelaySpec, data_dir: &Path) -> String {
     format!(
         "id = {id}\ndata_dir = \"{data}\"\ngateway_public_key = \"{key}\"\n\
          samples_per_frame = 10\nstatus_interval_s = 10\ncontrol = \"{control}\"\n\n\
-         [link]\nkind = \"udp\"\nbind = \"{bind}\"\npeers = [{peers}]\n\n\
+         [link]\nkind = \"udp\"\nbind = \"{bind}\"\npeers = [{peers}]\npack_bytes = {pack}\n\n\
          [protocol]\nlink_bit_rate_bps = {bps}\nbeacon_interval_s = 1\n\n\
          [[sensor]]\nkind = \"simulated\"\nrate_hz = 1\nseed = {id}\n",
         id = spec.id,
@@ -464,6 +513,7 @@ pub fn relay_config_toml(spec: &RelaySpec, data_dir: &Path) -> String {
         control = spec.control,
         bind = spec.bind,
         peers = peers.join(", "),
+        pack = spec.pack_bytes,
         bps = FAST_BPS,
     )
 }
@@ -650,6 +700,7 @@ mod tests {
                 "127.0.0.1:17002".parse().unwrap(),
             ],
             control: "127.0.0.1:17003".parse().unwrap(),
+            pack_bytes: 900,
         };
         let text = relay_config_toml(&spec, Path::new("/tmp/relaybench-test"));
         let cfg = borelink_node::NodeConfig::parse(&text).unwrap();
@@ -658,6 +709,10 @@ mod tests {
         assert_eq!(net.id, 3);
         assert_eq!(net.link_bit_rate_bps, FAST_BPS);
         assert_eq!(cfg.sensors.len(), 1);
+        match &cfg.link {
+            borelink_link::LinkConfig::Udp(u) => assert_eq!(u.pack_bytes, 900),
+            other => panic!("not udp: {other:?}"),
+        }
     }
 
     /// The machines' receive path: a wait returns the first datagram from a listed peer,
@@ -727,6 +782,7 @@ mod tests {
         let g = spawn_gateway(
             gs,
             vec![oa],
+            DEFAULT_PACK_BYTES,
             gateway_config(Duration::from_millis(20)),
             1,
             shared.clone(),
@@ -734,7 +790,14 @@ mod tests {
         let load = Load::Periodic {
             interval: Duration::from_millis(5),
         };
-        let o = spawn_origin(os, vec![ga], origin_config(1), load, shared.clone());
+        let o = spawn_origin(
+            os,
+            vec![ga],
+            DEFAULT_PACK_BYTES,
+            origin_config(1),
+            load,
+            shared.clone(),
+        );
         let ok = wait_until(Duration::from_secs(10), || {
             shared.delivered.load(Ordering::Relaxed) >= 100
         });

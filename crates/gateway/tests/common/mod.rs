@@ -147,7 +147,10 @@ pub async fn run_node(
             r = sock.recv_from(&mut buf) => {
                 if let Ok((n, from)) = r {
                     if from == gateway {
-                        node.handle_frame(now(), &buf[..n]);
+                        // The gateway's link packs frames ready together into one datagram.
+                        for f in borelink_link::split_datagram(&buf[..n]) {
+                            node.handle_frame(now(), f);
+                        }
                     }
                 }
             }
