@@ -105,25 +105,29 @@ fn run(a: &Args) -> Result<(), String> {
     let bare2 = bare(2, 1, a)?;
     let full = DEFAULT_PACK_BYTES / frame_len;
     let bare2_packed = bare(2, full, a)?;
-    let unpacked = relay(&bin, a, 0)?;
-    let packed = relay(&bin, a, DEFAULT_PACK_BYTES)?;
+    let lean_unpacked = relay(&bin, a, Ends::Lean, 0)?;
+    let lean_packed = relay(&bin, a, Ends::Lean, DEFAULT_PACK_BYTES)?;
+    let unpacked = relay(&bin, a, Ends::Machines, 0)?;
+    let packed = relay(&bin, a, Ends::Machines, DEFAULT_PACK_BYTES)?;
     let r = |relay: &Relay, b: &Bare| relay.samples_per_s / (b.frames_per_s * 10.0);
-    println!(
-        "ratio, one frame per datagram everywhere (like for like): relay / bare {:.3} against 1 target, \
-         {:.3} against 2 targets (target >= 0.5)",
-        r(&unpacked, &bare1),
-        r(&unpacked, &bare2)
-    );
-    println!(
-        "ratio, relay packing (default) / bare forwarding one frame per datagram: {:.3} against 1 target, \
-         {:.3} against 2 targets",
-        r(&packed, &bare1),
-        r(&packed, &bare2)
-    );
-    println!(
-        "ratio, relay packing (default) / bare forwarding datagrams of {full} frames: {:.3} against 2 targets",
-        r(&packed, &bare2_packed)
-    );
+    for (ends, unpacked, packed) in [
+        ("lean load", &lean_unpacked, &lean_packed),
+        ("machines at both ends", &unpacked, &packed),
+    ] {
+        println!(
+            "ratio ({ends}), one frame per datagram everywhere (like for like): {:.3} against 1 target, \
+             {:.3} against 2 targets (target >= 0.5)",
+            r(unpacked, &bare1),
+            r(unpacked, &bare2)
+        );
+        println!(
+            "ratio ({ends}), relay packing (default) / bare one frame per datagram: {:.3} against 1 target, \
+             {:.3} against 2 targets; / bare datagrams of {full} frames: {:.3} against 2 targets",
+            r(packed, &bare1),
+            r(packed, &bare2),
+            r(packed, &bare2_packed)
+        );
+    }
     println!("load average {} (after)", loadavg());
     Ok(())
 }
@@ -252,9 +256,30 @@ struct Relay {
     samples_per_s: f64,
 }
 
-/// The relay phase; every machine's UDP link packs frames ready together into datagrams of
-/// at most `pack_bytes` (0 = one frame per datagram, like the bare forwarder).
-fn relay(bin: &std::path::Path, a: &Args, pack_bytes: usize) -> Result<Relay, String> {
+/// What drives the relay from both sides.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Ends {
+    /// Real `borelink_net::{Node, Gateway}` machines (e2e ARQ, congestion control, sample
+    /// coding per batch, delivery in order).
+    Machines,
+    /// The lean origin and sink of `loopback::lean` (link layer only, pre-encoded bodies).
+    Lean,
+}
+
+enum Running {
+    Machines(
+        std::thread::JoinHandle<borelink_net::GatewayStats>,
+        std::thread::JoinHandle<OriginReport>,
+    ),
+    Lean(
+        std::thread::JoinHandle<lean::LeanSinkReport>,
+        std::thread::JoinHandle<lean::LeanOriginReport>,
+    ),
+}
+
+/// The relay phase; every UDP link packs frames ready together into datagrams of at most
+/// `pack_bytes` (0 = one frame per datagram, like the bare forwarder).
+fn relay(bin: &std::path::Path, a: &Args, ends: Ends, pack_bytes: usize) -> Result<Relay, String> {
     let io = |e: std::io::Error| e.to_string();
     let mut kids = Children::new("relaybench-relay").map_err(io)?;
     let (gs, os) = (bind_loopback().map_err(io)?, bind_loopback().map_err(io)?);
@@ -268,26 +293,35 @@ fn relay(bin: &std::path::Path, a: &Args, pack_bytes: usize) -> Result<Relay, St
     };
     let pid = kids.spawn_relay(bin, &spec).map_err(io)?;
     let shared = Arc::new(Shared::default());
-    let ack = Duration::from_millis(a.ack_interval_ms);
-    let g = spawn_gateway(
-        gs,
-        vec![spec.bind],
-        pack_bytes,
-        gateway_config(ack),
-        2,
-        shared.clone(),
-    );
-    let load = Load::Saturate {
-        backlog_samples: a.backlog,
+    let running = match ends {
+        Ends::Machines => {
+            let ack = Duration::from_millis(a.ack_interval_ms);
+            let g = spawn_gateway(
+                gs,
+                vec![spec.bind],
+                pack_bytes,
+                gateway_config(ack),
+                2,
+                shared.clone(),
+            );
+            let load = Load::Saturate {
+                backlog_samples: a.backlog,
+            };
+            let o = spawn_origin(
+                os,
+                vec![spec.bind],
+                pack_bytes,
+                origin_config(2),
+                load,
+                shared.clone(),
+            );
+            Running::Machines(g, o)
+        }
+        Ends::Lean => Running::Lean(
+            lean::spawn_lean_sink(gs, spec.bind, shared.clone()),
+            lean::spawn_lean_origin(os, spec.bind, pack_bytes, shared.clone()),
+        ),
     };
-    let o = spawn_origin(
-        os,
-        vec![spec.bind],
-        pack_bytes,
-        origin_config(2),
-        load,
-        shared.clone(),
-    );
     let stop = |shared: &Shared| shared.stop.store(true, Ordering::Relaxed);
     let joined = wait_until(Duration::from_secs(30), || {
         shared.delivered.load(Ordering::Relaxed) > 0 || kids.check_alive().is_err()
@@ -316,11 +350,43 @@ fn relay(bin: &std::path::Path, a: &Args, pack_bytes: usize) -> Result<Relay, St
     let status = control(spec.control, "status").unwrap_or_else(|| "n/a".into());
     let alive = kids.check_alive();
     stop(&shared);
-    let (gstats, orep) = (
-        g.join().map_err(|_| "gateway thread panicked")?,
-        o.join().map_err(|_| "origin thread panicked")?,
-    );
-    let ostats = orep.stats;
+    let panicked = |_| "a bench thread panicked".to_string();
+    let ends_report: Vec<String> = match running {
+        Running::Machines(g, o) => {
+            let (gstats, orep) = (g.join().map_err(panicked)?, o.join().map_err(panicked)?);
+            let ostats = orep.stats;
+            let mut lines = vec![format!(
+                "  origin: frames sent {}, link retransmissions {}, e2e resends {}, drops {:?}",
+                ostats.frames_sent, ostats.retransmissions, ostats.e2e_resends, ostats.dropped
+            )];
+            for n in &orep.neighbors {
+                lines.push(format!(
+                    "  origin -> neighbour {}: srtt {:?}, rto {:?}, link cost {} (ETX x16); e2e cwnd {:.1} batches, {} in the network",
+                    n.id, n.srtt, n.rto, n.link_cost, orep.cwnd.0, orep.cwnd.1
+                ));
+            }
+            lines.push(format!(
+                "  gateway: samples delivered {}, duplicate samples {}, lost {:?}, e2e acks {}, link acks {}",
+                gstats.samples_delivered,
+                gstats.duplicate_samples,
+                gstats.samples_lost,
+                gstats.e2e_acks_sent,
+                gstats.acks_sent
+            ));
+            lines.push(format!(
+                "  other origins delivered: {} samples",
+                shared.delivered_other.load(Ordering::Relaxed)
+            ));
+            lines
+        }
+        Running::Lean(g, o) => {
+            let (sink, origin) = (g.join().map_err(panicked)?, o.join().map_err(panicked)?);
+            vec![
+                format!("  lean origin: {origin:?}"),
+                format!("  lean sink: {sink:?}"),
+            ]
+        }
+    };
     alive?;
     let dt = t1.duration_since(t0).as_secs_f64();
     let sps = (d1 - d0) as f64 / dt;
@@ -341,7 +407,7 @@ fn relay(bin: &std::path::Path, a: &Args, pack_bytes: usize) -> Result<Relay, St
         shared.frames_in.load(Ordering::Relaxed),
     );
     println!(
-        "relay daemon, pack_bytes {pack_bytes}: {:.0} samples/s = {:.0} frames/s delivered over {:.1} s \
+        "relay daemon, {ends:?} at both ends, pack_bytes {pack_bytes}: {:.0} samples/s = {:.0} frames/s delivered over {:.1} s \
          ({:.2} frames per datagram into the gateway; link bit rate {} bit/s, gateway e2e ack \
          interval {} ms, origin backlog {} samples)",
         sps,
@@ -357,28 +423,10 @@ fn relay(bin: &std::path::Path, a: &Args, pack_bytes: usize) -> Result<Relay, St
         pct(rc0, rc1),
         pct(bc0, bc1)
     );
-    println!(
-        "  origin: frames sent {}, link retransmissions {}, e2e resends {}, drops {:?}",
-        ostats.frames_sent, ostats.retransmissions, ostats.e2e_resends, ostats.dropped
-    );
-    for n in &orep.neighbors {
-        println!(
-            "  origin -> neighbour {}: srtt {:?}, rto {:?}, link cost {} (ETX x16); e2e cwnd {:.1} batches, {} in the network",
-            n.id, n.srtt, n.rto, n.link_cost, orep.cwnd.0, orep.cwnd.1
-        );
+    for line in ends_report {
+        println!("{line}");
     }
-    println!(
-        "  gateway: samples delivered {}, duplicate samples {}, lost {:?}, e2e acks {}, link acks {}",
-        gstats.samples_delivered,
-        gstats.duplicate_samples,
-        gstats.samples_lost,
-        gstats.e2e_acks_sent,
-        gstats.acks_sent
-    );
-    println!(
-        "  other origins delivered: {} samples; relay status: {status}",
-        shared.delivered_other.load(Ordering::Relaxed)
-    );
+    println!("  relay status: {status}");
     Ok(Relay { samples_per_s: sps })
 }
 

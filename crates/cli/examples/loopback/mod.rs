@@ -6,6 +6,8 @@
 //! accounting from `/proc`), and percentile statistics.
 #![allow(dead_code)]
 
+pub mod lean;
+
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
 use std::net::{SocketAddr, TcpStream, UdpSocket};
