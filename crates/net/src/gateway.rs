@@ -371,10 +371,10 @@ impl Gateway {
             self.ack_tokens -= size as f64;
             // The newest ack supersedes a queued older one for the same stream.
             let _ = self.down.remove_where(|q| {
-                matches!(&q.msg, Message::EndToEndAck(a) if a.origin == key.0 && a.sensor == key.1)
+                matches!(&q.msg, Some(Message::EndToEndAck(a)) if a.origin == key.0 && a.sensor == key.1)
             });
             self.push_down(Queued {
-                msg,
+                msg: Some(msg),
                 body,
                 class: Class::Control,
                 origin: GATEWAY_ID,
@@ -452,7 +452,7 @@ impl Gateway {
                 continue;
             };
             self.push_down(Queued {
-                msg,
+                msg: Some(msg),
                 body,
                 class: Class::Control,
                 origin: GATEWAY_ID,

@@ -115,8 +115,24 @@ impl Node {
         let me = self.config.id;
         // A unicast frame for another node only tells us its sender is alive: check the
         // header alone and never parse the message (most receptions are overheard).
-        let header = match wire::decode_header(bytes) {
-            Ok(h) => h,
+        let header = match wire::peek(bytes, me) {
+            Ok(wire::Peek::Header(h)) => h,
+            Ok(wire::Peek::SamplesForMe {
+                header,
+                origin,
+                body,
+            }) => {
+                // The relay's fast path: forward the batch's bytes without decoding its
+                // samples (the gateway does; `wire::Peek`).
+                self.stats.frames_received += 1;
+                self.heard(now, header.sender);
+                if !self.links.on_unicast(now, header.sender, header.link_seq) {
+                    self.stats.dropped.add(DropReason::Duplicate);
+                    return;
+                }
+                self.relay_up(now, header.sender, origin, Class::Samples, None, body);
+                return;
+            }
             Err(_) => {
                 self.drop_counted(DropReason::Corrupt);
                 return;
@@ -182,20 +198,8 @@ impl Node {
         match msg {
             Message::Samples(_) | Message::Status(_) | Message::ParamAck(_) => {
                 let origin = upward_origin(&msg).unwrap_or(from);
-                if origin == me {
-                    self.drop_counted(DropReason::NoRoute);
-                    return;
-                }
-                self.routes.learn(origin, from, now);
-                if from != origin {
-                    self.routes.learn(from, from, now);
-                }
-                if Some(from) == self.parent {
-                    // Our parent routes through us: a loop. Leave it and repair.
-                    self.parent_failed(now, from);
-                }
-                self.stats.frames_forwarded_up += 1;
-                self.enqueue_body(msg, body, origin, Dest::Up, 0);
+                let class = Class::of(&msg);
+                self.relay_up(now, from, origin, class, Some(msg), body);
             }
             Message::Params(set) => {
                 if set.body.target == me {
@@ -223,6 +227,32 @@ impl Node {
         }
     }
 
+    /// Queue an upward message from `from` (originated by `origin`) toward the gateway.
+    fn relay_up(
+        &mut self,
+        now: Instant,
+        from: NodeId,
+        origin: NodeId,
+        class: Class,
+        msg: Option<Message>,
+        body: Vec<u8>,
+    ) {
+        if origin == self.config.id {
+            self.drop_counted(DropReason::NoRoute);
+            return;
+        }
+        self.routes.learn(origin, from, now);
+        if from != origin {
+            self.routes.learn(from, from, now);
+        }
+        if Some(from) == self.parent {
+            // Our parent routes through us: a loop. Leave it and repair.
+            self.parent_failed(now, from);
+        }
+        self.stats.frames_forwarded_up += 1;
+        self.enqueue_body(msg, class, body, origin, Dest::Up, 0);
+    }
+
     fn forward_down(&mut self, from: NodeId, msg: Message, body: Vec<u8>, target: NodeId) {
         // Never hand a downward frame back to the neighbour it came from (stale routes
         // would otherwise bounce it forever).
@@ -231,7 +261,8 @@ impl Node {
             return;
         }
         self.stats.frames_forwarded_down += 1;
-        self.enqueue_body(msg, body, target, Dest::Down(target), 0);
+        let class = Class::of(&msg);
+        self.enqueue_body(Some(msg), class, body, target, Dest::Down(target), 0);
     }
 
     pub(crate) fn next_hop_down(&self, target: NodeId) -> Option<NodeId> {
@@ -273,13 +304,16 @@ impl Node {
             self.drop_counted(DropReason::Oversize);
             return;
         };
-        self.enqueue_body(msg, body, origin, dest, reroutes);
+        let class = Class::of(&msg);
+        self.enqueue_body(Some(msg), class, body, origin, dest, reroutes);
     }
 
-    /// Queue `msg` whose encoding `body` is already known (a frame being relayed).
+    /// Queue a message of `class` whose encoding `body` is already known (a frame being
+    /// relayed; `msg` is `None` when it was not decoded).
     fn enqueue_body(
         &mut self,
-        msg: Message,
+        msg: Option<Message>,
+        class: Class,
         body: Vec<u8>,
         origin: NodeId,
         dest: Dest,
@@ -289,7 +323,6 @@ impl Node {
             self.drop_counted(DropReason::Oversize);
             return;
         };
-        let class = Class::of(&msg);
         let item = Queued {
             msg,
             body,
@@ -324,7 +357,7 @@ impl Node {
     }
 
     pub(crate) fn drop_item(&mut self, item: Queued, reason: DropReason) {
-        if let Message::Samples(b) = &item.msg {
+        if let Some(Message::Samples(b)) = &item.msg {
             if b.origin == self.config.id {
                 // Still in the resend ring: it will go again, nothing is lost.
                 self.ring.unsend(b.sensor, b.first_seq);
@@ -510,7 +543,7 @@ impl Node {
         };
         self.ring.set_merge_cap(sensor, merge_cap(n, size));
         let item = Queued {
-            msg,
+            msg: Some(msg),
             body,
             class: Class::Samples,
             origin: me,
@@ -745,5 +778,49 @@ mod tests {
         n.next_status = t2 + Duration::from_secs(5);
         n.submit_samples(t2, batch(110, 10));
         assert_eq!(n.next_status, t2 + Duration::from_secs(2));
+    }
+
+    #[test]
+    fn a_relay_forwards_samples_bytes_without_decoding_the_samples() {
+        use borelink_proto::Beacon;
+        let t0 = Instant::ZERO;
+        let mut relay = Node::new(NodeConfig::new(1), 1, t0);
+        let beacon = Beacon {
+            rank: 0,
+            hops: 0,
+            parent: None,
+            seq: 0,
+            boot_epoch: 1,
+        };
+        let b = wire::encode(&wire::frame(0, None, 0, Message::Beacon(beacon))).unwrap();
+        relay.handle_frame(t0, &b);
+        assert_eq!(relay.parent(), Some(0));
+        // A batch from node 2 whose sample bytes are not a valid coding (behind a valid
+        // CRC): a relay never looks at them, it forwards the bytes as they came.
+        let mut b2 = batch(0, 10);
+        b2.origin = 2;
+        let mut body = wire::encode_message(&Message::Samples(b2)).unwrap();
+        let n = body.len();
+        for x in &mut body[n - 8..] {
+            *x = 0xEE;
+        }
+        let frame = wire::encode_with_body(2, Some(1), 40, &body).unwrap();
+        assert!(
+            wire::decode(&frame).is_err(),
+            "the samples really are malformed"
+        );
+        relay.handle_frame(t0, &frame);
+        let mut forwarded = None;
+        for _ in 0..16 {
+            let Some(t) = relay.poll_transmit(t0) else {
+                break;
+            };
+            if let Ok(wire::Peek::SamplesForMe { origin, body, .. }) = wire::peek(&t.bytes, 0) {
+                forwarded = Some((origin, body));
+            }
+        }
+        assert_eq!(forwarded, Some((2, body)));
+        assert_eq!(relay.stats().frames_forwarded_up, 1);
+        assert_eq!(relay.stats().dropped.corrupt, 0);
     }
 }

@@ -38,7 +38,10 @@ pub enum Dest {
 /// One message waiting for a transmit opportunity.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Queued {
-    pub msg: Message,
+    /// The message, when this machine decoded it; `None` for a samples batch being relayed,
+    /// whose samples a relay never decodes (`body` is authoritative, `origin` is its
+    /// origin; see `wire::peek`).
+    pub msg: Option<Message>,
     /// `msg` encoded once (`wire::encode_message`, or the bytes it arrived in): every hop
     /// frames these bytes under its own header instead of running the codec again.
     pub body: Vec<u8>,
@@ -333,7 +336,7 @@ mod tests {
 
     fn sample(origin: NodeId, size: usize) -> Queued {
         Queued {
-            msg: Message::Samples(SampleBatch {
+            msg: Some(Message::Samples(SampleBatch {
                 origin,
                 sensor: 0,
                 boot_epoch: 1,
@@ -345,7 +348,7 @@ mod tests {
                 gyro_params_version: 0,
                 retained_span: None,
                 samples: Samples::default(),
-            }),
+            })),
             body: Vec::new(),
             class: Class::Samples,
             origin,
@@ -357,10 +360,10 @@ mod tests {
 
     fn control(size: usize) -> Queued {
         Queued {
-            msg: Message::LinkAck(LinkAck {
+            msg: Some(Message::LinkAck(LinkAck {
                 cumulative: 0,
                 selective: 0,
-            }),
+            })),
             body: Vec::new(),
             class: Class::Control,
             origin: 0,

@@ -96,21 +96,29 @@ fn checked_body<'a>(bytes: &[u8], buf: &'a mut Vec<u8>) -> Option<&'a [u8]> {
     Some(body)
 }
 
+/// A postcard `u16` varint at `body[*at..]` (at most 3 bytes, the last at most `0b11`).
+fn varint_u16(body: &[u8], at: &mut usize) -> Option<u16> {
+    let mut out = 0u16;
+    for i in 0..3 {
+        let val = *body.get(*at)?;
+        *at += 1;
+        out |= u16::from(val & 0x7f) << (7 * i);
+        if val & 0x80 == 0 {
+            return (i < 2 || val <= 0b11).then_some(out);
+        }
+    }
+    None
+}
+
 /// Parse the header fields at the start of `body` the way postcard does (a `u16` varint
 /// takes at most 3 bytes, the last at most `0b11`; an `Option` tag is 0 or 1).
 fn parse_header(body: &[u8]) -> Option<FrameHeader> {
-    fn varint(body: &[u8], at: &mut usize) -> Option<u16> {
-        let mut out = 0u16;
-        for i in 0..3 {
-            let val = *body.get(*at)?;
-            *at += 1;
-            out |= u16::from(val & 0x7f) << (7 * i);
-            if val & 0x80 == 0 {
-                return (i < 2 || val <= 0b11).then_some(out);
-            }
-        }
-        None
-    }
+    parse_header_len(body).map(|(h, _)| h)
+}
+
+/// [`parse_header`] and the header's length in bytes (where the message starts).
+fn parse_header_len(body: &[u8]) -> Option<(FrameHeader, usize)> {
+    let varint = varint_u16;
     let version = *body.first()?;
     let mut at = 1;
     let sender = varint(body, &mut at)?;
@@ -122,11 +130,54 @@ fn parse_header(body: &[u8]) -> Option<FrameHeader> {
         _ => return None,
     };
     let link_seq = varint(body, &mut at)?;
-    Some(FrameHeader {
-        version,
-        sender,
-        receiver,
-        link_seq,
+    Some((
+        FrameHeader {
+            version,
+            sender,
+            receiver,
+            link_seq,
+        },
+        at,
+    ))
+}
+
+/// Postcard's variant index of `Message::Samples` (the first byte of its message bytes).
+pub const SAMPLES_TAG: u8 = 1;
+
+/// What [`peek`] found in a checked frame.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Peek {
+    /// Any frame but a samples batch unicast to the caller: decode it in full if needed.
+    Header(FrameHeader),
+    /// A samples batch unicast to the caller: its header, the batch's origin and the
+    /// message's bytes (what a relay forwards under its own header). The samples are not
+    /// decoded: a relay has no use for them, and the gateway decodes them (a batch whose
+    /// samples are malformed behind a valid CRC-32C is counted there).
+    SamplesForMe {
+        header: FrameHeader,
+        origin: NodeId,
+        body: Vec<u8>,
+    },
+}
+
+/// The checks of [`decode_header`] (COBS, CRC-32C, version) in one pass, plus, for a frame
+/// unicast to `me` that carries a samples batch, the relay's fast path ([`Peek`]).
+pub fn peek(bytes: &[u8], me: NodeId) -> Result<Peek, WireError> {
+    SCRATCH.with(|buf| {
+        let mut buf = buf.borrow_mut();
+        let body = checked_body(bytes, &mut buf).ok_or(WireError::Malformed)?;
+        let (header, hlen) = parse_header_len(body).ok_or(WireError::Malformed)?;
+        let msg = &body[hlen..];
+        if header.receiver != Some(me) || msg.first() != Some(&SAMPLES_TAG) {
+            return Ok(Peek::Header(header));
+        }
+        let mut at = 1;
+        let origin = varint_u16(msg, &mut at).ok_or(WireError::Malformed)?;
+        Ok(Peek::SamplesForMe {
+            header,
+            origin,
+            body: msg.to_vec(),
+        })
     })
 }
 
@@ -377,6 +428,71 @@ mod tests {
                 }
             }
         }
+    }
+
+    fn samples(origin: NodeId) -> Message {
+        use borelink_proto::{QuantSample, SampleBatch, SampleKind, Samples};
+        Message::Samples(SampleBatch {
+            origin,
+            sensor: 1,
+            boot_epoch: 3,
+            first_seq: 1 << 20,
+            timestamp_ms: 123_456,
+            rate_hz: 100,
+            kind: SampleKind::Raw,
+            accel_params_version: 2,
+            gyro_params_version: 0,
+            retained_span: Some(40),
+            samples: Samples(vec![
+                QuantSample {
+                    accel: [1, -2, 19_600],
+                    gyro: [3, 0, -4],
+                    temp: 4137,
+                };
+                5
+            ]),
+        })
+    }
+
+    #[test]
+    fn peek_finds_samples_for_me_and_agrees_with_the_full_decoders() {
+        let ids = [0u16, 1, 127, 128, 16_384, u16::MAX];
+        let mut msgs = messages();
+        msgs.extend(ids.iter().map(|&o| samples(o)));
+        for msg in msgs {
+            let body = encode_message(&msg).unwrap();
+            for &sender in &ids {
+                for receiver in [None, Some(0), Some(128), Some(u16::MAX)] {
+                    let bytes = encode(&frame(sender, receiver, 77, msg.clone())).unwrap();
+                    let header = decode_header(&bytes).unwrap();
+                    for me in [0u16, 128, 5] {
+                        let got = peek(&bytes, me).unwrap();
+                        match (&msg, receiver == Some(me)) {
+                            (Message::Samples(b), true) => assert_eq!(
+                                got,
+                                Peek::SamplesForMe {
+                                    header,
+                                    origin: b.origin,
+                                    body: body.clone(),
+                                }
+                            ),
+                            _ => assert_eq!(got, Peek::Header(header)),
+                        }
+                    }
+                    // Whatever the full decoder refuses, peek refuses (one flipped bit).
+                    for i in 0..bytes.len() - 1 {
+                        let mut bad = bytes.clone();
+                        bad[i] ^= 0x10;
+                        assert_eq!(
+                            peek(&bad, 0).is_ok(),
+                            decode_header(&bad).is_ok(),
+                            "byte {i}"
+                        );
+                    }
+                }
+            }
+        }
+        assert_eq!(encode_message(&samples(9)).unwrap()[0], SAMPLES_TAG);
     }
 
     #[test]

@@ -208,8 +208,8 @@ pub fn spawn_lean_sink(
                 }
             }
             let deadline = rx.ack_deadline(ACK_DELAY_FLOOR);
-            let wait = wait_for(deadline, now)
-                .min(next_beacon.saturating_duration_since(Instant::now()));
+            let wait =
+                wait_for(deadline, now).min(next_beacon.saturating_duration_since(Instant::now()));
             let mut on_datagram = |d: &[u8], report: &mut LeanSinkReport| {
                 shared.datagrams_in.fetch_add(1, Ordering::Relaxed);
                 each_frame(d, |f| {
