@@ -158,7 +158,7 @@ fn free_udp_port() -> SocketAddr {
 }
 
 fn node_config(dir: &Path, node_addr: SocketAddr, gw_addr: SocketAddr) -> NodeConfig {
-    node_config_at(dir, node_addr, gw_addr, 50)
+    node_config_at(dir, node_addr, gw_addr, 50, "")
 }
 
 fn node_config_at(
@@ -166,6 +166,7 @@ fn node_config_at(
     node_addr: SocketAddr,
     gw_addr: SocketAddr,
     rate_hz: u32,
+    protocol_extra: &str,
 ) -> NodeConfig {
     let text = format!(
         r#"
@@ -183,6 +184,7 @@ peers = ["{gw_addr}"]
 [protocol]
 beacon_interval_s = 0.5
 parent_timeout_s = 5
+{protocol_extra}
 
 [[sensor]]
 kind = "simulated"
@@ -374,10 +376,11 @@ async fn frames_ready_together_share_a_datagram() {
     let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let gw_addr = sock.local_addr().unwrap();
     let node_addr = free_udp_port();
-    // 250 Hz in 5-sample frames: 50 frames/s.
-    let cfg = node_config_at(&dir, node_addr, gw_addr, 250);
+    // 250 Hz in 5-sample frames that the resend ring may not merge: 50 frames/s.
+    let cfg = node_config_at(&dir, node_addr, gw_addr, 250, "max_batch_samples = 5");
     let gw_cfg = GatewayConfig {
         beacon_interval: Duration::from_millis(500),
+        e2e_ack_interval: Duration::from_millis(200),
         ..GatewayConfig::default()
     };
     let mut gw = TestGateway::new(Gateway::new(gw_cfg, Instant::ZERO), sock, node_addr);
@@ -389,12 +392,16 @@ async fn frames_ready_together_share_a_datagram() {
         })
         .await;
     assert!(joined, "no samples delivered: {:?}", gw.events);
-    // The gateway stalls for a second: the node fills its link window (32 frames) and
-    // queues the rest. One ack for the burst then frees the window at once, and the
-    // queued frames leave together.
+    // The gateway stalls for a second: the node's end-to-end window fills and some 50
+    // batches wait in its ring. The next end-to-end ack releases a window's worth at
+    // once, and those frames leave together.
     tokio::time::sleep(Duration::from_secs(1)).await;
     let before = gw.events.len();
     gw.drive_until(Duration::from_secs(2), |_| false).await;
+    eprintln!(
+        "{} frames in {} datagrams, at most {} in one",
+        gw.frames, gw.datagrams, gw.most_frames
+    );
     assert!(
         gw.most_frames >= 4,
         "no datagram carried several frames: {} frames in {} datagrams",
