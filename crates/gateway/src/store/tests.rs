@@ -594,3 +594,61 @@ fn reader_refuses_missing_or_foreign_files() {
         Err(StoreError::NotAGatewayDb { .. })
     ));
 }
+
+#[test]
+fn a_status_built_before_an_applied_ack_does_not_roll_the_version_back() {
+    let path = temp_db("stale-status");
+    let report = |epoch: u32, version: u64| {
+        let mut st = status(7, 1, Some(0));
+        st.boot_epoch = epoch;
+        st.sensors[0].accel_params_version = version;
+        StoreMsg::Status {
+            status: st,
+            received_ms: unix_ms(),
+        }
+    };
+    let active = |store: &Store| {
+        let n = store.reader().unwrap().node(7, unix_ms()).unwrap().unwrap();
+        n.params
+            .iter()
+            .find(|p| p.triad == "accel")
+            .map(|p| (p.version, p.source.clone()))
+    };
+    let ack = |version: u64| StoreMsg::Ack {
+        ack: ParamAck {
+            node: 7,
+            sensor: 0,
+            triad: Triad::Accel,
+            version,
+            digest: [0; 16],
+            outcome: ParamOutcome::Applied,
+        },
+        at_ms: unix_ms(),
+    };
+    {
+        let store = Store::open(&path, WriterConfig::default()).unwrap();
+        let h = store.handle();
+        h.blocking_send(report(1, 2)).unwrap();
+        h.blocking_send(ack(3)).unwrap();
+        // A report the node built before applying 3, arriving after the ack: stale.
+        h.blocking_send(report(1, 2)).unwrap();
+        h.blocking_flush().unwrap();
+        assert_eq!(active(&store), Some((3, "ack".into())));
+        drop(h);
+        store.close().unwrap();
+    }
+    // After a gateway restart the node's boot epoch is known from the database: the same
+    // holds for an ack and a late report of this run.
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let h = store.handle();
+    h.blocking_send(ack(4)).unwrap();
+    h.blocking_send(report(1, 3)).unwrap();
+    h.blocking_flush().unwrap();
+    assert_eq!(active(&store), Some((4, "ack".into())));
+    // A newer boot that reports a lower version (its store was reset) is the node's word.
+    h.blocking_send(report(2, 1)).unwrap();
+    h.blocking_flush().unwrap();
+    assert_eq!(active(&store), Some((1, "status".into())));
+    drop(h);
+    store.close().unwrap();
+}

@@ -119,6 +119,18 @@ fn load_active(conn: &Connection) -> Result<ActiveMap, StoreError> {
     Ok(active)
 }
 
+/// Each node's boot epoch as last stored (`nodes.boot_epoch`).
+fn load_node_epochs(conn: &Connection) -> Result<HashMap<NodeId, u32>, StoreError> {
+    let mut stmt = conn.prepare("SELECT id, boot_epoch FROM nodes WHERE boot_epoch IS NOT NULL")?;
+    let rows = stmt.query_map([], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, i64>(1)?)))?;
+    let mut out = HashMap::new();
+    for row in rows {
+        let (id, epoch) = row?;
+        out.insert(id as NodeId, epoch as u32);
+    }
+    Ok(out)
+}
+
 pub(super) struct Writer {
     conn: Connection,
     config: WriterConfig,
@@ -129,6 +141,10 @@ pub(super) struct Writer {
     tx_started: Option<Instant>,
     /// Active version per (node, sensor, triad), mirrored from `active_params`.
     active: ActiveMap,
+    /// The node's boot epoch when each active version was recorded (this run only).
+    active_epoch: HashMap<(NodeId, u8, &'static str), u32>,
+    /// Latest boot epoch seen per node (samples and status reports carry it).
+    node_epoch: HashMap<NodeId, u32>,
 }
 
 impl Writer {
@@ -138,6 +154,7 @@ impl Writer {
         counters: Arc<StoreCounters>,
     ) -> Result<Self, StoreError> {
         let active = load_active(&conn)?;
+        let node_epoch = load_node_epochs(&conn)?;
         Ok(Writer {
             conn,
             config,
@@ -146,6 +163,8 @@ impl Writer {
             tx_records: 0,
             tx_started: None,
             active,
+            active_epoch: HashMap::new(),
+            node_epoch,
         })
     }
 
@@ -232,6 +251,7 @@ impl Writer {
                 self.counters.write_errors.fetch_add(1, Ordering::Relaxed);
                 self.conn.execute_batch("ROLLBACK TO msg; RELEASE msg")?;
                 self.active = load_active(&self.conn)?;
+                self.active_epoch.clear();
             }
         }
         Ok(())
@@ -362,6 +382,7 @@ impl Writer {
                 boot_epoch,
                 at_ms,
             } => {
+                self.node_epoch.insert(node, boot_epoch);
                 self.conn
                     .prepare_cached(UPSERT_NODE_SEEN)?
                     .execute(params![node, boot_epoch, at_ms])?;
@@ -439,6 +460,7 @@ impl Writer {
             .fetch_add(stored, Ordering::Relaxed);
         self.counters.duplicates.fetch_add(dup, Ordering::Relaxed);
         let (o, s) = (batch.origin, batch.sensor);
+        let epoch = self.seen_epoch(o, batch.boot_epoch);
         self.activate(
             o,
             s,
@@ -446,6 +468,7 @@ impl Writer {
             batch.accel_params_version,
             received_ms,
             "samples",
+            epoch,
         )?;
         self.activate(
             o,
@@ -454,11 +477,20 @@ impl Writer {
             batch.gyro_params_version,
             received_ms,
             "samples",
+            epoch,
         )?;
         Ok(())
     }
 
-    /// Records that `version` is active at (node, sensor, triad) if that is news.
+    /// Notes `node`'s boot epoch from a sample batch or status report and returns it.
+    fn seen_epoch(&mut self, node: NodeId, epoch: u32) -> Option<u32> {
+        self.node_epoch.insert(node, epoch);
+        Some(epoch)
+    }
+
+    /// Records that `version` is active at (node, sensor, triad) if that is news. `epoch`
+    /// is the node's boot epoch the report belongs to (an ack: the latest one seen).
+    #[allow(clippy::too_many_arguments)]
     fn activate(
         &mut self,
         node: NodeId,
@@ -467,13 +499,28 @@ impl Writer {
         version: u64,
         at_ms: i64,
         source: &str,
+        epoch: Option<u32>,
     ) -> Result<(), StoreError> {
         let key = (node, sensor, triad);
         match self.active.get(&key) {
             Some(&v) if v == version => return Ok(()),
             // Samples may be old ones resent after a route repair: they only ever move the
-            // active version forward. Status reports and acks are the node's word for now.
+            // active version forward.
             Some(&v) if source == "samples" && version < v => return Ok(()),
+            // A node applies only versions above its active one and keeps them across
+            // restarts, so within one boot its version never goes down: a status report
+            // naming a lower version than one recorded in the same boot epoch was built
+            // before that (it overtook nothing; an ack or newer report overtook it on the
+            // way up). A lower version from another boot is the node's word (its store was
+            // reset) and is recorded.
+            Some(&v)
+                if source == "status"
+                    && version < v
+                    && epoch.is_some()
+                    && self.active_epoch.get(&key) == epoch.as_ref() =>
+            {
+                return Ok(())
+            }
             None if version == 0 => return Ok(()),
             _ => {}
         }
@@ -490,6 +537,10 @@ impl Writer {
             )?
             .execute(params![node, sensor, triad, version as i64, at_ms, source])?;
         self.active.insert(key, version);
+        match epoch {
+            Some(e) => self.active_epoch.insert(key, e),
+            None => self.active_epoch.remove(&key),
+        };
         Ok(())
     }
 
@@ -536,6 +587,7 @@ impl Writer {
                 st.queue_bytes,
                 st.frames_dropped
             ])?;
+        let epoch = self.seen_epoch(st.node, st.boot_epoch);
         for s in &st.sensors {
             self.activate(
                 st.node,
@@ -544,6 +596,7 @@ impl Writer {
                 s.accel_params_version,
                 at_ms,
                 "status",
+                epoch,
             )?;
             self.activate(
                 st.node,
@@ -552,6 +605,7 @@ impl Writer {
                 s.gyro_params_version,
                 at_ms,
                 "status",
+                epoch,
             )?;
         }
         Ok(())
@@ -615,7 +669,16 @@ impl Writer {
             )?
             .execute(params![ack.node, ack.sensor, triad, ack.version as i64, ack.digest.to_vec(), outcome, reason, at_ms])?;
         if ack.outcome == ParamOutcome::Applied {
-            self.activate(ack.node, ack.sensor, triad, ack.version, at_ms, "ack")?;
+            let epoch = self.node_epoch.get(&ack.node).copied();
+            self.activate(
+                ack.node,
+                ack.sensor,
+                triad,
+                ack.version,
+                at_ms,
+                "ack",
+                epoch,
+            )?;
         }
         Ok(())
     }
