@@ -180,13 +180,14 @@ impl Node {
 
     /// `sender` was heard on the medium: refresh its link (evictions are requeued).
     fn heard(&mut self, now: Instant, sender: NodeId) {
-        let protect: Vec<NodeId> = self
-            .parent
-            .iter()
-            .chain(self.backup.iter())
-            .copied()
-            .collect();
-        let evicted = self.links.heard(now, sender, &protect);
+        // Parent and backup are never evicted (no allocation: this runs for every frame).
+        let mut protect = [0; 2];
+        let mut n = 0;
+        for id in self.parent.iter().chain(self.backup.iter()) {
+            protect[n] = *id;
+            n += 1;
+        }
+        let evicted = self.links.heard(now, sender, &protect[..n]);
         for item in evicted {
             self.requeue(item);
         }

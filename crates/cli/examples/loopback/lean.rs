@@ -44,6 +44,10 @@ pub const RELAY: NodeId = 1;
 /// the machines' end-to-end window settles at 150–400 batches in the same bench).
 pub const LEAN_E2E_WINDOW: u64 = 256;
 
+/// Longest encoded `LinkAck` frame (header with 3-byte varints, 3 + 5 bytes of ack, CRC,
+/// COBS overhead and delimiter), checked by a test.
+pub const MAX_LINK_ACK_FRAME: usize = 26;
+
 /// Distinct batch bodies the lean origin cycles through.
 const BODIES: usize = 256;
 
@@ -124,6 +128,11 @@ pub fn spawn_lean_origin(
             let wait = wait_for(tx.next_deadline(), machine_now(t0));
             let mut on_datagram = |d: &[u8], report: &mut LeanOriginReport| {
                 each_frame(d, |f| {
+                    // A LinkAck frame is at most 26 bytes; anything longer is data the
+                    // origin overhears (the relay's forwards) and is skipped unread.
+                    if f.len() > MAX_LINK_ACK_FRAME {
+                        return;
+                    }
                     let Ok(h) = wire::decode_header(f) else {
                         return;
                     };
@@ -242,4 +251,24 @@ pub fn spawn_lean_sink(
         }
         report
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use borelink_proto::LinkAck;
+
+    #[test]
+    fn the_longest_link_ack_frame_fits_the_origins_filter_and_a_batch_does_not() {
+        let ack = Message::LinkAck(LinkAck {
+            cumulative: u16::MAX,
+            selective: u32::MAX,
+        });
+        let f = wire::frame(u16::MAX, Some(u16::MAX), u16::MAX, ack);
+        let n = wire::encode(&f).unwrap().len();
+        assert!(n <= MAX_LINK_ACK_FRAME, "{n}");
+        let batch = StillSensor::new(2, 2).batch(0);
+        let data = super::super::frame_bytes(batch, 2, 1, 0);
+        assert!(data.len() > MAX_LINK_ACK_FRAME);
+    }
 }
