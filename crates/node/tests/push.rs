@@ -109,6 +109,17 @@ impl TestGateway {
         }
     }
 
+    /// Drives until the node's (id 4) first samples are delivered.
+    async fn until_samples(&mut self) {
+        let delivered = self
+            .drive_until(Duration::from_secs(20), |evs| {
+                evs.iter()
+                    .any(|e| matches!(e, GatewayEvent::Delivered(b) if b.origin == 4))
+            })
+            .await;
+        assert!(delivered, "no samples delivered: {:?}", self.events);
+    }
+
     async fn push(&mut self, set: ParamSet) -> PushState {
         let now = self.now();
         let id = self.gw.push_params(now, set);
@@ -262,13 +273,7 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
     let node = start(cfg.clone()).await;
     assert_eq!(node.boot_epoch, 1);
     // The node joins and its samples arrive.
-    let delivered = gw
-        .drive_until(Duration::from_secs(20), |evs| {
-            evs.iter()
-                .any(|e| matches!(e, GatewayEvent::Delivered(b) if b.origin == 4))
-        })
-        .await;
-    assert!(delivered, "no samples delivered: {:?}", gw.events);
+    gw.until_samples().await;
 
     // A good push is applied.
     let state = gw.push(borelink_keys::sign(&key, body(1))).await;
@@ -385,13 +390,7 @@ async fn frames_ready_together_share_a_datagram() {
     };
     let mut gw = TestGateway::new(Gateway::new(gw_cfg, Instant::ZERO), sock, node_addr);
     let node = start(cfg).await;
-    let joined = gw
-        .drive_until(Duration::from_secs(20), |evs| {
-            evs.iter()
-                .any(|e| matches!(e, GatewayEvent::Delivered(b) if b.origin == 4))
-        })
-        .await;
-    assert!(joined, "no samples delivered: {:?}", gw.events);
+    gw.until_samples().await;
     // The gateway stalls for a second: the node's end-to-end window fills and some 50
     // batches wait in its ring. The next end-to-end ack releases a window's worth at
     // once, and those frames leave together.

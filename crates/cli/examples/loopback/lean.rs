@@ -32,8 +32,8 @@ use borelink_net::Transmit;
 use borelink_proto::{Beacon, Message, NodeId, GATEWAY_ID};
 
 use super::{
-    each_frame, machine_now, recv_listed, transmit_all, try_recv_listed, wait_for, Shared,
-    StillSensor, FAST_BPS, RX_BURST, SAMPLES_PER_BATCH,
+    each_frame, machine_now, recv_burst, transmit_all, wait_for, Shared, StillSensor, FAST_BPS,
+    SAMPLES_PER_BATCH,
 };
 
 /// The lean origin's node id and the relay's.
@@ -126,7 +126,7 @@ pub fn spawn_lean_origin(
                 Some(Transmit { bytes })
             });
             let wait = wait_for(tx.next_deadline(), machine_now(t0));
-            let mut on_datagram = |d: &[u8], report: &mut LeanOriginReport| {
+            recv_burst(&sock, &peers, &mut buf, wait, |d| {
                 each_frame(d, |f| {
                     // A LinkAck frame is at most 26 bytes; anything longer is data the
                     // origin overhears (the relay's forwards) and is skipped unread.
@@ -146,16 +146,7 @@ pub fn spawn_lean_origin(
                         }
                     }
                 })
-            };
-            if let Some(n) = recv_listed(&sock, &peers, &mut buf, wait) {
-                on_datagram(&buf[..n], &mut report);
-                for _ in 0..RX_BURST {
-                    let Some(n) = try_recv_listed(&sock, &peers, &mut buf) else {
-                        break;
-                    };
-                    on_datagram(&buf[..n], &mut report);
-                }
-            }
+            });
             let now = machine_now(t0);
             if tx.next_deadline().is_some_and(|t| t <= now) {
                 report.given_up += tx.on_timeout(now, 6).len() as u64;
@@ -219,7 +210,7 @@ pub fn spawn_lean_sink(
             let deadline = rx.ack_deadline(ACK_DELAY_FLOOR);
             let wait =
                 wait_for(deadline, now).min(next_beacon.saturating_duration_since(Instant::now()));
-            let mut on_datagram = |d: &[u8], report: &mut LeanSinkReport| {
+            recv_burst(&sock, &peers, &mut buf, wait, |d| {
                 shared.datagrams_in.fetch_add(1, Ordering::Relaxed);
                 each_frame(d, |f| {
                     shared.frames_in.fetch_add(1, Ordering::Relaxed);
@@ -238,16 +229,7 @@ pub fn spawn_lean_sink(
                         report.duplicates += 1;
                     }
                 })
-            };
-            if let Some(n) = recv_listed(&sock, &peers, &mut buf, wait) {
-                on_datagram(&buf[..n], &mut report);
-                for _ in 0..RX_BURST {
-                    let Some(n) = try_recv_listed(&sock, &peers, &mut buf) else {
-                        break;
-                    };
-                    on_datagram(&buf[..n], &mut report);
-                }
-            }
+            });
         }
         report
     })

@@ -261,6 +261,28 @@ fn try_recv_listed(sock: &UdpSocket, peers: &[SocketAddr], buf: &mut [u8]) -> Op
     None
 }
 
+/// Waits up to `timeout` for a datagram from a listed peer, then hands it and every other
+/// one already waiting (up to [`RX_BURST`]) to `handle`: a wake-up handles the whole burst
+/// before the caller transmits.
+fn recv_burst(
+    sock: &UdpSocket,
+    peers: &[SocketAddr],
+    buf: &mut [u8],
+    timeout: Duration,
+    mut handle: impl FnMut(&[u8]),
+) {
+    let Some(n) = recv_listed(sock, peers, buf, timeout) else {
+        return;
+    };
+    handle(&buf[..n]);
+    for _ in 0..RX_BURST {
+        let Some(n) = try_recv_listed(sock, peers, buf) else {
+            break;
+        };
+        handle(&buf[..n]);
+    }
+}
+
 /// Waits for one datagram from a listed peer until `timeout` (µs resolution, `ppoll`);
 /// `None` on timeout. The socket must be non-blocking.
 fn recv_listed(
@@ -356,15 +378,9 @@ pub fn spawn_origin(
             if let Load::Periodic { .. } = load {
                 wait = wait.min(next_submit.saturating_duration_since(Instant::now()));
             }
-            if let Some(n) = recv_listed(&sock, &peers, &mut buf, wait) {
-                each_frame(&buf[..n], |f| node.handle_frame(machine_now(t0), f));
-                for _ in 0..RX_BURST {
-                    let Some(n) = try_recv_listed(&sock, &peers, &mut buf) else {
-                        break;
-                    };
-                    each_frame(&buf[..n], |f| node.handle_frame(machine_now(t0), f));
-                }
-            }
+            recv_burst(&sock, &peers, &mut buf, wait, |d| {
+                each_frame(d, |f| node.handle_frame(machine_now(t0), f));
+            });
             let now = machine_now(t0);
             if node.poll_timeout().is_some_and(|t| t <= now) {
                 node.handle_timeout(now);
@@ -400,25 +416,20 @@ pub fn spawn_gateway(
         let mut gw = Gateway::new(cfg, machine_now(t0));
         let _ = sock.set_nonblocking(true);
         let mut buf = vec![0u8; 65_536];
-        let handle = |gw: &mut Gateway, datagram: &[u8]| {
-            shared.datagrams_in.fetch_add(1, Ordering::Relaxed);
-            each_frame(datagram, |f| {
-                shared.frames_in.fetch_add(1, Ordering::Relaxed);
-                gw.handle_frame(machine_now(t0), f);
-            });
-        };
         while !shared.stop.load(Ordering::Relaxed) {
             let now = machine_now(t0);
             transmit_all(&sock, &peers, pack_bytes, || gw.poll_transmit(now));
             let wait = wait_for(gw.poll_timeout(), machine_now(t0));
-            if let Some(n) = recv_listed(&sock, &peers, &mut buf, wait) {
-                handle(&mut gw, &buf[..n]);
-                for _ in 0..RX_BURST {
-                    let Some(n) = try_recv_listed(&sock, &peers, &mut buf) else {
-                        break;
-                    };
-                    handle(&mut gw, &buf[..n]);
-                }
+            let mut heard = false;
+            recv_burst(&sock, &peers, &mut buf, wait, |d| {
+                heard = true;
+                shared.datagrams_in.fetch_add(1, Ordering::Relaxed);
+                each_frame(d, |f| {
+                    shared.frames_in.fetch_add(1, Ordering::Relaxed);
+                    gw.handle_frame(machine_now(t0), f);
+                });
+            });
+            if heard {
                 gateway_events(&mut gw, track, &shared);
             }
             let now = machine_now(t0);
