@@ -114,18 +114,37 @@ struct TxCore {
 }
 
 impl TxCore {
+    fn count_udp(&self, r: std::io::Result<usize>, peer: &SocketAddr) {
+        match r {
+            Ok(_) => bump(&self.counters.transmissions, 1),
+            Err(e) => {
+                bump(&self.counters.tx_errors, 1);
+                tracing::debug!(%peer, error = %e, "udp send failed");
+            }
+        }
+    }
+
     async fn transmit(&self, bytes: &[u8]) -> Result<(), LinkError> {
         match &self.tx {
             Tx::Udp { sock, peers } => {
-                let peers = peers.read().unwrap_or_else(|p| p.into_inner()).clone();
-                for p in peers.iter() {
-                    match sock.send_to(bytes, p).await {
-                        Ok(_) => bump(&self.counters.transmissions, 1),
-                        Err(e) => {
-                            bump(&self.counters.tx_errors, 1);
-                            tracing::debug!(peer = %p, error = %e, "udp send failed");
+                // Without waiting first: a loopback or LAN socket almost always has room, so
+                // the common case is one system call per peer and no future; the peers
+                // whose send would block are then awaited in turn.
+                let mut blocked = Vec::new();
+                {
+                    let peers = peers.read().unwrap_or_else(|p| p.into_inner());
+                    for p in peers.iter() {
+                        match sock.try_send_to(bytes, *p) {
+                            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                                blocked.push(*p)
+                            }
+                            r => self.count_udp(r, p),
                         }
                     }
+                }
+                for p in &blocked {
+                    let r = sock.send_to(bytes, p).await;
+                    self.count_udp(r, p);
                 }
                 Ok(())
             }
