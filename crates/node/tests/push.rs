@@ -242,6 +242,17 @@ async fn stop(r: Running) {
         .unwrap();
 }
 
+/// The gateway's key (public half written to `dir/gateway.pub`), the test gateway's bound
+/// socket and address, and a free address for the node.
+async fn world(dir: &Path) -> (SigningKey, UdpSocket, SocketAddr, SocketAddr) {
+    let key = SigningKey::from_bytes(&[5; 32]);
+    borelink_keys::write_verifying_key(&dir.join("gateway.pub"), &key.verifying_key(), true)
+        .unwrap();
+    let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let gw_addr = sock.local_addr().unwrap();
+    (key, sock, gw_addr, free_udp_port())
+}
+
 fn tempdir() -> PathBuf {
     tempdir_named("push")
 }
@@ -256,13 +267,7 @@ fn tempdir_named(name: &str) -> PathBuf {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn push_applied_persisted_and_bad_pushes_rejected() {
     let dir = tempdir();
-    let key = SigningKey::from_bytes(&[5; 32]);
-    borelink_keys::write_verifying_key(&dir.join("gateway.pub"), &key.verifying_key(), true)
-        .unwrap();
-
-    let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    let gw_addr = sock.local_addr().unwrap();
-    let node_addr = free_udp_port();
+    let (key, sock, gw_addr, node_addr) = world(&dir).await;
     let cfg = node_config(&dir, node_addr, gw_addr);
     let gw_cfg = GatewayConfig {
         beacon_interval: Duration::from_millis(500),
@@ -375,12 +380,7 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn frames_ready_together_share_a_datagram() {
     let dir = tempdir_named("pack");
-    let key = SigningKey::from_bytes(&[5; 32]);
-    borelink_keys::write_verifying_key(&dir.join("gateway.pub"), &key.verifying_key(), true)
-        .unwrap();
-    let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    let gw_addr = sock.local_addr().unwrap();
-    let node_addr = free_udp_port();
+    let (_key, sock, gw_addr, node_addr) = world(&dir).await;
     // 250 Hz in 5-sample frames that the resend ring may not merge: 50 frames/s.
     let cfg = node_config_at(&dir, node_addr, gw_addr, 250, "max_batch_samples = 5");
     let gw_cfg = GatewayConfig {
