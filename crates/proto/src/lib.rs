@@ -46,6 +46,7 @@ mod bounded;
 pub mod cobs;
 pub mod frame;
 pub mod message;
+mod names;
 pub mod quant;
 pub mod samples;
 pub mod stream;
@@ -56,6 +57,7 @@ pub use frame::{
     PARAMS_SIGNING_DOMAIN,
 };
 pub use message::*;
+pub use names::UnknownTriad;
 pub use quant::{PhysicalSample, QuantError, Quantum, ACCEL, GYRO, TEMP};
 pub use samples::{decode_samples, encode_samples, SampleCodecError, MAX_SAMPLES_PER_BATCH};
 pub use stream::{DecoderStats, FrameDecoder, Frames};

@@ -159,10 +159,18 @@ pub struct CorrectedReading {
     pub temp_c: f32,
 }
 
-/// Which triad of a sensor a parameter set corrects.
+/// Which triad of a sensor a parameter set corrects: the one `Triad` type of the project
+/// (wire, files, JSON, SQLite, command lines). On the wire postcard encodes it by variant
+/// index; in JSON and TOML it is `"accel"` / `"gyro"` ([`Triad::as_str`]); the capitalised
+/// names older node stores wrote are still read.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Triad {
+    /// Accelerometer (m/s²).
+    #[serde(alias = "Accel")]
     Accel,
+    /// Gyroscope (deg/s).
+    #[serde(alias = "Gyro")]
     Gyro,
 }
 
