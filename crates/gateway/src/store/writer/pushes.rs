@@ -1,0 +1,102 @@
+//! Parameter sets and their pushes as the writer records them: a signed set and its pending
+//! push (`param_sets`, `pushes`), push state changes, and the acknowledgements nodes send
+//! (`param_acks`; an applied one also moves the active version).
+
+use borelink_proto::{ParamAck, ParamOutcome, ParamSet};
+use rusqlite::{params, OptionalExtension};
+
+use super::Writer;
+use crate::store::{reject_reason_name, triad_name, PushRecordState, StoreError};
+
+impl Writer {
+    pub(super) fn insert_push(&mut self, set: &ParamSet, at_ms: i64) -> Result<i64, StoreError> {
+        let b = &set.body;
+        let triad = triad_name(b.triad);
+        let params_json = serde_json::json!({
+            "m": b.m, "b": b.b, "m_per_c": b.m_per_c, "b_per_c": b.b_per_c, "ref_temp_c": b.ref_temp_c,
+        })
+        .to_string();
+        let mut sig = Vec::with_capacity(64);
+        sig.extend_from_slice(&set.signature.0);
+        sig.extend_from_slice(&set.signature.1);
+        let digest = borelink_keys::digest(b);
+        let existing: Option<i64> = self
+            .conn
+            .prepare_cached("SELECT id FROM param_sets WHERE target = ?1 AND sensor = ?2 AND triad = ?3 AND version = ?4")?
+            .query_row(params![b.target, b.sensor, triad, b.version as i64], |r| r.get(0))
+            .optional()?;
+        if existing.is_some() {
+            return Err(StoreError::VersionExists { version: b.version });
+        }
+        self.conn
+            .prepare_cached(
+                "INSERT INTO param_sets (target, sensor, triad, version, params_json, key_id, signature, digest, created_ms) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+            )?
+            .execute(params![
+                b.target,
+                b.sensor,
+                triad,
+                b.version as i64,
+                params_json,
+                borelink_keys::hex(&b.key_id),
+                sig,
+                digest.to_vec(),
+                at_ms
+            ])?;
+        let set_id = self.conn.last_insert_rowid();
+        self.conn
+            .prepare_cached(
+                "INSERT INTO pushes (param_set_id, target, sensor, triad, version, state, attempts, created_ms, updated_ms) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, 'pending', 0, ?6, ?6)",
+            )?
+            .execute(params![set_id, b.target, b.sensor, triad, b.version as i64, at_ms])?;
+        Ok(self.conn.last_insert_rowid())
+    }
+
+    /// A push changed state; a final state is never left again (only `pending` rows move).
+    pub(super) fn update_push(
+        &mut self,
+        push_id: i64,
+        state: &PushRecordState,
+        attempts: u32,
+        at_ms: i64,
+    ) -> Result<(), StoreError> {
+        let (name, reason) = state.parts();
+        let finished = if state.is_final() { Some(at_ms) } else { None };
+        self.conn
+            .prepare_cached(
+                "UPDATE pushes SET state = ?2, reason = ?3, attempts = MAX(attempts, ?4), updated_ms = ?5, \
+                 finished_ms = COALESCE(finished_ms, ?6) WHERE id = ?1 AND state = 'pending'",
+            )?
+            .execute(params![push_id, name, reason, attempts, at_ms, finished])?;
+        Ok(())
+    }
+
+    pub(super) fn insert_ack(&mut self, ack: &ParamAck, at_ms: i64) -> Result<(), StoreError> {
+        let triad = triad_name(ack.triad);
+        let (outcome, reason) = match ack.outcome {
+            ParamOutcome::Applied => ("applied", None),
+            ParamOutcome::Rejected(r) => ("rejected", Some(reject_reason_name(r))),
+        };
+        self.conn
+            .prepare_cached(
+                "INSERT INTO param_acks (node, sensor, triad, version, digest, outcome, reason, received_ms) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+            )?
+            .execute(params![ack.node, ack.sensor, triad, ack.version as i64, ack.digest.to_vec(), outcome, reason, at_ms])?;
+        if ack.outcome == ParamOutcome::Applied {
+            let epoch = self.node_epoch.get(&ack.node).copied();
+            self.activate(
+                ack.node,
+                ack.sensor,
+                triad,
+                ack.version,
+                at_ms,
+                "ack",
+                epoch,
+            )?;
+        }
+        Ok(())
+    }
+}
