@@ -6,7 +6,8 @@
 //! Modules: [`config`] (the `[link]` TOML the daemons embed), [`impair`] (the sans-IO
 //! impairment model: loss, corruption, duplication, delay, jitter, rate limit), [`split`]
 //! (the `0x00` stream splitter), [`pack`] (frames ready together packed into one UDP
-//! datagram, and split again) and [`link`] (the tokio runtime side, counters).
+//! datagram, and split again) and [`link`] (the tokio runtime side, counters; the media in
+//! `link::udp` and `link::stream`).
 #![forbid(unsafe_code)]
 
 pub mod config;

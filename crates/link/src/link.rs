@@ -12,37 +12,36 @@
 //!   frame, which must end with its only `0x00`; `recv` returns the next `0x00`-delimited
 //!   chunk via [`FrameSplitter`].
 //!
+//! The media are in `udp` and `stream`; this module owns what they share: the
+//! sender, the impairment and delay task, the counters and the receive dispatch.
+//!
 //! `recv` is cancel-safe (usable in `tokio::select!`). `send` is not: a send dropped while it
 //! waits for the rate limit loses that frame (it is still counted as sent).
 
 use std::cmp::Reverse;
-use std::collections::{BinaryHeap, HashSet, VecDeque};
+use std::collections::BinaryHeap;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use bytes::Bytes;
-use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
-use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 use tokio::time::{sleep_until, Instant};
 
-use crate::config::{Impairment, LinkConfig, SerialConfig, UdpConfig};
+use crate::config::{Impairment, LinkConfig};
 use crate::impair::{ImpairStats, Impairer};
-use crate::pack::{packable, split_datagram, Packer};
-use crate::split::FrameSplitter;
+use crate::pack::{packable, Packer};
 use crate::LinkError;
+
+mod stream;
+mod udp;
+
+use stream::{StreamRx, StreamTx};
+use udp::{UdpRx, UdpTx};
 
 /// Most delayed copies in flight at once; more are dropped and counted (`delay_overflow`).
 pub const MAX_IN_FLIGHT: usize = 4096;
-
-/// Receive buffer of a UDP link: the largest UDP payload, so a datagram is never cut
-/// whatever its sender packs (frames in it are still bounded by `max_frame`).
-const MAX_DATAGRAM: usize = 65_536;
-
-type BoxRead = Box<dyn AsyncRead + Send + Unpin>;
-type BoxWrite = Box<dyn AsyncWrite + Send + Unpin>;
 
 /// A snapshot of a link's counters.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -79,7 +78,7 @@ pub struct LinkStats {
 }
 
 #[derive(Default)]
-struct Counters {
+pub(super) struct Counters {
     frames_sent: AtomicU64,
     bytes_sent: AtomicU64,
     datagrams_sent: AtomicU64,
@@ -95,16 +94,14 @@ struct Counters {
     delay_overflow: AtomicU64,
 }
 
-fn bump(c: &AtomicU64, n: u64) {
+pub(super) fn bump(c: &AtomicU64, n: u64) {
     c.fetch_add(n, Ordering::Relaxed);
 }
 
+/// The transmit half of a medium.
 enum Tx {
-    Udp {
-        sock: Arc<UdpSocket>,
-        peers: std::sync::RwLock<Arc<[SocketAddr]>>,
-    },
-    Stream(tokio::sync::Mutex<BoxWrite>),
+    Udp(UdpTx),
+    Stream(StreamTx),
 }
 
 /// The transmit side shared by senders and the delay task.
@@ -114,58 +111,10 @@ struct TxCore {
 }
 
 impl TxCore {
-    fn count_udp(&self, r: std::io::Result<usize>, peer: &SocketAddr) {
-        match r {
-            Ok(_) => bump(&self.counters.transmissions, 1),
-            Err(e) => {
-                bump(&self.counters.tx_errors, 1);
-                tracing::debug!(%peer, error = %e, "udp send failed");
-            }
-        }
-    }
-
     async fn transmit(&self, bytes: &[u8]) -> Result<(), LinkError> {
         match &self.tx {
-            Tx::Udp { sock, peers } => {
-                // Without waiting first: a loopback or LAN socket almost always has room, so
-                // the common case is one system call per peer and no future; the peers
-                // whose send would block are then awaited in turn.
-                let mut blocked = Vec::new();
-                {
-                    let peers = peers.read().unwrap_or_else(|p| p.into_inner());
-                    for p in peers.iter() {
-                        match sock.try_send_to(bytes, *p) {
-                            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                                blocked.push(*p)
-                            }
-                            r => self.count_udp(r, p),
-                        }
-                    }
-                }
-                for p in &blocked {
-                    let r = sock.send_to(bytes, p).await;
-                    self.count_udp(r, p);
-                }
-                Ok(())
-            }
-            Tx::Stream(w) => {
-                let mut w = w.lock().await;
-                let r = async {
-                    w.write_all(bytes).await?;
-                    w.flush().await
-                }
-                .await;
-                match r {
-                    Ok(()) => {
-                        bump(&self.counters.transmissions, 1);
-                        Ok(())
-                    }
-                    Err(e) => {
-                        bump(&self.counters.tx_errors, 1);
-                        Err(e.into())
-                    }
-                }
-            }
+            Tx::Udp(u) => u.transmit(bytes, &self.counters).await,
+            Tx::Stream(st) => st.transmit(bytes, &self.counters).await,
         }
     }
 }
@@ -345,20 +294,10 @@ async fn delay_task(
     }
 }
 
+/// The receive half of a medium.
 enum Rx {
-    Udp {
-        sock: Arc<UdpSocket>,
-        peers: HashSet<SocketAddr>,
-        accept_unlisted: bool,
-        buf: Vec<u8>,
-        /// Frames of the last datagram not yet returned, with its source.
-        pending: VecDeque<(Bytes, SocketAddr)>,
-    },
-    Stream {
-        rd: BoxRead,
-        splitter: FrameSplitter,
-        pending: VecDeque<Bytes>,
-    },
+    Udp(UdpRx),
+    Stream(StreamRx),
 }
 
 /// One medium: receive here, send here or through [`Link::sender`] clones.
@@ -378,83 +317,11 @@ impl Link {
         }
     }
 
-    /// Bind a UDP link.
-    pub async fn udp(cfg: &UdpConfig) -> Result<Link, LinkError> {
-        cfg.validate()?;
-        let sock = UdpSocket::bind(cfg.bind)
-            .await
-            .map_err(|source| LinkError::Bind {
-                addr: cfg.bind,
-                source,
-            })?;
-        let local = sock.local_addr()?;
-        let sock = Arc::new(sock);
-        let tx = Tx::Udp {
-            sock: sock.clone(),
-            peers: std::sync::RwLock::new(cfg.peers.clone().into()),
-        };
-        let rx = Rx::Udp {
-            sock,
-            peers: cfg.peers.iter().copied().collect(),
-            accept_unlisted: cfg.accept_unlisted,
-            // Any datagram, whatever the sender packs; frames are bounded one by one.
-            buf: vec![0; MAX_DATAGRAM],
-            pending: VecDeque::new(),
-        };
-        tracing::info!(bind = %local, peers = cfg.peers.len(), pack_bytes = cfg.pack_bytes, "udp link up");
-        Ok(Link::build(
-            tx,
-            rx,
-            Some(local),
-            (cfg.max_frame, cfg.pack_bytes),
-            &cfg.impairment,
-        ))
-    }
-
-    /// Open a serial port (8N1, no flow control) carrying `0x00`-delimited frames.
-    pub fn serial(cfg: &SerialConfig) -> Result<Link, LinkError> {
-        use tokio_serial::SerialPortBuilderExt;
-        cfg.validate()?;
-        Link::runtime()?;
-        let port = tokio_serial::new(&cfg.path, cfg.baud)
-            .open_native_async()
-            .map_err(|source| LinkError::SerialOpen {
-                path: cfg.path.clone(),
-                source,
-            })?;
-        tracing::info!(path = %cfg.path, baud = cfg.baud, "serial link up");
-        Link::from_stream(port, cfg.max_frame, &cfg.impairment)
-    }
-
     /// Fails unless called inside a tokio runtime (the delay task and the sockets need one).
     fn runtime() -> Result<(), LinkError> {
         tokio::runtime::Handle::try_current()
             .map(|_| ())
             .map_err(|_| LinkError::Config("a link must be opened inside a tokio runtime".into()))
-    }
-
-    /// A stream link over any byte stream (a serial port, a pty, an in-memory duplex).
-    pub fn from_stream<S>(
-        stream: S,
-        max_frame: usize,
-        impairment: &Impairment,
-    ) -> Result<Link, LinkError>
-    where
-        S: AsyncRead + AsyncWrite + Send + 'static,
-    {
-        if max_frame < 2 {
-            return Err(LinkError::Config(format!("max_frame {max_frame} < 2")));
-        }
-        impairment.validate()?;
-        Link::runtime()?;
-        let (rd, wr) = tokio::io::split(stream);
-        let tx = Tx::Stream(tokio::sync::Mutex::new(Box::new(wr)));
-        let rx = Rx::Stream {
-            rd: Box::new(rd),
-            splitter: FrameSplitter::new(max_frame),
-            pending: VecDeque::new(),
-        };
-        Ok(Link::build(tx, rx, None, (max_frame, 0), impairment))
     }
 
     /// `(max_frame, pack_bytes)` are the frame bound and the packing bound.
@@ -496,28 +363,6 @@ impl Link {
         }
     }
 
-    /// Change the UDP peers ("radio range") at run time, for sending and for the receive
-    /// filter. Errors on a stream link or a peer listed twice.
-    pub fn set_peers(&mut self, new: Vec<SocketAddr>) -> Result<(), LinkError> {
-        for (i, p) in new.iter().enumerate() {
-            if new[..i].contains(p) {
-                return Err(LinkError::Config(format!("peer {p} listed twice")));
-            }
-        }
-        let (
-            Tx::Udp {
-                peers: tx_peers, ..
-            },
-            Rx::Udp { peers, .. },
-        ) = (&self.sender.0.core.tx, &mut self.rx)
-        else {
-            return Err(LinkError::Config("set_peers on a stream link".into()));
-        };
-        *peers = new.iter().copied().collect();
-        *tx_peers.write().unwrap_or_else(|p| p.into_inner()) = new.into();
-        Ok(())
-    }
-
     /// The bound UDP address (None for stream links).
     pub fn local_addr(&self) -> Option<SocketAddr> {
         self.local_addr
@@ -550,79 +395,13 @@ impl Link {
 
     /// The next frame's bytes and, on UDP, its source address. Cancel-safe.
     pub async fn recv_from(&mut self) -> Result<(Bytes, Option<SocketAddr>), LinkError> {
-        let c = self.sender.0.core.counters.clone();
-        let max = self.max_frame;
+        let c = &self.sender.0.core.counters;
         match &mut self.rx {
-            Rx::Udp {
-                sock,
-                peers,
-                accept_unlisted,
-                buf,
-                pending,
-            } => loop {
-                if let Some((f, src)) = pending.pop_front() {
-                    bump(&c.frames_received, 1);
-                    bump(&c.bytes_received, f.len() as u64);
-                    return Ok((f, Some(src)));
-                }
-                let (n, src) = match sock.recv_from(buf).await {
-                    Ok(x) => x,
-                    Err(e)
-                        if matches!(
-                            e.kind(),
-                            std::io::ErrorKind::ConnectionRefused
-                                | std::io::ErrorKind::ConnectionReset
-                        ) =>
-                    {
-                        bump(&c.rx_errors, 1);
-                        continue;
-                    }
-                    Err(e) => return Err(e.into()),
-                };
-                if !*accept_unlisted && !peers.contains(&src) {
-                    bump(&c.dropped_unlisted, 1);
-                    tracing::trace!(%src, "datagram from unlisted source dropped");
-                    continue;
-                }
-                bump(&c.datagrams_received, 1);
-                if n == 0 {
-                    bump(&c.dropped_empty, 1);
-                    continue;
-                }
-                let datagram = Bytes::copy_from_slice(&buf[..n]);
-                let mut at = 0;
-                for chunk in split_datagram(&datagram) {
-                    let len = chunk.len();
-                    if chunk == [0] {
-                        bump(&c.dropped_empty, 1);
-                    } else if len > max {
-                        bump(&c.dropped_oversize, 1);
-                    } else {
-                        pending.push_back((datagram.slice(at..at + len), src));
-                    }
-                    at += len;
-                }
-            },
-            Rx::Stream {
-                rd,
-                splitter,
-                pending,
-            } => loop {
-                if let Some(f) = pending.pop_front() {
-                    bump(&c.frames_received, 1);
-                    bump(&c.bytes_received, f.len() as u64);
-                    return Ok((f, None));
-                }
-                let mut chunk = [0u8; 1024];
-                let n = rd.read(&mut chunk).await?;
-                if n == 0 {
-                    return Err(LinkError::Closed);
-                }
-                let (o, e) = (splitter.oversize(), splitter.empty());
-                splitter.push(&chunk[..n], pending);
-                bump(&c.dropped_oversize, splitter.oversize() - o);
-                bump(&c.dropped_empty, splitter.empty() - e);
-            },
+            Rx::Udp(u) => u
+                .recv(c, self.max_frame)
+                .await
+                .map(|(f, src)| (f, Some(src))),
+            Rx::Stream(st) => st.recv(c).await.map(|f| (f, None)),
         }
     }
 }

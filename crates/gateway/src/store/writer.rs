@@ -4,8 +4,8 @@
 //! acks) is committed before its reply is sent, or within `batch_interval` at the latest.
 //!
 //! This module owns the channel protocol ([`StoreMsg`]), the thread loop and the transaction
-//! and savepoint discipline; what each record writes is in [`ingest`] (samples, losses),
-//! [`nodes`] (node status, boot epochs, active parameter versions) and [`pushes`] (parameter
+//! and savepoint discipline; what each record writes is in `ingest` (samples, losses),
+//! `nodes` (node status, boot epochs, active parameter versions) and `pushes` (parameter
 //! sets, pushes, acknowledgements).
 
 use std::collections::HashMap;
