@@ -19,14 +19,9 @@ pub const DEFAULT_HTTP_BIND: &str = "127.0.0.1:7700";
 /// Errors in a configuration file.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{path}: {source}")]
-    Read {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("{path}: {message}")]
-    Parse { path: PathBuf, message: String },
+    /// The file cannot be read or does not parse (names the file).
+    #[error(transparent)]
+    File(#[from] borelink_config::FileError),
     #[error("{path}: {message}")]
     Invalid { path: PathBuf, message: String },
 }
@@ -110,11 +105,15 @@ const MAX_SECONDS: f64 = 365.0 * 86_400.0;
 
 fn check_seconds(name: &str, v: Option<f64>) -> Result<(), String> {
     match v {
-        Some(x) if !(x.is_finite() && x > 0.0 && x <= MAX_SECONDS) => Err(format!(
-            "{name} must be a number of seconds in (0, {MAX_SECONDS}], got {x}"
-        )),
-        _ => Ok(()),
+        Some(x) => borelink_config::check::seconds(name, x, MAX_SECONDS)
+            .map(drop)
+            .map_err(|e| e.to_string()),
+        None => Ok(()),
     }
+}
+
+fn nonzero<T: Default + PartialEq>(name: &str, v: Option<T>) -> Result<(), String> {
+    borelink_config::check::nonzero(name, v).map_err(|e| e.to_string())
 }
 
 /// `[expect]`: what the operator expects; deviations are flagged in the API and logs.
@@ -128,19 +127,12 @@ pub struct Expectations {
 impl GatewayFileConfig {
     /// Reads and validates a file.
     pub fn load(path: &Path) -> Result<GatewayFileConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::parse(&text, path)
+        Self::parse(&borelink_config::read_text(path)?, path)
     }
 
     /// Parses and validates TOML text; `path` only names the source in errors.
     pub fn parse(text: &str, path: &Path) -> Result<GatewayFileConfig, ConfigError> {
-        let cfg: GatewayFileConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            path: path.to_path_buf(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let cfg: GatewayFileConfig = borelink_config::parse_toml(text, path)?;
         cfg.validate().map_err(|message| ConfigError::Invalid {
             path: path.to_path_buf(),
             message,
@@ -162,9 +154,7 @@ impl GatewayFileConfig {
         check_seconds("protocol.push_deadline_s", p.push_deadline_s)?;
         check_seconds("protocol.push_retry_interval_s", p.push_retry_interval_s)?;
         check_seconds("store.batch_interval_s", Some(self.store.batch_interval_s))?;
-        if p.link_bit_rate_bps == Some(0) {
-            return Err("protocol.link_bit_rate_bps must be > 0".into());
-        }
+        nonzero("protocol.link_bit_rate_bps", p.link_bit_rate_bps)?;
         let sizes = [
             (
                 "protocol.reorder_capacity_samples",
@@ -177,9 +167,7 @@ impl GatewayFileConfig {
             ("protocol.push_capacity", p.push_capacity),
         ];
         for (name, v) in sizes {
-            if v == Some(0) {
-                return Err(format!("{name} must be > 0"));
-            }
+            nonzero(name, v)?;
         }
         if let Some(b) = p.e2e_ack_budget_percent {
             if b == 0 || b > 100 {
@@ -188,12 +176,8 @@ impl GatewayFileConfig {
                 ));
             }
         }
-        if self.store.batch_samples == 0 {
-            return Err("store.batch_samples must be > 0".into());
-        }
-        if self.expect.sample_rate_hz == Some(0) {
-            return Err("expect.sample_rate_hz must be > 0".into());
-        }
+        nonzero("store.batch_samples", Some(self.store.batch_samples))?;
+        nonzero("expect.sample_rate_hz", self.expect.sample_rate_hz)?;
         Ok(())
     }
 

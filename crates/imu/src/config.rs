@@ -3,6 +3,7 @@
 //! error model per triad with MPU-9255-class defaults for every omitted key, the temperature
 //! profile, and validation. Every key is documented in `docs/media.md`.
 
+use borelink_config::check;
 use serde::{Deserialize, Serialize};
 
 use crate::rig::{Pose, Rotation};
@@ -31,6 +32,12 @@ fn invalid(key: impl Into<String>, reason: impl Into<String>) -> ConfigError {
     ConfigError::Invalid {
         key: key.into(),
         reason: reason.into(),
+    }
+}
+
+impl From<borelink_config::Invalid> for ConfigError {
+    fn from(e: borelink_config::Invalid) -> Self {
+        invalid(e.key, e.reason)
     }
 }
 
@@ -255,12 +262,8 @@ impl TriadModel {
         if !all_finite {
             return Err(invalid(triad, "m, b, mt and bt must be finite numbers"));
         }
-        if !(self.noise_density.is_finite() && self.noise_density >= 0.0) {
-            return Err(invalid(format!("{triad}.noise_density"), "must be >= 0"));
-        }
-        if !(self.bias_walk.is_finite() && self.bias_walk >= 0.0) {
-            return Err(invalid(format!("{triad}.bias_walk"), "must be >= 0"));
-        }
+        check::non_negative(&format!("{triad}.noise_density"), self.noise_density)?;
+        check::non_negative(&format!("{triad}.bias_walk"), self.bias_walk)?;
         Ok(())
     }
 }
@@ -281,15 +284,11 @@ impl SimulatedConfig {
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= MAX_RATE_HZ) {
             return Err(invalid("rate_hz", format!("must be in (0, {MAX_RATE_HZ}]")));
         }
-        if !(self.gravity.is_finite() && self.gravity > 0.0) {
-            return Err(invalid("gravity", "must be > 0"));
-        }
+        check::positive("gravity", self.gravity)?;
         if !self.t0_c.is_finite() {
             return Err(invalid("t0_c", "must be finite"));
         }
-        if !(self.temp_noise_c.is_finite() && self.temp_noise_c >= 0.0) {
-            return Err(invalid("temp_noise_c", "must be >= 0"));
-        }
+        check::non_negative("temp_noise_c", self.temp_noise_c)?;
         self.accel_model().validate("accel")?;
         self.gyro_model().validate("gyro")?;
         self.temperature.validate()?;
@@ -375,9 +374,7 @@ impl TemperatureProfile {
                 amplitude_c,
                 period_s,
             } => {
-                if !(period_s.is_finite() && period_s > 0.0) {
-                    return Err(invalid("temperature.period_s", "must be > 0"));
-                }
+                check::positive("temperature.period_s", period_s)?;
                 mean_c.is_finite() && amplitude_c.is_finite()
             }
         };

@@ -4,6 +4,7 @@
 
 use std::net::SocketAddr;
 
+use borelink_config::check;
 use serde::{Deserialize, Serialize};
 
 use crate::{LinkError, DEFAULT_MAX_FRAME};
@@ -210,27 +211,20 @@ impl Impairment {
 
     /// Check the values.
     pub fn validate(&self) -> Result<(), LinkError> {
+        let config = |e: borelink_config::Invalid| LinkError::Config(e.to_string());
         for (name, p) in [
-            ("loss", self.loss),
-            ("corrupt", self.corrupt),
-            ("duplicate", self.duplicate),
+            ("impairment.loss", self.loss),
+            ("impairment.corrupt", self.corrupt),
+            ("impairment.duplicate", self.duplicate),
         ] {
-            if !(0.0..=1.0).contains(&p) {
-                return Err(LinkError::Config(format!(
-                    "impairment.{name} = {p} is not a probability in [0, 1]"
-                )));
-            }
+            check::probability(name, p).map_err(config)?;
         }
         for (name, v) in [
-            ("delay_ms", self.delay_ms),
-            ("jitter_ms", self.jitter_ms),
-            ("rate_bps", self.rate_bps),
+            ("impairment.delay_ms", self.delay_ms),
+            ("impairment.jitter_ms", self.jitter_ms),
+            ("impairment.rate_bps", self.rate_bps),
         ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(LinkError::Config(format!(
-                    "impairment.{name} = {v} must be finite and >= 0"
-                )));
-            }
+            check::non_negative(name, v).map_err(config)?;
         }
         if self.delay_ms > crate::impair::MAX_DELAY_MS
             || self.jitter_ms > crate::impair::MAX_DELAY_MS

@@ -22,14 +22,9 @@ use crate::validate::DEFAULT_MAX_CONDITION_NUMBER;
 /// A config that cannot be used; the message names the file and key.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{path}: {source}")]
-    Read {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("{path}: {message}")]
-    Parse { path: PathBuf, message: String },
+    /// The file cannot be read or does not parse (names the file).
+    #[error(transparent)]
+    File(#[from] borelink_config::FileError),
     #[error("config key `{key}`: {reason}")]
     Invalid { key: String, reason: String },
 }
@@ -38,6 +33,12 @@ fn invalid(key: impl Into<String>, reason: impl Into<String>) -> ConfigError {
     ConfigError::Invalid {
         key: key.into(),
         reason: reason.into(),
+    }
+}
+
+impl From<borelink_config::Invalid> for ConfigError {
+    fn from(e: borelink_config::Invalid) -> Self {
+        invalid(e.key, e.reason)
     }
 }
 
@@ -135,36 +136,23 @@ pub struct NodeConfig {
 }
 
 fn secs(key: &str, v: f64) -> Result<Duration, ConfigError> {
-    if v.is_finite() && v > 0.0 && v <= 86_400.0 {
-        Ok(Duration::from_secs_f64(v))
-    } else {
-        Err(invalid(key, "must be a number of seconds in (0, 86400]"))
-    }
+    Ok(borelink_config::check::seconds(key, v, 86_400.0)?)
 }
 
 impl NodeConfig {
     /// Reads, parses and validates a config file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let cfg = Self::parse(&text).map_err(|e| match e {
-            ConfigError::Parse { message, .. } => ConfigError::Parse {
-                path: path.to_path_buf(),
-                message,
-            },
-            other => other,
-        })?;
-        Ok(cfg)
+        Self::parse_named(&borelink_config::read_text(path)?, path)
     }
 
     /// Parses and validates config text.
     pub fn parse(text: &str) -> Result<Self, ConfigError> {
-        let cfg: NodeConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            path: PathBuf::from("<config>"),
-            message: e.to_string(),
-        })?;
+        Self::parse_named(text, Path::new("<config>"))
+    }
+
+    /// Parses and validates config text; `path` only names the source in errors.
+    fn parse_named(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let cfg: NodeConfig = borelink_config::parse_toml(text, path)?;
         cfg.validate()?;
         Ok(cfg)
     }

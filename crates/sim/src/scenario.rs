@@ -276,17 +276,11 @@ pub fn us(s: f64) -> u64 {
 }
 
 fn check_time(what: &str, v: f64) -> Result<(), ScenarioError> {
-    if !v.is_finite() || v < 0.0 {
-        return invalid(format!("{what} must be a finite number >= 0, got {v}"));
-    }
-    Ok(())
+    borelink_config::check::non_negative(what, v).map_err(|e| ScenarioError::Invalid(e.to_string()))
 }
 
 fn check_prob(what: &str, v: f64) -> Result<(), ScenarioError> {
-    if !v.is_finite() || !(0.0..=1.0).contains(&v) {
-        return invalid(format!("{what} must be in [0, 1], got {v}"));
-    }
-    Ok(())
+    borelink_config::check::probability(what, v).map_err(|e| ScenarioError::Invalid(e.to_string()))
 }
 
 impl Scenario {
