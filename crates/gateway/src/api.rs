@@ -1,6 +1,10 @@
 //! The gateway's HTTP API (axum): node list, parameter pushes and Prometheus metrics.
 //!
-//! Routes (all JSON except `/metrics`; errors are `{"error": message}` with a 4xx/5xx code):
+//! The request and response types and the paths are the contract crate's (`borelink_api`),
+//! shared with every client; this module routes, checks and answers.
+//!
+//! Routes (all JSON except `/metrics`; errors are `{"error": message}` with a 4xx/5xx code,
+//! plus `"reason"` on a 422 refusal by content, see [`ApiError::refused`]):
 //! - `GET  /api/v1/nodes`               the string in depth order
 //! - `GET  /api/v1/nodes/{id}`          one node
 //! - `POST /api/v1/nodes/{id}/params`   sign and push a parameter set -> 202 `{push_id, ...}`
@@ -15,11 +19,12 @@ use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
+use borelink_api::{route, ErrorBody, NodeInfo, NodeList, PushAccepted, PushInfo, RateCheck};
 use borelink_keys::SigningKey;
-use borelink_proto::{NodeId, ParamBody, ParamSet, Triad, MAX_SENSORS_PER_NODE};
-use serde::Deserialize;
-use serde_json::{json, Value};
+use borelink_proto::{NodeId, ParamBody, ParamSet, RejectReason, MAX_SENSORS_PER_NODE};
 use tokio::sync::mpsc;
+
+pub use borelink_api::{PushRequest, DEFAULT_REF_TEMP_C, PARAM_FILE_FORMAT};
 
 use crate::metrics::{self, RuntimeMetrics};
 use crate::store::{unix_ms, StoreError, StoreHandle, StoreReader};
@@ -87,18 +92,33 @@ impl ApiState {
     }
 }
 
-/// An error answer: status code + `{"error": message}`.
+/// An error answer: status code + [`ErrorBody`] (`{"error": message}`, and `"reason"` when
+/// refused by content).
 #[derive(Debug)]
 pub struct ApiError {
     status: StatusCode,
-    message: String,
+    body: ErrorBody,
 }
 
 impl ApiError {
     fn new(status: StatusCode, message: impl Into<String>) -> Self {
         ApiError {
             status,
-            message: message.into(),
+            body: ErrorBody {
+                error: message.into(),
+                reason: None,
+            },
+        }
+    }
+    /// HTTP 422 `{"error": message, "reason": reason.as_str()}`: a set the target node would
+    /// refuse by content, refused before signing with the node's own reason name.
+    pub fn refused(reason: RejectReason, message: impl Into<String>) -> Self {
+        ApiError {
+            status: StatusCode::UNPROCESSABLE_ENTITY,
+            body: ErrorBody {
+                error: message.into(),
+                reason: Some(reason.as_str().to_string()),
+            },
         }
     }
     fn bad_request(message: impl Into<String>) -> Self {
@@ -114,18 +134,18 @@ impl ApiError {
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        (self.status, Json(json!({ "error": self.message }))).into_response()
+        (self.status, Json(self.body)).into_response()
     }
 }
 
 /// The API router.
 pub fn router(state: ApiState) -> Router {
     Router::new()
-        .route("/api/v1/nodes", get(list_nodes))
-        .route("/api/v1/nodes/{id}", get(get_node))
-        .route("/api/v1/nodes/{id}/params", post(post_params))
-        .route("/api/v1/pushes/{id}", get(get_push))
-        .route("/metrics", get(get_metrics))
+        .route(route::NODES, get(list_nodes))
+        .route(route::NODE, get(get_node))
+        .route(route::NODE_PARAMS, post(post_params))
+        .route(route::PUSH, get(get_push))
+        .route(route::METRICS, get(get_metrics))
         .fallback(|| async { ApiError::not_found("no such endpoint") })
         .method_not_allowed_fallback(|| async {
             ApiError::new(
@@ -146,34 +166,77 @@ fn parse_node_id(s: &str) -> Result<NodeId, ApiError> {
     }
 }
 
-fn node_json(row: &crate::store::NodeRow, expected: Option<u16>) -> Value {
-    let mut v = serde_json::to_value(row).unwrap_or(Value::Null);
-    if let (Some(exp), Value::Object(map)) = (expected, &mut v) {
-        map.insert("expected_rate_hz".into(), json!(exp));
-        map.insert(
-            "rate_mismatch".into(),
-            json!(row.rate_hz.is_some_and(|r| r != exp)),
-        );
+/// The contract's node object: the store's row, plus the rate check when a rate is expected.
+fn node_info(row: crate::store::NodeRow, expected: Option<u16>) -> NodeInfo {
+    let rate_check = expected.map(|exp| RateCheck {
+        expected_rate_hz: exp,
+        rate_mismatch: row.rate_hz.is_some_and(|r| r != exp),
+    });
+    NodeInfo {
+        id: row.id,
+        boot_epoch: row.boot_epoch,
+        parent: row.parent,
+        hops: row.hops,
+        rank: row.rank,
+        link_quality_pct: row.link_quality_pct,
+        first_seen_ms: row.first_seen_ms,
+        last_seen_ms: row.last_seen_ms,
+        last_seen_s: row.last_seen_s,
+        uptime_s: row.uptime_s,
+        queue_bytes: row.queue_bytes,
+        frames_dropped: row.frames_dropped,
+        rate_hz: row.rate_hz,
+        samples_stored: row.samples_stored,
+        duplicates: row.duplicates,
+        gaps: row.gaps,
+        samples_lost: row.samples_lost,
+        params: row
+            .params
+            .into_iter()
+            .map(|p| borelink_api::ActiveParam {
+                sensor: p.sensor,
+                triad: p.triad,
+                version: p.version,
+                since_ms: p.since_ms,
+                source: p.source,
+            })
+            .collect(),
+        rate_check,
     }
-    v
 }
 
-async fn list_nodes(State(st): State<ApiState>) -> Result<Json<Value>, ApiError> {
+fn push_info(p: crate::store::PushRow) -> PushInfo {
+    PushInfo {
+        id: p.id,
+        node: p.node,
+        sensor: p.sensor,
+        triad: p.triad,
+        version: p.version,
+        state: p.state,
+        reason: p.reason,
+        attempts: p.attempts,
+        created_ms: p.created_ms,
+        updated_ms: p.updated_ms,
+        finished_ms: p.finished_ms,
+    }
+}
+
+async fn list_nodes(State(st): State<ApiState>) -> Result<Json<NodeList>, ApiError> {
     let now = unix_ms();
     let rows = st.read(move |r| r.nodes(now)).await?;
     let exp = st.inner.expected_rate_hz;
-    let nodes: Vec<Value> = rows.iter().map(|n| node_json(n, exp)).collect();
-    Ok(Json(json!({ "nodes": nodes, "now_ms": now })))
+    let nodes = rows.into_iter().map(|n| node_info(n, exp)).collect();
+    Ok(Json(NodeList { nodes, now_ms: now }))
 }
 
 async fn get_node(
     State(st): State<ApiState>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<NodeInfo>, ApiError> {
     let id = parse_node_id(&id)?;
     let now = unix_ms();
     match st.read(move |r| r.node(id, now)).await? {
-        Some(row) => Ok(Json(node_json(&row, st.inner.expected_rate_hz))),
+        Some(row) => Ok(Json(node_info(row, st.inner.expected_rate_hz))),
         None => Err(ApiError::not_found(format!("unknown node {id}"))),
     }
 }
@@ -181,12 +244,12 @@ async fn get_node(
 async fn get_push(
     State(st): State<ApiState>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<PushInfo>, ApiError> {
     let id: i64 = id
         .parse()
         .map_err(|_| ApiError::not_found(format!("unknown push {id:?}")))?;
     match st.read(move |r| r.push(id)).await? {
-        Some(p) => Ok(Json(serde_json::to_value(p).unwrap_or(Value::Null))),
+        Some(p) => Ok(Json(push_info(p))),
         None => Err(ApiError::not_found(format!("unknown push {id}"))),
     }
 }
@@ -208,51 +271,6 @@ async fn get_metrics(State(st): State<ApiState>) -> Result<Response, ApiError> {
         body,
     )
         .into_response())
-}
-
-/// Body of `POST /api/v1/nodes/{id}/params`.
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PushRequest {
-    pub sensor: u8,
-    /// `accel` or `gyro`.
-    pub triad: String,
-    /// Explicit version (must exceed every version known); default: highest known + 1.
-    #[serde(default)]
-    pub version: Option<u64>,
-    pub m: [[f64; 3]; 3],
-    pub b: [f64; 3],
-    #[serde(default)]
-    pub m_per_c: [[f64; 3]; 3],
-    #[serde(default)]
-    pub b_per_c: [f64; 3],
-    #[serde(default = "default_ref_temp")]
-    pub ref_temp_c: f64,
-    /// Accepted so a parameter file (`borelink solve --output`) converted to JSON can be
-    /// posted as it is: must be `borelink-params/1` when present.
-    #[serde(default)]
-    pub format: Option<String>,
-    /// The parameter file's provenance table: informational, ignored.
-    #[serde(default)]
-    pub provenance: Option<Value>,
-}
-
-/// The parameter-file format tag the API accepts in `format`.
-pub const PARAM_FILE_FORMAT: &str = "borelink-params/1";
-
-/// Reference temperature when a request names none (only matters with temperature terms).
-pub const DEFAULT_REF_TEMP_C: f64 = 25.0;
-
-fn default_ref_temp() -> f64 {
-    DEFAULT_REF_TEMP_C
-}
-
-pub fn parse_triad(s: &str) -> Option<Triad> {
-    match s {
-        "accel" => Some(Triad::Accel),
-        "gyro" => Some(Triad::Gyro),
-        _ => None,
-    }
 }
 
 /// Narrows to f32 (the wire type) and checks every value stays finite.
@@ -298,7 +316,7 @@ async fn post_params(
             "unsupported format {f:?} (expected {PARAM_FILE_FORMAT:?})"
         )));
     }
-    let triad = parse_triad(&req.triad).ok_or_else(|| {
+    let triad = req.triad().ok_or_else(|| {
         ApiError::bad_request(format!(
             "bad triad {:?}: expected \"accel\" or \"gyro\"",
             req.triad
@@ -396,15 +414,15 @@ async fn post_params(
         version,
         "parameter push started"
     );
-    let answer = json!({
-        "push_id": push_id,
-        "node": target,
-        "sensor": sensor,
-        "triad": triad_name,
-        "version": version,
-        "key_id": borelink_keys::hex(&borelink_keys::key_id(&st.inner.key.verifying_key())),
-        "state": "pending",
-    });
+    let answer = PushAccepted {
+        push_id,
+        node: target,
+        sensor,
+        triad,
+        version,
+        key_id: borelink_keys::hex(&borelink_keys::key_id(&st.inner.key.verifying_key())),
+        state: "pending".into(),
+    };
     Ok((StatusCode::ACCEPTED, Json(answer)).into_response())
 }
 

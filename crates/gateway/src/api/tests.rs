@@ -6,6 +6,7 @@ use axum::body::Body;
 use axum::http::Request;
 use borelink_proto::{NodeStatus, SensorStatus};
 use http_body_util::BodyExt;
+use serde_json::{json, Value};
 use tower::ServiceExt;
 
 struct Fixture {
@@ -363,4 +364,29 @@ async fn metrics_are_prometheus_text() {
         );
     }
     assert!(body.contains("borelink_node_last_seen_timestamp_seconds{node=\"2\"} "));
+}
+
+/// The error answers of the contract: a plain one is `{"error"}` only; a refusal by content
+/// is HTTP 422 with the node's reason name beside the message.
+#[tokio::test]
+async fn errors_are_the_contract_error_body_and_refusals_carry_the_reason() {
+    async fn parts(e: ApiError) -> (StatusCode, Value) {
+        let r = e.into_response();
+        let status = r.status();
+        let bytes = r.into_body().collect().await.unwrap().to_bytes();
+        (status, serde_json::from_slice(&bytes).unwrap())
+    }
+    let (code, body) = parts(ApiError::not_found("unknown node 9")).await;
+    assert_eq!(code, StatusCode::NOT_FOUND);
+    assert_eq!(body, json!({"error": "unknown node 9"}));
+    let (code, body) = parts(ApiError::refused(
+        RejectReason::IllConditioned,
+        "condition number 1e9 above the node's limit 1000",
+    ))
+    .await;
+    assert_eq!(code, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(
+        body,
+        json!({"error": "condition number 1e9 above the node's limit 1000", "reason": "ill_conditioned"})
+    );
 }

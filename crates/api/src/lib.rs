@@ -1,0 +1,220 @@
+//! The gateway's HTTP API contract: every route's path and the serde types of its request
+//! and response bodies, shared by the gateway (`borelink_gateway::api`, the server) and
+//! every client (`borelink push`, `status`, `demo`). Types only: no HTTP client, no runtime.
+//! The JSON documented in `docs/operations.md` ("HTTP API") is what these types write.
+//!
+//! Errors are [`ErrorBody`] (`{"error": message}`, plus `"reason"` when the gateway refuses a
+//! parameter set by content, HTTP 422). A new endpoint (e.g. the calibration service's) adds
+//! its path to [`route`] and its request/response types here, with a JSON shape test.
+#![forbid(unsafe_code)]
+
+use borelink_proto::{NodeId, Triad};
+use serde::{Deserialize, Serialize};
+
+/// Route paths: the patterns the server routes (axum `{id}` captures) and the functions
+/// clients build concrete paths with.
+pub mod route {
+    use borelink_proto::NodeId;
+
+    /// `GET`: the string in depth order ([`super::NodeList`]).
+    pub const NODES: &str = "/api/v1/nodes";
+    /// `GET`: one node ([`super::NodeInfo`]).
+    pub const NODE: &str = "/api/v1/nodes/{id}";
+    /// `POST` [`super::PushRequest`]: sign and push a parameter set (202
+    /// [`super::PushAccepted`]).
+    pub const NODE_PARAMS: &str = "/api/v1/nodes/{id}/params";
+    /// `GET`: where a push stands ([`super::PushInfo`]).
+    pub const PUSH: &str = "/api/v1/pushes/{id}";
+    /// `GET`: Prometheus text format (not JSON).
+    pub const METRICS: &str = "/metrics";
+
+    /// [`NODE`] for `id`.
+    pub fn node(id: NodeId) -> String {
+        format!("{NODES}/{id}")
+    }
+
+    /// [`NODE_PARAMS`] for `id`.
+    pub fn node_params(id: NodeId) -> String {
+        format!("{NODES}/{id}/params")
+    }
+
+    /// [`PUSH`] for `id`.
+    pub fn push(id: i64) -> String {
+        format!("/api/v1/pushes/{id}")
+    }
+}
+
+/// The parameter-file format tag a [`PushRequest`] may carry in `format`.
+pub const PARAM_FILE_FORMAT: &str = "borelink-params/1";
+
+/// Reference temperature when a request names none (only matters with temperature terms).
+pub const DEFAULT_REF_TEMP_C: f64 = 25.0;
+
+fn default_ref_temp() -> f64 {
+    DEFAULT_REF_TEMP_C
+}
+
+/// Every error answer: `{"error": message}`, with `"reason"` (a stable
+/// `RejectReason::as_str()` name such as `ill_conditioned`) only on HTTP 422, when the
+/// gateway refuses a set its target node would refuse by content.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ErrorBody {
+    pub error: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+}
+
+/// Body of `POST /api/v1/nodes/{id}/params`. Unknown keys are refused.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PushRequest {
+    pub sensor: u8,
+    /// `accel` or `gyro` (kept as text so the gateway names a bad value in its own words).
+    pub triad: String,
+    /// Explicit version (must exceed every version known); default: highest known + 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub version: Option<u64>,
+    pub m: [[f64; 3]; 3],
+    pub b: [f64; 3],
+    #[serde(default)]
+    pub m_per_c: [[f64; 3]; 3],
+    #[serde(default)]
+    pub b_per_c: [f64; 3],
+    #[serde(default = "default_ref_temp")]
+    pub ref_temp_c: f64,
+    /// Accepted so a parameter file (`borelink solve --output`) converted to JSON can be
+    /// posted as it is: must be [`PARAM_FILE_FORMAT`] when present.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub format: Option<String>,
+    /// The parameter file's provenance table: informational, ignored.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<serde_json::Value>,
+}
+
+impl PushRequest {
+    /// A request for constant parameters `m`, `b` (no temperature terms, default reference
+    /// temperature, the gateway picks the version).
+    pub fn new(sensor: u8, triad: Triad, m: [[f64; 3]; 3], b: [f64; 3]) -> PushRequest {
+        PushRequest {
+            sensor,
+            triad: triad.as_str().to_string(),
+            version: None,
+            m,
+            b,
+            m_per_c: [[0.0; 3]; 3],
+            b_per_c: [0.0; 3],
+            ref_temp_c: DEFAULT_REF_TEMP_C,
+            format: None,
+            provenance: None,
+        }
+    }
+
+    /// The triad named, if it is one.
+    pub fn triad(&self) -> Option<Triad> {
+        self.triad.parse().ok()
+    }
+}
+
+/// 202 answer to a [`PushRequest`]: the push is stored and pending.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PushAccepted {
+    pub push_id: i64,
+    pub node: NodeId,
+    pub sensor: u8,
+    pub triad: Triad,
+    pub version: u64,
+    /// Hex id of the key that signed the set.
+    pub key_id: String,
+    /// Always `pending` in this answer.
+    pub state: String,
+}
+
+/// `GET /api/v1/pushes/{id}`: a push as stored.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PushInfo {
+    pub id: i64,
+    pub node: NodeId,
+    pub sensor: u8,
+    pub triad: String,
+    pub version: u64,
+    /// `pending`, `applied`, `rejected` or `failed`.
+    pub state: String,
+    /// Why it was rejected (the node's reason name) or failed.
+    pub reason: Option<String>,
+    pub attempts: u32,
+    pub created_ms: i64,
+    pub updated_ms: i64,
+    pub finished_ms: Option<i64>,
+}
+
+/// One parameter version active at a node.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ActiveParam {
+    pub sensor: u8,
+    pub triad: String,
+    pub version: u64,
+    /// Unix ms when the gateway learned it became active.
+    pub since_ms: i64,
+    /// How the gateway learned it: `ack`, `status` or `samples`.
+    pub source: String,
+}
+
+/// Present on a node when the gateway's config sets `[expect] sample_rate_hz`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RateCheck {
+    pub expected_rate_hz: u16,
+    /// The node's last batch rate differs from the expected one.
+    pub rate_mismatch: bool,
+}
+
+/// `GET /api/v1/nodes/{id}` (and each entry of [`NodeList`]): a node as the gateway sees it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NodeInfo {
+    pub id: NodeId,
+    pub boot_epoch: u32,
+    pub parent: Option<NodeId>,
+    pub hops: Option<u8>,
+    pub rank: Option<u16>,
+    /// Acknowledged share of data transmissions to its parent, percent (from its last status).
+    pub link_quality_pct: Option<f64>,
+    pub first_seen_ms: i64,
+    pub last_seen_ms: i64,
+    /// Seconds since the node was last heard, at the time of the query.
+    pub last_seen_s: f64,
+    pub uptime_s: Option<u32>,
+    pub queue_bytes: Option<u32>,
+    pub frames_dropped: Option<u32>,
+    /// Nominal sample rate of its last batch, Hz.
+    pub rate_hz: Option<u16>,
+    pub samples_stored: u64,
+    pub duplicates: u64,
+    /// Number of loss records (gaps declared lost for good) that add lost samples.
+    pub gaps: u64,
+    /// Distinct samples in those gaps.
+    pub samples_lost: u64,
+    pub params: Vec<ActiveParam>,
+    /// `expected_rate_hz` and `rate_mismatch`, only with an expected rate configured.
+    #[serde(flatten, default, skip_serializing_if = "Option::is_none")]
+    pub rate_check: Option<RateCheck>,
+}
+
+impl NodeInfo {
+    /// The version active at (`sensor`, `triad`), if the gateway knows one.
+    pub fn active_version(&self, sensor: u8, triad: Triad) -> Option<u64> {
+        self.params
+            .iter()
+            .find(|p| p.sensor == sensor && p.triad == triad.as_str())
+            .map(|p| p.version)
+    }
+}
+
+/// `GET /api/v1/nodes`: every node heard, in depth order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NodeList {
+    pub nodes: Vec<NodeInfo>,
+    /// The gateway's clock at the query (Unix ms).
+    pub now_ms: i64,
+}
+
+#[cfg(test)]
+mod tests;
