@@ -8,19 +8,22 @@
 //! SIGINT/SIGTERM or the end of `--duration` stop everything; see `docs/demo.md`.
 
 mod config;
-mod http;
 mod procs;
 mod summary;
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
-use std::net::{SocketAddr, TcpStream};
+use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use borelink_api::NodeInfo;
+use borelink_proto::Triad;
 use serde_json::Value;
+
+use crate::client::BlockingClient;
 
 use config::{Impairment, NodePlan, Plan};
 use procs::Children;
@@ -203,31 +206,9 @@ fn corrected_error_mg(node: &NodePlan, samples: usize) -> anyhow::Result<(f64, u
     Ok((err / (config::GRAVITY / 1000.0), version))
 }
 
-fn api_nodes(http: SocketAddr) -> anyhow::Result<BTreeMap<u16, Value>> {
-    let r = http::get(http, "/api/v1/nodes", HTTP_TIMEOUT)?;
-    if r.status != 200 {
-        bail!(
-            "GET /api/v1/nodes: HTTP {}: {}",
-            r.status,
-            r.error_message()
-        );
-    }
-    let v = r.json()?;
-    let mut out = BTreeMap::new();
-    for n in v["nodes"].as_array().map(Vec::as_slice).unwrap_or(&[]) {
-        if let Some(id) = n["id"].as_u64().and_then(|i| u16::try_from(i).ok()) {
-            out.insert(id, n.clone());
-        }
-    }
-    Ok(out)
-}
-
-fn active_accel_version(node: &Value) -> Option<u64> {
-    node["params"]
-        .as_array()?
-        .iter()
-        .find(|p| p["sensor"] == 0 && p["triad"] == "accel")
-        .and_then(|p| p["version"].as_u64())
+fn api_nodes(api: &BlockingClient) -> anyhow::Result<BTreeMap<u16, NodeInfo>> {
+    let list = api.nodes()?;
+    Ok(list.nodes.into_iter().map(|n| (n.id, n)).collect())
 }
 
 /// Per-node progress of the run.
@@ -253,35 +234,19 @@ impl Progress {
     }
 }
 
-fn push_truth(http: SocketAddr, node: &NodePlan, p: &mut Progress) -> anyhow::Result<()> {
-    let path = format!("/api/v1/nodes/{}/params", node.id);
-    let r = http::post_json(http, &path, &Plan::push_body(node), HTTP_TIMEOUT)?;
-    if r.status != 202 && r.status != 200 {
-        bail!("POST {path}: HTTP {}: {}", r.status, r.error_message());
-    }
-    let v = r.json()?;
-    p.push_id = v["push_id"].as_i64();
-    p.push_version = v["version"].as_u64();
-    p.push_state = v["state"].as_str().map(str::to_string);
-    if p.push_id.is_none() {
-        bail!("POST {path}: answer has no push_id: {}", r.body);
-    }
+fn push_truth(api: &BlockingClient, node: &NodePlan, p: &mut Progress) -> anyhow::Result<()> {
+    let accepted = api.push_params(node.id, &Plan::push_body(node))?;
+    p.push_id = Some(accepted.push_id);
+    p.push_version = Some(accepted.version);
+    p.push_state = Some(accepted.state);
     Ok(())
 }
 
-fn poll_push(http: SocketAddr, node: &NodePlan, p: &mut Progress) -> anyhow::Result<()> {
+fn poll_push(api: &BlockingClient, node: &NodePlan, p: &mut Progress) -> anyhow::Result<()> {
     let Some(id) = p.push_id else { return Ok(()) };
-    let r = http::get(http, &format!("/api/v1/pushes/{id}"), HTTP_TIMEOUT)?;
-    if r.status != 200 {
-        bail!(
-            "GET /api/v1/pushes/{id}: HTTP {}: {}",
-            r.status,
-            r.error_message()
-        );
-    }
-    let v = r.json()?;
-    p.push_state = v["state"].as_str().map(str::to_string);
-    p.push_reason = v["reason"].as_str().map(str::to_string);
+    let push = api.push(id)?;
+    p.push_state = Some(push.state);
+    p.push_reason = push.reason;
     if p.push_state.as_deref() == Some("applied") && p.after_mg.is_none() {
         let (err, version) = corrected_error_mg(node, 10)?;
         if Some(version) == p.push_version {
@@ -406,6 +371,7 @@ fn supervise(
     )?;
     let mut problems = Vec::new();
     let mut ended_by = "duration";
+    let api = BlockingClient::new(&format!("http://{}", plan.gateway_http), HTTP_TIMEOUT)?;
     // Wait for the API.
     let api_deadline = Instant::now() + GATEWAY_START;
     loop {
@@ -416,9 +382,7 @@ fn supervise(
                 procs::log_tail(log, 20)
             );
         }
-        if http::get(plan.gateway_http, "/api/v1/nodes", HTTP_TIMEOUT)
-            .is_ok_and(|r| r.status == 200)
-        {
+        if api.nodes().is_ok() {
             break;
         }
         if Instant::now() > api_deadline || procs::stop_requested() {
@@ -460,12 +424,12 @@ fn supervise(
         }
         if last_poll.elapsed() >= Duration::from_millis(500) {
             last_poll = Instant::now();
-            match api_nodes(plan.gateway_http) {
+            match api_nodes(&api) {
                 Ok(seen) => {
                     for n in &plan.nodes {
                         let p = progress.get_mut(&n.id).expect("every node has progress");
                         p.seen |= seen.contains_key(&n.id);
-                        step_node(plan.gateway_http, n, p);
+                        step_node(&api, n, p);
                     }
                 }
                 Err(e) => tracing::warn!(error = %e, "gateway API"),
@@ -474,10 +438,8 @@ fn supervise(
         std::thread::sleep(Duration::from_millis(100));
     }
     // Final figures, with every child still running.
-    let nodes = api_nodes(plan.gateway_http).context("final GET /api/v1/nodes")?;
-    let metrics = http::get(plan.gateway_http, "/metrics", HTTP_TIMEOUT)
-        .map(|r| r.body)
-        .unwrap_or_default();
+    let nodes = api_nodes(&api).context("final GET /api/v1/nodes")?;
+    let metrics = api.metrics().unwrap_or_default();
     let mut s = Summary {
         nodes_expected: plan.nodes.len(),
         duration_s: started.elapsed().as_secs_f64(),
@@ -498,22 +460,21 @@ fn supervise(
     for n in &plan.nodes {
         let p = progress.remove(&n.id).unwrap_or_default();
         let row = nodes.get(&n.id);
-        let u = |k: &str| row.and_then(|r| r[k].as_u64());
         let ns = NodeSummary {
             id: n.id,
             seen: p.seen || row.is_some(),
-            parent: u("parent"),
-            hops: u("hops"),
-            samples_stored: u("samples_stored").unwrap_or(0),
-            samples_lost: u("samples_lost").unwrap_or(0),
-            gaps: u("gaps").unwrap_or(0),
-            duplicates: u("duplicates").unwrap_or(0),
-            frames_dropped: u("frames_dropped").unwrap_or(0),
+            parent: row.and_then(|r| r.parent).map(u64::from),
+            hops: row.and_then(|r| r.hops).map(u64::from),
+            samples_stored: row.map_or(0, |r| r.samples_stored),
+            samples_lost: row.map_or(0, |r| r.samples_lost),
+            gaps: row.map_or(0, |r| r.gaps),
+            duplicates: row.map_or(0, |r| r.duplicates),
+            frames_dropped: row.and_then(|r| r.frames_dropped).map_or(0, u64::from),
             push_id: p.push_id,
             push_state: p.push_state.clone(),
             push_reason: p.push_reason.clone(),
             push_version: p.push_version,
-            active_accel_version: row.and_then(active_accel_version),
+            active_accel_version: row.and_then(|r| r.active_version(0, Triad::Accel)),
             accel_error_before_mg: p.before_mg,
             accel_error_after_mg: p.after_mg,
         };
@@ -553,7 +514,7 @@ fn supervise(
 }
 
 /// Advances one node: measure before, push once seen, follow the push, measure after.
-fn step_node(http: SocketAddr, n: &NodePlan, p: &mut Progress) {
+fn step_node(api: &BlockingClient, n: &NodePlan, p: &mut Progress) {
     if !p.seen || p.finished() {
         return;
     }
@@ -564,7 +525,7 @@ fn step_node(http: SocketAddr, n: &NodePlan, p: &mut Progress) {
                 Err(e) => tracing::debug!(node = n.id, error = %e, "reading before the push"),
             }
         }
-        if let Err(e) = push_truth(http, n, p) {
+        if let Err(e) = push_truth(api, n, p) {
             if !p.push_error_logged {
                 tracing::warn!(node = n.id, error = %e, "push not accepted yet; will retry");
                 p.push_error_logged = true;
@@ -572,7 +533,7 @@ fn step_node(http: SocketAddr, n: &NodePlan, p: &mut Progress) {
         }
         return;
     }
-    if let Err(e) = poll_push(http, n, p) {
+    if let Err(e) = poll_push(api, n, p) {
         tracing::warn!(node = n.id, error = %e, "following the push");
     }
 }
@@ -631,7 +592,7 @@ mod tests {
         )
         .unwrap();
         let n = &plan.nodes[0];
-        let b = Plan::push_body(n);
+        let b = serde_json::to_value(Plan::push_body(n)).unwrap();
         assert_eq!(b["triad"], "accel");
         assert_eq!(b["m"][1][1].as_f64(), Some(n.truth.m[1][1]));
         assert_eq!(b["b_per_c"][2].as_f64(), Some(n.truth.bt[2]));

@@ -3,6 +3,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod client;
 mod demo;
 mod export;
 mod gateway;

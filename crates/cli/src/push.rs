@@ -1,43 +1,34 @@
 //! `borelink push`: send a parameter-set file (what `borelink solve --output` writes) to one
-//! node through a gateway's HTTP API, and with `--wait` follow the push until the node
-//! acknowledges it or it fails. Also holds the small HTTP client `status` shares.
+//! node through a gateway's HTTP API ([`crate::client`]), and with `--wait` follow the push
+//! until the node acknowledges it or it fails. The file's format is checked here (errors
+//! name the file); its values are the gateway's to judge: it refuses, before signing, a set
+//! the node would refuse by content (HTTP 422 with the node's reason name).
 //!
 //! Exit codes: 0 applied (or, without `--wait`, accepted by the gateway); 1 other errors
 //! (bad file or arguments); 3 rejected by the node; 4 failed (deadline passed without an
 //! acknowledgement); 5 still pending when `--timeout` ran out; 6 gateway unreachable (while
 //! waiting: unreachable for longer than `--reconnect-for`, e.g. not restarted);
-//! 7 the gateway refused the request (unknown node, bad values, stale version).
+//! 7 the gateway refused the request (unknown node, bad values, stale version);
+//! 8 the gateway refused the set by content, as the node would (HTTP 422; the reason is
+//! printed, e.g. `ill_conditioned`).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use borelink_calib::{ParamFile, Triad as FileTriad};
-use serde_json::{json, Value};
+use borelink_api::PushRequest;
+use borelink_calib::{ParamFile, ParamFileError, Triad as FileTriad, PARAM_FORMAT};
+use borelink_proto::Triad;
 
-pub const DEFAULT_GATEWAY: &str = "http://127.0.0.1:7700";
+use crate::client::{runtime, Client, ClientError, DEFAULT_GATEWAY, DEFAULT_TIMEOUT};
 
 pub const EXIT_REJECTED: u8 = 3;
 pub const EXIT_FAILED: u8 = 4;
 pub const EXIT_TIMEOUT: u8 = 5;
 pub const EXIT_UNREACHABLE: u8 = 6;
 pub const EXIT_REFUSED: u8 = 7;
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum TriadArg {
-    Accel,
-    Gyro,
-}
-
-impl TriadArg {
-    fn name(self) -> &'static str {
-        match self {
-            TriadArg::Accel => "accel",
-            TriadArg::Gyro => "gyro",
-        }
-    }
-}
+pub const EXIT_REFUSED_BY_CONTENT: u8 = 8;
 
 #[derive(clap::Args)]
 pub struct PushArgs {
@@ -50,9 +41,9 @@ pub struct PushArgs {
     /// Sensor index on that node.
     #[arg(long)]
     sensor: u8,
-    /// Which triad the set corrects.
-    #[arg(long, value_enum)]
-    triad: TriadArg,
+    /// Which triad the set corrects: `accel` or `gyro`.
+    #[arg(long)]
+    triad: Triad,
     /// Explicit version (default: the gateway picks highest known + 1).
     #[arg(long)]
     version: Option<u64>,
@@ -70,129 +61,63 @@ pub struct PushArgs {
     file: PathBuf,
 }
 
-/// Why a request did not get an answer worth reading.
-pub enum HttpFailure {
-    Unreachable(String),
-    Refused(String),
-    Other(anyhow::Error),
-}
-
-pub struct Client {
-    base: String,
-    http: reqwest::Client,
-}
-
-impl Client {
-    pub fn new(base: &str) -> anyhow::Result<Client> {
-        let base = base.trim_end_matches('/').to_string();
-        anyhow::ensure!(
-            base.starts_with("http://") || base.starts_with("https://"),
-            "--gateway must be an http:// URL, got {base:?}"
-        );
-        let http = reqwest::Client::builder()
-            .timeout(Duration::from_secs(10))
-            .build()
-            .context("building the HTTP client")?;
-        Ok(Client { base, http })
-    }
-
-    async fn answer(&self, req: reqwest::RequestBuilder, what: &str) -> Result<Value, HttpFailure> {
-        let resp = req.send().await.map_err(|e| {
-            if e.is_connect() || e.is_timeout() {
-                HttpFailure::Unreachable(format!("gateway {} unreachable: {e}", self.base))
-            } else {
-                HttpFailure::Other(anyhow::anyhow!("{what}: {e}"))
-            }
-        })?;
-        let code = resp.status();
-        let text = resp
-            .text()
-            .await
-            .map_err(|e| HttpFailure::Other(anyhow::anyhow!("{what}: {e}")))?;
-        let body: Value = serde_json::from_str(&text).unwrap_or_else(|_| json!({ "error": text }));
-        if code.is_success() {
-            Ok(body)
-        } else {
-            let msg = body
-                .get("error")
-                .and_then(|e| e.as_str())
-                .unwrap_or("no message")
-                .to_string();
-            Err(HttpFailure::Refused(format!(
-                "{what}: gateway answered {code}: {msg}"
-            )))
-        }
-    }
-
-    pub async fn get(&self, path: &str) -> Result<Value, HttpFailure> {
-        let url = format!("{}{path}", self.base);
-        self.answer(self.http.get(&url), &format!("GET {path}"))
-            .await
-    }
-
-    pub async fn post(&self, path: &str, body: &Value) -> Result<Value, HttpFailure> {
-        let url = format!("{}{path}", self.base);
-        self.answer(self.http.post(&url).json(body), &format!("POST {path}"))
-            .await
-    }
-}
-
-/// Maps a failure to its exit code, printing the message.
-pub fn exit_for(f: HttpFailure) -> anyhow::Result<ExitCode> {
-    match f {
-        HttpFailure::Unreachable(m) => {
-            eprintln!("error: {m}");
+/// Maps a client error to its exit code, printing the message.
+pub fn exit_for(e: ClientError) -> anyhow::Result<ExitCode> {
+    match e {
+        ClientError::Unreachable { .. } => {
+            eprintln!("error: {e}");
             Ok(ExitCode::from(EXIT_UNREACHABLE))
         }
-        HttpFailure::Refused(m) => {
-            eprintln!("error: {m}");
-            Ok(ExitCode::from(EXIT_REFUSED))
-        }
-        HttpFailure::Other(e) => Err(e),
+        ClientError::Status { .. } => match e.refusal_reason() {
+            Some(reason) => {
+                eprintln!(
+                    "error: the gateway refused the parameter set ({reason}), as the node would: {}",
+                    match &e {
+                        ClientError::Status { body, .. } => body.error.as_str(),
+                        _ => "",
+                    }
+                );
+                Ok(ExitCode::from(EXIT_REFUSED_BY_CONTENT))
+            }
+            None => {
+                eprintln!("error: {e}");
+                Ok(ExitCode::from(EXIT_REFUSED))
+            }
+        },
+        ClientError::Other(m) => Err(anyhow::anyhow!(m)),
     }
 }
 
-pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
-}
-
-/// Reads and checks the file; the JSON body for `POST /api/v1/nodes/{id}/params`.
-fn request_body(args: &PushArgs) -> anyhow::Result<Value> {
-    let text = std::fs::read_to_string(&args.file)
-        .with_context(|| format!("reading {}", args.file.display()))?;
-    let file =
-        ParamFile::from_toml_str(&text).with_context(|| format!("{}", args.file.display()))?;
-    file.validate(borelink_calib::model::DEFAULT_MAX_CONDITION)
-        .with_context(|| format!("{}", args.file.display()))?;
+/// Reads the file and checks its format (not its values: the gateway judges those); the
+/// request for `POST /api/v1/nodes/{id}/params`.
+fn request_body(args: &PushArgs) -> anyhow::Result<PushRequest> {
+    let path = args.file.display();
+    let text = std::fs::read_to_string(&args.file).with_context(|| format!("reading {path}"))?;
+    let file = ParamFile::from_toml_str(&text).with_context(|| format!("{path}"))?;
+    if file.format != PARAM_FORMAT {
+        let e = ParamFileError::Format {
+            found: file.format.clone(),
+        };
+        return Err(anyhow::Error::new(e).context(format!("{path}")));
+    }
     if let Some(t) = file.triad {
         let file_triad = match t {
-            FileTriad::Accel => TriadArg::Accel,
-            FileTriad::Gyro => TriadArg::Gyro,
+            FileTriad::Accel => Triad::Accel,
+            FileTriad::Gyro => Triad::Gyro,
         };
         anyhow::ensure!(
             file_triad == args.triad,
-            "{} is a {} parameter set, but --triad {} was given",
-            args.file.display(),
-            file_triad.name(),
-            args.triad.name()
+            "{path} is a {file_triad} parameter set, but --triad {} was given",
+            args.triad
         );
     }
-    let mut body = json!({
-        "sensor": args.sensor,
-        "triad": args.triad.name(),
-        "m": file.m,
-        "b": file.b,
-        "m_per_c": file.m_per_c,
-        "b_per_c": file.b_per_c,
-        "ref_temp_c": file.ref_temp_c,
-    });
-    if let Some(v) = args.version {
-        body["version"] = json!(v);
-    }
-    Ok(body)
+    Ok(PushRequest {
+        version: args.version,
+        m_per_c: file.m_per_c,
+        b_per_c: file.b_per_c,
+        ref_temp_c: file.ref_temp_c,
+        ..PushRequest::new(args.sensor, args.triad, file.m, file.b)
+    })
 }
 
 pub fn run(args: PushArgs) -> anyhow::Result<ExitCode> {
@@ -205,24 +130,16 @@ pub fn run(args: PushArgs) -> anyhow::Result<ExitCode> {
         "--reconnect-for must be a non-negative number of seconds"
     );
     let body = request_body(&args)?;
-    let client = Client::new(&args.gateway)?;
+    let client = Client::new(&args.gateway, DEFAULT_TIMEOUT)?;
     runtime()?.block_on(async move {
-        let accepted = match client
-            .post(&format!("/api/v1/nodes/{}/params", args.node), &body)
-            .await
-        {
+        let accepted = match client.push_params(args.node, &body).await {
             Ok(v) => v,
-            Err(f) => return exit_for(f),
+            Err(e) => return exit_for(e),
         };
-        let id = accepted["push_id"]
-            .as_i64()
-            .context("gateway answer has no push_id")?;
+        let id = accepted.push_id;
         println!(
             "push {id}: node {} sensor {} {} version {} accepted by the gateway",
-            args.node,
-            args.sensor,
-            args.triad.name(),
-            accepted["version"]
+            args.node, args.sensor, args.triad, accepted.version
         );
         if !args.wait {
             return Ok(ExitCode::SUCCESS);
@@ -248,42 +165,42 @@ struct Patience {
 async fn wait(client: &Client, id: i64, patience: Patience) -> anyhow::Result<ExitCode> {
     let timeout = patience.timeout;
     let start = Instant::now();
-    let mut last = (String::new(), -1i64);
+    let mut last: (String, u32) = (String::new(), u32::MAX);
     let mut unreachable_since: Option<Instant> = None;
     loop {
-        let p = match client.get(&format!("/api/v1/pushes/{id}")).await {
+        let p = match client.push(id).await {
             Ok(p) => {
                 if unreachable_since.take().is_some() {
                     println!("push {id}: gateway reachable again");
                 }
                 p
             }
-            Err(HttpFailure::Unreachable(msg)) => {
+            Err(e @ ClientError::Unreachable { .. }) => {
                 let since = *unreachable_since.get_or_insert_with(|| {
                     eprintln!(
-                        "push {id}: {msg}; retrying for up to {:.0} s (a restarted gateway resumes the push)",
+                        "push {id}: {e}; retrying for up to {:.0} s (a restarted gateway resumes the push)",
                         patience.reconnect_for.as_secs_f64()
                     );
                     Instant::now()
                 });
                 if since.elapsed() >= patience.reconnect_for || start.elapsed() >= timeout {
-                    return exit_for(HttpFailure::Unreachable(msg));
+                    return exit_for(e);
                 }
                 tokio::time::sleep(Duration::from_millis(500)).await;
                 continue;
             }
-            Err(f) => return exit_for(f),
+            Err(e) => return exit_for(e),
         };
-        let state = p["state"].as_str().unwrap_or("unknown").to_string();
-        let attempts = p["attempts"].as_i64().unwrap_or(0);
-        if (state.clone(), attempts) != last {
+        let state = p.state;
+        let attempts = p.attempts;
+        if (state.as_str(), attempts) != (last.0.as_str(), last.1) {
             println!(
                 "push {id}: {state} (attempts {attempts}, {:.1} s)",
                 start.elapsed().as_secs_f64()
             );
             last = (state.clone(), attempts);
         }
-        let reason = p["reason"].as_str().unwrap_or("no reason given");
+        let reason = p.reason.as_deref().unwrap_or("no reason given");
         match state.as_str() {
             "applied" => return Ok(ExitCode::SUCCESS),
             "rejected" => {

@@ -4,9 +4,10 @@
 use std::fmt::Write as _;
 use std::process::ExitCode;
 
-use serde_json::Value;
+use borelink_api::{ActiveParam, NodeList};
 
-use crate::push::{exit_for, runtime, Client, DEFAULT_GATEWAY};
+use crate::client::{runtime, Client, DEFAULT_GATEWAY, DEFAULT_TIMEOUT};
+use crate::push::exit_for;
 
 #[derive(clap::Args)]
 pub struct StatusArgs {
@@ -19,10 +20,10 @@ pub struct StatusArgs {
 }
 
 pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
-    let client = Client::new(&args.gateway)?;
-    let answer = match runtime()?.block_on(client.get("/api/v1/nodes")) {
+    let client = Client::new(&args.gateway, DEFAULT_TIMEOUT)?;
+    let answer = match runtime()?.block_on(client.nodes()) {
         Ok(v) => v,
-        Err(f) => return exit_for(f),
+        Err(e) => return exit_for(e),
     };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&answer)?);
@@ -32,34 +33,23 @@ pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn opt(v: &Value) -> String {
-    match v {
-        Value::Null => "-".into(),
-        Value::String(s) => s.clone(),
-        other => other.to_string(),
-    }
+fn opt<T: ToString>(v: Option<T>) -> String {
+    v.map(|x| x.to_string()).unwrap_or_else(|| "-".into())
 }
 
 /// `s0 accel v3, s0 gyro v1`.
-fn params(v: &Value) -> String {
-    let Some(list) = v.as_array().filter(|l| !l.is_empty()) else {
+fn params(list: &[ActiveParam]) -> String {
+    if list.is_empty() {
         return "-".into();
-    };
+    }
     list.iter()
-        .map(|p| {
-            format!(
-                "s{} {} v{}",
-                opt(&p["sensor"]),
-                opt(&p["triad"]),
-                opt(&p["version"])
-            )
-        })
+        .map(|p| format!("s{} {} v{}", p.sensor, p.triad, p.version))
         .collect::<Vec<_>>()
         .join(", ")
 }
 
 /// Renders the node list as an aligned table.
-pub fn table(answer: &Value) -> String {
+pub fn table(answer: &NodeList) -> String {
     let header = [
         "NODE",
         "PARENT",
@@ -72,36 +62,25 @@ pub fn table(answer: &Value) -> String {
         "PARAMS",
     ];
     let mut rows: Vec<Vec<String>> = Vec::new();
-    for n in answer["nodes"]
-        .as_array()
-        .map(|a| a.as_slice())
-        .unwrap_or(&[])
-    {
-        let link = n["link_quality_pct"]
-            .as_f64()
-            .map(|q| format!("{q:.0}%"))
-            .unwrap_or_else(|| "-".into());
-        let seen = n["last_seen_s"]
-            .as_f64()
-            .map(|s| format!("{s:.1} s ago"))
-            .unwrap_or_else(|| "-".into());
-        let mut rate = n["rate_hz"]
-            .as_u64()
-            .map(|r| format!("{r} Hz"))
-            .unwrap_or_else(|| "-".into());
-        if n["rate_mismatch"].as_bool() == Some(true) {
+    for n in &answer.nodes {
+        let link = opt(n.link_quality_pct.map(|q| format!("{q:.0}%")));
+        let seen = opt(Some(n.last_seen_s)
+            .filter(|s| s.is_finite())
+            .map(|s| format!("{s:.1} s ago")));
+        let mut rate = opt(n.rate_hz.map(|r| format!("{r} Hz")));
+        if n.rate_check.is_some_and(|c| c.rate_mismatch) {
             rate.push_str(" (!)");
         }
         rows.push(vec![
-            opt(&n["id"]),
-            opt(&n["parent"]),
-            opt(&n["hops"]),
+            n.id.to_string(),
+            opt(n.parent),
+            opt(n.hops),
             link,
             seen,
             rate,
-            opt(&n["samples_stored"]),
-            format!("{} ({})", opt(&n["gaps"]), opt(&n["samples_lost"])),
-            params(&n["params"]),
+            n.samples_stored.to_string(),
+            format!("{} ({})", n.gaps, n.samples_lost),
+            params(&n.params),
         ]);
     }
     let mut width: Vec<usize> = header.iter().map(|h| h.len()).collect();

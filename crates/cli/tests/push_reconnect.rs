@@ -100,17 +100,18 @@ fn push_args(port: u16, reconnect_for: &str, file: &std::path::Path) -> Vec<Stri
     .collect()
 }
 
-/// The stand-in accepts the push and reports it pending once, then goes away.
+/// The stand-in accepts the push and reports it pending once, then goes away (its answers
+/// are the API contract's JSON, `borelink_api::{PushAccepted, PushInfo}`).
 fn accept_then_vanish(listener: TcpListener) {
     let post = answer_one(
         &listener,
-        r#"{"push_id": 7, "version": 3}"#,
+        r#"{"push_id": 7, "node": 3, "sensor": 0, "triad": "accel", "version": 3, "key_id": "0011223344556677", "state": "pending"}"#,
         Duration::from_secs(20),
     );
     assert!(post.unwrap().starts_with("POST /api/v1/nodes/3/params"));
     let get = answer_one(
         &listener,
-        r#"{"state": "pending", "attempts": 1}"#,
+        r#"{"id": 7, "node": 3, "sensor": 0, "triad": "accel", "version": 3, "state": "pending", "reason": null, "attempts": 1, "created_ms": 1, "updated_ms": 2, "finished_ms": null}"#,
         Duration::from_secs(20),
     );
     assert!(get.unwrap().starts_with("GET /api/v1/pushes/7"));
@@ -130,7 +131,7 @@ fn push_wait_rides_out_a_gateway_restart() {
         let listener = TcpListener::bind(("127.0.0.1", port)).unwrap();
         let get = answer_one(
             &listener,
-            r#"{"state": "applied", "attempts": 2}"#,
+            r#"{"id": 7, "node": 3, "sensor": 0, "triad": "accel", "version": 3, "state": "applied", "reason": null, "attempts": 2, "created_ms": 1, "updated_ms": 2, "finished_ms": 2}"#,
             Duration::from_secs(20),
         );
         assert!(get.unwrap().starts_with("GET /api/v1/pushes/7"));

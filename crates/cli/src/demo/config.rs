@@ -267,18 +267,15 @@ impl Plan {
         s
     }
 
-    /// The body of the push that installs a node's truth (`POST /api/v1/nodes/{id}/params`).
-    pub fn push_body(node: &NodePlan) -> serde_json::Value {
+    /// The request of the push that installs a node's truth (`POST /api/v1/nodes/{id}/params`).
+    pub fn push_body(node: &NodePlan) -> borelink_api::PushRequest {
         let t = &node.truth;
-        serde_json::json!({
-            "sensor": 0,
-            "triad": "accel",
-            "m": t.m,
-            "b": t.b,
-            "m_per_c": t.mt,
-            "b_per_c": t.bt,
-            "ref_temp_c": t.t0_c,
-        })
+        borelink_api::PushRequest {
+            m_per_c: t.mt,
+            b_per_c: t.bt,
+            ref_temp_c: t.t0_c,
+            ..borelink_api::PushRequest::new(0, borelink_proto::Triad::Accel, t.m, t.b)
+        }
     }
 }
 
