@@ -61,30 +61,35 @@ pub struct PushArgs {
     file: PathBuf,
 }
 
+/// The exit code of a client error; `None` for the other errors (exit 1).
+fn exit_code(e: &ClientError) -> Option<u8> {
+    match e {
+        ClientError::Unreachable { .. } => Some(EXIT_UNREACHABLE),
+        ClientError::Status { .. } if e.refusal_reason().is_some() => Some(EXIT_REFUSED_BY_CONTENT),
+        ClientError::Status { .. } => Some(EXIT_REFUSED),
+        ClientError::Other(_) => None,
+    }
+}
+
+/// What to print for a client error.
+fn message(e: &ClientError) -> String {
+    match (e, e.refusal_reason()) {
+        (ClientError::Status { body, .. }, Some(reason)) => format!(
+            "the gateway refused the parameter set ({reason}), as the node would: {}",
+            body.error
+        ),
+        _ => e.to_string(),
+    }
+}
+
 /// Maps a client error to its exit code, printing the message.
 pub fn exit_for(e: ClientError) -> anyhow::Result<ExitCode> {
-    match e {
-        ClientError::Unreachable { .. } => {
-            eprintln!("error: {e}");
-            Ok(ExitCode::from(EXIT_UNREACHABLE))
+    match exit_code(&e) {
+        Some(code) => {
+            eprintln!("error: {}", message(&e));
+            Ok(ExitCode::from(code))
         }
-        ClientError::Status { .. } => match e.refusal_reason() {
-            Some(reason) => {
-                eprintln!(
-                    "error: the gateway refused the parameter set ({reason}), as the node would: {}",
-                    match &e {
-                        ClientError::Status { body, .. } => body.error.as_str(),
-                        _ => "",
-                    }
-                );
-                Ok(ExitCode::from(EXIT_REFUSED_BY_CONTENT))
-            }
-            None => {
-                eprintln!("error: {e}");
-                Ok(ExitCode::from(EXIT_REFUSED))
-            }
-        },
-        ClientError::Other(m) => Err(anyhow::anyhow!(m)),
+        None => Err(anyhow::anyhow!(e.to_string())),
     }
 }
 
@@ -100,6 +105,11 @@ fn request_body(args: &PushArgs) -> anyhow::Result<PushRequest> {
         };
         return Err(anyhow::Error::new(e).context(format!("{path}")));
     }
+    // JSON cannot carry NaN or infinities: a file holding one is malformed for the request.
+    anyhow::ensure!(
+        file.params().is_finite(),
+        "{path}: m, b, m_per_c, b_per_c and ref_temp_c must be finite numbers"
+    );
     if let Some(t) = file.triad {
         let file_triad = match t {
             FileTriad::Accel => Triad::Accel,
@@ -219,5 +229,106 @@ async fn wait(client: &Client, id: i64, patience: Patience) -> anyhow::Result<Ex
         }
         tokio::time::sleep(Duration::from_millis(250).min(timeout.saturating_sub(start.elapsed())))
             .await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::client::status_error;
+    use reqwest::StatusCode;
+
+    #[test]
+    fn a_refusal_by_content_has_its_own_exit_code_and_names_the_reason() {
+        let e = status_error(
+            "POST /api/v1/nodes/3/params",
+            StatusCode::UNPROCESSABLE_ENTITY,
+            r#"{"error": "M is ill-conditioned", "reason": "ill_conditioned"}"#,
+        );
+        assert_eq!(exit_code(&e), Some(EXIT_REFUSED_BY_CONTENT));
+        let m = message(&e);
+        assert!(
+            m.contains("ill_conditioned") && m.contains("M is ill-conditioned"),
+            "{m}"
+        );
+        let e = status_error(
+            "POST /api/v1/nodes/42/params",
+            StatusCode::NOT_FOUND,
+            r#"{"error": "unknown node 42: never heard by this gateway"}"#,
+        );
+        assert_eq!(exit_code(&e), Some(EXIT_REFUSED));
+        assert!(message(&e).contains("unknown node 42"));
+        let e = ClientError::Unreachable {
+            base: "http://127.0.0.1:1".into(),
+            message: "connection refused".into(),
+        };
+        assert_eq!(exit_code(&e), Some(EXIT_UNREACHABLE));
+        assert_eq!(exit_code(&ClientError::Other("x".into())), None);
+    }
+
+    fn args(file: PathBuf) -> PushArgs {
+        PushArgs {
+            gateway: DEFAULT_GATEWAY.into(),
+            node: 3,
+            sensor: 0,
+            triad: Triad::Accel,
+            version: Some(4),
+            wait: false,
+            timeout: 600.0,
+            reconnect_for: 60.0,
+            file,
+        }
+    }
+
+    /// The file's format is checked here, its values are not: an `M0` with condition
+    /// number 1e6 (refused by the old local limit of 100) goes to the gateway as it is.
+    #[test]
+    fn the_file_format_is_checked_locally_but_not_the_conditioning() {
+        let dir = std::env::temp_dir().join(format!("borelink-push-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let ill = dir.join("ill.toml");
+        std::fs::write(
+            &ill,
+            "format = \"borelink-params/1\"\ntriad = \"accel\"\n\
+             m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1e-6]]\nb = [0.0, 0.0, 0.0]\n",
+        )
+        .unwrap();
+        let req = request_body(&args(ill)).unwrap();
+        assert_eq!(req.m[2][2], 1e-6);
+        assert_eq!(
+            (req.sensor, req.triad(), req.version),
+            (0, Some(Triad::Accel), Some(4))
+        );
+        let wrong = dir.join("wrong.toml");
+        std::fs::write(
+            &wrong,
+            "format = \"borelink-params/9\"\nm = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.0, 0.0, 0.0]\n",
+        )
+        .unwrap();
+        let e = format!("{:#}", request_body(&args(wrong)).unwrap_err());
+        assert!(
+            e.contains("wrong.toml") && e.contains("borelink-params/9"),
+            "{e}"
+        );
+        let gyro = dir.join("gyro.toml");
+        std::fs::write(
+            &gyro,
+            "format = \"borelink-params/1\"\ntriad = \"gyro\"\nm = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.0, 0.0, 0.0]\n",
+        )
+        .unwrap();
+        let e = request_body(&args(gyro)).unwrap_err().to_string();
+        assert!(
+            e.contains("gyro parameter set") && e.contains("--triad accel"),
+            "{e}"
+        );
+        let nan = dir.join("nan.toml");
+        std::fs::write(
+            &nan,
+            "format = \"borelink-params/1\"\nm = [[nan, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.0, 0.0, 0.0]\n",
+        )
+        .unwrap();
+        let e = request_body(&args(nan)).unwrap_err().to_string();
+        assert!(e.contains("nan.toml") && e.contains("finite"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
