@@ -167,58 +167,12 @@ fn parse_node_id(s: &str) -> Result<NodeId, ApiError> {
 }
 
 /// The contract's node object: the store's row, plus the rate check when a rate is expected.
-fn node_info(row: crate::store::NodeRow, expected: Option<u16>) -> NodeInfo {
-    let rate_check = expected.map(|exp| RateCheck {
+fn node_info(mut row: crate::store::NodeRow, expected: Option<u16>) -> NodeInfo {
+    row.rate_check = expected.map(|exp| RateCheck {
         expected_rate_hz: exp,
         rate_mismatch: row.rate_hz.is_some_and(|r| r != exp),
     });
-    NodeInfo {
-        id: row.id,
-        boot_epoch: row.boot_epoch,
-        parent: row.parent,
-        hops: row.hops,
-        rank: row.rank,
-        link_quality_pct: row.link_quality_pct,
-        first_seen_ms: row.first_seen_ms,
-        last_seen_ms: row.last_seen_ms,
-        last_seen_s: row.last_seen_s,
-        uptime_s: row.uptime_s,
-        queue_bytes: row.queue_bytes,
-        frames_dropped: row.frames_dropped,
-        rate_hz: row.rate_hz,
-        samples_stored: row.samples_stored,
-        duplicates: row.duplicates,
-        gaps: row.gaps,
-        samples_lost: row.samples_lost,
-        params: row
-            .params
-            .into_iter()
-            .map(|p| borelink_api::ActiveParam {
-                sensor: p.sensor,
-                triad: p.triad,
-                version: p.version,
-                since_ms: p.since_ms,
-                source: p.source,
-            })
-            .collect(),
-        rate_check,
-    }
-}
-
-fn push_info(p: crate::store::PushRow) -> PushInfo {
-    PushInfo {
-        id: p.id,
-        node: p.node,
-        sensor: p.sensor,
-        triad: p.triad,
-        version: p.version,
-        state: p.state,
-        reason: p.reason,
-        attempts: p.attempts,
-        created_ms: p.created_ms,
-        updated_ms: p.updated_ms,
-        finished_ms: p.finished_ms,
-    }
+    row
 }
 
 async fn list_nodes(State(st): State<ApiState>) -> Result<Json<NodeList>, ApiError> {
@@ -249,7 +203,7 @@ async fn get_push(
         .parse()
         .map_err(|_| ApiError::not_found(format!("unknown push {id:?}")))?;
     match st.read(move |r| r.push(id)).await? {
-        Some(p) => Ok(Json(push_info(p))),
+        Some(p) => Ok(Json(p)),
         None => Err(ApiError::not_found(format!("unknown push {id}"))),
     }
 }

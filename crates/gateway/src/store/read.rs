@@ -8,66 +8,17 @@ use std::path::Path;
 
 use borelink_proto::NodeId;
 use rusqlite::{params, Connection, OpenFlags, OptionalExtension};
-use serde::Serialize;
 
 use super::{schema, StoreError};
 
-/// One parameter version active at a node.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
-pub struct ActiveParam {
-    pub sensor: u8,
-    pub triad: String,
-    pub version: u64,
-    /// Unix ms when the gateway learned it became active.
-    pub since_ms: i64,
-    /// How the gateway learned it: `ack`, `status` or `samples`.
-    pub source: String,
-}
+// What the store reads is what the HTTP API serves: the rows are the contract's types.
+pub use borelink_api::ActiveParam;
 
-/// A node as the gateway sees it.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct NodeRow {
-    pub id: NodeId,
-    pub boot_epoch: u32,
-    pub parent: Option<NodeId>,
-    pub hops: Option<u8>,
-    pub rank: Option<u16>,
-    /// Acknowledged share of data transmissions to its parent, percent (from its last status).
-    pub link_quality_pct: Option<f64>,
-    pub first_seen_ms: i64,
-    pub last_seen_ms: i64,
-    /// Seconds since the node was last heard, at the time of the query.
-    pub last_seen_s: f64,
-    pub uptime_s: Option<u32>,
-    pub queue_bytes: Option<u32>,
-    pub frames_dropped: Option<u32>,
-    /// Nominal sample rate of its last batch, Hz.
-    pub rate_hz: Option<u16>,
-    pub samples_stored: u64,
-    pub duplicates: u64,
-    /// Number of loss records (gaps declared lost for good) that add lost samples.
-    pub gaps: u64,
-    /// Distinct samples in those gaps.
-    pub samples_lost: u64,
-    pub params: Vec<ActiveParam>,
-}
+/// A node as the gateway sees it (`rate_check` is the API's to fill in; `None` here).
+pub type NodeRow = borelink_api::NodeInfo;
 
 /// A push as stored.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
-pub struct PushRow {
-    pub id: i64,
-    pub node: NodeId,
-    pub sensor: u8,
-    pub triad: String,
-    pub version: u64,
-    /// `pending`, `applied`, `rejected` or `failed`.
-    pub state: String,
-    pub reason: Option<String>,
-    pub attempts: u32,
-    pub created_ms: i64,
-    pub updated_ms: i64,
-    pub finished_ms: Option<i64>,
-}
+pub type PushRow = borelink_api::PushInfo;
 
 /// Totals for `/metrics`.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -368,5 +319,6 @@ fn node_row(r: &rusqlite::Row<'_>, now_ms: i64) -> rusqlite::Result<NodeRow> {
         gaps: 0,
         samples_lost: 0,
         params: Vec::new(),
+        rate_check: None,
     })
 }
