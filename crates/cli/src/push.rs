@@ -286,47 +286,35 @@ mod tests {
     fn the_file_format_is_checked_locally_but_not_the_conditioning() {
         let dir = std::env::temp_dir().join(format!("borelink-push-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let ill = dir.join("ill.toml");
-        std::fs::write(
-            &ill,
+        let file = |name: &str, text: &str| {
+            let p = dir.join(name);
+            std::fs::write(&p, text).unwrap();
+            p
+        };
+        let ill = file(
+            "ill.toml",
             "format = \"borelink-params/1\"\ntriad = \"accel\"\n\
              m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1e-6]]\nb = [0.0, 0.0, 0.0]\n",
-        )
-        .unwrap();
+        );
         let req = request_body(&args(ill)).unwrap();
         assert_eq!(req.m[2][2], 1e-6);
         assert_eq!(
             (req.sensor, req.triad(), req.version),
             (0, Some(Triad::Accel), Some(4))
         );
-        let wrong = dir.join("wrong.toml");
-        std::fs::write(
-            &wrong,
-            "format = \"borelink-params/9\"\nm = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.0, 0.0, 0.0]\n",
-        )
-        .unwrap();
+        let wrong = file("wrong.toml", "format = \"borelink-params/9\"\nm = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.0, 0.0, 0.0]\n");
         let e = format!("{:#}", request_body(&args(wrong)).unwrap_err());
         assert!(
             e.contains("wrong.toml") && e.contains("borelink-params/9"),
             "{e}"
         );
-        let gyro = dir.join("gyro.toml");
-        std::fs::write(
-            &gyro,
-            "format = \"borelink-params/1\"\ntriad = \"gyro\"\nm = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.0, 0.0, 0.0]\n",
-        )
-        .unwrap();
+        let gyro = file("gyro.toml", "format = \"borelink-params/1\"\ntriad = \"gyro\"\nm = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.0, 0.0, 0.0]\n");
         let e = request_body(&args(gyro)).unwrap_err().to_string();
         assert!(
             e.contains("gyro parameter set") && e.contains("--triad accel"),
             "{e}"
         );
-        let nan = dir.join("nan.toml");
-        std::fs::write(
-            &nan,
-            "format = \"borelink-params/1\"\nm = [[nan, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.0, 0.0, 0.0]\n",
-        )
-        .unwrap();
+        let nan = file("nan.toml", "format = \"borelink-params/1\"\nm = [[nan, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.0, 0.0, 0.0]\n");
         let e = request_body(&args(nan)).unwrap_err().to_string();
         assert!(e.contains("nan.toml") && e.contains("finite"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
