@@ -1,49 +1,15 @@
 //! Runtime counters of the gateway process and their Prometheus text rendering
-//! (`GET /metrics`, text exposition format 0.0.4).
+//! (`GET /metrics`, text exposition format 0.0.4). Label values are the stable `as_str()`
+//! names of `borelink_net`'s reasons and push states; every known one is present from the start.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 
-use borelink_net::DropReason;
+use borelink_net::{DropReason, LossReason, PushState};
 
 use crate::store::{NodeRow, StoreCounters, Totals};
-
-/// The drop reasons known when this was written, so each series exists from the start (at 0);
-/// reasons added to `borelink_net` later still appear once counted.
-pub const DROP_REASONS: [DropReason; 6] = [
-    DropReason::QueueFull,
-    DropReason::NoRoute,
-    DropReason::RetriesExhausted,
-    DropReason::Corrupt,
-    DropReason::Duplicate,
-    DropReason::Oversize,
-];
-
-/// `QueueFull` -> `queue_full`: the label value of a reason (from its name, so it stays right
-/// as the enum grows).
-pub fn snake_case(debug_name: &str) -> String {
-    let mut out = String::with_capacity(debug_name.len() + 4);
-    for (i, c) in debug_name.chars().enumerate() {
-        if c.is_ascii_uppercase() {
-            if i > 0 {
-                out.push('_');
-            }
-            out.push(c.to_ascii_lowercase());
-        } else if c.is_ascii_alphanumeric() {
-            out.push(c);
-        }
-    }
-    out
-}
-
-pub fn drop_reason_name(r: DropReason) -> String {
-    snake_case(&format!("{r:?}"))
-}
-
-const LOSS_REASONS: [&str; 3] = ["ring_overflow", "origin_restarted", "reorder_overflow"];
-const PUSH_STATES: [&str; 4] = ["pending", "applied", "rejected", "failed"];
 
 /// Counters the runtime updates (since process start).
 #[derive(Debug, Default)]
@@ -51,29 +17,27 @@ pub struct RuntimeMetrics {
     pub frames_received: AtomicU64,
     pub frames_transmitted: AtomicU64,
     pub link_errors: AtomicU64,
-    dropped: Mutex<BTreeMap<String, u64>>,
+    dropped: Mutex<BTreeMap<&'static str, u64>>,
 }
 
 impl RuntimeMetrics {
     pub fn frame_dropped(&self, reason: DropReason) {
         let mut d = self.dropped.lock().unwrap_or_else(|p| p.into_inner());
-        *d.entry(drop_reason_name(reason)).or_default() += 1;
+        *d.entry(reason.as_str()).or_default() += 1;
     }
 
     pub fn dropped(&self, reason: DropReason) -> u64 {
         let d = self.dropped.lock().unwrap_or_else(|p| p.into_inner());
-        d.get(&drop_reason_name(reason)).copied().unwrap_or(0)
+        d.get(reason.as_str()).copied().unwrap_or(0)
     }
 
-    /// Every reason counted so far plus every known reason (at 0).
-    pub fn dropped_by_reason(&self) -> BTreeMap<String, u64> {
-        let mut all: BTreeMap<String, u64> = DROP_REASONS
-            .iter()
-            .map(|r| (drop_reason_name(*r), 0))
-            .collect();
+    /// Every known reason, counted so far or at 0.
+    pub fn dropped_by_reason(&self) -> BTreeMap<&'static str, u64> {
+        let mut all: BTreeMap<&'static str, u64> =
+            DropReason::ALL.iter().map(|r| (r.as_str(), 0)).collect();
         let d = self.dropped.lock().unwrap_or_else(|p| p.into_inner());
         for (k, v) in d.iter() {
-            all.insert(k.clone(), *v);
+            all.insert(k, *v);
         }
         all
     }
@@ -119,7 +83,7 @@ pub fn render(
         let _ = writeln!(
             o,
             "borelink_frames_dropped_total{{reason=\"{}\"}} {v}",
-            escape(&k)
+            escape(k)
         );
     }
     header(
@@ -128,7 +92,8 @@ pub fn render(
         "counter",
         "Samples declared lost for good, by reason (all time).",
     );
-    let mut reasons: BTreeMap<&str, u64> = LOSS_REASONS.iter().map(|r| (*r, 0)).collect();
+    let mut reasons: BTreeMap<&str, u64> =
+        LossReason::ALL.iter().map(|r| (r.as_str(), 0)).collect();
     for (k, v) in &totals.losses_by_reason {
         reasons.insert(k.as_str(), *v);
     }
@@ -145,7 +110,7 @@ pub fn render(
         "gauge",
         "Parameter pushes by state (all time).",
     );
-    let mut states: BTreeMap<&str, u64> = PUSH_STATES.iter().map(|s| (*s, 0)).collect();
+    let mut states: BTreeMap<&str, u64> = PushState::NAMES.iter().map(|s| (*s, 0)).collect();
     for (k, v) in &totals.pushes_by_state {
         states.insert(k.as_str(), *v);
     }

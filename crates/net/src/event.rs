@@ -1,6 +1,8 @@
-//! Events the protocol machines hand to their drivers.
+//! Events the protocol machines hand to their drivers, and the stable names (`as_str`) of the
+//! reasons and states they carry (written by hand, never derived from `Debug`).
 
-use borelink_proto::{NodeId, NodeStatus, ParamAck, ParamSet, SampleBatch};
+use borelink_proto::{NodeId, NodeStatus, ParamAck, ParamOutcome, ParamSet, SampleBatch};
+use core::fmt;
 
 /// Why samples were lost for good (the origin cannot resend them). Counted, never silent.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -61,6 +63,92 @@ pub enum PushState {
     Failed { attempts: u32 },
 }
 
+impl LossReason {
+    /// Every reason, in declaration order.
+    pub const ALL: [LossReason; 3] = [
+        LossReason::RingOverflow,
+        LossReason::OriginRestarted,
+        LossReason::ReorderOverflow,
+    ];
+
+    /// The reason's stable snake_case name (`"origin_restarted"`): SQLite, Prometheus labels,
+    /// JSON and simulator reports all use it.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            LossReason::RingOverflow => "ring_overflow",
+            LossReason::OriginRestarted => "origin_restarted",
+            LossReason::ReorderOverflow => "reorder_overflow",
+        }
+    }
+}
+
+impl DropReason {
+    /// Every reason, in declaration order.
+    pub const ALL: [DropReason; 6] = [
+        DropReason::QueueFull,
+        DropReason::NoRoute,
+        DropReason::RetriesExhausted,
+        DropReason::Corrupt,
+        DropReason::Duplicate,
+        DropReason::Oversize,
+    ];
+
+    /// The reason's stable snake_case name (`"queue_full"`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            DropReason::QueueFull => "queue_full",
+            DropReason::NoRoute => "no_route",
+            DropReason::RetriesExhausted => "retries_exhausted",
+            DropReason::Corrupt => "corrupt",
+            DropReason::Duplicate => "duplicate",
+            DropReason::Oversize => "oversize",
+        }
+    }
+}
+
+impl PushState {
+    /// Name of a push still queued or in flight.
+    pub const PENDING: &'static str = "pending";
+    /// Name of a push the node acknowledged as applied.
+    pub const APPLIED: &'static str = "applied";
+    /// Name of a push the node acknowledged as rejected.
+    pub const REJECTED: &'static str = "rejected";
+    /// Name of a push whose deadline passed without an acknowledgement.
+    pub const FAILED: &'static str = "failed";
+    /// Every state name, in lifecycle order.
+    pub const NAMES: [&'static str; 4] = [
+        PushState::PENDING,
+        PushState::APPLIED,
+        PushState::REJECTED,
+        PushState::FAILED,
+    ];
+
+    /// The state's stable name: an acknowledgement is named by its outcome (`"applied"` or
+    /// `"rejected"`), as the gateway stores it.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            PushState::Pending { .. } => PushState::PENDING,
+            PushState::Acknowledged(ack) => match ack.outcome {
+                ParamOutcome::Applied => PushState::APPLIED,
+                ParamOutcome::Rejected(_) => PushState::REJECTED,
+            },
+            PushState::Failed { .. } => PushState::FAILED,
+        }
+    }
+}
+
+impl fmt::Display for LossReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl fmt::Display for DropReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// Events from the gateway's machine.
 #[derive(Clone, Debug, PartialEq)]
 pub enum GatewayEvent {
@@ -88,4 +176,49 @@ pub enum GatewayEvent {
     FrameDropped {
         reason: DropReason,
     },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use borelink_proto::{RejectReason, Triad};
+
+    fn unique(names: &[&str]) {
+        for (i, n) in names.iter().enumerate() {
+            assert!(!names[i + 1..].contains(n), "{n} named twice");
+        }
+    }
+
+    #[test]
+    fn reason_names_are_stable_and_unique() {
+        assert_eq!(LossReason::OriginRestarted.as_str(), "origin_restarted");
+        assert_eq!(LossReason::RingOverflow.as_str(), "ring_overflow");
+        assert_eq!(DropReason::RetriesExhausted.as_str(), "retries_exhausted");
+        assert_eq!(DropReason::QueueFull.to_string(), "queue_full");
+        unique(&LossReason::ALL.map(LossReason::as_str));
+        unique(&DropReason::ALL.map(DropReason::as_str));
+    }
+
+    #[test]
+    fn push_state_names_follow_the_outcome() {
+        let ack = |outcome| ParamAck {
+            node: 1,
+            sensor: 0,
+            triad: Triad::Accel,
+            version: 1,
+            digest: [0; 16],
+            outcome,
+        };
+        assert_eq!(PushState::Pending { attempts: 2 }.as_str(), "pending");
+        assert_eq!(PushState::Failed { attempts: 2 }.as_str(), "failed");
+        assert_eq!(
+            PushState::Acknowledged(ack(ParamOutcome::Applied)).as_str(),
+            "applied"
+        );
+        assert_eq!(
+            PushState::Acknowledged(ack(ParamOutcome::Rejected(RejectReason::Singular))).as_str(),
+            "rejected"
+        );
+        unique(&PushState::NAMES);
+    }
 }

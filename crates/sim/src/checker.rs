@@ -20,15 +20,6 @@ pub struct StreamKey {
     pub sensor: u8,
 }
 
-/// The report name of a loss reason.
-pub fn reason_name(r: LossReason) -> &'static str {
-    match r {
-        LossReason::RingOverflow => "ring_overflow",
-        LossReason::OriginRestarted => "origin_crashed",
-        LossReason::ReorderOverflow => "reorder_overflow",
-    }
-}
-
 #[derive(Debug, Default)]
 struct Stream {
     /// Samples `[0, generated)` were submitted to the origin's machine.
@@ -70,7 +61,7 @@ pub struct Accounting {
     /// Samples reported lost (by origin or gateway) that were delivered anyway.
     pub loss_reports_contradicted: u64,
     /// Samples of crashed epochs that the gateway itself declared lost (`OriginRestarted`
-    /// or otherwise): the cross-check of `samples_lost.origin_crashed`.
+    /// or otherwise): the cross-check of `samples_lost.origin_restarted`.
     pub crash_losses_reported_by_gateway: u64,
     /// Loss reports naming samples never generated.
     pub phantom_loss_reports: u64,
@@ -132,7 +123,7 @@ impl Checker {
         } else {
             &mut s.gateway_lost
         };
-        map.entry(reason_name(reason))
+        map.entry(reason.as_str())
             .or_default()
             .insert(start, end_ok);
     }
@@ -207,7 +198,7 @@ impl Checker {
             }
             if s.crashed {
                 *a.samples_lost
-                    .entry("origin_crashed".to_string())
+                    .entry(LossReason::OriginRestarted.as_str().to_string())
                     .or_default() += remaining;
             } else {
                 *live_remaining.entry(k.origin).or_default() += remaining;
@@ -325,7 +316,7 @@ mod tests {
     }
 
     #[test]
-    fn crashed_epochs_are_origin_crashed_losses() {
+    fn crashed_epochs_are_origin_restarted_losses() {
         let mut c = Checker::new();
         c.generated(key(3, 1), 0, 100);
         c.delivered(key(3, 1), 0, 60);
@@ -337,7 +328,7 @@ mod tests {
         let a = c.finish(|_| Some(0));
         assert!(a.passed, "{:?}", a.failures);
         assert_eq!(a.samples_lost["ring_overflow"], 10);
-        assert_eq!(a.samples_lost["origin_crashed"], 30);
+        assert_eq!(a.samples_lost["origin_restarted"], 30);
         assert_eq!(a.crash_losses_reported_by_gateway, 30);
         // Each sample exactly once.
         let lost: u64 = a.samples_lost.values().sum();

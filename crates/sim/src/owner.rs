@@ -7,7 +7,7 @@ use crate::checker::StreamKey;
 use crate::engine::{Ev, Machine, PushRec, Sim, WINDOW_US};
 use crate::scenario::{us, FaultKind, Targets};
 use crate::traffic;
-use borelink_net::{DropReason, GatewayEvent, Instant, Node, NodeEvent, PushState};
+use borelink_net::{GatewayEvent, Instant, Node, NodeEvent, PushState};
 use borelink_proto::{
     CorrectedReading, NodeStatus, ParamAck, ParamBody, ParamOutcome, ParamSet, RejectReason,
     SampleBatch, SampleKind, Samples, SensorStatus, Triad,
@@ -22,22 +22,6 @@ fn triad_code(t: Triad) -> u8 {
         Triad::Accel => 0,
         Triad::Gyro => 1,
     }
-}
-
-/// snake_case name of a drop reason (from its variant name).
-pub(crate) fn drop_name(r: DropReason) -> String {
-    let mut out = String::new();
-    for (i, ch) in format!("{r:?}").chars().enumerate() {
-        if ch.is_ascii_uppercase() {
-            if i > 0 {
-                out.push('_');
-            }
-            out.push(ch.to_ascii_lowercase());
-        } else {
-            out.push(ch);
-        }
-    }
-    out
 }
 
 impl Sim {
@@ -234,7 +218,11 @@ impl Sim {
             }
             NodeEvent::ParentChanged { .. } => self.c.parent_changes += 1,
             NodeEvent::FrameDropped { reason } => {
-                *self.c.node_drops.entry(drop_name(*reason)).or_default() += 1;
+                *self
+                    .c
+                    .node_drops
+                    .entry(reason.as_str().to_string())
+                    .or_default() += 1;
             }
         }
     }
@@ -274,7 +262,11 @@ impl Sim {
             }
             GatewayEvent::NodeSeen { .. } => self.c.node_seen += 1,
             GatewayEvent::FrameDropped { reason } => {
-                *self.c.gateway_drops.entry(drop_name(*reason)).or_default() += 1;
+                *self
+                    .c
+                    .gateway_drops
+                    .entry(reason.as_str().to_string())
+                    .or_default() += 1;
             }
         }
     }
@@ -474,17 +466,5 @@ impl Sim {
             }
             FaultKind::Crash | FaultKind::Insert => {}
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn drop_names_are_snake_case() {
-        assert_eq!(drop_name(DropReason::QueueFull), "queue_full");
-        assert_eq!(drop_name(DropReason::RetriesExhausted), "retries_exhausted");
-        assert_eq!(drop_name(DropReason::Corrupt), "corrupt");
     }
 }

@@ -65,7 +65,7 @@ fn backlog_drains_within_the_bound_after_faults_heal() {
         // Only the crash may lose samples (what node 9 held in RAM).
         for (reason, n) in &r.samples_lost {
             assert_eq!(
-                reason, "origin_crashed",
+                reason, "origin_restarted",
                 "seed {seed}: {n} lost to {reason}"
             );
         }

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-use borelink_net::LossReason;
+use borelink_net::{LossReason, PushState};
 use borelink_proto::{ParamSet, RejectReason, Triad};
 use rusqlite::Connection;
 use tokio::sync::{mpsc, oneshot};
@@ -72,7 +72,8 @@ impl StoreCounters {
     }
 }
 
-/// Where a push stands, as stored in `pushes.state` (+ `pushes.reason`).
+/// Where a push stands, as stored in `pushes.state` (+ `pushes.reason`); the state names are
+/// `borelink_net::PushState`'s.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum PushRecordState {
     Pending,
@@ -88,14 +89,14 @@ impl PushRecordState {
     /// (state column, reason column).
     pub fn parts(&self) -> (&'static str, Option<String>) {
         match self {
-            PushRecordState::Pending => ("pending", None),
-            PushRecordState::Applied => ("applied", None),
-            PushRecordState::Rejected(r) => ("rejected", Some(reject_reason_name(*r))),
+            PushRecordState::Pending => (PushState::PENDING, None),
+            PushRecordState::Applied => (PushState::APPLIED, None),
+            PushRecordState::Rejected(r) => (PushState::REJECTED, Some(reject_reason_name(*r))),
             PushRecordState::Failed => (
-                "failed",
+                PushState::FAILED,
                 Some("deadline passed without an acknowledgement".into()),
             ),
-            PushRecordState::FailedWith(reason) => ("failed", Some(reason.clone())),
+            PushRecordState::FailedWith(reason) => (PushState::FAILED, Some(reason.clone())),
         }
     }
 
@@ -104,21 +105,19 @@ impl PushRecordState {
     }
 }
 
+/// `"accel"` / `"gyro"` ([`Triad::as_str`]).
 pub fn triad_name(t: Triad) -> &'static str {
-    match t {
-        Triad::Accel => "accel",
-        Triad::Gyro => "gyro",
-    }
+    t.as_str()
 }
 
-/// `RingOverflow` -> `ring_overflow` (from the variant name, so it stays right as the enum grows).
+/// `ring_overflow`, ... ([`LossReason::as_str`]).
 pub fn loss_reason_name(r: LossReason) -> String {
-    crate::metrics::snake_case(&format!("{r:?}"))
+    r.as_str().to_string()
 }
 
-/// `IllConditioned` -> `ill_conditioned`.
+/// `ill_conditioned`, ... ([`RejectReason::as_str`]).
 pub fn reject_reason_name(r: RejectReason) -> String {
-    crate::metrics::snake_case(&format!("{r:?}"))
+    r.as_str().to_string()
 }
 
 /// Unix time in milliseconds (the gateway's wall clock).
