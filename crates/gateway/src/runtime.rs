@@ -356,32 +356,25 @@ impl Driver {
                         received_ms: at_ms,
                     }
                 }
-                GatewayEvent::SamplesLost {
-                    origin,
-                    sensor,
-                    boot_epoch,
-                    first_seq,
-                    count,
-                    reason,
-                } => {
+                GatewayEvent::SamplesLost(lost) => {
                     // The store warns for what is really lost: after a restart much of a
                     // declaration covers samples an earlier run stored.
                     tracing::debug!(
-                        origin,
-                        sensor,
-                        boot_epoch,
-                        first_seq,
-                        count,
-                        ?reason,
+                        origin = lost.origin,
+                        sensor = lost.sensor,
+                        boot_epoch = lost.boot_epoch,
+                        first_seq = lost.first_seq,
+                        count = lost.count,
+                        reason = lost.reason.as_str(),
                         "samples declared lost"
                     );
                     StoreMsg::Loss {
-                        origin,
-                        sensor,
-                        boot_epoch,
-                        first_seq,
-                        count,
-                        reason,
+                        origin: lost.origin,
+                        sensor: lost.sensor,
+                        boot_epoch: lost.boot_epoch,
+                        first_seq: lost.first_seq,
+                        count: lost.count,
+                        reason: lost.reason,
                         at_ms,
                     }
                 }

@@ -28,20 +28,27 @@ pub enum DropReason {
     Oversize,
 }
 
+/// Samples declared lost for good: `count` samples from `first_seq` of one sensor stream
+/// (`origin`, `sensor`, `boot_epoch`). The one record both machines report a loss with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LostSamples {
+    pub origin: NodeId,
+    pub sensor: u8,
+    pub boot_epoch: u32,
+    pub first_seq: u32,
+    pub count: u32,
+    pub reason: LossReason,
+}
+
 /// Events from a string node's machine.
 #[derive(Clone, Debug, PartialEq)]
 pub enum NodeEvent {
     /// A parameter set addressed to this node arrived: the owner validates it, persists it,
     /// and calls `Node::param_result` with the ack.
     ParamsReceived(ParamSet),
-    /// Samples of this node's own sensor evicted from the resend ring unacknowledged.
-    SamplesLost {
-        sensor: u8,
-        boot_epoch: u32,
-        first_seq: u32,
-        count: u32,
-        reason: LossReason,
-    },
+    /// Samples of this node's own sensor evicted from the resend ring unacknowledged
+    /// (`origin` is this node).
+    SamplesLost(LostSamples),
     /// The preferred parent changed (`None` = orphaned).
     ParentChanged { parent: Option<NodeId> },
     /// A frame was dropped (counted by reason).
@@ -155,14 +162,7 @@ pub enum GatewayEvent {
     /// New samples, deduplicated, in sequence order per (origin, sensor, boot epoch).
     Delivered(SampleBatch),
     /// Samples declared lost for good.
-    SamplesLost {
-        origin: NodeId,
-        sensor: u8,
-        boot_epoch: u32,
-        first_seq: u32,
-        count: u32,
-        reason: LossReason,
-    },
+    SamplesLost(LostSamples),
     Status(NodeStatus),
     PushUpdate {
         id: PushId,

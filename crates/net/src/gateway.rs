@@ -12,7 +12,8 @@ use crate::stats::GatewayStats;
 use crate::stream::{Stream, StreamInfo, StreamMeta, StreamOut};
 use crate::wire;
 use crate::{
-    DropReason, Duration, GatewayConfig, GatewayEvent, Instant, PushId, PushState, Transmit,
+    DropReason, Duration, GatewayConfig, GatewayEvent, Instant, LostSamples, PushId, PushState,
+    Transmit,
 };
 use borelink_proto::{
     Beacon, Message, NodeId, NodeStatus, ParamSet, SampleBatch, GATEWAY_ID, MAX_SAMPLES_PER_BATCH,
@@ -314,14 +315,14 @@ impl Gateway {
                     reason,
                 } => {
                     self.stats.samples_lost.add(reason, u64::from(count));
-                    self.push_event(GatewayEvent::SamplesLost {
+                    self.push_event(GatewayEvent::SamplesLost(LostSamples {
                         origin: s.origin,
                         sensor: s.sensor,
                         boot_epoch: s.boot_epoch,
                         first_seq,
                         count,
                         reason,
-                    });
+                    }));
                 }
             }
         }

@@ -11,33 +11,56 @@
 //! - `poll_transmit(now)` whenever the transmitter is free; the returned bytes go out as one
 //!   broadcast on the medium (every neighbour in range hears them). Call repeatedly.
 //! - `poll_event()` until `None` after every call above.
+//!
+//! Public API (everything else is crate-private): the machines [`Node`] and [`Gateway`] with
+//! their configs ([`NodeConfig`], [`GatewayConfig`]), the events they emit ([`NodeEvent`],
+//! [`GatewayEvent`], [`LostSamples`], [`PushId`], [`PushState`]) and the reasons in them
+//! ([`DropReason`], [`LossReason`], each with a stable `as_str()` name), their read-only views
+//! ([`NodeStats`], [`GatewayStats`], [`DropCounts`], [`LossCounts`], [`StreamInfo`],
+//! [`NeighborInfo`]), the clock ([`Instant`], [`Duration`]) and [`Transmit`].
+//!
+//! Feature `internals` (off by default; the loopback benches in `crates/cli/examples` enable
+//! it as a dev-dependency feature): `borelink_net::internals` re-exports the pieces below the machines
+//! (hop-by-hop ARQ sender and receiver, link timing, the frame codec). Not a stable API.
 
-pub mod time;
-
-pub use time::{Duration, Instant};
-
-pub mod arq;
-pub mod config;
-pub mod event;
-pub mod gateway;
-pub mod inspect;
-pub mod links;
-pub mod node;
-pub mod push;
-pub mod queue;
-pub mod ring;
-pub mod routing;
-pub mod stats;
-pub mod stream;
-pub mod wire;
+mod arq;
+mod config;
+mod event;
+mod gateway;
+mod inspect;
+mod links;
+mod node;
+mod push;
+mod queue;
+mod ring;
+mod routing;
+mod stats;
+mod stream;
+mod time;
+mod wire;
 
 pub use config::{GatewayConfig, NodeConfig};
-pub use event::{DropReason, GatewayEvent, LossReason, NodeEvent, PushId, PushState};
+pub use event::{DropReason, GatewayEvent, LossReason, LostSamples, NodeEvent, PushId, PushState};
 pub use gateway::Gateway;
 pub use inspect::NeighborInfo;
 pub use node::Node;
 pub use stats::{DropCounts, GatewayStats, LossCounts, NodeStats};
 pub use stream::StreamInfo;
+pub use time::{Duration, Instant};
+
+/// Protocol pieces below the machines, for the loopback benches and harnesses only (feature
+/// `internals`, enabled as a dev-dependency feature; not a stable API).
+#[cfg(feature = "internals")]
+#[doc(hidden)]
+pub mod internals {
+    pub use crate::arq::{RttEstimator, RxLink, TxLink};
+    pub use crate::links::{LinkTiming, ACK_DELAY_FLOOR};
+
+    /// Frame building and the datagram codec of the machines.
+    pub mod wire {
+        pub use crate::wire::*;
+    }
+}
 
 /// One frame to put on the medium: the complete datagram (framing included).
 #[derive(Clone, Debug, PartialEq, Eq)]

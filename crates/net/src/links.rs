@@ -136,12 +136,9 @@ impl Links {
         self.peers.values()
     }
 
+    #[cfg(test)]
     pub fn len(&self) -> usize {
         self.peers.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.peers.is_empty()
     }
 
     /// Any frame from `id` was heard: the neighbour exists and is alive. Returns frames
@@ -402,10 +399,12 @@ impl RouteTable {
         self.routes.retain(|_, (_, t)| *t >= before);
     }
 
+    #[cfg(test)]
     pub fn len(&self) -> usize {
         self.routes.len()
     }
 
+    #[cfg(test)]
     pub fn is_empty(&self) -> bool {
         self.routes.is_empty()
     }

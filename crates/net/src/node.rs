@@ -619,8 +619,10 @@ impl Node {
             self.status_soon(now);
         }
         for ev in evs {
-            if let NodeEvent::SamplesLost { count, reason, .. } = &ev {
-                self.stats.samples_lost.add(*reason, u64::from(*count));
+            if let NodeEvent::SamplesLost(lost) = &ev {
+                self.stats
+                    .samples_lost
+                    .add(lost.reason, u64::from(lost.count));
             }
             self.push_event(ev);
         }

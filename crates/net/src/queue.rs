@@ -95,14 +95,12 @@ impl Queues {
         self.bytes
     }
 
-    pub fn cap_bytes(&self) -> usize {
-        self.cap_bytes
-    }
-
+    #[cfg(test)]
     pub fn is_empty(&self) -> bool {
         self.control.is_empty() && self.status.is_empty() && self.active.is_empty()
     }
 
+    #[cfg(test)]
     pub fn len(&self) -> usize {
         self.control.len()
             + self.status.len()

@@ -14,7 +14,7 @@
 //! carries few large frames while an idle one sends each batch at once.
 
 use crate::arq::RttEstimator;
-use crate::{Duration, Instant, LossReason, NodeEvent};
+use crate::{Duration, Instant, LossReason, LostSamples, NodeEvent};
 use borelink_proto::{EndToEndAck, SampleBatch, MAX_SENSORS_PER_NODE};
 use std::cell::Cell;
 use std::collections::{BTreeMap, VecDeque};
@@ -256,13 +256,14 @@ impl Ring {
                 });
             }
             self.evicted_samples += count as u64;
-            events.push_back(NodeEvent::SamplesLost {
+            events.push_back(NodeEvent::SamplesLost(LostSamples {
+                origin: old.batch.origin,
                 sensor: old.batch.sensor,
                 boot_epoch: old.batch.boot_epoch,
                 first_seq: old.batch.first_seq,
                 count: count as u32,
                 reason: LossReason::RingOverflow,
-            });
+            }));
         }
         evicted
     }
@@ -587,12 +588,12 @@ pub(crate) mod tests {
         assert_eq!(ev.len(), 2);
         assert!(matches!(
             ev[0],
-            NodeEvent::SamplesLost {
+            NodeEvent::SamplesLost(LostSamples {
                 first_seq: 0,
                 count: 10,
                 reason: LossReason::RingOverflow,
                 ..
-            }
+            })
         ));
         // The evicted batches were in the network: they may still arrive.
         let (_, next, oldest) = r.sensor_states().next().unwrap();

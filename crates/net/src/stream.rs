@@ -112,6 +112,7 @@ impl Stream {
         self.cum
     }
 
+    #[cfg(test)]
     pub fn buffered_samples(&self) -> usize {
         self.buffered_samples
     }

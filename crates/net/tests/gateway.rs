@@ -2,7 +2,9 @@
 
 mod harness;
 
-use borelink_net::{Duration, Gateway, GatewayConfig, GatewayEvent, Instant, LossReason};
+use borelink_net::{
+    Duration, Gateway, GatewayConfig, GatewayEvent, Instant, LossReason, LostSamples,
+};
 use borelink_proto::{
     decode_datagram, encode_frame, Frame, Message, QuantSample, SampleBatch, SampleKind, Samples,
     PROTOCOL_VERSION,
@@ -87,14 +89,14 @@ fn epochs_dedupe_and_acks() {
     let evs: Vec<_> = std::iter::from_fn(|| g.poll_event()).collect();
     assert!(evs.iter().any(|e| matches!(
         e,
-        GatewayEvent::SamplesLost {
+        GatewayEvent::SamplesLost(LostSamples {
             origin: 5,
             boot_epoch: 1,
             first_seq: 15,
             count: 15,
             reason: LossReason::OriginRestarted,
             ..
-        }
+        })
     )));
     assert!(evs.contains(&GatewayEvent::NodeSeen {
         node: 5,
@@ -180,14 +182,14 @@ fn a_batch_stating_what_its_origin_still_holds_closes_older_gaps() {
     b.retained_span = Some(15);
     g.handle_frame(t, &up(1, 3, b));
     let evs: Vec<_> = std::iter::from_fn(|| g.poll_event()).collect();
-    assert!(evs.contains(&GatewayEvent::SamplesLost {
+    assert!(evs.contains(&GatewayEvent::SamplesLost(LostSamples {
         origin: 5,
         sensor: 0,
         boot_epoch: 1,
         first_seq: 10,
         count: 15,
         reason: LossReason::RingOverflow,
-    }));
+    })));
     let s = g.stream(5, 0).unwrap();
     assert_eq!((s.next_expected, s.buffered, s.lost), (25, 20, 15));
 }

@@ -2,7 +2,7 @@
 
 mod harness;
 
-use borelink_net::{GatewayEvent, LossReason, PushState};
+use borelink_net::{GatewayEvent, LossReason, LostSamples, PushState};
 use borelink_proto::ParamOutcome;
 use harness::{ms, secs, World};
 
@@ -81,13 +81,13 @@ fn origin_restart_closes_old_epoch_with_accounted_loss() {
         .gw_events
         .iter()
         .map(|e| match e {
-            GatewayEvent::SamplesLost {
+            GatewayEvent::SamplesLost(LostSamples {
                 origin: 2,
                 boot_epoch: 1,
                 count,
                 reason: LossReason::OriginRestarted,
                 ..
-            } => u64::from(*count),
+            }) => u64::from(*count),
             _ => 0,
         })
         .sum();

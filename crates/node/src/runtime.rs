@@ -314,22 +314,16 @@ impl NodeRuntime {
                 let now = self.now();
                 self.net.param_result(now, ack);
             }
-            NodeEvent::SamplesLost {
-                sensor,
-                boot_epoch,
-                first_seq,
-                count,
-                reason,
-            } => {
+            NodeEvent::SamplesLost(lost) => {
                 tracing::warn!(
-                    sensor,
-                    boot_epoch,
-                    first_seq,
-                    count,
-                    ?reason,
+                    sensor = lost.sensor,
+                    boot_epoch = lost.boot_epoch,
+                    first_seq = lost.first_seq,
+                    count = lost.count,
+                    reason = lost.reason.as_str(),
                     "samples lost"
                 );
-                self.update(|s| s.samples_lost += u64::from(count));
+                self.update(|s| s.samples_lost += u64::from(lost.count));
             }
             NodeEvent::ParentChanged { parent } => {
                 tracing::info!(?parent, "parent changed");

@@ -7,7 +7,7 @@
 //! ranges per stream, not 86 million entries.
 
 use crate::ranges::RangeSet;
-use borelink_net::LossReason;
+use borelink_net::{LossReason, LostSamples};
 use borelink_proto::NodeId;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -101,7 +101,18 @@ impl Checker {
         self.corrupted_payload += n;
     }
 
-    /// A loss report; `by_origin` = the origin's machine reported it, else the gateway.
+    /// A machine's loss report; `by_origin` = the origin's machine reported it, else the
+    /// gateway.
+    pub fn lost_samples(&mut self, l: &LostSamples, by_origin: bool) {
+        let key = StreamKey {
+            origin: l.origin,
+            epoch: l.boot_epoch,
+            sensor: l.sensor,
+        };
+        self.lost(key, l.first_seq, l.count, l.reason, by_origin);
+    }
+
+    /// A loss report of `count` samples from `first_seq` of stream `key`.
     pub fn lost(
         &mut self,
         key: StreamKey,

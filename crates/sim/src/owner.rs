@@ -202,20 +202,7 @@ impl Sim {
                     self.q.push(self.now + delay, ev);
                 }
             }
-            NodeEvent::SamplesLost {
-                sensor,
-                boot_epoch,
-                first_seq,
-                count,
-                reason,
-            } => {
-                let key = StreamKey {
-                    origin: self.st[i].id,
-                    epoch: *boot_epoch,
-                    sensor: *sensor,
-                };
-                self.checker.lost(key, *first_seq, *count, *reason, true);
-            }
+            NodeEvent::SamplesLost(lost) => self.checker.lost_samples(lost, true),
             NodeEvent::ParentChanged { .. } => self.c.parent_changes += 1,
             NodeEvent::FrameDropped { reason } => {
                 *self
@@ -230,21 +217,7 @@ impl Sim {
     pub(crate) fn gateway_event(&mut self, e: &GatewayEvent) {
         match e {
             GatewayEvent::Delivered(b) => self.delivered(b),
-            GatewayEvent::SamplesLost {
-                origin,
-                sensor,
-                boot_epoch,
-                first_seq,
-                count,
-                reason,
-            } => {
-                let key = StreamKey {
-                    origin: *origin,
-                    epoch: *boot_epoch,
-                    sensor: *sensor,
-                };
-                self.checker.lost(key, *first_seq, *count, *reason, false);
-            }
+            GatewayEvent::SamplesLost(lost) => self.checker.lost_samples(lost, false),
             GatewayEvent::Status(_) => self.c.statuses_received += 1,
             GatewayEvent::PushUpdate { id, state } => {
                 let now = self.now;

@@ -3,7 +3,7 @@
 //! real link layer and nothing above it.
 //!
 //! - [`spawn_lean_origin`]: node 2. Pre-encoded 10-sample batch bodies framed to node 1 under
-//!   a real hop-by-hop ARQ sender (`borelink_net::arq::TxLink`: 32-frame window, RTO,
+//!   a real hop-by-hop ARQ sender (`borelink_net::internals::TxLink`: 32-frame window, RTO,
 //!   selective acks, fast retransmit); it reads only the relay's `LinkAck`s (every other
 //!   frame it hears is dropped after the header). No resend ring and no sample coding per
 //!   frame; instead of congestion control a closed loop like the bare forwarder's: at most
@@ -11,7 +11,7 @@
 //!   origin would offer more than the relay forwards, and the relay would spend its time
 //!   receiving, acknowledging and dropping the excess).
 //! - [`spawn_lean_sink`]: the gateway (node 0). Gateway beacons every second so the relay
-//!   joins, a real receive filter (`borelink_net::arq::RxLink`) with link acks when due
+//!   joins, a real receive filter (`borelink_net::internals::RxLink`) with link acks when due
 //!   (every 4 frames, on a duplicate, or after the 2 ms fast-link ack delay), and a count of
 //!   the new frames the relay sends it, checked by header (COBS, CRC-32C, version) but not
 //!   parsed further. That count includes the relay's own sensor and status frames (about
@@ -25,9 +25,9 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use borelink_net::arq::{RttEstimator, RxLink, TxLink};
-use borelink_net::links::{LinkTiming, ACK_DELAY_FLOOR};
-use borelink_net::wire;
+use borelink_net::internals::wire;
+use borelink_net::internals::{LinkTiming, ACK_DELAY_FLOOR};
+use borelink_net::internals::{RttEstimator, RxLink, TxLink};
 use borelink_net::Transmit;
 use borelink_proto::{Beacon, Message, NodeId, GATEWAY_ID};
 

@@ -112,8 +112,9 @@ impl StillSensor {
 
 /// The datagram a relay would receive for `batch` (unicast from `sender` to `receiver`).
 pub fn frame_bytes(batch: SampleBatch, sender: NodeId, receiver: NodeId, seq: u16) -> Vec<u8> {
-    let f = borelink_net::wire::frame(sender, Some(receiver), seq, Message::Samples(batch));
-    borelink_net::wire::encode(&f).expect("a 10-sample batch always encodes")
+    let f =
+        borelink_net::internals::wire::frame(sender, Some(receiver), seq, Message::Samples(batch));
+    borelink_net::internals::wire::encode(&f).expect("a 10-sample batch always encodes")
 }
 
 /// `q`-quantile (0..=1) of `xs` by nearest rank; `None` when empty.
@@ -699,7 +700,7 @@ mod tests {
         let bytes = frame_bytes(b.clone(), 2, 1, 7);
         // A still 10-sample frame is ≈ 78 B (docs/PERFORMANCE.md, borelink-proto).
         assert!((60..100).contains(&bytes.len()), "{} B", bytes.len());
-        let f = borelink_net::wire::decode(&bytes).unwrap();
+        let f = borelink_net::internals::wire::decode(&bytes).unwrap();
         assert_eq!(f.message, Message::Samples(b));
     }
 

@@ -462,9 +462,7 @@ impl World {
         self.gw_events
             .iter()
             .map(|e| match e {
-                GatewayEvent::SamplesLost {
-                    origin: o, count, ..
-                } if *o == origin => u64::from(*count),
+                GatewayEvent::SamplesLost(l) if l.origin == origin => u64::from(l.count),
                 _ => 0,
             })
             .sum()
@@ -487,15 +485,9 @@ impl World {
                     }
                     *n = b.first_seq + b.samples.0.len() as u32;
                 }
-                GatewayEvent::SamplesLost {
-                    origin: o,
-                    boot_epoch,
-                    first_seq,
-                    count,
-                    ..
-                } if *o == origin => {
-                    let n = next.entry(*boot_epoch).or_insert(0);
-                    *n = (*n).max(first_seq + count);
+                GatewayEvent::SamplesLost(l) if l.origin == origin => {
+                    let n = next.entry(l.boot_epoch).or_insert(0);
+                    *n = (*n).max(l.first_seq + l.count);
                 }
                 _ => {}
             }
