@@ -12,6 +12,11 @@
 //!   broadcast on the medium (every neighbour in range hears them). Call repeatedly.
 //! - `poll_event()` until `None` after every call above.
 //!
+//! [`Machine`] is that contract as a trait (implemented by both machines, with an associated
+//! `Event` type) and [`pump`] the step a driver runs after each input: drain events to the
+//! driver's [`Host`], give the transmitter a frame while it is free, return the next timer.
+//! The simulator and both daemons (through `borelink-drive`) drive the machines with it.
+//!
 //! Public API (everything else is crate-private): the machines [`Node`] and [`Gateway`] with
 //! their configs ([`NodeConfig`], [`GatewayConfig`]), the events they emit ([`NodeEvent`],
 //! [`GatewayEvent`], [`LostSamples`], [`PushId`], [`PushState`]) and the reasons in them
@@ -25,6 +30,7 @@
 
 mod arq;
 mod config;
+mod drive;
 mod event;
 mod gateway;
 mod inspect;
@@ -40,6 +46,7 @@ mod time;
 mod wire;
 
 pub use config::{GatewayConfig, NodeConfig};
+pub use drive::{pump, Host, Machine};
 pub use event::{DropReason, GatewayEvent, LossReason, LostSamples, NodeEvent, PushId, PushState};
 pub use gateway::Gateway;
 pub use inspect::NeighborInfo;

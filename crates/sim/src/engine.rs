@@ -1,7 +1,9 @@
 //! The event loop: owns the stations (the gateway and every node, each wrapping the real
 //! `borelink_net` machine), the virtual clock, the event queue and the broadcast medium's
-//! fan-out. Driving follows the net crate's contract: after every input the machine's
-//! events are drained, its transmitter is refilled when free, and its timer re-armed.
+//! fan-out. Every station's machine is driven the same way, through
+//! `borelink_net::Machine` and `borelink_net::pump`: after every input the machine's events
+//! are drained (handed to the gateway's or the node's event handling in `owner`), its
+//! transmitter is refilled when free, and its timer re-armed.
 
 use crate::channel::{flip_bits, Medium};
 use crate::checker::Checker;
@@ -9,7 +11,10 @@ use crate::histogram::Histogram;
 use crate::queue::EventQueue;
 use crate::scenario::{us, FaultSpec, Scenario};
 use crate::SimError;
-use borelink_net::{Gateway, GatewayConfig, GatewayEvent, Instant, Node, NodeConfig, NodeEvent};
+use borelink_net::{
+    pump, Gateway, GatewayConfig, GatewayEvent, Host, Instant, Machine, Node, NodeConfig,
+    NodeEvent, Transmit,
+};
 use borelink_proto::{NodeId, ParamSet};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -20,19 +25,87 @@ use std::time::Duration as StdDuration;
 /// Seconds-long accounting windows (saturation, goodput, peak utilisation).
 pub(crate) const WINDOW_US: u64 = 1_000_000;
 
-/// A station's protocol machine, or nothing while it is crashed.
-pub(crate) enum Machine {
-    Gateway(Box<Gateway>),
-    Node(Box<Node>),
-    Down,
+/// An event of a station's machine (the gateway's or a node's).
+pub(crate) enum StationEvent {
+    Gateway(GatewayEvent),
+    Node(NodeEvent),
 }
+
+impl From<GatewayEvent> for StationEvent {
+    fn from(e: GatewayEvent) -> Self {
+        StationEvent::Gateway(e)
+    }
+}
+
+impl From<NodeEvent> for StationEvent {
+    fn from(e: NodeEvent) -> Self {
+        StationEvent::Node(e)
+    }
+}
+
+/// A station's protocol machine: driven through [`Machine`] alone; the typed view is only
+/// for what the owner model does with a node or the gateway (submit samples, push sets).
+pub(crate) trait StationMachine: Machine<Event = StationEvent> {
+    fn node(&self) -> Option<&Node> {
+        None
+    }
+    fn node_mut(&mut self) -> Option<&mut Node> {
+        None
+    }
+    fn gateway_mut(&mut self) -> Option<&mut Gateway> {
+        None
+    }
+}
+
+/// A machine whose events are wrapped as [`StationEvent`]s.
+pub(crate) struct Driven<M>(pub M);
+
+impl<M: Machine> Machine for Driven<M>
+where
+    M::Event: Into<StationEvent>,
+{
+    type Event = StationEvent;
+    fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
+        self.0.handle_frame(now, bytes)
+    }
+    fn handle_timeout(&mut self, now: Instant) {
+        self.0.handle_timeout(now)
+    }
+    fn poll_transmit(&mut self, now: Instant) -> Option<Transmit> {
+        self.0.poll_transmit(now)
+    }
+    fn poll_timeout(&self) -> Option<Instant> {
+        self.0.poll_timeout()
+    }
+    fn poll_event(&mut self) -> Option<StationEvent> {
+        self.0.poll_event().map(Into::into)
+    }
+}
+
+impl StationMachine for Driven<Node> {
+    fn node(&self) -> Option<&Node> {
+        Some(&self.0)
+    }
+    fn node_mut(&mut self) -> Option<&mut Node> {
+        Some(&mut self.0)
+    }
+}
+
+impl StationMachine for Driven<Gateway> {
+    fn gateway_mut(&mut self) -> Option<&mut Gateway> {
+        Some(&mut self.0)
+    }
+}
+
+/// A station's machine (`None` while it is crashed).
+pub(crate) type Slot = Option<Box<dyn StationMachine>>;
 
 /// One radio on the string: the gateway (station 0) or a node.
 pub(crate) struct Station {
     pub id: NodeId,
     /// Depth index: the gateway is 0, the shallowest node 1.
     pub slot: usize,
-    pub machine: Machine,
+    pub machine: Slot,
     /// Incremented on every crash: events of an earlier incarnation are stale.
     pub inc: u32,
     pub crashed_at: u64,
@@ -60,7 +133,7 @@ pub(crate) struct Station {
 }
 
 impl Station {
-    pub(crate) fn new(id: NodeId, slot: usize, machine: Machine) -> Self {
+    pub(crate) fn new(id: NodeId, slot: usize, machine: Slot) -> Self {
         Station {
             id,
             slot,
@@ -84,6 +157,22 @@ impl Station {
             win_busy: 0,
             peak_busy: 0,
         }
+    }
+
+    /// The node machine, if this station is a node and up.
+    pub(crate) fn node(&self) -> Option<&Node> {
+        self.machine.as_deref().and_then(StationMachine::node)
+    }
+
+    /// The node machine, if this station is a node and up.
+    pub(crate) fn node_mut(&mut self) -> Option<&mut Node> {
+        self.machine
+            .as_deref_mut()
+            .and_then(StationMachine::node_mut)
+    }
+
+    pub(crate) fn is_up(&self) -> bool {
+        self.machine.is_some()
     }
 }
 
@@ -196,8 +285,8 @@ pub struct Sim {
     pub(crate) delivered_per_origin: BTreeMap<NodeId, u64>,
     pub(crate) events: u64,
     pub(crate) ids: BTreeMap<NodeId, usize>,
-    pub(crate) node_ev: Vec<NodeEvent>,
-    pub(crate) gw_ev: Vec<GatewayEvent>,
+    /// Reused event buffer of `pump`.
+    pub(crate) ev: Vec<StationEvent>,
     /// Set while handling a timer: a machine whose timeout did not advance is re-armed
     /// 1 µs later rather than at the same instant (the loop always makes progress).
     pub(crate) in_timer: bool,
@@ -261,13 +350,11 @@ impl Sim {
             delivered_per_origin: BTreeMap::new(),
             events: 0,
             ids: BTreeMap::new(),
-            node_ev: Vec::new(),
-            gw_ev: Vec::new(),
+            ev: Vec::new(),
             in_timer: false,
         };
         let gw = Gateway::new(sim.gateway_config(), Instant::ZERO);
-        sim.st
-            .push(Station::new(0, 0, Machine::Gateway(Box::new(gw))));
+        sim.st.push(Station::new(0, 0, Some(Box::new(Driven(gw)))));
         sim.ids.insert(0, 0);
         for id in 1..=sc.string.nodes {
             sim.add_node(id, id as usize);
@@ -344,7 +431,7 @@ impl Sim {
     /// Create a node at `slot` and boot it (epoch 1).
     pub(crate) fn add_node(&mut self, id: NodeId, slot: usize) -> usize {
         let idx = self.st.len();
-        self.st.push(Station::new(id, slot, Machine::Down));
+        self.st.push(Station::new(id, slot, None));
         self.ids.insert(id, idx);
         self.boot(idx);
         idx
@@ -382,11 +469,10 @@ impl Sim {
                 }
                 self.st[i].timer_at = None;
                 let now = Instant(self.now);
-                match &mut self.st[i].machine {
-                    Machine::Gateway(g) => g.handle_timeout(now),
-                    Machine::Node(n) => n.handle_timeout(now),
-                    Machine::Down => return Ok(()),
-                }
+                let Some(m) = &mut self.st[i].machine else {
+                    return Ok(());
+                };
+                m.handle_timeout(now);
                 self.in_timer = true;
                 self.pump(i);
                 self.in_timer = false;
@@ -421,60 +507,13 @@ impl Sim {
 
     /// Drain the machine's events, refill its transmitter, re-arm its timer.
     pub(crate) fn pump(&mut self, i: usize) {
-        let now = Instant(self.now);
-        loop {
-            let mut any = false;
-            match &mut self.st[i].machine {
-                Machine::Gateway(g) => {
-                    while let Some(e) = g.poll_event() {
-                        self.gw_ev.push(e);
-                    }
-                }
-                Machine::Node(n) => {
-                    while let Some(e) = n.poll_event() {
-                        self.node_ev.push(e);
-                    }
-                }
-                Machine::Down => return,
-            }
-            if !self.gw_ev.is_empty() {
-                any = true;
-                let evs = std::mem::take(&mut self.gw_ev);
-                for e in &evs {
-                    self.gateway_event(e);
-                }
-                self.gw_ev = evs;
-                self.gw_ev.clear();
-            }
-            if !self.node_ev.is_empty() {
-                any = true;
-                let evs = std::mem::take(&mut self.node_ev);
-                for e in evs.iter() {
-                    self.node_event(i, e);
-                }
-                self.node_ev = evs;
-                self.node_ev.clear();
-            }
-            if !self.st[i].tx_busy {
-                let t = match &mut self.st[i].machine {
-                    Machine::Gateway(g) => g.poll_transmit(now),
-                    Machine::Node(n) => n.poll_transmit(now),
-                    Machine::Down => None,
-                };
-                if let Some(t) = t {
-                    self.start_tx(i, t.bytes);
-                    any = true;
-                }
-            }
-            if !any {
-                break;
-            }
+        if !self.st[i].is_up() {
+            return;
         }
-        let t = match &self.st[i].machine {
-            Machine::Gateway(g) => g.poll_timeout(),
-            Machine::Node(n) => n.poll_timeout(),
-            Machine::Down => None,
-        };
+        let now = Instant(self.now);
+        let mut events = std::mem::take(&mut self.ev);
+        let t = pump(&mut StationHost { sim: self, i }, now, &mut events);
+        self.ev = events;
         let floor = if self.in_timer {
             self.now + 1
         } else {
@@ -544,7 +583,7 @@ impl Sim {
             if r == usize::MAX {
                 continue;
             }
-            if matches!(self.st[r].machine, Machine::Down) {
+            if !self.st[r].is_up() {
                 self.c.receiver_down += 1;
                 continue;
             }
@@ -587,11 +626,39 @@ impl Sim {
     }
 
     fn deliver(&mut self, r: usize, now: Instant, bytes: &[u8]) {
-        match &mut self.st[r].machine {
-            Machine::Gateway(g) => g.handle_frame(now, bytes),
-            Machine::Node(n) => n.handle_frame(now, bytes),
-            Machine::Down => {}
+        if let Some(m) = &mut self.st[r].machine {
+            m.handle_frame(now, bytes);
         }
+    }
+}
+
+/// Station `i` of the simulation as the host of [`pump`]: its events go to the owner model,
+/// its frames onto the medium.
+struct StationHost<'a> {
+    sim: &'a mut Sim,
+    i: usize,
+}
+
+impl Host for StationHost<'_> {
+    type M = dyn StationMachine;
+
+    fn machine(&mut self) -> Option<&mut (dyn StationMachine + 'static)> {
+        self.sim.st[self.i].machine.as_deref_mut()
+    }
+
+    fn on_event(&mut self, _now: Instant, event: StationEvent) {
+        match event {
+            StationEvent::Gateway(e) => self.sim.gateway_event(&e),
+            StationEvent::Node(e) => self.sim.node_event(self.i, &e),
+        }
+    }
+
+    fn transmitter_free(&self) -> bool {
+        !self.sim.st[self.i].tx_busy
+    }
+
+    fn transmit(&mut self, _now: Instant, t: Transmit) {
+        self.sim.start_tx(self.i, t.bytes);
     }
 }
 

@@ -4,7 +4,7 @@
 //! event the machines emit (accounting, latency, push outcomes).
 
 use crate::checker::StreamKey;
-use crate::engine::{Ev, Machine, PushRec, Sim, WINDOW_US};
+use crate::engine::{Driven, Ev, PushRec, Sim, WINDOW_US};
 use crate::scenario::{us, FaultKind, Targets};
 use crate::traffic;
 use borelink_net::{GatewayEvent, Instant, Node, NodeEvent, PushState};
@@ -46,7 +46,7 @@ impl Sim {
         let period = 1_000_000 / u64::from(self.sc.traffic.sample_rate_hz);
         let phase = self.rng_misc.gen_range(0..period.max(1));
         let s = &mut self.st[i];
-        s.machine = Machine::Node(Box::new(node));
+        s.machine = Some(Box::new(Driven(node)));
         s.boot_at = now;
         s.phase_us = phase;
         s.next_seq = 0;
@@ -90,7 +90,7 @@ impl Sim {
             samples: Samples(samples),
         };
         let now = Instant(self.now);
-        if let Machine::Node(n) = &mut self.st[i].machine {
+        if let Some(n) = self.st[i].node_mut() {
             n.submit_samples(now, batch);
         } else {
             return;
@@ -120,7 +120,7 @@ impl Sim {
         }
         let now = self.now;
         let s = &self.st[i];
-        let Machine::Node(n) = &s.machine else { return };
+        let Some(n) = s.node() else { return };
         let held = n.unacked_samples();
         let status = NodeStatus {
             node: s.id,
@@ -147,7 +147,7 @@ impl Sim {
                 }),
             }],
         };
-        if let Machine::Node(n) = &mut self.st[i].machine {
+        if let Some(n) = self.st[i].node_mut() {
             n.submit_status(Instant(now), status);
         }
         let period = us(self.sc.traffic.status_interval_s);
@@ -180,7 +180,7 @@ impl Sim {
             outcome,
         };
         let now = Instant(self.now);
-        if let Machine::Node(n) = &mut self.st[i].machine {
+        if let Some(n) = self.st[i].node_mut() {
             n.param_result(now, ack);
         }
         self.pump(i);
@@ -335,10 +335,14 @@ impl Sim {
             };
             let set = borelink_keys::sign(&self.signing_key, body);
             let now = Instant(self.now);
-            let id = match &mut self.st[0].machine {
-                Machine::Gateway(g) => g.push_params(now, set),
-                _ => continue,
+            let Some(g) = self.st[0]
+                .machine
+                .as_deref_mut()
+                .and_then(|m| m.gateway_mut())
+            else {
+                continue;
             };
+            let id = g.push_params(now, set);
             self.pushes.insert(
                 id.0,
                 PushRec {
@@ -366,13 +370,13 @@ impl Sim {
         match spec.kind {
             FaultKind::Crash => {
                 let Some(i) = station else { return };
-                if matches!(self.st[i].machine, Machine::Down) {
+                if !self.st[i].is_up() {
                     return; // already down: this crash is a no-op
                 }
                 self.c.crashes += 1;
                 let s = &mut self.st[i];
                 self.checker.origin_crashed(s.id, s.boot_epoch);
-                s.machine = Machine::Down;
+                s.machine = None;
                 s.inc += 1;
                 s.crashes += 1;
                 s.crashed_at = self.now;

@@ -3,7 +3,7 @@
 //! pure function of (scenario, seed).
 
 use crate::checker::Accounting;
-use crate::engine::{Machine, Sim, WINDOW_US};
+use crate::engine::{Sim, WINDOW_US};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -161,10 +161,7 @@ impl Sim {
     pub fn report(&self, wall_seconds: f64) -> Report {
         let acc = self.checker.finish(|origin| {
             let i = *self.ids.get(&origin)?;
-            match &self.st[i].machine {
-                Machine::Node(n) => Some(n.unacked_samples()),
-                _ => None,
-            }
+            self.st[i].node().map(|n| n.unacked_samples())
         });
         let mut failures = acc.failures.clone();
         if self.c.corrupted_undetected > 0 {
@@ -230,11 +227,8 @@ impl Sim {
                     frames_rx: s.frames_rx,
                     crashes: s.crashes,
                     boot_epoch: s.boot_epoch,
-                    unacked_samples: match &s.machine {
-                        Machine::Node(n) => Some(n.unacked_samples()),
-                        _ => None,
-                    },
-                    up: !matches!(s.machine, Machine::Down),
+                    unacked_samples: s.node().map(|n| n.unacked_samples()),
+                    up: s.is_up(),
                     latency_p50_ms: ms(self
                         .latency_by_origin
                         .get(&s.id)
