@@ -1,6 +1,6 @@
 //! The gateway daemon: drives the sans-IO `borelink_net::Gateway` over a `borelink_link::Link`
-//! (frames in -> `handle_frame`, timers -> `handle_timeout`, `poll_transmit` whenever the
-//! transmitter is free, events -> the store), serves the HTTP API, resumes the pushes a
+//! with the daemons' shared loop (`borelink_drive::Driver`: frames, timers, a transmitter
+//! task; events -> the store), serves the HTTP API, resumes the pushes a
 //! previous run left pending ([`crate::pushes`]), and shuts down gracefully (stop the API,
 //! flush and close the store).
 
@@ -9,7 +9,8 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
-use borelink_link::{Link, LinkSender, Packer};
+use borelink_drive::Input;
+use borelink_link::Link;
 use borelink_net::{Gateway, GatewayEvent, Instant};
 use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
@@ -158,9 +159,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
     });
     let net = Gateway::new(net_config, Instant::ZERO);
     let mut driver = Driver {
-        gw: net,
-        origin: tokio::time::Instant::now(),
-        link,
+        net: borelink_drive::Driver::new(net, link),
         store: store.handle(),
         metrics: metrics.clone(),
         pushes: PushTable::default(),
@@ -168,8 +167,8 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         warned_rate: std::collections::HashSet::new(),
     };
     for r in plan.resume {
-        let now = driver.now();
-        let id = driver.gw.push_params(now, r.set);
+        let now = driver.net.now();
+        let id = driver.net.machine().push_params(now, r.set);
         let due = tokio::time::Instant::now() + r.remaining;
         driver.pushes.resumed(id, r.push_id, r.attempts, due);
         tracing::info!(
@@ -234,9 +233,7 @@ async fn run(
 }
 
 struct Driver {
-    gw: Gateway,
-    origin: tokio::time::Instant,
-    link: Link,
+    net: borelink_drive::Driver<Gateway>,
     store: StoreHandle,
     metrics: Arc<RuntimeMetrics>,
     /// Machine push id -> stored push.
@@ -246,107 +243,75 @@ struct Driver {
 }
 
 impl Driver {
-    fn now(&self) -> Instant {
-        Instant::from_micros(self.origin.elapsed().as_micros() as u64)
-    }
-
-    fn deadline(&self, t: Instant) -> tokio::time::Instant {
-        self.origin + Duration::from_micros(t.as_micros())
-    }
-
     /// The protocol loop; returns when `stop_rx` says stop (or the store is gone).
     async fn drive(
         &mut self,
         mut push_rx: mpsc::Receiver<PushCommand>,
         mut stop_rx: watch::Receiver<bool>,
     ) -> Result<(), GatewayError> {
-        // The transmitter: one batch at a time on its own task, so rate-limit pacing never
-        // stalls reception; `tx_free` says when the next `poll_transmit` may be taken. A
-        // batch is the frames ready together that fit one datagram of a packing UDP link
-        // (one frame otherwise); a frame polled that did not fit waits for the next batch.
-        let (tx_frames, tx_frames_rx) = mpsc::channel::<Vec<Vec<u8>>>(1);
-        let (tx_done, mut tx_done_rx) = mpsc::channel::<Result<(), String>>(1);
-        let mut packer = Packer::new(self.link.sender().pack_budget());
-        let transmitter = tokio::spawn(transmit(self.link.sender(), tx_frames_rx, tx_done));
-        let mut tx_free = true;
-        let mut in_flight = 0u64;
+        let mut events = Vec::new();
         let result = loop {
-            if tx_free {
-                let mut full = None;
-                while full.is_none() {
-                    let Some(t) = self.gw.poll_transmit(self.now()) else {
-                        break;
-                    };
-                    full = packer.push(t.bytes);
-                }
-                if let Some(batch) = full.or_else(|| packer.take()) {
-                    in_flight = batch.len() as u64;
-                    if tx_frames.send(batch).await.is_err() {
-                        break Err(GatewayError::Task("transmitter stopped".into()));
-                    }
-                    tx_free = false;
-                }
-            }
-            if let Err(e) = self.drain_events().await {
+            self.net.pump(&mut events);
+            if let Err(e) = self.handle_events(&mut events).await {
                 break Err(e);
             }
-            let timer = self.gw.poll_timeout().map(|t| self.deadline(t));
-            let sleep = sleep_until(timer);
             let push_expiry = sleep_until(self.pushes.next_deadline());
-            tokio::select! {
-                biased;
-                () = stopped(&mut stop_rx) => break Ok(()),
-                done = tx_done_rx.recv() => {
-                    tx_free = true;
-                    match done {
-                        Some(Ok(())) => { self.metrics.frames_transmitted.fetch_add(in_flight, Ordering::Relaxed); }
-                        Some(Err(e)) => {
-                            self.metrics.link_errors.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!(error = %e, "link send failed");
-                        }
-                        None => break Err(GatewayError::Task("transmitter stopped".into())),
-                    }
+            let owner = async {
+                tokio::select! {
+                    biased;
+                    () = stopped(&mut stop_rx) => Owner::Stop,
+                    cmd = push_rx.recv() => Owner::Push(cmd),
+                    () = push_expiry => Owner::PushExpiry,
                 }
-                received = self.link.recv() => match received {
-                    Ok(bytes) => {
-                        self.metrics.frames_received.fetch_add(1, Ordering::Relaxed);
-                        let now = self.now();
-                        self.gw.handle_frame(now, &bytes);
+            };
+            match self.net.next(owner).await {
+                Input::Owner(Owner::Stop) => break Ok(()),
+                Input::Sent { frames, result } => match result {
+                    Ok(()) => {
+                        self.metrics
+                            .frames_transmitted
+                            .fetch_add(frames, Ordering::Relaxed);
                     }
                     Err(e) => {
                         self.metrics.link_errors.fetch_add(1, Ordering::Relaxed);
-                        tracing::warn!(error = %e, "link receive failed");
-                        // Do not spin on a persistent error.
-                        tokio::time::sleep(Duration::from_millis(10)).await;
+                        tracing::warn!(error = %e, "link send failed");
                     }
                 },
-                cmd = push_rx.recv() => {
+                Input::TransmitterGone => {
+                    break Err(GatewayError::Task("transmitter stopped".into()))
+                }
+                Input::Received(n) => {
+                    self.metrics.frames_received.fetch_add(n, Ordering::Relaxed);
+                }
+                Input::ReceiveError(e) => {
+                    self.metrics.link_errors.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(error = %e, "link receive failed");
+                    // Do not spin on a persistent error.
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                }
+                Input::Owner(Owner::Push(cmd)) => {
                     if let Some(cmd) = cmd {
-                        let now = self.now();
-                        let id = self.gw.push_params(now, cmd.set);
+                        let now = self.net.now();
+                        let id = self.net.machine().push_params(now, cmd.set);
                         self.pushes.started(id, cmd.push_id);
                     }
                 }
-                () = push_expiry => {
+                Input::Owner(Owner::PushExpiry) => {
                     if let Err(e) = self.expire_resumed_pushes().await {
                         break Err(e);
                     }
                 }
-                _ = sleep => {
-                    let now = self.now();
-                    self.gw.handle_timeout(now);
-                }
+                Input::Timer => {}
             }
         };
-        drop(tx_frames);
-        let _ = transmitter.await;
         // Record what the machine said before stopping.
-        let drained = self.drain_events().await;
+        events.extend(self.net.close().await);
+        let drained = self.handle_events(&mut events).await;
         result.and(drained)
     }
 
-    async fn drain_events(&mut self) -> Result<(), GatewayError> {
-        while let Some(ev) = self.gw.poll_event() {
+    async fn handle_events(&mut self, events: &mut Vec<GatewayEvent>) -> Result<(), GatewayError> {
+        for ev in events.drain(..) {
             let at_ms = unix_ms();
             let msg = match ev {
                 GatewayEvent::Delivered(batch) => {
@@ -470,17 +435,11 @@ impl Driver {
     }
 }
 
-async fn transmit(
-    sender: LinkSender,
-    mut batches: mpsc::Receiver<Vec<Vec<u8>>>,
-    done: mpsc::Sender<Result<(), String>>,
-) {
-    while let Some(batch) = batches.recv().await {
-        let r = sender.send_batch(batch).await.map_err(|e| e.to_string());
-        if done.send(r).await.is_err() {
-            break;
-        }
-    }
+/// The gateway's own inputs to the loop.
+enum Owner {
+    Stop,
+    Push(Option<PushCommand>),
+    PushExpiry,
 }
 
 /// Sleeps until `t`, or forever if `None`.

@@ -1,8 +1,8 @@
 //! The node daemon loop (tokio): one task owns the `borelink_net::Node` machine, the
 //! parameter store, the correction stage and the batchers; sensor tasks feed it samples, the
-//! link feeds it frames, and it drives the machine per the contract in `borelink_net`
-//! (`handle_frame` / `handle_timeout` at `poll_timeout` / `poll_transmit` until `None` /
-//! `poll_event` until `None`).
+//! link feeds it frames, and it drives the machine with the daemons' shared loop
+//! (`borelink_drive::Driver`: frames, timers, a transmitter task that never stalls
+//! reception), handling the machine's events itself.
 //!
 //! Start-up order: config → gateway key → store (refuse a corrupt one) → boot epoch
 //! incremented and persisted → active sets installed in the correction stage → link opened →
@@ -14,6 +14,7 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
 
+use borelink_drive::{Driver, Input};
 use borelink_imu::Sample;
 use borelink_keys::VerifyingKey;
 use borelink_link::Link;
@@ -109,11 +110,9 @@ pub struct NodeRuntime {
     store: ParamStore,
     stage: CorrectionStage,
     batchers: Vec<Batcher>,
-    net: borelink_net::Node,
-    link: Link,
-    tx: borelink_link::LinkSender,
+    /// The machine and its loop (derefs to the `borelink_net::Node`).
+    net: Driver<borelink_net::Node>,
     samples: mpsc::Receiver<SensorSample>,
-    origin: tokio::time::Instant,
     handle: NodeHandle,
     control_addr: Option<SocketAddr>,
 }
@@ -135,8 +134,10 @@ impl NodeRuntime {
         }
         tracing::info!(node = cfg.id, boot_epoch, store = %store.path().display(), active_sets = store.all().count(), "node starting");
         let link = Link::open(&cfg.link).await?;
-        let origin = tokio::time::Instant::now();
-        let net = borelink_net::Node::new(cfg.net_config()?, boot_epoch, Instant::ZERO);
+        let net = Driver::new(
+            borelink_net::Node::new(cfg.net_config()?, boot_epoch, Instant::ZERO),
+            link,
+        );
         let (tx, samples) = mpsc::channel(1024);
         let mut batchers = Vec::new();
         let mut rigs = Vec::new();
@@ -186,10 +187,7 @@ impl NodeRuntime {
             stage,
             batchers,
             net,
-            tx: link.sender(),
-            link,
             samples,
-            origin,
             handle,
             control_addr,
         })
@@ -205,7 +203,7 @@ impl NodeRuntime {
 
     /// Address the link is bound to (UDP).
     pub fn local_addr(&self) -> Option<SocketAddr> {
-        self.link.local_addr()
+        self.net.link().local_addr()
     }
 
     /// Address the control socket is bound to, if configured.
@@ -214,7 +212,7 @@ impl NodeRuntime {
     }
 
     fn now(&self) -> Instant {
-        Instant::from_micros(self.origin.elapsed().as_micros() as u64)
+        self.net.now()
     }
 
     /// Runs the daemon loop until `shutdown` completes, then shuts down gracefully.
@@ -222,56 +220,61 @@ impl NodeRuntime {
         tokio::pin!(shutdown);
         let mut status_tick = tokio::time::interval(self.cfg.status_interval());
         status_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut events = Vec::new();
         loop {
-            self.drive().await;
-            let deadline = self
-                .net
-                .poll_timeout()
-                .map(|t| self.origin + std::time::Duration::from_micros(t.as_micros()));
-            tokio::select! {
-                _ = &mut shutdown => break,
-                r = self.link.recv() => match r {
-                    Ok(bytes) => {
-                        let now = self.now();
-                        self.net.handle_frame(now, &bytes);
-                        // Frames already waiting are handled before transmitting, so the
-                        // machine acknowledges a burst with one link ack (ACK_EVERY) instead
-                        // of one ack per frame; errors are left to the next `recv`.
-                        for _ in 0..RX_BURST {
-                            let Some(Ok(bytes)) = ready_now(self.link.recv()) else {
-                                break;
-                            };
-                            let now = self.now();
-                            self.net.handle_frame(now, &bytes);
-                        }
-                    }
-                    Err(borelink_link::LinkError::Closed) => {
-                        tracing::error!("link closed");
-                        self.finish().await?;
-                        return Err(NodeError::Link(borelink_link::LinkError::Closed));
-                    }
-                    Err(e) => tracing::warn!(error = %e, "link receive error"),
-                },
-                Some((sensor, sample)) = self.samples.recv() => self.on_sample(sensor, sample),
-                _ = sleep_until_opt(deadline) => {
-                    let now = self.now();
-                    self.net.handle_timeout(now);
+            self.pump(&mut events);
+            let (samples, tick, stop) = (&mut self.samples, &mut status_tick, &mut shutdown);
+            let owner = async {
+                tokio::select! {
+                    () = stop => Owner::Shutdown,
+                    Some(sample) = samples.recv() => Owner::Sample(sample),
+                    _ = tick.tick() => Owner::Status,
                 }
-                _ = status_tick.tick() => self.submit_status(),
+            };
+            match self.net.next(owner).await {
+                Input::Owner(Owner::Shutdown) => break,
+                Input::Owner(Owner::Sample((sensor, sample))) => self.on_sample(sensor, sample),
+                Input::Owner(Owner::Status) => self.submit_status(),
+                Input::ReceiveError(borelink_link::LinkError::Closed) | Input::TransmitterGone => {
+                    tracing::error!("link closed");
+                    self.finish(&mut events).await?;
+                    return Err(NodeError::Link(borelink_link::LinkError::Closed));
+                }
+                Input::ReceiveError(e) => tracing::warn!(error = %e, "link receive error"),
+                Input::Sent { result: Err(e), .. } => {
+                    // The frames are left to the protocol's retransmission.
+                    tracing::warn!(error = %e, "link send failed");
+                }
+                Input::Sent { result: Ok(()), .. } | Input::Received(_) | Input::Timer => {}
             }
         }
         tracing::info!("shutting down");
-        self.finish().await
+        self.finish(&mut events).await
     }
 
-    async fn finish(&mut self) -> Result<(), NodeError> {
+    async fn finish(&mut self, events: &mut Vec<NodeEvent>) -> Result<(), NodeError> {
         let now = self.now();
         for b in &mut self.batchers {
             if let Some(batch) = b.flush() {
                 self.net.submit_samples(now, batch);
             }
         }
-        self.drive().await;
+        // Send everything ready (and what handling the events queued), then stop the
+        // transmitter.
+        loop {
+            for e in self.net.flush(events).await {
+                tracing::warn!(error = %e, "link send failed");
+            }
+            if events.is_empty() {
+                break;
+            }
+            for ev in std::mem::take(events) {
+                self.on_event(ev);
+            }
+        }
+        for ev in self.net.close().await {
+            self.on_event(ev);
+        }
         self.store.flush()?;
         tracing::info!(
             boot_epoch = self.store.boot_epoch(),
@@ -280,29 +283,16 @@ impl NodeRuntime {
         Ok(())
     }
 
-    /// Transmits everything the machine has ready and handles its events.
-    async fn drive(&mut self) {
+    /// Hands the machine's events to [`NodeRuntime::on_event`] and fills the transmitter,
+    /// until handling the events queued nothing new.
+    fn pump(&mut self, events: &mut Vec<NodeEvent>) {
         loop {
-            let now = self.now();
-            let mut progressed = false;
-            // Frames ready together share datagrams on a packing UDP link; at most one
-            // datagram's worth is held back while polling (a rate-limited link paces each).
-            let mut packer = borelink_link::Packer::new(self.tx.pack_budget());
-            while let Some(t) = self.net.poll_transmit(now) {
-                progressed = true;
-                if let Some(batch) = packer.push(t.bytes) {
-                    send_logged(&self.tx, batch).await;
-                }
-            }
-            if let Some(batch) = packer.take() {
-                send_logged(&self.tx, batch).await;
-            }
-            while let Some(ev) = self.net.poll_event() {
-                progressed = true;
-                self.on_event(ev);
-            }
-            if !progressed {
+            self.net.pump(events);
+            if events.is_empty() {
                 break;
+            }
+            for ev in std::mem::take(events) {
+                self.on_event(ev);
             }
         }
     }
@@ -479,32 +469,11 @@ impl NodeRuntime {
     }
 }
 
-/// Most extra frames handled after one `recv` before the machine transmits.
-const RX_BURST: usize = 32;
-
-/// Polls `f` once: its output if it is ready right now (cancel-safe futures only).
-/// Sends frames ready together (see [`borelink_link::LinkSender::send_batch`]); a failure
-/// is logged, the frames are left to the protocol's retransmission.
-async fn send_logged(tx: &borelink_link::LinkSender, frames: Vec<Vec<u8>>) {
-    if let Err(e) = tx.send_batch(frames).await {
-        tracing::warn!(error = %e, "link send failed");
-    }
-}
-
-fn ready_now<F: Future>(f: F) -> Option<F::Output> {
-    let mut f = std::pin::pin!(f);
-    let mut cx = std::task::Context::from_waker(std::task::Waker::noop());
-    match f.as_mut().poll(&mut cx) {
-        std::task::Poll::Ready(v) => Some(v),
-        std::task::Poll::Pending => None,
-    }
-}
-
-async fn sleep_until_opt(deadline: Option<tokio::time::Instant>) {
-    match deadline {
-        Some(d) => tokio::time::sleep_until(d).await,
-        None => std::future::pending().await,
-    }
+/// The node's own inputs to the loop.
+enum Owner {
+    Shutdown,
+    Sample(SensorSample),
+    Status,
 }
 
 /// Completes on SIGINT or SIGTERM (Unix) / Ctrl-C.
@@ -527,43 +496,5 @@ pub async fn shutdown_signal() {
     #[cfg(not(unix))]
     {
         let _ = tokio::signal::ctrl_c().await;
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::ready_now;
-
-    /// The burst drain of the daemon loop: `ready_now(link.recv())` returns each datagram
-    /// already waiting, then `None` without blocking, and a later `recv` still gets the next.
-    #[tokio::test]
-    async fn ready_now_drains_waiting_datagrams_without_blocking() {
-        assert_eq!(ready_now(async { 7 }), Some(7));
-        assert_eq!(ready_now(std::future::pending::<()>()), None);
-        let rx = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
-        let tx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-        let to = rx.local_addr().unwrap();
-        let mut buf = [0u8; 16];
-        assert!(ready_now(rx.recv_from(&mut buf)).is_none());
-        for i in 0..3u8 {
-            tx.send_to(&[i], to).unwrap();
-        }
-        // The first arrives through the normal (waking) path, like the loop's select.
-        let (n, _) = rx.recv_from(&mut buf).await.unwrap();
-        assert_eq!(&buf[..n], &[0]);
-        let mut drained = Vec::new();
-        for _ in 0..50 {
-            match ready_now(rx.recv_from(&mut buf)) {
-                Some(Ok((n, _))) => drained.push(buf[..n].to_vec()),
-                _ if drained.len() == 2 => break,
-                // Loopback delivery is synchronous, but let the reactor see readiness.
-                _ => tokio::task::yield_now().await,
-            }
-        }
-        assert_eq!(drained, vec![vec![1u8], vec![2u8]]);
-        assert!(ready_now(rx.recv_from(&mut buf)).is_none());
-        tx.send_to(&[9], to).unwrap();
-        let (n, _) = rx.recv_from(&mut buf).await.unwrap();
-        assert_eq!(&buf[..n], &[9]);
     }
 }
