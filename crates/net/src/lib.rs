@@ -30,14 +30,17 @@
 
 mod arq;
 mod config;
+mod congestion;
 mod drive;
 mod event;
 mod gateway;
 mod inspect;
 mod links;
 mod node;
+mod origin;
 mod push;
 mod queue;
+mod relay;
 mod ring;
 mod routing;
 mod stats;

@@ -1,34 +1,24 @@
-//! The string node's protocol machine: routing toward the gateway, relaying both ways,
-//! hop-by-hop ARQ, bounded priority queues with per-origin fairness, and the origin's
-//! end-to-end resend ring. Parent selection and repair live in [`crate::routing`].
+//! The string node's protocol machine: its state, frame intake and dispatch, hop-by-hop ARQ,
+//! bounded priority queues with per-origin fairness, transmit selection and timers. What a
+//! node does as a relay (other origins' frames, up and down) lives in [`crate::relay`], what
+//! it does as an origin (own batches, the resend ring, parameter sets for it) in
+//! [`crate::origin`], parent selection and repair in [`crate::routing`].
 
 use crate::links::{LinkTiming, Links, RouteTable, INFINITE_RANK};
+use crate::origin::ParamMemo;
 use crate::queue::{Class, Dest, Queued, Queues};
+use crate::relay::upward_origin;
 use crate::ring::Ring;
 use crate::stats::NodeStats;
 use crate::wire;
 use crate::{DropReason, Duration, Instant, NodeConfig, NodeEvent, Transmit};
-use borelink_proto::{
-    Beacon, Message, NodeId, NodeStatus, ParamAck, SampleBatch, Triad, MAX_FRAME_LEN,
-    MAX_SAMPLES_PER_BATCH,
-};
+use borelink_proto::{Beacon, Message, NodeId, NodeStatus, MAX_FRAME_LEN, MAX_SAMPLES_PER_BATCH};
 use std::collections::VecDeque;
 
 /// A frame taken back from failing next hops more often than this is dropped.
 pub const MAX_REROUTES: u8 = 3;
-/// Recent parameter-set answers remembered to re-acknowledge retries.
-const RECENT_PARAMS: usize = 16;
 /// Bound on queued events (oldest dropped first if the driver never polls).
 const MAX_EVENTS: usize = 4096;
-
-#[derive(Clone, Debug)]
-pub(crate) struct ParamMemo {
-    pub key: (u8, Triad, u64),
-    /// The set's signature: it covers the whole body, so a different body with a version
-    /// already seen is a different set (handed to the owner, never answered from memory).
-    pub signature: Option<borelink_proto::Signature>,
-    pub ack: Option<ParamAck>,
-}
 
 /// A string node's protocol machine. See the crate docs for the driving contract.
 pub struct Node {
@@ -228,77 +218,6 @@ impl Node {
         }
     }
 
-    /// Queue an upward message from `from` (originated by `origin`) toward the gateway.
-    fn relay_up(
-        &mut self,
-        now: Instant,
-        from: NodeId,
-        origin: NodeId,
-        class: Class,
-        msg: Option<Message>,
-        body: Vec<u8>,
-    ) {
-        if origin == self.config.id {
-            self.drop_counted(DropReason::NoRoute);
-            return;
-        }
-        self.routes.learn(origin, from, now);
-        if from != origin {
-            self.routes.learn(from, from, now);
-        }
-        if Some(from) == self.parent {
-            // Our parent routes through us: a loop. Leave it and repair.
-            self.parent_failed(now, from);
-        }
-        self.stats.frames_forwarded_up += 1;
-        self.enqueue_body(msg, class, body, origin, Dest::Up, 0);
-    }
-
-    fn forward_down(&mut self, from: NodeId, msg: Message, body: Vec<u8>, target: NodeId) {
-        // Never hand a downward frame back to the neighbour it came from (stale routes
-        // would otherwise bounce it forever).
-        if self.next_hop_down(target).is_none_or(|hop| hop == from) {
-            self.drop_counted(DropReason::NoRoute);
-            return;
-        }
-        self.stats.frames_forwarded_down += 1;
-        let class = Class::of(&msg);
-        self.enqueue_body(Some(msg), class, body, target, Dest::Down(target), 0);
-    }
-
-    pub(crate) fn next_hop_down(&self, target: NodeId) -> Option<NodeId> {
-        self.routes
-            .next_hop(target)
-            .or_else(|| self.links.get(target).map(|p| p.id))
-            .filter(|hop| Some(*hop) != self.parent)
-    }
-
-    fn on_params(&mut self, set: borelink_proto::ParamSet) {
-        let key = (set.body.sensor, set.body.triad, set.body.version);
-        let signature = Some(set.signature);
-        if let Some(memo) = self
-            .params
-            .iter()
-            .find(|m| m.key == key && m.signature == signature)
-        {
-            // A retry: re-acknowledge with the owner's answer, or wait for it.
-            if let Some(ack) = memo.ack.clone() {
-                self.enqueue(Message::ParamAck(ack), self.config.id, Dest::Up, 0);
-            }
-            return;
-        }
-        if self.params.len() >= RECENT_PARAMS {
-            self.params.pop_front();
-        }
-        self.params.push_back(ParamMemo {
-            key,
-            signature,
-            ack: None,
-        });
-        self.stats.params_received += 1;
-        self.push_event(NodeEvent::ParamsReceived(set));
-    }
-
     /// Queue `msg`; drops (this frame or evicted ones) are counted.
     pub(crate) fn enqueue(&mut self, msg: Message, origin: NodeId, dest: Dest, reroutes: u8) {
         let Ok(body) = wire::encode_message(&msg) else {
@@ -311,7 +230,7 @@ impl Node {
 
     /// Queue a message of `class` whose encoding `body` is already known (a frame being
     /// relayed; `msg` is `None` when it was not decoded).
-    fn enqueue_body(
+    pub(crate) fn enqueue_body(
         &mut self,
         msg: Option<Message>,
         class: Class,
@@ -531,39 +450,6 @@ impl Node {
         self.up.pop(|_| true, true)
     }
 
-    /// Queue one own batch as the own origin's DRR flow. Under pressure it takes room
-    /// like any flow (the longest flow loses a frame); if it cannot enter, it stays in
-    /// the ring unsent.
-    fn enqueue_own(&mut self, batch: SampleBatch) -> bool {
-        let (sensor, first_seq, n) = (batch.sensor, batch.first_seq, batch.samples.0.len());
-        let msg = Message::Samples(batch);
-        let me = self.config.id;
-        let Some((body, size)) = encode_queued(me, &msg) else {
-            self.drop_counted(DropReason::Oversize);
-            return false;
-        };
-        self.ring.set_merge_cap(sensor, merge_cap(n, size));
-        let item = Queued {
-            msg: Some(msg),
-            body,
-            class: Class::Samples,
-            origin: me,
-            dest: Dest::Up,
-            size,
-            reroutes: 0,
-        };
-        let mut entered = true;
-        for d in self.up.push(item, false) {
-            if d.origin == me {
-                entered = false;
-                self.ring.unsend(sensor, first_seq);
-            } else {
-                self.drop_item(d, DropReason::QueueFull);
-            }
-        }
-        entered
-    }
-
     fn beacon_frame(&mut self) -> Option<Vec<u8>> {
         self.last_beacon_rank = self.rank;
         let b = Beacon {
@@ -593,94 +479,6 @@ impl Node {
     pub fn poll_event(&mut self) -> Option<NodeEvent> {
         self.events.pop_front()
     }
-
-    /// A completed batch from one of this node's own sensors. Kept in the resend ring until
-    /// the gateway acknowledges it end to end; the oldest are evicted (and reported as
-    /// `NodeEvent::SamplesLost`) when the ring is full.
-    pub fn submit_samples(&mut self, now: Instant, batch: SampleBatch) {
-        let mut evs = VecDeque::new();
-        let max = MAX_SAMPLES_PER_BATCH;
-        let mut evicted = false;
-        if batch.samples.0.len() <= max {
-            evicted |= self.ring.submit(batch, &mut evs);
-        } else {
-            for (i, chunk) in batch.samples.0.chunks(max).enumerate() {
-                let off = (i * max) as u32;
-                let mut part = batch.clone();
-                part.first_seq = batch.first_seq.wrapping_add(off);
-                if batch.rate_hz > 0 {
-                    part.timestamp_ms += u64::from(off) * 1000 / u64::from(batch.rate_hz);
-                }
-                part.samples.0 = chunk.to_vec();
-                evicted |= self.ring.submit(part, &mut evs);
-            }
-        }
-        if evicted {
-            self.status_soon(now);
-        }
-        for ev in evs {
-            if let NodeEvent::SamplesLost(lost) = &ev {
-                self.stats
-                    .samples_lost
-                    .add(lost.reason, u64::from(lost.count));
-            }
-            self.push_event(ev);
-        }
-    }
-
-    /// Samples left the ring undelivered: at the start of a loss episode tell the gateway
-    /// soon what is gone, so it closes the gap instead of waiting. While losses go on
-    /// (sustained overload: the ring evicts every few hundred milliseconds) the periodic
-    /// status carries the news; early reports would crowd out the samples the link is
-    /// short of.
-    fn status_soon(&mut self, now: Instant) {
-        let episode_start = self
-            .last_loss_at
-            .is_none_or(|t| now.saturating_duration_since(t) >= self.config.status_interval);
-        self.last_loss_at = Some(now);
-        if !episode_start {
-            return;
-        }
-        let soon = now + self.config.e2e_resend_timeout / 4;
-        if self.next_status > soon {
-            self.next_status = soon;
-        }
-    }
-
-    /// The owner's verdict on a `NodeEvent::ParamsReceived`: sent up to the gateway.
-    pub fn param_result(&mut self, now: Instant, ack: ParamAck) {
-        let _ = now;
-        let key = (ack.sensor, ack.triad, ack.version);
-        // The owner answers sets in the order they were handed over: the newest unanswered
-        // memo with this key is the one this verdict belongs to.
-        if let Some(memo) = self
-            .params
-            .iter_mut()
-            .rev()
-            .find(|m| m.key == key && m.ack.is_none())
-        {
-            memo.ack = Some(ack.clone());
-        } else {
-            if self.params.len() >= RECENT_PARAMS {
-                self.params.pop_front();
-            }
-            self.params.push_back(ParamMemo {
-                key,
-                signature: None,
-                ack: Some(ack.clone()),
-            });
-        }
-        self.enqueue(Message::ParamAck(ack), self.config.id, Dest::Up, 0);
-    }
-}
-
-fn upward_origin(msg: &Message) -> Option<NodeId> {
-    match msg {
-        Message::Samples(b) => Some(b.origin),
-        Message::Status(s) => Some(s.node),
-        Message::ParamAck(a) => Some(a.node),
-        _ => None,
-    }
 }
 
 /// A large realistic frame: the DRR quantum and the link timers are sized for it.
@@ -689,18 +487,6 @@ fn upward_origin(msg: &Message) -> Option<NodeId> {
 /// from real sensors.
 pub(crate) fn max_frame_bytes() -> usize {
     768.min(MAX_FRAME_LEN)
-}
-
-/// Bytes of a sample frame that do not depend on the samples (framing, header), roughly.
-const SAMPLE_FRAME_OVERHEAD: usize = 32;
-
-/// Most samples worth merging into one frame, given that `n` samples encoded to a frame of
-/// `size` bytes: as many as fit a [`max_frame_bytes`] frame at that density (a vibrating
-/// sensor's samples cost several times a still one's).
-fn merge_cap(n: usize, size: usize) -> usize {
-    let per_frame = max_frame_bytes().saturating_sub(SAMPLE_FRAME_OVERHEAD);
-    let used = size.saturating_sub(SAMPLE_FRAME_OVERHEAD).max(1);
-    (n.max(1) * per_frame / used).max(1)
 }
 
 /// Size on the medium of a unicast frame from `me` carrying the message encoded as `body`
@@ -733,6 +519,8 @@ fn maintenance_tick(c: &NodeConfig) -> Duration {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::origin::merge_cap;
+    use borelink_proto::SampleBatch;
 
     fn batch(first_seq: u32, n: usize) -> SampleBatch {
         crate::ring::tests::batch(0, first_seq, n)

@@ -3,26 +3,18 @@
 //! resent when its end-to-end timer expires (RFC 6298 estimator over ack latency, binary
 //! backoff) or right away after a route repair. Each sensor's ring is bounded in samples;
 //! overflow evicts the oldest batch and reports it lost (`RingOverflow`).
-//! Congestion control (AIMD over end-to-end acks, like TCP Reno): at most `cwnd` own
-//! batches are in the network (sent, not yet acknowledged) at once; the window grows by one
-//! batch per window of acknowledged batches (doubling below `ssthresh`) and halves when a
-//! loss is detected (a hole below a SACKed batch, or a timer), at most once per round trip.
-//! Excess offered load therefore waits in this ring (where overflow is honest accounting)
-//! instead of filling relay queues with frames that would arrive stale.
+//! At most a congestion window of own batches is in the network at once ([`Congestion`],
+//! `congestion.rs`); excess offered load waits here.
 //! Unsent contiguous batches are merged (up to `max_batch_samples`, and up to the per-sensor
 //! cap the node derives from the frame size its samples actually encode to) so a busy uplink
 //! carries few large frames while an idle one sends each batch at once.
 
 use crate::arq::RttEstimator;
+use crate::congestion::{Congestion, MAX_CWND};
 use crate::{Duration, Instant, LossReason, LostSamples, NodeEvent};
 use borelink_proto::{EndToEndAck, SampleBatch, MAX_SENSORS_PER_NODE};
 use std::cell::Cell;
 use std::collections::{BTreeMap, VecDeque};
-
-/// Congestion window bounds, in batches.
-pub const INITIAL_CWND: f64 = 8.0;
-pub const MIN_CWND: f64 = 2.0;
-pub const MAX_CWND: f64 = 1024.0;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum State {
@@ -126,9 +118,7 @@ pub struct Ring {
     /// Evicted batches proven lost by a newer acknowledged batch (the gateway should
     /// hear the new `oldest_retained_seq` soon).
     pub ghosts_proven_lost: u64,
-    cwnd: f64,
-    ssthresh: f64,
-    last_cut: Option<Instant>,
+    congestion: Congestion,
     pub evicted_samples: u64,
     pub rejected_batches: u64,
     /// Cached `next_deadline` (cleared by every mutation): relays poll timers far more
@@ -147,9 +137,7 @@ impl Ring {
             acked_sent_hw: None,
             fast_resends: 0,
             ghosts_proven_lost: 0,
-            cwnd: INITIAL_CWND,
-            ssthresh: MAX_CWND,
-            last_cut: None,
+            congestion: Congestion::default(),
             evicted_samples: 0,
             rejected_batches: 0,
             deadline_cache: Cell::new(None),
@@ -284,7 +272,7 @@ impl Ring {
     /// marks it sent at `now`.
     pub fn take_next(&mut self, now: Instant) -> Option<SampleBatch> {
         self.deadline_cache.set(None);
-        if self.in_network() as f64 >= self.cwnd.floor() {
+        if self.congestion.window_full(self.in_network()) {
             return None;
         }
         // Round robin: the first sensor after the last one served that has something unsent.
@@ -395,23 +383,13 @@ impl Ring {
 
     /// Congestion window in batches.
     pub fn cwnd(&self) -> f64 {
-        self.cwnd
+        self.congestion.cwnd()
     }
 
-    fn loss_signal(&mut self, now: Instant, timeout: bool) {
+    /// A loss was detected (a hole below an acknowledged batch, or a timer).
+    fn loss_signal(&mut self, now: Instant) {
         let rtt = self.rtt.srtt().unwrap_or(self.rtt.rto());
-        if self
-            .last_cut
-            .is_some_and(|t| now.saturating_duration_since(t) < rtt)
-        {
-            return;
-        }
-        self.last_cut = Some(now);
-        self.ssthresh = (self.cwnd / 2.0).max(MIN_CWND);
-        // Multiplicative decrease only: the path's delay varies with relay queues, so a
-        // timer is not proof of collapse (no reset to the minimum as in TCP).
-        let _ = timeout;
-        self.cwnd = self.ssthresh;
+        self.congestion.on_loss(now, rtt);
     }
 
     /// Expire end-to-end timers: those batches become unsent again (returns how many);
@@ -419,7 +397,7 @@ impl Ring {
     pub fn on_timeout(&mut self, now: Instant) -> usize {
         let n = self.expire(now);
         if n > 0 {
-            self.loss_signal(now, true);
+            self.loss_signal(now);
         }
         n
     }
@@ -540,16 +518,9 @@ impl Ring {
         ring.recount();
         ring.samples -= released as usize;
         self.fast_resends += holes;
-        for _ in 0..released_batches {
-            self.cwnd += if self.cwnd < self.ssthresh {
-                1.0
-            } else {
-                1.0 / self.cwnd
-            };
-        }
-        self.cwnd = self.cwnd.min(MAX_CWND);
+        self.congestion.on_acked(released_batches);
         if holes > 0 {
-            self.loss_signal(now, false);
+            self.loss_signal(now);
         }
         released
     }
@@ -558,6 +529,7 @@ impl Ring {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use crate::congestion::{INITIAL_CWND, MIN_CWND};
     use borelink_proto::{QuantSample, SampleKind, Samples, SeqRange};
 
     pub(crate) fn batch(sensor: u8, first_seq: u32, n: usize) -> SampleBatch {
