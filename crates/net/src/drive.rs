@@ -28,53 +28,37 @@ pub trait Machine {
     fn poll_event(&mut self) -> Option<Self::Event>;
 }
 
-impl Machine for Node {
-    type Event = NodeEvent;
+/// `Machine` for a machine type whose inherent methods are the contract.
+macro_rules! inherent_machine {
+    ($machine:ty, $event:ty) => {
+        impl Machine for $machine {
+            type Event = $event;
 
-    fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
-        Node::handle_frame(self, now, bytes)
-    }
+            fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
+                <$machine>::handle_frame(self, now, bytes)
+            }
 
-    fn handle_timeout(&mut self, now: Instant) {
-        Node::handle_timeout(self, now)
-    }
+            fn handle_timeout(&mut self, now: Instant) {
+                <$machine>::handle_timeout(self, now)
+            }
 
-    fn poll_transmit(&mut self, now: Instant) -> Option<Transmit> {
-        Node::poll_transmit(self, now)
-    }
+            fn poll_transmit(&mut self, now: Instant) -> Option<Transmit> {
+                <$machine>::poll_transmit(self, now)
+            }
 
-    fn poll_timeout(&self) -> Option<Instant> {
-        Node::poll_timeout(self)
-    }
+            fn poll_timeout(&self) -> Option<Instant> {
+                <$machine>::poll_timeout(self)
+            }
 
-    fn poll_event(&mut self) -> Option<NodeEvent> {
-        Node::poll_event(self)
-    }
+            fn poll_event(&mut self) -> Option<$event> {
+                <$machine>::poll_event(self)
+            }
+        }
+    };
 }
 
-impl Machine for Gateway {
-    type Event = GatewayEvent;
-
-    fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
-        Gateway::handle_frame(self, now, bytes)
-    }
-
-    fn handle_timeout(&mut self, now: Instant) {
-        Gateway::handle_timeout(self, now)
-    }
-
-    fn poll_transmit(&mut self, now: Instant) -> Option<Transmit> {
-        Gateway::poll_transmit(self, now)
-    }
-
-    fn poll_timeout(&self) -> Option<Instant> {
-        Gateway::poll_timeout(self)
-    }
-
-    fn poll_event(&mut self) -> Option<GatewayEvent> {
-        Gateway::poll_event(self)
-    }
-}
+inherent_machine!(Node, NodeEvent);
+inherent_machine!(Gateway, GatewayEvent);
 
 /// The driver's side of [`pump`]: where the machine lives, what is done with its events and
 /// transmits, and whether the transmitter is free.
