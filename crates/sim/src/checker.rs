@@ -7,7 +7,7 @@
 //! ranges per stream, not 86 million entries.
 
 use crate::ranges::RangeSet;
-use borelink_net::LossReason;
+use borelink_net::{LossReason, LostSamples};
 use borelink_proto::NodeId;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -18,15 +18,6 @@ pub struct StreamKey {
     pub origin: NodeId,
     pub epoch: u32,
     pub sensor: u8,
-}
-
-/// The report name of a loss reason.
-pub fn reason_name(r: LossReason) -> &'static str {
-    match r {
-        LossReason::RingOverflow => "ring_overflow",
-        LossReason::OriginRestarted => "origin_crashed",
-        LossReason::ReorderOverflow => "reorder_overflow",
-    }
 }
 
 #[derive(Debug, Default)]
@@ -70,7 +61,7 @@ pub struct Accounting {
     /// Samples reported lost (by origin or gateway) that were delivered anyway.
     pub loss_reports_contradicted: u64,
     /// Samples of crashed epochs that the gateway itself declared lost (`OriginRestarted`
-    /// or otherwise): the cross-check of `samples_lost.origin_crashed`.
+    /// or otherwise): the cross-check of `samples_lost.origin_restarted`.
     pub crash_losses_reported_by_gateway: u64,
     /// Loss reports naming samples never generated.
     pub phantom_loss_reports: u64,
@@ -110,7 +101,18 @@ impl Checker {
         self.corrupted_payload += n;
     }
 
-    /// A loss report; `by_origin` = the origin's machine reported it, else the gateway.
+    /// A machine's loss report; `by_origin` = the origin's machine reported it, else the
+    /// gateway.
+    pub fn lost_samples(&mut self, l: &LostSamples, by_origin: bool) {
+        let key = StreamKey {
+            origin: l.origin,
+            epoch: l.boot_epoch,
+            sensor: l.sensor,
+        };
+        self.lost(key, l.first_seq, l.count, l.reason, by_origin);
+    }
+
+    /// A loss report of `count` samples from `first_seq` of stream `key`.
     pub fn lost(
         &mut self,
         key: StreamKey,
@@ -132,7 +134,7 @@ impl Checker {
         } else {
             &mut s.gateway_lost
         };
-        map.entry(reason_name(reason))
+        map.entry(reason.as_str())
             .or_default()
             .insert(start, end_ok);
     }
@@ -207,7 +209,7 @@ impl Checker {
             }
             if s.crashed {
                 *a.samples_lost
-                    .entry("origin_crashed".to_string())
+                    .entry(LossReason::OriginRestarted.as_str().to_string())
                     .or_default() += remaining;
             } else {
                 *live_remaining.entry(k.origin).or_default() += remaining;
@@ -325,7 +327,7 @@ mod tests {
     }
 
     #[test]
-    fn crashed_epochs_are_origin_crashed_losses() {
+    fn crashed_epochs_are_origin_restarted_losses() {
         let mut c = Checker::new();
         c.generated(key(3, 1), 0, 100);
         c.delivered(key(3, 1), 0, 60);
@@ -337,7 +339,7 @@ mod tests {
         let a = c.finish(|_| Some(0));
         assert!(a.passed, "{:?}", a.failures);
         assert_eq!(a.samples_lost["ring_overflow"], 10);
-        assert_eq!(a.samples_lost["origin_crashed"], 30);
+        assert_eq!(a.samples_lost["origin_restarted"], 30);
         assert_eq!(a.crash_losses_reported_by_gateway, 30);
         // Each sample exactly once.
         let lost: u64 = a.samples_lost.values().sum();

@@ -4,10 +4,10 @@
 //! event the machines emit (accounting, latency, push outcomes).
 
 use crate::checker::StreamKey;
-use crate::engine::{Ev, Machine, PushRec, Sim, WINDOW_US};
+use crate::engine::{Driven, Ev, PushRec, Sim, WINDOW_US};
 use crate::scenario::{us, FaultKind, Targets};
 use crate::traffic;
-use borelink_net::{DropReason, GatewayEvent, Instant, Node, NodeEvent, PushState};
+use borelink_net::{GatewayEvent, Instant, Node, NodeEvent, PushState};
 use borelink_proto::{
     CorrectedReading, NodeStatus, ParamAck, ParamBody, ParamOutcome, ParamSet, RejectReason,
     SampleBatch, SampleKind, Samples, SensorStatus, Triad,
@@ -22,22 +22,6 @@ fn triad_code(t: Triad) -> u8 {
         Triad::Accel => 0,
         Triad::Gyro => 1,
     }
-}
-
-/// snake_case name of a drop reason (from its variant name).
-pub(crate) fn drop_name(r: DropReason) -> String {
-    let mut out = String::new();
-    for (i, ch) in format!("{r:?}").chars().enumerate() {
-        if ch.is_ascii_uppercase() {
-            if i > 0 {
-                out.push('_');
-            }
-            out.push(ch.to_ascii_lowercase());
-        } else {
-            out.push(ch);
-        }
-    }
-    out
 }
 
 impl Sim {
@@ -62,7 +46,7 @@ impl Sim {
         let period = 1_000_000 / u64::from(self.sc.traffic.sample_rate_hz);
         let phase = self.rng_misc.gen_range(0..period.max(1));
         let s = &mut self.st[i];
-        s.machine = Machine::Node(Box::new(node));
+        s.machine = Some(Box::new(Driven(node)));
         s.boot_at = now;
         s.phase_us = phase;
         s.next_seq = 0;
@@ -106,7 +90,7 @@ impl Sim {
             samples: Samples(samples),
         };
         let now = Instant(self.now);
-        if let Machine::Node(n) = &mut self.st[i].machine {
+        if let Some(n) = self.st[i].node_mut() {
             n.submit_samples(now, batch);
         } else {
             return;
@@ -136,7 +120,7 @@ impl Sim {
         }
         let now = self.now;
         let s = &self.st[i];
-        let Machine::Node(n) = &s.machine else { return };
+        let Some(n) = s.node() else { return };
         let held = n.unacked_samples();
         let status = NodeStatus {
             node: s.id,
@@ -163,7 +147,7 @@ impl Sim {
                 }),
             }],
         };
-        if let Machine::Node(n) = &mut self.st[i].machine {
+        if let Some(n) = self.st[i].node_mut() {
             n.submit_status(Instant(now), status);
         }
         let period = us(self.sc.traffic.status_interval_s);
@@ -196,7 +180,7 @@ impl Sim {
             outcome,
         };
         let now = Instant(self.now);
-        if let Machine::Node(n) = &mut self.st[i].machine {
+        if let Some(n) = self.st[i].node_mut() {
             n.param_result(now, ack);
         }
         self.pump(i);
@@ -218,23 +202,14 @@ impl Sim {
                     self.q.push(self.now + delay, ev);
                 }
             }
-            NodeEvent::SamplesLost {
-                sensor,
-                boot_epoch,
-                first_seq,
-                count,
-                reason,
-            } => {
-                let key = StreamKey {
-                    origin: self.st[i].id,
-                    epoch: *boot_epoch,
-                    sensor: *sensor,
-                };
-                self.checker.lost(key, *first_seq, *count, *reason, true);
-            }
+            NodeEvent::SamplesLost(lost) => self.checker.lost_samples(lost, true),
             NodeEvent::ParentChanged { .. } => self.c.parent_changes += 1,
             NodeEvent::FrameDropped { reason } => {
-                *self.c.node_drops.entry(drop_name(*reason)).or_default() += 1;
+                *self
+                    .c
+                    .node_drops
+                    .entry(reason.as_str().to_string())
+                    .or_default() += 1;
             }
         }
     }
@@ -242,21 +217,7 @@ impl Sim {
     pub(crate) fn gateway_event(&mut self, e: &GatewayEvent) {
         match e {
             GatewayEvent::Delivered(b) => self.delivered(b),
-            GatewayEvent::SamplesLost {
-                origin,
-                sensor,
-                boot_epoch,
-                first_seq,
-                count,
-                reason,
-            } => {
-                let key = StreamKey {
-                    origin: *origin,
-                    epoch: *boot_epoch,
-                    sensor: *sensor,
-                };
-                self.checker.lost(key, *first_seq, *count, *reason, false);
-            }
+            GatewayEvent::SamplesLost(lost) => self.checker.lost_samples(lost, false),
             GatewayEvent::Status(_) => self.c.statuses_received += 1,
             GatewayEvent::PushUpdate { id, state } => {
                 let now = self.now;
@@ -274,7 +235,11 @@ impl Sim {
             }
             GatewayEvent::NodeSeen { .. } => self.c.node_seen += 1,
             GatewayEvent::FrameDropped { reason } => {
-                *self.c.gateway_drops.entry(drop_name(*reason)).or_default() += 1;
+                *self
+                    .c
+                    .gateway_drops
+                    .entry(reason.as_str().to_string())
+                    .or_default() += 1;
             }
         }
     }
@@ -370,10 +335,14 @@ impl Sim {
             };
             let set = borelink_keys::sign(&self.signing_key, body);
             let now = Instant(self.now);
-            let id = match &mut self.st[0].machine {
-                Machine::Gateway(g) => g.push_params(now, set),
-                _ => continue,
+            let Some(g) = self.st[0]
+                .machine
+                .as_deref_mut()
+                .and_then(|m| m.gateway_mut())
+            else {
+                continue;
             };
+            let id = g.push_params(now, set);
             self.pushes.insert(
                 id.0,
                 PushRec {
@@ -401,13 +370,13 @@ impl Sim {
         match spec.kind {
             FaultKind::Crash => {
                 let Some(i) = station else { return };
-                if matches!(self.st[i].machine, Machine::Down) {
+                if !self.st[i].is_up() {
                     return; // already down: this crash is a no-op
                 }
                 self.c.crashes += 1;
                 let s = &mut self.st[i];
                 self.checker.origin_crashed(s.id, s.boot_epoch);
-                s.machine = Machine::Down;
+                s.machine = None;
                 s.inc += 1;
                 s.crashes += 1;
                 s.crashed_at = self.now;
@@ -474,17 +443,5 @@ impl Sim {
             }
             FaultKind::Crash | FaultKind::Insert => {}
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn drop_names_are_snake_case() {
-        assert_eq!(drop_name(DropReason::QueueFull), "queue_full");
-        assert_eq!(drop_name(DropReason::RetriesExhausted), "retries_exhausted");
-        assert_eq!(drop_name(DropReason::Corrupt), "corrupt");
     }
 }
