@@ -88,7 +88,8 @@ impl StillSensor {
 
 /// The datagram a relay would receive for `batch` (unicast from `sender` to `receiver`).
 pub fn frame_bytes(batch: SampleBatch, sender: NodeId, receiver: NodeId, seq: u16) -> Vec<u8> {
-    let f = borelink_net::internals::wire::frame(sender, Some(receiver), seq, Message::Samples(batch));
+    let f =
+        borelink_net::internals::wire::frame(sender, Some(receiver), seq, Message::Samples(batch));
     borelink_net::internals::wire::encode(&f).expect("a 10-sample batch always encodes")
 }
 
