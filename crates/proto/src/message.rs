@@ -220,6 +220,9 @@ pub enum RejectReason {
     IllConditioned,
     StorageFailed,
     Malformed,
+    /// Finite and well conditioned, but not a MEMS triad's calibration: the singular values
+    /// of `M(T)` or `|b(T)|` out of the plausible range (`borelink-params` rules).
+    Implausible,
 }
 
 /// What the node did with a parameter set.

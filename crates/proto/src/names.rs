@@ -58,7 +58,7 @@ impl FromStr for Triad {
 
 impl RejectReason {
     /// Every reason, in declaration (wire) order.
-    pub const ALL: [RejectReason; 10] = [
+    pub const ALL: [RejectReason; 11] = [
         RejectReason::BadSignature,
         RejectReason::UnknownKey,
         RejectReason::StaleVersion,
@@ -69,6 +69,7 @@ impl RejectReason {
         RejectReason::IllConditioned,
         RejectReason::StorageFailed,
         RejectReason::Malformed,
+        RejectReason::Implausible,
     ];
 
     /// The reason's stable snake_case name (`"ill_conditioned"`).
@@ -84,6 +85,7 @@ impl RejectReason {
             RejectReason::IllConditioned => "ill_conditioned",
             RejectReason::StorageFailed => "storage_failed",
             RejectReason::Malformed => "malformed",
+            RejectReason::Implausible => "implausible",
         }
     }
 

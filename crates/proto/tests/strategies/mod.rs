@@ -223,6 +223,7 @@ pub fn reject_reason() -> impl Strategy<Value = RejectReason> {
         IllConditioned,
         StorageFailed,
         Malformed,
+        Implausible,
     ])
 }
 

@@ -1,0 +1,277 @@
+//! Unit tests of every rule (moved from the node's `validate.rs`, plus plausibility).
+
+use super::*;
+use borelink_proto::Signature;
+use ed25519_dalek::{Signer, SigningKey};
+
+fn test_key() -> SigningKey {
+    SigningKey::from_bytes(&[42; 32])
+}
+
+/// A plausible body: near-identity M, small bias, small temperature terms.
+fn body(target: NodeId, sensor: u8, triad: Triad, version: u64) -> ParamBody {
+    ParamBody {
+        target,
+        sensor,
+        triad,
+        version,
+        m: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        b: [0.1, -0.2, 0.3],
+        m_per_c: [[0.0; 3]; 3],
+        b_per_c: [0.001, 0.0, -0.001],
+        ref_temp_c: 25.0,
+        key_id: [0; 8],
+    }
+}
+
+fn sign(key: &SigningKey, mut body: ParamBody) -> ParamSet {
+    body.key_id = crate::key_id(&key.verifying_key());
+    let sig = key.sign(&crate::canonical_bytes(&body)).to_bytes();
+    let mut r = [0u8; 32];
+    let mut s = [0u8; 32];
+    r.copy_from_slice(&sig[..32]);
+    s.copy_from_slice(&sig[32..]);
+    ParamSet {
+        body,
+        signature: Signature(r, s),
+    }
+}
+
+fn signed(target: NodeId, sensor: u8, triad: Triad, version: u64) -> ParamSet {
+    sign(&test_key(), body(target, sensor, triad, version))
+}
+
+fn check_with(
+    limits: NodeLimits,
+    set: &ParamSet,
+    active: Option<&ParamSet>,
+) -> Result<Verdict, RejectReason> {
+    let key = test_key().verifying_key();
+    Validator {
+        node: 2,
+        sensor_count: 2,
+        gateway_key: &key,
+        limits,
+    }
+    .check(set, active)
+    .map_err(|r| r.reason())
+}
+
+fn check(set: &ParamSet, active: Option<&ParamSet>) -> Result<Verdict, RejectReason> {
+    check_with(NodeLimits::default(), set, active)
+}
+
+fn with(f: impl FnOnce(&mut ParamBody)) -> ParamSet {
+    let mut b = body(2, 0, Triad::Accel, 5);
+    f(&mut b);
+    sign(&test_key(), b)
+}
+
+#[test]
+fn good_set_applies() {
+    assert_eq!(
+        check(&signed(2, 1, Triad::Gyro, 1), None),
+        Ok(Verdict::Apply)
+    );
+}
+
+#[test]
+fn signature_and_key() {
+    let mut set = signed(2, 0, Triad::Accel, 5);
+    set.body.b[1] += 0.01;
+    assert_eq!(check(&set, None), Err(RejectReason::BadSignature));
+    let other = sign(
+        &SigningKey::from_bytes(&[77; 32]),
+        body(2, 0, Triad::Accel, 5),
+    );
+    assert_eq!(check(&other, None), Err(RejectReason::UnknownKey));
+    // The key id names the right key but the signature is another key's.
+    let mut forged = other;
+    forged.body.key_id = crate::key_id(&test_key().verifying_key());
+    assert_eq!(check(&forged, None), Err(RejectReason::BadSignature));
+}
+
+#[test]
+fn target_and_sensor() {
+    assert_eq!(
+        check(&with(|b| b.target = 3), None),
+        Err(RejectReason::WrongTarget)
+    );
+    assert_eq!(
+        check(&with(|b| b.sensor = 2), None),
+        Err(RejectReason::UnknownSensor)
+    );
+    // The gateway's form: sensor count unknown, only the target is checked.
+    assert_eq!(check_target(&body(2, 9, Triad::Accel, 1), 2, None), Ok(()));
+    assert_eq!(
+        check_target(&body(2, 1, Triad::Accel, 1), 2, Some(1)),
+        Err(Refusal::UnknownSensor {
+            sensor: 1,
+            count: 1
+        })
+    );
+}
+
+#[test]
+fn versions_and_idempotent_redelivery() {
+    let active = signed(2, 0, Triad::Accel, 5);
+    assert_eq!(
+        check(&active.clone(), Some(&active)),
+        Ok(Verdict::AlreadyActive)
+    );
+    // Same version, different content: stale.
+    assert_eq!(
+        check(&with(|b| b.b[0] = 0.5), Some(&active)),
+        Err(RejectReason::StaleVersion)
+    );
+    assert_eq!(
+        check(&with(|b| b.version = 4), Some(&active)),
+        Err(RejectReason::StaleVersion)
+    );
+    assert_eq!(
+        check(&with(|b| b.version = 6), Some(&active)),
+        Ok(Verdict::Apply)
+    );
+}
+
+#[test]
+fn numeric_checks() {
+    assert_eq!(
+        check(&with(|b| b.m[0][1] = f32::NAN), None),
+        Err(RejectReason::NonFinite)
+    );
+    assert_eq!(
+        check(&with(|b| b.b_per_c[2] = f32::INFINITY), None),
+        Err(RejectReason::NonFinite)
+    );
+    assert_eq!(
+        check(&with(|b| b.ref_temp_c = f32::NAN), None),
+        Err(RejectReason::NonFinite)
+    );
+    assert_eq!(
+        check(
+            &with(|b| b.m = [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]]),
+            None
+        ),
+        Err(RejectReason::Singular)
+    );
+    assert_eq!(
+        check(&with(|b| b.m = [[0.0; 3]; 3]), None),
+        Err(RejectReason::Singular)
+    );
+    assert_eq!(
+        check(
+            &with(|b| b.m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1e-4]]),
+            None
+        ),
+        Err(RejectReason::IllConditioned)
+    );
+}
+
+#[test]
+fn condition_limit_is_the_nodes() {
+    // Condition number 1.8: inside the plausible range, above a limit of 1.5.
+    let set = with(|b| b.m = [[1.8, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+    assert_eq!(check(&set, None), Ok(Verdict::Apply));
+    let low = NodeLimits {
+        max_condition_number: 1.5,
+    };
+    assert_eq!(
+        check_with(low, &set, None),
+        Err(RejectReason::IllConditioned)
+    );
+    assert!(matches!(
+        check_values(&set.body, &low),
+        Err(Refusal::IllConditioned { limit, .. }) if limit == 1.5
+    ));
+    // A mounting rotation (condition number 1) with a few % scale error is fine at 1.5.
+    let (c, s) = (0.6f32, 0.8f32);
+    let rot = with(|b| b.m = [[1.03 * c, -s, 0.0], [s, 0.98 * c, 0.0], [0.0, 0.0, 1.01]]);
+    assert_eq!(check_with(low, &rot, None), Ok(Verdict::Apply));
+}
+
+#[test]
+fn vanishing_or_huge_m_is_implausible() {
+    // The case nobody refused before: condition number exactly 1.
+    let tiny = with(|b| b.m = [[1e-30, 0.0, 0.0], [0.0, 1e-30, 0.0], [0.0, 0.0, 1e-30]]);
+    assert_eq!(check(&tiny, None), Err(RejectReason::Implausible));
+    assert!(matches!(
+        check_values(&tiny.body, &NodeLimits::default()),
+        Err(Refusal::ImplausibleScale { .. })
+    ));
+    // A unit mix-up (g for m/s²): ×9.8, perfectly conditioned.
+    let g = with(|b| b.m = [[9.8, 0.0, 0.0], [0.0, 9.8, 0.0], [0.0, 0.0, 9.8]]);
+    assert_eq!(check(&g, None), Err(RejectReason::Implausible));
+    // Just inside and just outside the range.
+    let edge = |v: f32| with(move |b| b.m = [[v, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+    assert_eq!(check(&edge(0.51), None), Ok(Verdict::Apply));
+    assert_eq!(check(&edge(0.49), None), Err(RejectReason::Implausible));
+    assert_eq!(check(&edge(1.99), None), Ok(Verdict::Apply));
+    assert_eq!(check(&edge(2.01), None), Err(RejectReason::Implausible));
+}
+
+#[test]
+fn temperature_terms_count_over_the_span() {
+    // M0 = I, Mt[0][0] = 0.003: 125 °C from T0 = 25 at 150 °C, so σ stays in 0.625..1.375;
+    // 0.01 would reach 2.25 at 150 °C and -0.25 at -40 °C.
+    let ok = with(|b| b.m_per_c = [[0.003, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]);
+    assert_eq!(check(&ok, None), Ok(Verdict::Apply));
+    let bad = with(|b| b.m_per_c = [[0.01, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]);
+    assert_eq!(check(&bad, None), Err(RejectReason::Implausible));
+    // A reference temperature far outside the span stretches the span's distance from T0.
+    let far = with(|b| {
+        b.m_per_c[0][0] = 1e-4;
+        b.ref_temp_c = 1e5;
+    });
+    assert_eq!(check(&far, None), Err(RejectReason::Implausible));
+}
+
+#[test]
+fn huge_bias_is_implausible() {
+    assert_eq!(max_bias(Triad::Accel), 160.0);
+    assert_eq!(max_bias(Triad::Gyro), 2000.0);
+    let huge = with(|b| b.b[1] = 1e6);
+    assert_eq!(check(&huge, None), Err(RejectReason::Implausible));
+    assert!(matches!(
+        check_values(&huge.body, &NodeLimits::default()),
+        Err(Refusal::ImplausibleBias { axis: 1, .. })
+    ));
+    // 500 deg/s is a gyro's business, not an accelerometer's (m/s²).
+    let mut gyro = body(2, 0, Triad::Gyro, 1);
+    gyro.b[2] = 500.0;
+    assert_eq!(check_values(&gyro, &NodeLimits::default()), Ok(()));
+    let mut accel = gyro.clone();
+    accel.triad = Triad::Accel;
+    assert_eq!(
+        check_values(&accel, &NodeLimits::default()).map_err(|r| r.reason()),
+        Err(RejectReason::Implausible)
+    );
+    // The bias temperature term counts over the span: 0 + 125·1.3 = 162.5 > 160.
+    let drift = with(|b| {
+        b.b = [0.0; 3];
+        b.b_per_c = [1.3, 0.0, 0.0];
+    });
+    assert_eq!(check(&drift, None), Err(RejectReason::Implausible));
+}
+
+#[test]
+fn reported_limits() {
+    assert_eq!(NodeLimits::reported(None), NodeLimits::default());
+    assert_eq!(NodeLimits::reported(Some(50.0)).max_condition_number, 50.0);
+    for bad in [0.0, 0.5, f64::NAN, f64::INFINITY, -3.0] {
+        assert_eq!(NodeLimits::reported(Some(bad)), NodeLimits::default());
+    }
+}
+
+#[test]
+fn refusals_name_their_reason_and_explain() {
+    let r = check_values(
+        &with(|b| b.m = [[1e-30, 0.0, 0.0], [0.0, 1e-30, 0.0], [0.0, 0.0, 1e-30]]).body,
+        &NodeLimits::default(),
+    )
+    .unwrap_err();
+    assert_eq!(r.reason().as_str(), "implausible");
+    let text = alloc::format!("{r}");
+    assert!(text.contains("singular values"), "{text}");
+    assert!(text.contains("0.5..2"), "{text}");
+}
