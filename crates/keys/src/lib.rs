@@ -1,8 +1,9 @@
 //! borelink Ed25519 key handling for parameter sets.
 //!
-//! Owns: key pair generation, the key file format (`gateway.key` / `gateway.pub`), key ids,
-//! the canonical encoding a signature covers, signing and verifying [`ParamSet`]s, and the
-//! 16-byte digest carried in [`borelink_proto::ParamAck`].
+//! Owns: key pair generation, the key file format (`gateway.key` / `gateway.pub`) and signing
+//! [`ParamSet`]s (std). Key ids, the canonical encoding a signature covers, verification and
+//! the 16-byte digest carried in [`borelink_proto::ParamAck`] are `borelink-params`' (no_std,
+//! what a node runs), re-exported here so a signer and a verifier cannot disagree.
 //!
 //! # Key file format
 //!
@@ -30,15 +31,12 @@ use std::fs::{self, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use borelink_params::VerifyError;
 use borelink_proto::{ParamBody, ParamSet, Signature};
 use ed25519_dalek::Signer;
 pub use ed25519_dalek::{SigningKey, VerifyingKey};
-use sha2::{Digest, Sha256};
 
-/// Length of a key id in bytes.
-pub const KEY_ID_LEN: usize = 8;
-/// Length of a parameter-set digest in bytes.
-pub const DIGEST_LEN: usize = 16;
+pub use borelink_params::{canonical_bytes, digest, key_id, DIGEST_LEN, KEY_ID_LEN};
 /// Domain-separation prefix of the canonical encoding of a [`ParamBody`].
 pub use borelink_proto::PARAMS_SIGNING_DOMAIN as SIGNING_DOMAIN;
 
@@ -73,30 +71,6 @@ pub fn generate() -> SigningKey {
     SigningKey::generate(&mut rand::rngs::OsRng)
 }
 
-/// First 8 bytes of SHA-256 of the 32 public key bytes.
-pub fn key_id(key: &VerifyingKey) -> [u8; KEY_ID_LEN] {
-    let hash = Sha256::digest(key.as_bytes());
-    let mut id = [0u8; KEY_ID_LEN];
-    id.copy_from_slice(&hash[..KEY_ID_LEN]);
-    id
-}
-
-/// The canonical encoding of a parameter body: the bytes a signature covers and the digest
-/// hashes. This is [`ParamBody::signing_bytes`] from `borelink-proto`:
-/// `PARAMS_SIGNING_DOMAIN ++ postcard(body)` (postcard is deterministic for this type:
-/// fixed-size arrays, f32 as little-endian IEEE bytes, varint integers).
-pub fn canonical_bytes(body: &ParamBody) -> Vec<u8> {
-    body.signing_bytes()
-}
-
-/// First 16 bytes of SHA-256 of the canonical encoding of `body`.
-pub fn digest(body: &ParamBody) -> [u8; DIGEST_LEN] {
-    let hash = Sha256::digest(canonical_bytes(body));
-    let mut d = [0u8; DIGEST_LEN];
-    d.copy_from_slice(&hash[..DIGEST_LEN]);
-    d
-}
-
 /// Signs `body` with `key`. The body's `key_id` is set to the id of `key` first (so callers
 /// need not fill it in), and the signature covers that id.
 pub fn sign(key: &SigningKey, mut body: ParamBody) -> ParamSet {
@@ -113,23 +87,13 @@ pub fn sign(key: &SigningKey, mut body: ParamBody) -> ParamSet {
     }
 }
 
-/// Verifies that `set` was signed by `key`: the body's key id must be `key`'s
-/// ([`KeyError::UnknownKey`] otherwise) and the signature must verify over the canonical
-/// encoding ([`KeyError::BadSignature`] otherwise).
+/// Verifies that `set` was signed by `key`: the no-std check of `borelink-params` (the one a
+/// node runs), with its error as a [`KeyError`] (`UnknownKey` / `BadSignature`).
 pub fn verify(key: &VerifyingKey, set: &ParamSet) -> Result<(), KeyError> {
-    if set.body.key_id != key_id(key) {
-        return Err(KeyError::UnknownKey {
-            found: set.body.key_id,
-        });
-    }
-    let bytes = canonical_bytes(&set.body);
-    let mut sig = [0u8; 64];
-    sig[..32].copy_from_slice(&set.signature.0);
-    sig[32..].copy_from_slice(&set.signature.1);
-    let sig = ed25519_dalek::Signature::from_bytes(&sig);
-    // `verify_strict` also rejects weak public keys and non-canonical (malleable) signatures.
-    key.verify_strict(&bytes, &sig)
-        .map_err(|_| KeyError::BadSignature)
+    borelink_params::verify(key, set).map_err(|e| match e {
+        VerifyError::UnknownKey { found } => KeyError::UnknownKey { found },
+        VerifyError::BadSignature => KeyError::BadSignature,
+    })
 }
 
 /// Lowercase hex of `bytes`.

@@ -2,6 +2,7 @@
 
 use super::*;
 use borelink_proto::Triad;
+use sha2::{Digest, Sha256};
 
 fn body() -> ParamBody {
     ParamBody {

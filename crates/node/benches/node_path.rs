@@ -1,5 +1,6 @@
 //! Per-sample and per-push costs of the node runtime: correction stage (with temperature
-//! terms), quantisation + batching, push validation (Ed25519 verify + condition number) and
+//! terms), quantisation + batching, push validation (the `borelink-params` rule book: Ed25519
+//! verify + condition number + plausibility) and
 //! the durable store write (write, fsync, rename, directory fsync).
 //!
 //! Run: `cargo bench -p borelink-node --bench node_path`. Figures: docs/operations.md.
@@ -10,9 +11,8 @@ use std::time::Duration;
 use borelink_imu::Sample;
 use borelink_keys::SigningKey;
 use borelink_node::batch::Batcher;
-use borelink_node::correct::CorrectionStage;
 use borelink_node::store::ParamStore;
-use borelink_node::validate::Validator;
+use borelink_params::{CorrectionStage, NodeLimits, Reading, Validator};
 use borelink_proto::{ParamBody, SampleKind, Triad};
 use criterion::{criterion_group, criterion_main, Criterion};
 
@@ -35,6 +35,14 @@ fn body(version: u64) -> ParamBody {
     }
 }
 
+fn reading(s: &Sample) -> Reading {
+    Reading {
+        accel: s.accel,
+        gyro: s.gyro,
+        temp_c: s.temp_c,
+    }
+}
+
 fn sample(i: u32) -> Sample {
     Sample {
         t: f64::from(i) * 0.01,
@@ -50,7 +58,7 @@ fn benches(c: &mut Criterion) {
     let mut gyro = body(1);
     gyro.triad = Triad::Gyro;
     stage.install(&gyro).unwrap();
-    let s = sample(3);
+    let s = reading(&sample(3));
     c.bench_function("correct_sample_both_triads_with_T_terms", |b| {
         b.iter(|| black_box(stage.correct(0, black_box(&s))))
     });
@@ -84,7 +92,7 @@ fn benches(c: &mut Criterion) {
         node: 1,
         sensor_count: 1,
         gateway_key: &vk,
-        max_condition_number: 1e3,
+        limits: NodeLimits::default(),
     };
     c.bench_function("validate_push", |b| {
         b.iter(|| black_box(v.check(black_box(&set), Some(&active))))

@@ -17,7 +17,7 @@ use borelink_proto::{NodeId, SampleKind, GATEWAY_ID, MAX_SAMPLES_PER_BATCH, MAX_
 use serde::{Deserialize, Serialize};
 
 use crate::schedule::RigStep;
-use crate::validate::DEFAULT_MAX_CONDITION_NUMBER;
+use borelink_params::DEFAULT_MAX_CONDITION_NUMBER;
 
 /// A config that cannot be used; the message names the file and key.
 #[derive(Debug, thiserror::Error)]

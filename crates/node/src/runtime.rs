@@ -18,6 +18,7 @@ use borelink_imu::Sample;
 use borelink_keys::VerifyingKey;
 use borelink_link::Link;
 use borelink_net::{Instant, NodeEvent};
+use borelink_params::{CorrectionStage, NodeLimits, Reading, Validator, Verdict};
 use borelink_proto::{
     CorrectedReading, NodeStatus, ParamAck, ParamOutcome, ParamSet, RejectReason, SampleBatch,
     SensorStatus, Triad,
@@ -26,10 +27,8 @@ use tokio::sync::mpsc;
 
 use crate::batch::Batcher;
 use crate::config::{ConfigError, NodeConfig};
-use crate::correct::CorrectionStage;
 use crate::sensors::{self, RigCommand, SensorSample};
 use crate::store::{ParamStore, StoreError};
-use crate::validate::{Validator, Verdict};
 
 /// Errors that stop the daemon.
 #[derive(Debug, thiserror::Error)]
@@ -154,12 +153,7 @@ impl NodeRuntime {
             rigs.push(sensors::spawn(index, &s.device, schedule, tx.clone())?);
         }
         let versions = (0..cfg.sensors.len())
-            .map(|i| {
-                (
-                    stage.version(i as u8, Triad::Accel),
-                    stage.version(i as u8, Triad::Gyro),
-                )
-            })
+            .map(|i| stage.versions(i as u8))
             .collect();
         let handle = NodeHandle {
             snapshot: Arc::new(Mutex::new(Snapshot {
@@ -348,7 +342,14 @@ impl NodeRuntime {
         }
     }
 
-    /// Validate → persist → apply → ack. The old set stays active unless all succeed.
+    /// This node's limits, as the rule book checks them and the status reports them.
+    fn limits(&self) -> NodeLimits {
+        NodeLimits {
+            max_condition_number: self.cfg.max_condition_number,
+        }
+    }
+
+    /// Validate (the `borelink-params` rule book) → persist → apply → ack. The old set stays active unless all succeed.
     pub fn handle_params(&mut self, set: ParamSet) -> ParamAck {
         let body = &set.body;
         let mut ack = ParamAck {
@@ -363,7 +364,7 @@ impl NodeRuntime {
             node: self.cfg.id,
             sensor_count: self.cfg.sensors.len(),
             gateway_key: &self.gateway_key,
-            max_condition_number: self.cfg.max_condition_number,
+            limits: self.limits(),
         };
         let active = self.store.active(body.sensor, body.triad);
         let outcome = match validator.check(&set, active) {
@@ -383,16 +384,16 @@ impl NodeRuntime {
                     }
                 },
             },
-            Err(reason) => Err(reason),
+            Err(refusal) => {
+                tracing::info!(detail = %refusal, "parameter set refused by the rule book");
+                Err(refusal.reason())
+            }
         };
         let b = &set.body;
         match outcome {
             Ok(what) => {
                 tracing::info!(sensor = b.sensor, triad = ?b.triad, version = b.version, "parameter set {what}");
-                let v = (
-                    self.stage.version(b.sensor, Triad::Accel),
-                    self.stage.version(b.sensor, Triad::Gyro),
-                );
+                let v = self.stage.versions(b.sensor);
                 self.update(|s| {
                     s.params_applied += 1;
                     if let Some(slot) = s.versions.get_mut(usize::from(b.sensor)) {
@@ -416,14 +417,21 @@ impl NodeRuntime {
             return;
         }
         let now = self.now();
-        let corrected = self.stage.correct(sensor, &sample);
-        let versions = (
-            self.stage.version(sensor, Triad::Accel),
-            self.stage.version(sensor, Triad::Gyro),
-        );
+        let raw = Reading {
+            accel: sample.accel,
+            gyro: sample.gyro,
+            temp_c: sample.temp_c,
+        };
+        let corrected = self.stage.correct(sensor, &raw);
+        let versions = self.stage.versions(sensor);
         let to_send = match self.batchers[i].kind() {
             borelink_proto::SampleKind::Raw => sample,
-            borelink_proto::SampleKind::Corrected => corrected.as_sample(),
+            borelink_proto::SampleKind::Corrected => Sample {
+                t: sample.t,
+                accel: corrected.accel,
+                gyro: corrected.gyro,
+                temp_c: corrected.temp_c,
+            },
         };
         let mut out: Vec<SampleBatch> = Vec::new();
         let ts_ms = now.as_micros() / 1000;
@@ -433,7 +441,7 @@ impl NodeRuntime {
         }
         let reading = SensorReading {
             raw: sample,
-            corrected: corrected.reading(),
+            corrected: corrected.to_wire(),
             next_seq: self.batchers[i].next_seq(),
             accel_params_version: versions.0,
             gyro_params_version: versions.1,

@@ -293,6 +293,15 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
         outcome(&state),
         ParamOutcome::Rejected(RejectReason::Singular)
     );
+    // Finite and perfectly conditioned, but no MEMS triad's calibration: the rule book's
+    // plausibility bound.
+    let mut tiny = body(2);
+    tiny.m = [[1e-30, 0.0, 0.0], [0.0, 1e-30, 0.0], [0.0, 0.0, 1e-30]];
+    let state = gw.push(borelink_keys::sign(&key, tiny)).await;
+    assert_eq!(
+        outcome(&state),
+        ParamOutcome::Rejected(RejectReason::Implausible)
+    );
     let other = SigningKey::from_bytes(&[6; 32]);
     let state = gw.push(borelink_keys::sign(&other, body(3))).await;
     assert_eq!(
@@ -323,7 +332,7 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
     );
     let snap = node.handle.snapshot();
     assert_eq!(snap.versions[0], (1, 0));
-    assert_eq!(snap.params_rejected, 4, "{snap:?}");
+    assert_eq!(snap.params_rejected, 5, "{snap:?}");
 
     // Corrected batches carry the active version once applied.
     let ok = gw

@@ -10,7 +10,7 @@ use crate::queue::EventQueue;
 use crate::scenario::{us, FaultSpec, Scenario};
 use crate::SimError;
 use borelink_net::{Gateway, GatewayConfig, GatewayEvent, Instant, Node, NodeConfig, NodeEvent};
-use borelink_proto::{NodeId, ParamSet};
+use borelink_proto::{NodeId, ParamSet, Triad};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
@@ -41,9 +41,9 @@ pub(crate) struct Station {
     pub timer_at: Option<u64>,
     /// Active outages on this node's links.
     pub outages: u32,
-    // Persisted state (survives crashes): boot epoch counter and applied parameter versions.
+    // Persisted state (survives crashes): boot epoch counter and applied parameter sets.
     pub boot_epoch: u32,
-    pub params: BTreeMap<(u8, u8), u64>,
+    pub params: BTreeMap<(u8, Triad), ParamSet>,
     // Sensor state (RAM).
     pub boot_at: u64,
     pub phase_us: u64,
@@ -186,7 +186,7 @@ pub struct Sim {
     pub(crate) latency: Histogram,
     pub(crate) latency_by_origin: BTreeMap<NodeId, Histogram>,
     pub(crate) pushes: BTreeMap<u64, PushRec>,
-    pub(crate) push_versions: BTreeMap<(NodeId, u8), u64>,
+    pub(crate) push_versions: BTreeMap<(NodeId, Triad), u64>,
     pub(crate) signing_key: borelink_keys::SigningKey,
     pub(crate) c: Counters,
     pub(crate) top_busy: Vec<u32>,

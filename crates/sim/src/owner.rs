@@ -1,6 +1,6 @@
 //! What surrounds the machines: the node owner model (sensor batches, status reports,
-//! "validate + persist" of parameter sets, boot and crash with only persisted state
-//! surviving), the gateway operator (pushes), the fault actions, and the handling of every
+//! "validate + persist" of parameter sets by the node's rule book `borelink-params`, boot and
+//! crash with only persisted state surviving), the gateway operator (pushes), the fault actions, and the handling of every
 //! event the machines emit (accounting, latency, push outcomes).
 
 use crate::checker::StreamKey;
@@ -8,20 +8,20 @@ use crate::engine::{Ev, Machine, PushRec, Sim, WINDOW_US};
 use crate::scenario::{us, FaultKind, Targets};
 use crate::traffic;
 use borelink_net::{DropReason, GatewayEvent, Instant, Node, NodeEvent, PushState};
+use borelink_params::{NodeLimits, Validator, Verdict};
 use borelink_proto::{
-    CorrectedReading, NodeStatus, ParamAck, ParamBody, ParamOutcome, ParamSet, RejectReason,
-    SampleBatch, SampleKind, Samples, SensorStatus, Triad,
+    CorrectedReading, NodeStatus, ParamAck, ParamBody, ParamOutcome, ParamSet, SampleBatch,
+    SampleKind, Samples, SensorStatus, Triad,
 };
 use rand::Rng;
+use std::collections::BTreeMap;
 
 /// The one sensor each simulated node carries.
 pub(crate) const SENSOR: u8 = 0;
 
-fn triad_code(t: Triad) -> u8 {
-    match t {
-        Triad::Accel => 0,
-        Triad::Gyro => 1,
-    }
+/// Version of the persisted set of the sensor's `triad`; 0 when none.
+fn active_version(params: &BTreeMap<(u8, Triad), ParamSet>, triad: Triad) -> u64 {
+    params.get(&(SENSOR, triad)).map_or(0, |p| p.body.version)
 }
 
 /// snake_case name of a drop reason (from its variant name).
@@ -100,8 +100,8 @@ impl Sim {
             timestamp_ms: (self.now - s.boot_at) / 1000,
             rate_hz: self.sc.traffic.sample_rate_hz,
             kind: SampleKind::Raw,
-            accel_params_version: s.params.get(&(SENSOR, 0)).copied().unwrap_or(0),
-            gyro_params_version: s.params.get(&(SENSOR, 1)).copied().unwrap_or(0),
+            accel_params_version: active_version(&s.params, Triad::Accel),
+            gyro_params_version: active_version(&s.params, Triad::Gyro),
             retained_span: None,
             samples: Samples(samples),
         };
@@ -154,8 +154,8 @@ impl Sim {
                 oldest_retained_seq: s
                     .next_seq
                     .saturating_sub(held.min(u64::from(u32::MAX)) as u32),
-                accel_params_version: s.params.get(&(SENSOR, 0)).copied().unwrap_or(0),
-                gyro_params_version: s.params.get(&(SENSOR, 1)).copied().unwrap_or(0),
+                accel_params_version: active_version(&s.params, Triad::Accel),
+                gyro_params_version: active_version(&s.params, Triad::Gyro),
                 corrected: Some(CorrectedReading {
                     accel: [0.0, 0.0, 9.806_65],
                     gyro: [0.0; 3],
@@ -171,21 +171,27 @@ impl Sim {
         self.pump(i);
     }
 
-    /// The owner's "validate + persist": right target and a version not older than what is
-    /// persisted (a re-sent copy of the applied version is acknowledged again).
+    /// The owner's "validate + persist": the node's rule book (`borelink_params::Validator`,
+    /// default limits, one sensor), so an exact re-delivery of the persisted set is
+    /// acknowledged again and the same version with another body is `stale_version`.
     pub(crate) fn apply_params(&mut self, i: usize, set: ParamSet) {
+        let gateway_key = self.signing_key.verifying_key();
         let s = &mut self.st[i];
         let b = &set.body;
-        let key = (b.sensor, triad_code(b.triad));
-        let outcome = if b.target != s.id {
-            ParamOutcome::Rejected(RejectReason::WrongTarget)
-        } else if b.sensor != SENSOR {
-            ParamOutcome::Rejected(RejectReason::UnknownSensor)
-        } else if s.params.get(&key).is_some_and(|&v| v > b.version) {
-            ParamOutcome::Rejected(RejectReason::StaleVersion)
-        } else {
-            s.params.insert(key, b.version);
-            ParamOutcome::Applied
+        let validator = Validator {
+            node: s.id,
+            sensor_count: usize::from(SENSOR) + 1,
+            gateway_key: &gateway_key,
+            limits: NodeLimits::default(),
+        };
+        let slot = (b.sensor, b.triad);
+        let outcome = match validator.check(&set, s.params.get(&slot)) {
+            Ok(Verdict::AlreadyActive) => ParamOutcome::Applied,
+            Ok(Verdict::Apply) => {
+                s.params.insert(slot, set.clone());
+                ParamOutcome::Applied
+            }
+            Err(refusal) => ParamOutcome::Rejected(refusal.reason()),
         };
         let ack = ParamAck {
             node: s.id,
@@ -350,10 +356,7 @@ impl Sim {
             } else {
                 Triad::Gyro
             };
-            let v = self
-                .push_versions
-                .entry((target, triad_code(triad)))
-                .or_default();
+            let v = self.push_versions.entry((target, triad)).or_default();
             *v += 1;
             let s = 1.0 + (n % 7) as f32 * 1e-3;
             let body = ParamBody {
