@@ -212,6 +212,7 @@ fn status(node: u16) -> NodeStatus {
         parent_link_quality: 255,
         queue_bytes: 0,
         frames_dropped: 0,
+        max_condition_number: 1e3,
         sensors: vec![SensorStatus {
             sensor: 0,
             next_seq: 0,

@@ -366,6 +366,10 @@ async fn post_params(
         ref_temp_c,
         key_id: [0; 8],
     };
+    let checked = body.clone();
+    if let Some(refused) = st.read(move |r| crate::accept::check(r, &checked)).await? {
+        return Ok(refused.into_response());
+    }
     let set = borelink_keys::sign(&st.inner.key, body);
     let push_id = st
         .inner

@@ -1,8 +1,9 @@
 //! borelink surface gateway runtime: drives the sans-IO `borelink_net::Gateway` over a
 //! `borelink-link` medium, stores every delivered sample and protocol record in SQLite
-//! ([`store`]), signs and pushes parameter sets (resumed across restarts: [`pushes`]), and
-//! serves the HTTP API ([`api`]).
+//! ([`store`]), signs and pushes parameter sets (resumed across restarts: [`pushes`]) after
+//! refusing what the target node would refuse ([`accept`]), and serves the HTTP API ([`api`]).
 
+pub mod accept;
 pub mod api;
 pub mod config;
 pub mod metrics;

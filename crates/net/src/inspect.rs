@@ -50,6 +50,7 @@ impl Node {
             parent_link_quality: 0,
             queue_bytes: 0,
             frames_dropped: 0,
+            max_condition_number: 0.0,
             sensors: Vec::new(),
         });
         s.node = self.config.id;

@@ -19,6 +19,11 @@ use serde::{Deserialize, Serialize};
 use crate::schedule::RigStep;
 use borelink_params::DEFAULT_MAX_CONDITION_NUMBER;
 
+/// Largest accepted `max_condition_number`: above it a matrix counts as singular anyway
+/// (`borelink_calib::SINGULAR_CONDITION`), and the limit stays finite as the f32 the status
+/// reports.
+const MAX_CONDITION_LIMIT: f64 = borelink_calib::SINGULAR_CONDITION;
+
 /// A config that cannot be used; the message names the file and key.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -187,10 +192,10 @@ impl NodeConfig {
             ));
         }
         secs("status_interval_s", self.status_interval_s)?;
-        if !(self.max_condition_number.is_finite() && self.max_condition_number >= 1.0) {
+        if !(1.0..=MAX_CONDITION_LIMIT).contains(&self.max_condition_number) {
             return Err(invalid(
                 "max_condition_number",
-                "must be a finite number >= 1",
+                format!("must be a number in 1..={MAX_CONDITION_LIMIT:e}"),
             ));
         }
         self.link
@@ -432,6 +437,12 @@ port = "/dev/ttyUSB0"
         assert!(e.contains("stil"), "{e}");
         let e = err(&GOOD.replace("id = 2", "id = 0"));
         assert!(e.contains("`id`"), "{e}");
+        for bad in ["0.5", "1e13", "nan"] {
+            let e = err(&GOOD.replace("id = 2", &format!("id = 2\nmax_condition_number = {bad}")));
+            assert!(e.contains("max_condition_number"), "{bad}: {e}");
+        }
+        let ok = GOOD.replace("id = 2", "id = 2\nmax_condition_number = 1e12");
+        assert_eq!(NodeConfig::parse(&ok).unwrap().max_condition_number, 1e12);
         let e = err(&GOOD.replace("beacon_interval_s = 2", "beacon_interval_s = 0"));
         assert!(e.contains("protocol.beacon_interval_s"), "{e}");
         let e = err(&GOOD.replace(

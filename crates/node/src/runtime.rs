@@ -342,10 +342,12 @@ impl NodeRuntime {
         }
     }
 
-    /// This node's limits, as the rule book checks them and the status reports them.
+    /// This node's limits, as the rule book checks them and the status reports them. The
+    /// status carries the limit as an f32, so the node checks against that same f32 value:
+    /// the gateway's check before signing and the node's agree exactly.
     fn limits(&self) -> NodeLimits {
         NodeLimits {
-            max_condition_number: self.cfg.max_condition_number,
+            max_condition_number: f64::from(self.cfg.max_condition_number as f32),
         }
     }
 
@@ -457,7 +459,8 @@ impl NodeRuntime {
         });
     }
 
-    /// The owner's part of the status report: sensor states and corrected readings.
+    /// The owner's part of the status report: sensor states, corrected readings and the
+    /// node's limits (which the gateway checks a push against before signing it).
     fn submit_status(&mut self) {
         let now = self.now();
         let snap = self.handle.snapshot();
@@ -487,6 +490,7 @@ impl NodeRuntime {
             parent_link_quality: 0,
             queue_bytes: 0,
             frames_dropped: 0,
+            max_condition_number: self.limits().max_condition_number as f32,
             sensors,
         };
         self.net.submit_status(now, status);

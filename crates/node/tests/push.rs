@@ -268,7 +268,9 @@ fn tempdir_named(name: &str) -> PathBuf {
 async fn push_applied_persisted_and_bad_pushes_rejected() {
     let dir = tempdir();
     let (key, sock, gw_addr, node_addr) = world(&dir).await;
-    let cfg = node_config(&dir, node_addr, gw_addr);
+    let mut cfg = node_config(&dir, node_addr, gw_addr);
+    // A low condition-number limit: the node refuses above it and reports it in its status.
+    cfg.max_condition_number = 1.5;
     let gw_cfg = GatewayConfig {
         beacon_interval: Duration::from_millis(500),
         ..GatewayConfig::default()
@@ -302,6 +304,14 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
         outcome(&state),
         ParamOutcome::Rejected(RejectReason::Implausible)
     );
+    // Condition number 1.9: plausible, but above this node's limit of 1.5.
+    let mut steep = body(2);
+    steep.m = [[1.9, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let state = gw.push(borelink_keys::sign(&key, steep)).await;
+    assert_eq!(
+        outcome(&state),
+        ParamOutcome::Rejected(RejectReason::IllConditioned)
+    );
     let other = SigningKey::from_bytes(&[6; 32]);
     let state = gw.push(borelink_keys::sign(&other, body(3))).await;
     assert_eq!(
@@ -332,7 +342,7 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
     );
     let snap = node.handle.snapshot();
     assert_eq!(snap.versions[0], (1, 0));
-    assert_eq!(snap.params_rejected, 5, "{snap:?}");
+    assert_eq!(snap.params_rejected, 6, "{snap:?}");
 
     // Corrected batches carry the active version once applied.
     let ok = gw
@@ -344,17 +354,21 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
         })
         .await;
     assert!(ok, "no corrected batch with version 1");
-    // Status reports carry the corrected reading and the active versions.
+    // Status reports carry the corrected reading, the active versions and the node's limit.
     let ok = gw
         .drive_until(Duration::from_secs(20), |evs| {
             evs.iter().any(|e| {
                 matches!(e, GatewayEvent::Status(s)
-                    if s.node == 4 && s.sensors.first().is_some_and(|x|
-                        x.accel_params_version == 1 && x.corrected.is_some()))
+                    if s.node == 4 && s.max_condition_number == 1.5
+                        && s.sensors.first().is_some_and(|x|
+                            x.accel_params_version == 1 && x.corrected.is_some()))
             })
         })
         .await;
-    assert!(ok, "no status with a corrected reading");
+    assert!(
+        ok,
+        "no status with a corrected reading and the node's limit"
+    );
     stop(node).await;
 
     // Restart: still active, epoch incremented, new samples in the new epoch.

@@ -134,6 +134,12 @@ pub struct NodeStatus {
     /// Per-sensor stream state; at most [`MAX_SENSORS_PER_NODE`] (checked while decoding).
     #[serde(deserialize_with = "crate::bounded::sensors")]
     pub sensors: Vec<SensorStatus>,
+    /// The node's limit on the 2-norm condition number of a pushed `M0` (its configured
+    /// `max_condition_number`, as f32: the node checks against this same f32 value): the
+    /// gateway refuses a set above it before signing. A value
+    /// that is not a usable limit (below 1, e.g. the 0 of a status the protocol machine
+    /// builds without its owner, or non-finite) states none: the gateway assumes the default.
+    pub max_condition_number: f32,
 }
 
 /// State of one sensor's sample stream at its origin.

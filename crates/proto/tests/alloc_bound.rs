@@ -37,8 +37,9 @@ fn largest_alloc(f: impl FnOnce()) -> usize {
     LARGEST.load(Ordering::Relaxed)
 }
 
-/// A frame whose last postcard byte (an empty Vec's length) is replaced by `len`.
-fn forged(message: Message, len: u64) -> Vec<u8> {
+/// A frame whose empty Vec's length byte, followed by `tail` more postcard bytes (the fields
+/// after the Vec), is replaced by `len`.
+fn forged(message: Message, tail: usize, len: u64) -> Vec<u8> {
     let f = Frame {
         version: PROTOCOL_VERSION,
         sender: 1,
@@ -47,6 +48,7 @@ fn forged(message: Message, len: u64) -> Vec<u8> {
         message,
     };
     let mut payload = postcard::to_allocvec(&f).unwrap();
+    let after = payload.split_off(payload.len() - tail);
     assert_eq!(payload.pop(), Some(0));
     let mut v = len;
     loop {
@@ -58,6 +60,7 @@ fn forged(message: Message, len: u64) -> Vec<u8> {
         }
         payload.push(byte | 0x80);
     }
+    payload.extend_from_slice(&after);
     payload.extend_from_slice(&CRC32C.checksum(&payload).to_le_bytes());
     let mut wire = Vec::new();
     cobs::encode_into(&payload, &mut wire);
@@ -77,6 +80,7 @@ fn decoders_stay_within_the_frame_bound() {
         parent_link_quality: 0,
         queue_bytes: 0,
         frames_dropped: 0,
+        max_condition_number: 1e3,
         sensors: vec![],
     });
     let ack = Message::EndToEndAck(EndToEndAck {
@@ -86,9 +90,10 @@ fn decoders_stay_within_the_frame_bound() {
         cumulative: 0,
         sack: vec![],
     });
-    for (name, message) in [("status", status), ("e2e ack", ack)] {
+    // The status's `sensors` is followed by `max_condition_number` (an f32, 4 bytes).
+    for (name, message, tail) in [("status", status, 4), ("e2e ack", ack, 0)] {
         for claimed in [5u64, 9, 1_000, 1_000_000, u32::MAX as u64] {
-            let wire = forged(message.clone(), claimed);
+            let wire = forged(message.clone(), tail, claimed);
             let mut result = None;
             let largest = largest_alloc(|| result = Some(decode_datagram(&wire)));
             assert!(result.unwrap().is_err(), "{name} claiming {claimed}");

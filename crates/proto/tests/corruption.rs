@@ -239,6 +239,7 @@ fn corruption_census_per_variant() {
             parent_link_quality: 230,
             queue_bytes: 512,
             frames_dropped: 1,
+            max_condition_number: 1e3,
             sensors: vec![SensorStatus {
                 sensor: 0,
                 next_seq: 100_010,

@@ -97,6 +97,10 @@ fn enum_variant_indices_are_append_only() {
         [9]
     );
     assert_eq!(
+        postcard::to_allocvec(&RejectReason::Implausible).unwrap(),
+        [10]
+    );
+    assert_eq!(
         postcard::to_allocvec(&ParamOutcome::Rejected(RejectReason::UnknownKey)).unwrap(),
         [1, 1]
     );
@@ -125,6 +129,7 @@ fn decoding_enforces_vec_bounds() {
         parent_link_quality: 255,
         queue_bytes: 0,
         frames_dropped: 0,
+        max_condition_number: 1e3,
         sensors: vec![sensor; MAX_SENSORS_PER_NODE + 1],
     };
     let f = wrap(Message::Status(status));

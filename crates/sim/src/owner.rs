@@ -148,6 +148,7 @@ impl Sim {
             parent_link_quality: 0,
             queue_bytes: 0,
             frames_dropped: 0,
+            max_condition_number: NodeLimits::default().max_condition_number as f32,
             sensors: vec![SensorStatus {
                 sensor: SENSOR,
                 next_seq: s.next_seq,

@@ -4,7 +4,7 @@ use super::*;
 use crate::store::{Store, StoreMsg, WriterConfig};
 use axum::body::Body;
 use axum::http::Request;
-use borelink_proto::{NodeStatus, SensorStatus};
+use borelink_proto::{NodeStatus, RejectReason, SensorStatus};
 use http_body_util::BodyExt;
 use tower::ServiceExt;
 
@@ -36,6 +36,7 @@ fn status(node: u16, hops: u8, sensors: &[u8]) -> NodeStatus {
         parent_link_quality: 200,
         queue_bytes: 0,
         frames_dropped: 0,
+        max_condition_number: borelink_params::DEFAULT_MAX_CONDITION_NUMBER as f32,
         sensors: sensors
             .iter()
             .map(|&s| SensorStatus {
@@ -303,6 +304,84 @@ async fn push_rejects_bad_requests() {
     assert_eq!(code, StatusCode::NOT_FOUND);
     let (code, _, _) = call(&f.router, "GET", "/api/v1/pushes/abc", None).await;
     assert_eq!(code, StatusCode::NOT_FOUND);
+}
+
+/// The gateway refuses before signing what the node would refuse by content, with the
+/// node's reason name, checking against the limit the node reported in its status.
+#[tokio::test]
+async fn push_the_node_would_refuse_is_422_with_its_reason_and_nothing_is_signed() {
+    let mut f = fixture("push-refused").await;
+    let h = f.store.as_ref().unwrap().handle();
+    // Node 3 reports a low condition-number limit; node 5 is known from samples only.
+    let mut low = status(3, 3, &[0]);
+    low.max_condition_number = 1.5;
+    h.send(StoreMsg::Status {
+        status: low,
+        received_ms: unix_ms(),
+    })
+    .await
+    .unwrap();
+    h.send(StoreMsg::Samples {
+        batch: crate::store::tests::batch(5, 0, 1, 0, 5),
+        received_ms: unix_ms(),
+    })
+    .await
+    .unwrap();
+    h.flush().await.unwrap();
+
+    let tiny =
+        r#"{"sensor":0,"triad":"accel","m":[[1e-30,0,0],[0,1e-30,0],[0,0,1e-30]],"b":[0,0,0]}"#;
+    let huge_bias = IDENTITY_BODY.replace("0.05]", "1e6]");
+    let cond_1_9 = r#"{"sensor":0,"triad":"gyro","m":[[1.9,0,0],[0,1,0],[0,0,1]],"b":[0,0,0]}"#;
+    let cases = [
+        ("/api/v1/nodes/1/params", tiny.to_string(), "implausible"),
+        ("/api/v1/nodes/1/params", huge_bias, "implausible"),
+        (
+            "/api/v1/nodes/3/params",
+            cond_1_9.to_string(),
+            "ill_conditioned",
+        ),
+    ];
+    for (uri, body, reason) in cases {
+        let (code, answer, ctype) = call(&f.router, "POST", uri, Some(&body)).await;
+        assert_eq!(
+            code,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "{uri} {body}: {answer}"
+        );
+        assert_eq!(ctype.as_deref(), Some("application/json"));
+        let v = json_of(&answer);
+        assert_eq!(v["reason"], reason, "{answer}");
+        assert_eq!(
+            RejectReason::from_name(v["reason"].as_str().unwrap()).map(|r| r.as_str()),
+            Some(reason)
+        );
+        assert!(
+            v["error"].as_str().unwrap().contains("would refuse"),
+            "{answer}"
+        );
+    }
+    // Nothing signed, stored or queued: no push record, and versions start at 1 below.
+    assert!(
+        f.pushes.try_recv().is_err(),
+        "a refused set reached the runtime"
+    );
+    let (code, _, _) = call(&f.router, "GET", "/api/v1/pushes/1", None).await;
+    assert_eq!(code, StatusCode::NOT_FOUND);
+
+    // The same condition number 1.9 is fine for nodes with the default limit: node 1 (its
+    // status says 1000) and node 5 (never reported a limit).
+    for node in [1, 5] {
+        let uri = format!("/api/v1/nodes/{node}/params");
+        let (code, answer, _) = call(&f.router, "POST", &uri, Some(cond_1_9)).await;
+        assert_eq!(code, StatusCode::ACCEPTED, "node {node}: {answer}");
+        assert_eq!(json_of(&answer)["version"], 1);
+        let cmd = f
+            .pushes
+            .try_recv()
+            .expect("accepted set handed to the runtime");
+        assert_eq!(cmd.set.body.target, node);
+    }
 }
 
 #[tokio::test]

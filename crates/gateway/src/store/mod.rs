@@ -12,6 +12,7 @@ use borelink_proto::{ParamSet, RejectReason, Triad};
 use rusqlite::Connection;
 use tokio::sync::{mpsc, oneshot};
 
+mod limits;
 mod losses;
 mod pending;
 mod read;

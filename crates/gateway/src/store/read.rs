@@ -213,6 +213,13 @@ impl StoreReader {
         Ok(Some(sensors))
     }
 
+    /// The limits to check a push to `node` against: what its latest status reported, the
+    /// defaults for a node never heard (or one that stated no usable limit).
+    pub fn node_limits(&self, node: NodeId) -> Result<borelink_params::NodeLimits, StoreError> {
+        let reported = super::limits::reported_max_condition(&self.conn, node)?;
+        Ok(borelink_params::NodeLimits::reported(reported))
+    }
+
     /// Highest version known for (node, sensor, triad): signed here or reported active.
     pub fn max_param_version(
         &self,

@@ -12,6 +12,9 @@
 //! - `param_acks`: every acknowledgement a node sent.
 //! - `active_params` / `param_activations`: the version active per (node, sensor, triad) now,
 //!   and the history of which version became active when.
+//! - `node_limits`: the limits each node's latest status reported (its condition-number limit
+//!   for pushed sets; `NULL` = none stated). Added without a schema version change: `CREATE
+//!   TABLE IF NOT EXISTS` adds it to an older database, and older gateways ignore it.
 //! - `meta`: the gateway's boot epoch (incremented at every start).
 
 use rusqlite::Connection;
@@ -128,6 +131,11 @@ CREATE TABLE IF NOT EXISTS active_params (
 CREATE TABLE IF NOT EXISTS meta (
     key TEXT PRIMARY KEY,
     value INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS node_limits (
+    node INTEGER PRIMARY KEY,
+    max_condition_number REAL,
+    reported_ms INTEGER NOT NULL
 );
 CREATE TABLE IF NOT EXISTS param_activations (
     id INTEGER PRIMARY KEY,

@@ -49,6 +49,7 @@ fn status(node: u16, hops: u8, parent: Option<u16>) -> NodeStatus {
         parent_link_quality: 255,
         queue_bytes: 10,
         frames_dropped: 0,
+        max_condition_number: 1e3,
         sensors: vec![SensorStatus {
             sensor: 0,
             next_seq: 10,
@@ -651,4 +652,35 @@ fn a_status_built_before_an_applied_ack_does_not_roll_the_version_back() {
     assert_eq!(active(&store), Some((1, "status".into())));
     drop(h);
     store.close().unwrap();
+}
+
+#[test]
+fn the_latest_reported_limit_is_kept_per_node() {
+    let path = temp_db("limits");
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let h = store.handle();
+    let report = |node: u16, limit: f32| {
+        let mut st = status(node, 1, Some(0));
+        st.max_condition_number = limit;
+        h.blocking_send(StoreMsg::Status {
+            status: st,
+            received_ms: unix_ms(),
+        })
+        .unwrap();
+    };
+    report(1, 50.0);
+    report(1, 20.0);
+    report(2, 7.5);
+    // Not a usable limit (the machine's own status without an owner says 0): the default.
+    report(3, 0.0);
+    report(4, f32::NAN);
+    store.close().unwrap();
+    let r = StoreReader::open(&path).unwrap();
+    let limit = |node| r.node_limits(node).unwrap().max_condition_number;
+    assert_eq!(limit(1), 20.0);
+    assert_eq!(limit(2), 7.5);
+    let default = borelink_params::DEFAULT_MAX_CONDITION_NUMBER;
+    assert_eq!(limit(3), default);
+    assert_eq!(limit(4), default);
+    assert_eq!(limit(9), default, "never heard");
 }

@@ -587,6 +587,7 @@ impl Writer {
                 st.queue_bytes,
                 st.frames_dropped
             ])?;
+        super::limits::record(&self.conn, st, at_ms)?;
         let epoch = self.seen_epoch(st.node, st.boot_epoch);
         for s in &st.sensors {
             self.activate(

@@ -144,13 +144,13 @@ pub fn node_status() -> impl Strategy<Value = NodeStatus> {
             any::<u16>(),
         ),
         (any::<u8>(), any::<u8>(), any::<u32>(), any::<u32>()),
-        vec(sensor_status(), 0..=MAX_SENSORS_PER_NODE),
+        (vec(sensor_status(), 0..=MAX_SENSORS_PER_NODE), f32_any()),
     )
         .prop_map(
             |(
                 (node, boot_epoch, uptime_s, parent, rank),
                 (hops, parent_link_quality, queue_bytes, frames_dropped),
-                sensors,
+                (sensors, max_condition_number),
             )| NodeStatus {
                 node,
                 boot_epoch,
@@ -161,6 +161,7 @@ pub fn node_status() -> impl Strategy<Value = NodeStatus> {
                 parent_link_quality,
                 queue_bytes,
                 frames_dropped,
+                max_condition_number,
                 sensors,
             },
         )
