@@ -14,15 +14,9 @@ use crate::model::{CorrectionError, TriadParams};
 /// The only format tag this version reads and writes.
 pub const PARAM_FORMAT: &str = "borelink-params/1";
 
-/// Which triad a parameter set calibrates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Triad {
-    /// Accelerometer (m/s²).
-    Accel,
-    /// Gyroscope (deg/s).
-    Gyro,
-}
+/// Which triad a parameter set calibrates: the project's one `Triad` type (`borelink-proto`),
+/// written `triad = "accel"` / `"gyro"` as before.
+pub use borelink_proto::Triad;
 
 /// Where a parameter set came from (informational; not used by the correction).
 #[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
@@ -181,6 +175,15 @@ mod tests {
         let back = ParamFile::from_toml_str(&s).unwrap();
         assert_eq!(back, f);
         assert_eq!(back.validate(DEFAULT_MAX_CONDITION).unwrap(), f.params());
+        // The gyro tag the same way; the file's triad is the project's one Triad type.
+        let mut g = f;
+        g.triad = Some(borelink_proto::Triad::Gyro);
+        let s = g.to_toml_string().unwrap();
+        assert!(s.contains("triad = \"gyro\""), "{s}");
+        assert_eq!(
+            ParamFile::from_toml_str(&s).unwrap().triad,
+            Some(Triad::Gyro)
+        );
     }
 
     #[test]

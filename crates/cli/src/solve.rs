@@ -17,15 +17,6 @@ use borelink_calib::{
 mod csvin;
 mod report;
 
-/// Which triad the input calibrates (only recorded in the parameter file).
-#[derive(Clone, Copy, Debug, clap::ValueEnum)]
-pub enum TriadArg {
-    /// Accelerometer (m/s²).
-    Accel,
-    /// Gyroscope (deg/s).
-    Gyro,
-}
-
 #[derive(clap::Args)]
 pub struct SolveArgs {
     /// Station CSV: truth_x,truth_y,truth_z,meas_x,meas_y,meas_z [,station] [,temp_c].
@@ -42,9 +33,9 @@ pub struct SolveArgs {
     /// Write the parameter set (borelink-params/1 TOML) to this file, atomically.
     #[arg(long, value_name = "FILE.toml")]
     pub output: Option<PathBuf>,
-    /// Record the triad in the parameter file.
-    #[arg(long, value_enum)]
-    pub triad: Option<TriadArg>,
+    /// Record the triad in the parameter file: `accel` or `gyro`.
+    #[arg(long, value_name = "accel|gyro", value_parser = parse_triad)]
+    pub triad: Option<Triad>,
     /// Weight all stations equally even when they have sample covariances.
     #[arg(long)]
     pub unweighted: bool,
@@ -54,6 +45,11 @@ pub struct SolveArgs {
     /// Reference temperature T0 in °C (default: mean station temperature).
     #[arg(long, value_name = "CELSIUS")]
     pub ref_temp: Option<f64>,
+}
+
+/// `--triad`: the one `Triad` type's own names (`Triad::from_str`).
+fn parse_triad(s: &str) -> Result<Triad, String> {
+    s.parse::<Triad>().map_err(|e| e.to_string())
 }
 
 pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
@@ -95,12 +91,8 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
     );
 
     if let Some(out) = &args.output {
-        let triad = args.triad.map(|t| match t {
-            TriadArg::Accel => Triad::Accel,
-            TriadArg::Gyro => Triad::Gyro,
-        });
         let file = ParamFile::new(
-            triad,
+            args.triad,
             &sol.params,
             Some(Provenance {
                 source: Some(args.input.display().to_string()),

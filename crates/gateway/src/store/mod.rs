@@ -105,11 +105,9 @@ impl PushRecordState {
     }
 }
 
+/// The `triad` column's value: [`Triad::as_str`] (kept as a name for the writer's call sites).
 pub fn triad_name(t: Triad) -> &'static str {
-    match t {
-        Triad::Accel => "accel",
-        Triad::Gyro => "gyro",
-    }
+    t.as_str()
 }
 
 /// `RingOverflow` -> `ring_overflow` (from the variant name, so it stays right as the enum grows).

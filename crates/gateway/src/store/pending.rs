@@ -55,11 +55,10 @@ fn parse_hex8(s: &str) -> Option<[u8; 8]> {
 fn rebuild(s: &StoredSet) -> Result<ParamSet, String> {
     let target = u16::try_from(s.target).map_err(|_| format!("bad target {}", s.target))?;
     let sensor = u8::try_from(s.sensor).map_err(|_| format!("bad sensor {}", s.sensor))?;
-    let triad = match s.triad.as_str() {
-        "accel" => Triad::Accel,
-        "gyro" => Triad::Gyro,
-        other => return Err(format!("bad triad {other:?}")),
-    };
+    let triad: Triad = s
+        .triad
+        .parse()
+        .map_err(|_| format!("bad triad {:?}", s.triad))?;
     let version = u64::try_from(s.version).map_err(|_| format!("bad version {}", s.version))?;
     let v: StoredValues =
         serde_json::from_str(&s.params_json).map_err(|e| format!("bad params_json: {e}"))?;
