@@ -25,6 +25,9 @@ pub mod correct;
 pub mod digest;
 pub mod rules;
 
+#[cfg(test)]
+mod testutil;
+
 pub use correct::{CorrectionStage, Prepared, Reading, StageError, TEMP_STEP_C};
 pub use digest::{
     canonical_bytes, digest, key_id, verify, VerifyError, VerifyingKey, DIGEST_LEN, KEY_ID_LEN,

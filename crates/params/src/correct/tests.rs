@@ -4,18 +4,7 @@
 use super::*;
 
 fn body(sensor: u8, triad: Triad, version: u64) -> ParamBody {
-    ParamBody {
-        target: 1,
-        sensor,
-        triad,
-        version,
-        m: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-        b: [0.1, -0.2, 0.3],
-        m_per_c: [[0.0; 3]; 3],
-        b_per_c: [0.001, 0.0, -0.001],
-        ref_temp_c: 25.0,
-        key_id: [0; 8],
-    }
+    crate::testutil::body(1, sensor, triad, version)
 }
 
 fn temp_body() -> ParamBody {

@@ -1,40 +1,11 @@
 //! Unit tests of every rule (moved from the node's `validate.rs`, plus plausibility).
 
 use super::*;
-use borelink_proto::Signature;
-use ed25519_dalek::{Signer, SigningKey};
+use crate::testutil::{body, sign};
+use ed25519_dalek::SigningKey;
 
 fn test_key() -> SigningKey {
     SigningKey::from_bytes(&[42; 32])
-}
-
-/// A plausible body: near-identity M, small bias, small temperature terms.
-fn body(target: NodeId, sensor: u8, triad: Triad, version: u64) -> ParamBody {
-    ParamBody {
-        target,
-        sensor,
-        triad,
-        version,
-        m: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-        b: [0.1, -0.2, 0.3],
-        m_per_c: [[0.0; 3]; 3],
-        b_per_c: [0.001, 0.0, -0.001],
-        ref_temp_c: 25.0,
-        key_id: [0; 8],
-    }
-}
-
-fn sign(key: &SigningKey, mut body: ParamBody) -> ParamSet {
-    body.key_id = crate::key_id(&key.verifying_key());
-    let sig = key.sign(&crate::canonical_bytes(&body)).to_bytes();
-    let mut r = [0u8; 32];
-    let mut s = [0u8; 32];
-    r.copy_from_slice(&sig[..32]);
-    s.copy_from_slice(&sig[32..]);
-    ParamSet {
-        body,
-        signature: Signature(r, s),
-    }
 }
 
 fn signed(target: NodeId, sensor: u8, triad: Triad, version: u64) -> ParamSet {
