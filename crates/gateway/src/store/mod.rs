@@ -12,6 +12,7 @@ use borelink_proto::{ParamSet, RejectReason, Triad};
 use rusqlite::Connection;
 use tokio::sync::{mpsc, oneshot};
 
+mod limits;
 mod losses;
 mod pending;
 mod read;
@@ -105,7 +106,7 @@ impl PushRecordState {
     }
 }
 
-/// `"accel"` / `"gyro"` ([`Triad::as_str`]).
+/// The `triad` column's value: [`Triad::as_str`] (kept as a name for the writer's call sites).
 pub fn triad_name(t: Triad) -> &'static str {
     t.as_str()
 }
