@@ -597,7 +597,7 @@ impl StationCapture {
                     first_seq: self.first_seq,
                     last_seq: s.seq,
                 },
-                recaptures: core::mem::take(&mut self.recaptures),
+                recaptures: self.recaptures.clone(),
                 ignored: self.ignored,
             }));
             return;
@@ -825,6 +825,7 @@ mod tests {
         ev.extend(feed(&mut c, &mut st, 400, &mut Vec::new()));
         let d = done(&ev).unwrap();
         assert_eq!(d.recaptures.len(), 1);
+        assert_eq!(c.recaptures(), &d.recaptures[..]);
         // The step came at sample 250; the first window without it is 250..=299.
         assert_eq!(d.range.first_seq, 300);
         assert!((d.station.mean[1] - (-0.15)).abs() < 1e-3);
