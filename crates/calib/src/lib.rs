@@ -27,10 +27,7 @@ pub mod truth;
 pub use allan::{overlapping_adev, AllanPoint};
 pub use diagnostics::{CorrelatedPair, StationResidual, Warning};
 pub use linalg::{Mat3, Vec3};
-pub use model::{
-    condition_number, CorrectionError, Corrector, TriadParams, DEFAULT_MAX_CONDITION,
-    SINGULAR_CONDITION,
-};
+pub use model::{condition_number, CorrectionError, Corrector, TriadParams, SINGULAR_CONDITION};
 pub use paramfile::{ParamFile, ParamFileError, Provenance, Triad, PARAM_FORMAT};
 pub use params::Param;
 pub use solve::{solve, ParamStd, Solution, SolveError, SolveOptions, TemperatureModel, Weighting};

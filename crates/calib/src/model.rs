@@ -42,10 +42,6 @@ pub enum CorrectionError {
 /// matrices whose Hadamard ratio `|det M| / Π|row_i|` is below its inverse.
 pub const SINGULAR_CONDITION: f64 = 1e12;
 
-/// A sensible limit for validating a pushed parameter set: a real triad's `M` is a scaled
-/// rotation plus a few percent of cross-axis error, so its condition number is close to 1.
-pub const DEFAULT_MAX_CONDITION: f64 = 100.0;
-
 /// Calibration parameters of one triad (accelerometer or gyroscope), temperature-aware.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TriadParams {
@@ -134,7 +130,7 @@ impl TriadParams {
     }
 
     /// Validation of a received parameter set: finite, and `M0` invertible with a condition
-    /// number below `max_condition` (see [`DEFAULT_MAX_CONDITION`]).
+    /// number below `max_condition` (the limit is policy: `borelink-params` owns it).
     pub fn validate(&self, max_condition: f64) -> Result<(), CorrectionError> {
         if !self.is_finite() {
             return Err(CorrectionError::NonFinite { what: "parameter" });
@@ -295,14 +291,15 @@ mod tests {
 
     #[test]
     fn validate_uses_the_condition_limit() {
+        let limit = 100.0;
         let p = sample();
         assert!(p.condition_number() < 1.2);
-        assert!(p.validate(DEFAULT_MAX_CONDITION).is_ok());
+        assert!(p.validate(limit).is_ok());
         let mut q = p;
         q.m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1e-3]];
         assert!((q.condition_number() - 1e3).abs() < 1e-6);
         assert!(matches!(
-            q.validate(DEFAULT_MAX_CONDITION),
+            q.validate(limit),
             Err(CorrectionError::IllConditioned { .. })
         ));
         assert!(q.validate(1e4).is_ok());

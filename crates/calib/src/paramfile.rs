@@ -116,7 +116,7 @@ impl ParamFile {
     }
 
     /// Check the format tag, finiteness and the condition number of `M0` against
-    /// `max_condition` (see [`crate::model::DEFAULT_MAX_CONDITION`]); returns the
+    /// `max_condition` (policy is `borelink-params`'s); returns the
     /// parameters ready for the correction stage.
     pub fn validate(&self, max_condition: f64) -> Result<TriadParams, ParamFileError> {
         if self.format != PARAM_FORMAT {
@@ -145,7 +145,8 @@ impl ParamFile {
 #[cfg(all(test, feature = "std"))]
 mod tests {
     use super::*;
-    use crate::model::DEFAULT_MAX_CONDITION;
+    /// A limit for the round-trip tests (the policy default lives in `borelink-params`).
+    const DEFAULT_MAX_CONDITION: f64 = 1e3;
 
     fn file() -> ParamFile {
         let mut p = TriadParams::constant(

@@ -1,7 +1,8 @@
 //! End to end: a gateway and five node agents as processes on loopback UDP. A parameter set
 //! solved by `borelink solve` is pushed with `borelink push --wait` to a node three hops down
 //! and acknowledged; `borelink status --json` shows the new version; a bad file and an
-//! unknown node fail with clear messages.
+//! unknown node fail with clear messages; a set the node would refuse by content is refused
+//! by the gateway before signing (exit 8, the reason named).
 
 mod common;
 
@@ -107,6 +108,31 @@ fn push_acknowledged_and_errors_are_clear() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("unknown node 42"), "{err}");
+
+    // A set the node would refuse by content is refused by the gateway before signing:
+    // exit 8 with the node's reason name, and nothing is pushed (the version stays 2).
+    let vanishing = world.dir.join("vanishing.toml");
+    std::fs::write(
+        &vanishing,
+        "format = \"borelink-params/1\"\ntriad = \"accel\"\n\
+         m = [[1e-30, 0.0, 0.0], [0.0, 1e-30, 0.0], [0.0, 0.0, 1e-30]]\nb = [0.0, 0.0, 0.0]\n",
+    )
+    .unwrap();
+    let out = push("3", vanishing.to_str().unwrap());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(8), "refused by content: {err}");
+    assert!(err.contains("implausible"), "names the reason: {err}");
+    let skewed = world.dir.join("skewed.toml");
+    std::fs::write(
+        &skewed,
+        "format = \"borelink-params/1\"\ntriad = \"accel\"\n\
+         m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1e-4]]\nb = [0.0, 0.0, 0.0]\n",
+    )
+    .unwrap();
+    let out = push("3", skewed.to_str().unwrap());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(8), "refused by content: {err}");
+    assert!(err.contains("ill_conditioned"), "names the reason: {err}");
 
     // Nothing crashed along the way, and the version is still 2.
     d.assert_running();

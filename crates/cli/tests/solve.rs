@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use borelink_calib::{ParamFile, TriadParams, DEFAULT_MAX_CONDITION};
+use borelink_calib::{ParamFile, TriadParams};
 use serde_json::Value;
 
 fn repo() -> PathBuf {
@@ -156,7 +156,7 @@ fn output_writes_a_parameter_file_that_parses_back() {
     let text = std::fs::read_to_string(&out).unwrap();
     assert!(text.contains("format = \"borelink-params/1\""), "{text}");
     let file = ParamFile::from_toml_str(&text).unwrap();
-    let params: TriadParams = file.validate(DEFAULT_MAX_CONDITION).unwrap();
+    let params: TriadParams = file.validate(1e3).unwrap();
     // JSON parsing may differ from the printed value in the last bit.
     assert_close(&params.m, &mat(&v["m"]));
     assert!(close(&params.b, &vec3(&v["b"])));

@@ -291,7 +291,7 @@ async fn post_params(
 
     let _guard = st.inner.push_lock.lock().await;
     let sensor = req.sensor;
-    let triad_name = crate::store::triad_name(triad);
+    let triad_name = triad.as_str();
     let now = unix_ms();
     let (node, sensors, max_known) = st
         .read(move |r| {

@@ -333,15 +333,7 @@ impl Driver {
                         reason = lost.reason.as_str(),
                         "samples declared lost"
                     );
-                    StoreMsg::Loss {
-                        origin: lost.origin,
-                        sensor: lost.sensor,
-                        boot_epoch: lost.boot_epoch,
-                        first_seq: lost.first_seq,
-                        count: lost.count,
-                        reason: lost.reason,
-                        at_ms,
-                    }
+                    StoreMsg::Loss { lost, at_ms }
                 }
                 GatewayEvent::Status(status) => StoreMsg::Status {
                     status,

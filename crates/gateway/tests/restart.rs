@@ -13,6 +13,7 @@ use std::time::Duration;
 
 use borelink_gateway::pushes::DEADLINE_PASSED_WHILE_DOWN;
 use borelink_gateway::RunningGateway;
+use borelink_net::LostSamples;
 use common::{gateway_config, http, run_node, temp_dir, wait_json};
 use serde_json::Value;
 use tokio::net::UdpSocket;
@@ -183,12 +184,14 @@ async fn loss_figures_after_a_restart_count_each_lost_sample_once() {
             .unwrap();
         }
         h.send(StoreMsg::Loss {
-            origin: 1,
-            sensor: 0,
-            boot_epoch: 1,
-            first_seq: 40,
-            count: 20,
-            reason: borelink_net::LossReason::RingOverflow,
+            lost: LostSamples {
+                origin: 1,
+                sensor: 0,
+                boot_epoch: 1,
+                first_seq: 40,
+                count: 20,
+                reason: borelink_net::LossReason::RingOverflow,
+            },
             at_ms: 1,
         })
         .await

@@ -19,6 +19,7 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 
 use borelink_imu::{Pose, Rotation};
+use borelink_proto::ParamOutcome;
 use serde_json::json;
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
 use tokio::net::{TcpListener, TcpStream};
@@ -234,10 +235,17 @@ pub async fn execute(line: &str, handle: &NodeHandle) -> Result<Option<serde_jso
                 "params_rejected": s.params_rejected,
                 "last_ack": s.last_ack.as_ref().map(|a| json!({
                     "sensor": a.sensor,
-                    "triad": format!("{:?}", a.triad),
+                    "triad": a.triad.as_str(),
                     "version": a.version,
                     "digest": borelink_keys::hex(&a.digest),
-                    "outcome": format!("{:?}", a.outcome),
+                    "outcome": match a.outcome {
+                        ParamOutcome::Applied => "applied",
+                        ParamOutcome::Rejected(_) => "rejected",
+                    },
+                    "reason": match a.outcome {
+                        ParamOutcome::Applied => None,
+                        ParamOutcome::Rejected(r) => Some(r.as_str()),
+                    },
                 })),
                 "samples_lost": s.samples_lost,
                 "frames_dropped": s.frames_dropped,

@@ -7,8 +7,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-use borelink_net::{LossReason, PushState};
-use borelink_proto::{ParamSet, RejectReason, Triad};
+use borelink_net::PushState;
+use borelink_proto::{ParamSet, RejectReason};
 use rusqlite::Connection;
 use tokio::sync::{mpsc, oneshot};
 
@@ -92,7 +92,7 @@ impl PushRecordState {
         match self {
             PushRecordState::Pending => (PushState::PENDING, None),
             PushRecordState::Applied => (PushState::APPLIED, None),
-            PushRecordState::Rejected(r) => (PushState::REJECTED, Some(reject_reason_name(*r))),
+            PushRecordState::Rejected(r) => (PushState::REJECTED, Some(r.as_str().to_string())),
             PushRecordState::Failed => (
                 PushState::FAILED,
                 Some("deadline passed without an acknowledgement".into()),
@@ -104,21 +104,6 @@ impl PushRecordState {
     pub fn is_final(&self) -> bool {
         !matches!(self, PushRecordState::Pending)
     }
-}
-
-/// The `triad` column's value: [`Triad::as_str`] (kept as a name for the writer's call sites).
-pub fn triad_name(t: Triad) -> &'static str {
-    t.as_str()
-}
-
-/// `ring_overflow`, ... ([`LossReason::as_str`]).
-pub fn loss_reason_name(r: LossReason) -> String {
-    r.as_str().to_string()
-}
-
-/// `ill_conditioned`, ... ([`RejectReason::as_str`]).
-pub fn reject_reason_name(r: RejectReason) -> String {
-    r.as_str().to_string()
 }
 
 /// Unix time in milliseconds (the gateway's wall clock).

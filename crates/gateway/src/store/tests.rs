@@ -1,6 +1,8 @@
 //! Store unit tests: insert, dedupe, batching, history, reopen.
 
 use super::*;
+use borelink_net::{LossReason, LostSamples};
+use borelink_proto::Triad;
 use borelink_proto::{
     NodeStatus, ParamAck, ParamBody, ParamOutcome, QuantSample, SampleBatch, SampleKind, Samples,
     SensorStatus, Signature,
@@ -249,12 +251,14 @@ fn nodes_in_depth_order_with_losses() {
         (200, 2, LossReason::OriginRestarted),
     ] {
         h.blocking_send(StoreMsg::Loss {
-            origin: 3,
-            sensor: 0,
-            boot_epoch: 1,
-            first_seq,
-            count,
-            reason,
+            lost: LostSamples {
+                origin: 3,
+                sensor: 0,
+                boot_epoch: 1,
+                first_seq,
+                count,
+                reason,
+            },
             at_ms: now,
         })
         .unwrap();
@@ -291,12 +295,14 @@ fn loss_over_stored_samples_records_only_the_missing_runs() {
     send_samples(&h, batch(4, 0, 1, 0, 10));
     send_samples(&h, batch(4, 0, 1, 15, 5));
     h.blocking_send(StoreMsg::Loss {
-        origin: 4,
-        sensor: 0,
-        boot_epoch: 1,
-        first_seq: 0,
-        count: 25,
-        reason: LossReason::RingOverflow,
+        lost: LostSamples {
+            origin: 4,
+            sensor: 0,
+            boot_epoch: 1,
+            first_seq: 0,
+            count: 25,
+            reason: LossReason::RingOverflow,
+        },
         at_ms: unix_ms(),
     })
     .unwrap();
@@ -318,12 +324,14 @@ fn a_restarted_gateway_does_not_count_a_recorded_gap_twice() {
     // writer's counter must agree with the distinct lost sequence numbers (10).
     let path = temp_db("loss-restart");
     let loss = |first_seq, count| StoreMsg::Loss {
-        origin: 4,
-        sensor: 0,
-        boot_epoch: 1,
-        first_seq,
-        count,
-        reason: LossReason::RingOverflow,
+        lost: LostSamples {
+            origin: 4,
+            sensor: 0,
+            boot_epoch: 1,
+            first_seq,
+            count,
+            reason: LossReason::RingOverflow,
+        },
         at_ms: unix_ms(),
     };
     {

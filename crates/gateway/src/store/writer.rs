@@ -13,8 +13,8 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use borelink_net::LossReason;
-use borelink_proto::{NodeId, NodeStatus, ParamAck, ParamSet, SampleBatch};
+use borelink_net::LostSamples;
+use borelink_proto::{NodeId, NodeStatus, ParamAck, ParamSet, SampleBatch, Triad};
 use rusqlite::Connection;
 use tokio::sync::{mpsc, oneshot};
 
@@ -35,15 +35,7 @@ pub enum StoreMsg {
         received_ms: i64,
     },
     /// Samples declared lost for good.
-    Loss {
-        origin: NodeId,
-        sensor: u8,
-        boot_epoch: u32,
-        first_seq: u32,
-        count: u32,
-        reason: LossReason,
-        at_ms: i64,
-    },
+    Loss { lost: LostSamples, at_ms: i64 },
     Status {
         status: NodeStatus,
         received_ms: i64,
@@ -107,7 +99,7 @@ pub(super) struct Writer {
     /// Active version per (node, sensor, triad), mirrored from `active_params`.
     active: ActiveMap,
     /// The node's boot epoch when each active version was recorded (this run only).
-    active_epoch: HashMap<(NodeId, u8, &'static str), u32>,
+    active_epoch: HashMap<(NodeId, u8, Triad), u32>,
     /// Latest boot epoch seen per node (samples and status reports carry it).
     node_epoch: HashMap<NodeId, u32>,
 }
@@ -267,17 +259,16 @@ impl Writer {
 
     fn handle_record(&mut self, msg: StoreMsg) -> Result<(), StoreError> {
         match msg {
-            StoreMsg::Loss {
-                origin,
-                sensor,
-                boot_epoch,
-                first_seq,
-                count,
-                reason,
-                at_ms,
-            } => {
-                let first = u64::from(first_seq);
-                let seqs = first..first + u64::from(count);
+            StoreMsg::Loss { lost, at_ms } => {
+                let first = u64::from(lost.first_seq);
+                let seqs = first..first + u64::from(lost.count);
+                let LostSamples {
+                    origin,
+                    sensor,
+                    boot_epoch,
+                    reason,
+                    ..
+                } = lost;
                 self.record_loss(origin, sensor, boot_epoch, seqs, reason, at_ms)?
             }
             StoreMsg::Status {

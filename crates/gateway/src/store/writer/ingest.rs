@@ -6,12 +6,12 @@ use std::ops::Range;
 use std::sync::atomic::Ordering;
 
 use borelink_net::LossReason;
-use borelink_proto::{NodeId, SampleBatch, SampleKind};
+use borelink_proto::{NodeId, SampleBatch, SampleKind, Triad};
 use rusqlite::params;
 
 use super::nodes::UPSERT_NODE_SEEN;
 use super::Writer;
-use crate::store::{loss_reason_name, StoreError};
+use crate::store::StoreError;
 
 const INSERT_SAMPLE: &str = "INSERT OR IGNORE INTO samples (origin, sensor, boot_epoch, seq, \
     node_time_ms, gateway_time_ms, kind, ax, ay, az, gx, gy, gz, temp_c, \
@@ -76,7 +76,7 @@ impl Writer {
         self.activate(
             o,
             s,
-            "accel",
+            Triad::Accel,
             batch.accel_params_version,
             received_ms,
             "samples",
@@ -85,7 +85,7 @@ impl Writer {
         self.activate(
             o,
             s,
-            "gyro",
+            Triad::Gyro,
             batch.gyro_params_version,
             received_ms,
             "samples",
@@ -154,7 +154,7 @@ impl Writer {
                     "INSERT INTO losses (origin, sensor, boot_epoch, first_seq, count, reason, recorded_ms) \
                      VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
                 )?
-                .execute(params![origin, sensor, boot_epoch, first, n, loss_reason_name(reason), at_ms])?;
+                .execute(params![origin, sensor, boot_epoch, first, n, reason.as_str(), at_ms])?;
             self.counters.samples_lost.fetch_add(n, Ordering::Relaxed);
             tracing::warn!(
                 origin,

@@ -4,7 +4,7 @@
 
 use std::collections::HashMap;
 
-use borelink_proto::{NodeId, NodeStatus};
+use borelink_proto::{NodeId, NodeStatus, Triad};
 use rusqlite::{params, Connection};
 
 use super::Writer;
@@ -15,7 +15,7 @@ pub(super) const UPSERT_NODE_SEEN: &str =
     VALUES (?1, ?2, ?3, ?3) ON CONFLICT (id) DO UPDATE SET \
     boot_epoch = excluded.boot_epoch, last_seen_ms = MAX(last_seen_ms, excluded.last_seen_ms)";
 
-pub(super) type ActiveMap = HashMap<(NodeId, u8, &'static str), u64>;
+pub(super) type ActiveMap = HashMap<(NodeId, u8, Triad), u64>;
 
 pub(super) fn load_active(conn: &Connection) -> Result<ActiveMap, StoreError> {
     let mut active = HashMap::new();
@@ -30,7 +30,10 @@ pub(super) fn load_active(conn: &Connection) -> Result<ActiveMap, StoreError> {
     })?;
     for row in rows {
         let (node, sensor, triad, version) = row?;
-        let triad = if triad == "gyro" { "gyro" } else { "accel" };
+        let Ok(triad) = triad.parse::<Triad>() else {
+            tracing::warn!(node, sensor, triad = %triad, "active_params row with an unknown triad ignored");
+            continue;
+        };
         active.insert((node as NodeId, sensor as u8, triad), version as u64);
     }
     Ok(active)
@@ -76,7 +79,7 @@ impl Writer {
         &mut self,
         node: NodeId,
         sensor: u8,
-        triad: &'static str,
+        triad: Triad,
         version: u64,
         at_ms: i64,
         source: &str,
@@ -111,12 +114,12 @@ impl Writer {
                  ON CONFLICT (node, sensor, triad) DO UPDATE SET version = excluded.version, \
                  since_ms = excluded.since_ms, source = excluded.source",
             )?
-            .execute(params![node, sensor, triad, version as i64, at_ms, source])?;
+            .execute(params![node, sensor, triad.as_str(), version as i64, at_ms, source])?;
         self.conn
             .prepare_cached(
                 "INSERT INTO param_activations (node, sensor, triad, version, since_ms, source) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
             )?
-            .execute(params![node, sensor, triad, version as i64, at_ms, source])?;
+            .execute(params![node, sensor, triad.as_str(), version as i64, at_ms, source])?;
         self.active.insert(key, version);
         match epoch {
             Some(e) => self.active_epoch.insert(key, e),
@@ -174,7 +177,7 @@ impl Writer {
             self.activate(
                 st.node,
                 s.sensor,
-                "accel",
+                Triad::Accel,
                 s.accel_params_version,
                 at_ms,
                 "status",
@@ -183,7 +186,7 @@ impl Writer {
             self.activate(
                 st.node,
                 s.sensor,
-                "gyro",
+                Triad::Gyro,
                 s.gyro_params_version,
                 at_ms,
                 "status",

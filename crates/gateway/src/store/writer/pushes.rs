@@ -6,12 +6,13 @@ use borelink_proto::{ParamAck, ParamOutcome, ParamSet};
 use rusqlite::{params, OptionalExtension};
 
 use super::Writer;
-use crate::store::{reject_reason_name, triad_name, PushRecordState, StoreError};
+use crate::store::{PushRecordState, StoreError};
+use borelink_net::PushState;
 
 impl Writer {
     pub(super) fn insert_push(&mut self, set: &ParamSet, at_ms: i64) -> Result<i64, StoreError> {
         let b = &set.body;
-        let triad = triad_name(b.triad);
+        let triad = b.triad.as_str();
         let params_json = serde_json::json!({
             "m": b.m, "b": b.b, "m_per_c": b.m_per_c, "b_per_c": b.b_per_c, "ref_temp_c": b.ref_temp_c,
         })
@@ -74,10 +75,10 @@ impl Writer {
     }
 
     pub(super) fn insert_ack(&mut self, ack: &ParamAck, at_ms: i64) -> Result<(), StoreError> {
-        let triad = triad_name(ack.triad);
+        let triad = ack.triad.as_str();
         let (outcome, reason) = match ack.outcome {
-            ParamOutcome::Applied => ("applied", None),
-            ParamOutcome::Rejected(r) => ("rejected", Some(reject_reason_name(r))),
+            ParamOutcome::Applied => (PushState::APPLIED, None),
+            ParamOutcome::Rejected(r) => (PushState::REJECTED, Some(r.as_str())),
         };
         self.conn
             .prepare_cached(
@@ -90,7 +91,7 @@ impl Writer {
             self.activate(
                 ack.node,
                 ack.sensor,
-                triad,
+                ack.triad,
                 ack.version,
                 at_ms,
                 "ack",
