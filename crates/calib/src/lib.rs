@@ -2,7 +2,8 @@
 //! temperature terms), the weighted least-squares solve of the seed paper's (6)–(11) with
 //! diagnostics, truth helpers for tilt and turntable stations, the correction stage
 //! `M⁻¹(measured − b)` a node's firmware runs, the parameter-set file type, and an
-//! Allan-variance helper.
+//! Allan-variance helper, and calibration plans (stations, capture settings, the check
+//! before capture).
 //!
 //! Builds without `std` (`--no-default-features`): everything but TOML (de)serialisation
 //! of [`ParamFile`] is available on a microcontroller with an allocator.
@@ -20,6 +21,7 @@ pub mod model;
 mod outliers;
 pub mod paramfile;
 pub mod params;
+pub mod plan;
 pub mod solve;
 pub mod station;
 pub mod truth;
@@ -33,6 +35,9 @@ pub use model::{
 };
 pub use paramfile::{ParamFile, ParamFileError, Provenance, Triad, PARAM_FORMAT};
 pub use params::Param;
+pub use plan::{
+    Plan, PlanCheck, PlanError, PlanStation, PlannedStation, RigStep, StationKind, Stillness,
+};
 pub use solve::{solve, ParamStd, Solution, SolveError, SolveOptions, TemperatureModel, Weighting};
 pub use station::{Station, StationBuilder};
 pub use truth::{gravity_truth, turntable_truth, Rotation, STANDARD_GRAVITY};

@@ -1,0 +1,865 @@
+//! Calibration plans: which stations to capture for one triad, how to capture them
+//! (samples, settle time, stillness thresholds, timeouts, temperature set points), what each
+//! station's truth is, what the rig must be told for it, and the check a plan passes before
+//! any capture starts.
+//!
+//! The types are `no_std` (+ alloc); the TOML parser ([`Plan::from_toml_str`], [`Plan::load`])
+//! needs the `std` feature. Format and shipped plans: `docs/calibration.md`, section "Plans".
+//!
+//! Conventions:
+//! - tilt stations use [`gravity_truth`]'s convention (seed paper Table I); yaw turns about
+//!   gravity and does not change the accelerometer truth, it is passed to the rig only. The
+//!   node control socket's `pose <sensor> <pitch> <roll> [<yaw>]` uses the same convention
+//!   (`borelink_imu::rig::Pose::gravity_direction`), so one pose means one truth everywhere;
+//! - a gravity-vector station is turned into the pitch/roll that gives it:
+//!   `pitch = asin(x/|v|)`, `roll = atan2(y, z)`;
+//! - turntable stations: truth `±rate·axis/|axis|`, clockwise positive (paper), sent to the
+//!   rig as `rotate <sensor> <ax> <ay> <az> <±rate>` (the sign carries the direction).
+//!
+//! The check ([`Plan::check`]) runs the solver itself ([`crate::solve`]) on the plan's truths
+//! with a perfect sensor (mean = truth, equal isotropic covariance): the column scaling,
+//! condition number, rank test and correlated-pair advice are then exactly the solver's
+//! design analysis on those truths, since neither depends on the measured values.
+
+use alloc::format;
+use alloc::string::{String, ToString};
+use alloc::vec::Vec;
+use core::fmt;
+
+use crate::diagnostics::{CorrelatedPair, Warning};
+use crate::linalg::Vec3;
+use crate::paramfile::Triad;
+use crate::solve::{solve, SolveOptions};
+use crate::station::Station;
+use crate::truth::{gravity_truth, turntable_truth, Rotation};
+
+/// Default samples per station.
+pub const DEFAULT_SAMPLES: u32 = 1000;
+/// Fewest samples per station a plan may ask for (a covariance needs several).
+pub const MIN_SAMPLES: u32 = 10;
+/// Condition number above which the check warns (the solver's default warning level).
+pub const CHECK_CONDITION_WARNING: f64 = 100.0;
+
+/// Stillness: a station is captured only once the standard deviations over a window of
+/// `window_s` seconds are below these thresholds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stillness {
+    /// Window length, s.
+    pub window_s: f64,
+    /// Accelerometer standard deviation threshold, m/s² (per axis).
+    pub accel_std: f64,
+    /// Gyroscope standard deviation threshold, deg/s (per axis), still stations.
+    pub gyro_std: f64,
+    /// Turntable stations: standard deviation of the rate, deg/s (per axis).
+    pub rate_std: f64,
+}
+
+/// Where a station puts the sensor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StationKind {
+    /// Accelerometer: a rig pose, degrees (Table I convention; yaw does not change gravity).
+    Pose {
+        /// Pitch, degrees in [−90, 90].
+        pitch_deg: f64,
+        /// Roll, degrees in [−180, 180].
+        roll_deg: f64,
+        /// Yaw, degrees in [−180, 180].
+        yaw_deg: f64,
+    },
+    /// Accelerometer: the gravity direction in the sensor frame (any non-zero length).
+    Gravity {
+        /// Direction.
+        dir: Vec3,
+    },
+    /// Gyroscope: a turntable rotation.
+    Turntable {
+        /// Axis in the sensor frame (non-zero, normalised on use).
+        axis: Vec3,
+        /// Rate, deg/s (> 0).
+        rate_deg_s: f64,
+        /// Clockwise (+) or anticlockwise (−).
+        direction: Rotation,
+    },
+}
+
+/// One station of a plan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanStation {
+    /// Label (default `s<index>`).
+    pub label: String,
+    /// Where it puts the sensor.
+    pub kind: StationKind,
+}
+
+/// What the rig must do for a station.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RigStep {
+    /// Hold still in a pose, degrees.
+    Pose {
+        /// Pitch.
+        pitch_deg: f64,
+        /// Roll.
+        roll_deg: f64,
+        /// Yaw.
+        yaw_deg: f64,
+    },
+    /// Turn at a signed rate (deg/s, clockwise positive) about an axis (sensor frame).
+    Rotate {
+        /// Axis.
+        axis: Vec3,
+        /// Signed rate.
+        rate_deg_s: f64,
+    },
+}
+
+impl RigStep {
+    /// The node control socket lines for this step on `sensor` (`crates/node/src/control.rs`),
+    /// preceded by `temp <sensor> <c>` when a temperature is set.
+    pub fn control_lines(&self, sensor: &str, temp_c: Option<f64>) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Some(t) = temp_c {
+            out.push(format!("temp {sensor} {t}"));
+        }
+        match *self {
+            RigStep::Pose {
+                pitch_deg,
+                roll_deg,
+                yaw_deg,
+            } => {
+                out.push(format!("still {sensor}"));
+                out.push(format!("pose {sensor} {pitch_deg} {roll_deg} {yaw_deg}"));
+            }
+            RigStep::Rotate { axis, rate_deg_s } => out.push(format!(
+                "rotate {sensor} {} {} {} {rate_deg_s}",
+                axis[0], axis[1], axis[2]
+            )),
+        }
+        out
+    }
+
+    /// A sentence for an operator ("set the rig to pitch −10°, roll 0°").
+    pub fn sentence(&self, temp_c: Option<f64>) -> String {
+        let mut s = match *self {
+            RigStep::Pose {
+                pitch_deg,
+                roll_deg,
+                yaw_deg,
+            } => {
+                let mut s = format!(
+                    "set the rig to pitch {}°, roll {}°",
+                    signed(pitch_deg),
+                    signed(roll_deg)
+                );
+                if yaw_deg != 0.0 {
+                    s.push_str(&format!(", yaw {}°", signed(yaw_deg)));
+                }
+                s.push_str(" and hold it still");
+                s
+            }
+            RigStep::Rotate { axis, rate_deg_s } => format!(
+                "turn the turntable {} at {} °/s about axis ({}, {}, {})",
+                if rate_deg_s >= 0.0 {
+                    "clockwise"
+                } else {
+                    "anticlockwise"
+                },
+                fmt_num(rate_deg_s.abs()),
+                fmt_num(axis[0]),
+                fmt_num(axis[1]),
+                fmt_num(axis[2])
+            ),
+        };
+        if let Some(t) = temp_c {
+            s.push_str(&format!(", at {} °C", signed(t)));
+        }
+        s
+    }
+}
+
+fn fmt_num(v: f64) -> String {
+    let r = libm::round(v * 1000.0) / 1000.0;
+    let r = if r == 0.0 { 0.0 } else { r };
+    format!("{r}")
+}
+
+/// A number with a typographic minus sign.
+fn signed(v: f64) -> String {
+    fmt_num(v).replace('-', "−")
+}
+
+/// A station ready for capture: the plan's station at one temperature set point.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedStation {
+    /// Label (with `@<T>C` appended when the plan has temperature set points).
+    pub label: String,
+    /// Truth, m/s² (accelerometer) or deg/s (gyroscope).
+    pub truth: Vec3,
+    /// Temperature set point, °C.
+    pub temp_c: Option<f64>,
+    /// What the rig must do.
+    pub rig: RigStep,
+}
+
+/// A calibration plan for one triad.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// Name.
+    pub name: String,
+    /// Triad calibrated.
+    pub triad: Triad,
+    /// Samples per station (≥ [`MIN_SAMPLES`], default [`DEFAULT_SAMPLES`]).
+    pub samples: u32,
+    /// Time to wait after the rig moved before stillness is tested, s.
+    pub settle_s: f64,
+    /// Stillness thresholds.
+    pub stillness: Stillness,
+    /// Temperature set points, °C (the stations are repeated at each); empty for none.
+    pub temperatures_c: Vec<f64>,
+    /// Per-station timeout, s.
+    pub station_timeout_s: Option<f64>,
+    /// Local gravity, m/s² (default [`STANDARD_GRAVITY`]).
+    pub gravity: f64,
+    /// The stations.
+    pub stations: Vec<PlanStation>,
+    /// Verification stations (the plan's `[[verify]]`, or [`default_verify`]).
+    pub verify: Vec<PlanStation>,
+}
+
+/// Why a plan file was refused: the file, the station (index from 0 and label) and the key.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanError {
+    /// File name (or what the text came from).
+    pub file: String,
+    /// `[[station]]` or `[[verify]]` and its index and label, when the error is in one.
+    pub station: Option<(String, usize, String)>,
+    /// Offending key (empty for syntax errors and whole-station errors).
+    pub key: &'static str,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl fmt::Display for PlanError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "plan {}", self.file)?;
+        if let Some((table, i, label)) = &self.station {
+            write!(f, ", {table} {i} '{label}'")?;
+        }
+        if !self.key.is_empty() {
+            write!(f, ", key '{}'", self.key)?;
+        }
+        write!(f, ": {}", self.reason)
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for PlanError {}
+
+impl StationKind {
+    /// Truth vector under gravity `g` (m/s²) or in deg/s.
+    pub fn truth(&self, g: f64) -> Vec3 {
+        match *self {
+            StationKind::Pose {
+                pitch_deg,
+                roll_deg,
+                ..
+            } => gravity_truth(pitch_deg, roll_deg, g),
+            StationKind::Gravity { dir } => {
+                let n = norm(dir);
+                dir.map(|d| d / n * g)
+            }
+            StationKind::Turntable {
+                axis,
+                rate_deg_s,
+                direction,
+            } => turntable_truth(axis, rate_deg_s, direction).unwrap_or([0.0; 3]),
+        }
+    }
+
+    /// The rig instruction.
+    pub fn rig(&self) -> RigStep {
+        match *self {
+            StationKind::Pose {
+                pitch_deg,
+                roll_deg,
+                yaw_deg,
+            } => RigStep::Pose {
+                pitch_deg,
+                roll_deg,
+                yaw_deg,
+            },
+            StationKind::Gravity { dir } => {
+                let n = norm(dir);
+                let p = libm::asin((dir[0] / n).clamp(-1.0, 1.0)).to_degrees();
+                let r = libm::atan2(dir[1], dir[2]).to_degrees();
+                RigStep::Pose {
+                    pitch_deg: round_angle(p),
+                    roll_deg: round_angle(r),
+                    yaw_deg: 0.0,
+                }
+            }
+            StationKind::Turntable {
+                axis,
+                rate_deg_s,
+                direction,
+            } => RigStep::Rotate {
+                axis,
+                rate_deg_s: match direction {
+                    Rotation::Clockwise => rate_deg_s,
+                    Rotation::Anticlockwise => -rate_deg_s,
+                },
+            },
+        }
+    }
+
+    #[cfg(feature = "std")]
+    fn triad(&self) -> Triad {
+        match self {
+            StationKind::Turntable { .. } => Triad::Gyro,
+            _ => Triad::Accel,
+        }
+    }
+}
+
+/// Angles rounded to 1e-9° so that exact poses print exactly (asin(1) → 90).
+fn round_angle(a: f64) -> f64 {
+    libm::round(a * 1e9) / 1e9
+}
+
+fn norm(v: Vec3) -> f64 {
+    libm::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+}
+
+/// The verification stations used when a plan has no `[[verify]]`: for the accelerometer
+/// the eight tilts pitch ±30°, roll ±30° / ±150° (all three axes see gravity, none of them
+/// is a six-position or cube-corner station); for the gyroscope ±100 °/s about the axes
+/// (1, 1, 0), (0, 1, 1), (1, 0, 1). Candidates whose truth direction is within 1° of a plan
+/// station are dropped so verification never repeats a calibration station.
+pub fn default_verify(triad: Triad, stations: &[PlanStation], g: f64) -> Vec<PlanStation> {
+    let mut cand = Vec::new();
+    match triad {
+        Triad::Accel => {
+            for (p, r) in [
+                (30.0, 30.0),
+                (-30.0, 30.0),
+                (30.0, -30.0),
+                (-30.0, -30.0),
+                (30.0, 150.0),
+                (-30.0, 150.0),
+                (30.0, -150.0),
+                (-30.0, -150.0),
+            ] {
+                cand.push(PlanStation {
+                    label: format!("verify p{p} r{r}"),
+                    kind: StationKind::Pose {
+                        pitch_deg: p,
+                        roll_deg: r,
+                        yaw_deg: 0.0,
+                    },
+                });
+            }
+        }
+        Triad::Gyro => {
+            for (name, axis) in [
+                ("xy", [1.0, 1.0, 0.0]),
+                ("yz", [0.0, 1.0, 1.0]),
+                ("xz", [1.0, 0.0, 1.0]),
+            ] {
+                for (d, dn) in [
+                    (Rotation::Clockwise, "cw"),
+                    (Rotation::Anticlockwise, "acw"),
+                ] {
+                    cand.push(PlanStation {
+                        label: format!("verify {name} {dn}"),
+                        kind: StationKind::Turntable {
+                            axis,
+                            rate_deg_s: 100.0,
+                            direction: d,
+                        },
+                    });
+                }
+            }
+        }
+    }
+    let cos1 = libm::cos(1f64.to_radians());
+    cand.retain(|c| {
+        let t = c.kind.truth(g);
+        !stations.iter().any(|s| {
+            let u = s.kind.truth(g);
+            let d = t[0] * u[0] + t[1] * u[1] + t[2] * u[2];
+            d / (norm(t) * norm(u)) > cos1
+        })
+    });
+    cand
+}
+
+/// The verdict of [`Plan::check`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanCheck {
+    /// Reasons to refuse the plan (empty: it may be captured).
+    pub errors: Vec<String>,
+    /// Reasons to think again (poor conditioning, inseparable parameters).
+    pub warnings: Vec<String>,
+    /// Parameters the design determines: 12, 24 with temperature terms, 0 when refused.
+    pub n_params: usize,
+    /// Condition number of the column-scaled design (the solver's), when it could be formed.
+    pub condition_number: Option<f64>,
+    /// Strongly correlated parameter pairs, with the solver's advice.
+    pub correlated: Vec<CorrelatedPair>,
+}
+
+impl PlanCheck {
+    /// True if the plan must not be captured.
+    pub fn refused(&self) -> bool {
+        !self.errors.is_empty()
+    }
+}
+
+impl Plan {
+    /// The stations to capture, in order: every station at the first temperature set point,
+    /// then every station at the next, and so on (one temperature change per set point).
+    pub fn expanded(&self) -> Vec<PlannedStation> {
+        expand(&self.stations, &self.temperatures_c, self.gravity)
+    }
+
+    /// The verification stations (no temperature set point: verified at ambient).
+    pub fn verify_stations(&self) -> Vec<PlannedStation> {
+        expand(&self.verify, &[], self.gravity)
+    }
+
+    /// Parameters the plan is meant to determine: 24 with temperature set points, else 12.
+    pub fn target_params(&self) -> usize {
+        if self.temperatures_c.is_empty() {
+            crate::params::N_CONST
+        } else {
+            crate::params::N_TEMP
+        }
+    }
+
+    /// The perfect-sensor stations the check solves: mean = truth, isotropic covariance of
+    /// one unit² per sample over `samples` samples.
+    pub fn design_stations(&self) -> Vec<Station> {
+        let var = 1.0 / f64::from(self.samples.max(1));
+        let cov = [[var, 0.0, 0.0], [0.0, var, 0.0], [0.0, 0.0, var]];
+        self.expanded()
+            .into_iter()
+            .map(|s| {
+                let st =
+                    Station::from_summary(s.label, s.truth, s.truth, cov, self.samples as usize);
+                match s.temp_c {
+                    Some(t) => st.with_temp(t),
+                    None => st,
+                }
+            })
+            .collect()
+    }
+
+    /// The check before capture: refuse a design that cannot determine the
+    /// [`Plan::target_params`] parameters, warn about a poor one (condition number above
+    /// [`CHECK_CONDITION_WARNING`], correlated parameters with the solver's advice).
+    pub fn check(&self) -> PlanCheck {
+        let mut out = PlanCheck {
+            errors: Vec::new(),
+            warnings: Vec::new(),
+            n_params: 0,
+            condition_number: None,
+            correlated: Vec::new(),
+        };
+        let opts = SolveOptions {
+            condition_warning: CHECK_CONDITION_WARNING,
+            ..SolveOptions::default()
+        };
+        let sol = match solve(&self.design_stations(), &opts) {
+            Ok(s) => s,
+            Err(e) => {
+                out.errors.push(format!(
+                    "the stations cannot determine the {} parameters: {e}",
+                    crate::params::N_CONST
+                ));
+                return out;
+            }
+        };
+        out.condition_number = Some(sol.condition_number);
+        out.correlated = sol.correlated.clone();
+        if self.target_params() == crate::params::N_TEMP && !sol.temperature_fitted {
+            let why = sol
+                .warnings
+                .iter()
+                .find(|w| {
+                    matches!(
+                        w,
+                        Warning::TemperatureNotIdentifiable { .. }
+                            | Warning::TemperatureSpanTooSmall { .. }
+                    )
+                })
+                .map(|w| w.to_string())
+                .unwrap_or_else(|| String::from("temperature terms not fitted"));
+            out.errors.push(format!(
+                "the stations cannot determine the 24 parameters of the temperature model: {why}"
+            ));
+            return out;
+        }
+        out.n_params = sol.n_params;
+        for w in &sol.warnings {
+            if matches!(w, Warning::IllConditioned { .. } | Warning::Correlated(_)) {
+                out.warnings.push(w.to_string());
+            }
+        }
+        out
+    }
+}
+
+fn expand(stations: &[PlanStation], temps: &[f64], g: f64) -> Vec<PlannedStation> {
+    let mut out = Vec::new();
+    let temps: Vec<Option<f64>> = if temps.is_empty() {
+        alloc::vec![None]
+    } else {
+        temps.iter().map(|t| Some(*t)).collect()
+    };
+    for t in temps {
+        for s in stations {
+            out.push(PlannedStation {
+                label: match t {
+                    Some(t) => format!("{} @{}C", s.label, t),
+                    None => s.label.clone(),
+                },
+                truth: s.kind.truth(g),
+                temp_c: t,
+                rig: s.kind.rig(),
+            });
+        }
+    }
+    out
+}
+
+/// Where validation errors point.
+#[cfg(feature = "std")]
+struct Ctx<'a> {
+    file: &'a str,
+}
+
+#[cfg(feature = "std")]
+impl Ctx<'_> {
+    fn err(&self, key: &'static str, reason: impl Into<String>) -> PlanError {
+        PlanError {
+            file: self.file.to_string(),
+            station: None,
+            key,
+            reason: reason.into(),
+        }
+    }
+    fn serr(
+        &self,
+        table: &str,
+        i: usize,
+        label: &str,
+        key: &'static str,
+        reason: &str,
+    ) -> PlanError {
+        PlanError {
+            file: self.file.to_string(),
+            station: Some((table.to_string(), i, label.to_string())),
+            key,
+            reason: reason.to_string(),
+        }
+    }
+    fn range(&self, key: &'static str, v: f64, lo: f64, hi: f64) -> Result<f64, PlanError> {
+        if v.is_finite() && v >= lo && v <= hi {
+            Ok(v)
+        } else {
+            Err(self.err(key, format!("{v} is not a finite number in [{lo}, {hi}]")))
+        }
+    }
+    fn positive(&self, key: &'static str, v: f64, hi: f64) -> Result<f64, PlanError> {
+        if v.is_finite() && v > 0.0 && v <= hi {
+            Ok(v)
+        } else {
+            Err(self.err(key, format!("{v} must be finite, > 0 and ≤ {hi}")))
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+mod file {
+    //! The TOML form of a plan (`config/plans/*.toml`) and its validation.
+    use super::*;
+    use crate::truth::STANDARD_GRAVITY;
+    use serde::Deserialize;
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub(super) struct RawPlan {
+        name: String,
+        triad: Triad,
+        samples: Option<i64>,
+        settle_s: f64,
+        stillness: RawStillness,
+        #[serde(default)]
+        temperatures_c: Vec<f64>,
+        station_timeout_s: Option<f64>,
+        gravity: Option<f64>,
+        #[serde(default)]
+        station: Vec<RawStation>,
+        #[serde(default)]
+        verify: Option<Vec<RawStation>>,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct RawStillness {
+        window_s: f64,
+        accel_std: f64,
+        gyro_std: f64,
+        rate_std: Option<f64>,
+    }
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum RawAxis {
+        Name(String),
+        Vector([f64; 3]),
+    }
+
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct RawStation {
+        label: Option<String>,
+        pitch: Option<f64>,
+        roll: Option<f64>,
+        yaw: Option<f64>,
+        gravity: Option<[f64; 3]>,
+        axis: Option<RawAxis>,
+        rate: Option<f64>,
+        direction: Option<String>,
+    }
+
+    fn axis_by_name(s: &str) -> Option<Vec3> {
+        let (sign, rest) = match s.strip_prefix('-') {
+            Some(r) => (-1.0, r),
+            None => (1.0, s.strip_prefix('+').unwrap_or(s)),
+        };
+        let k = match rest {
+            "x" => 0,
+            "y" => 1,
+            "z" => 2,
+            _ => return None,
+        };
+        let mut a = [0.0; 3];
+        a[k] = sign;
+        Some(a)
+    }
+
+    fn station(
+        c: &Ctx<'_>,
+        table: &str,
+        i: usize,
+        r: RawStation,
+        triad: Triad,
+    ) -> Result<PlanStation, PlanError> {
+        let label = r.label.clone().unwrap_or_else(|| format!("s{i}"));
+        let e = |key: &'static str, reason: &str| c.serr(table, i, &label, key, reason);
+        let angle = |key: &'static str, v: f64, lim: f64| {
+            if v.is_finite() && v.abs() <= lim {
+                Ok(v)
+            } else {
+                Err(e(
+                    key,
+                    &format!("{v} is not a finite angle in [-{lim}, {lim}] degrees"),
+                ))
+            }
+        };
+        let tilt = r.pitch.is_some() || r.roll.is_some() || r.yaw.is_some();
+        let turn = r.axis.is_some() || r.rate.is_some() || r.direction.is_some();
+        let kind = match (tilt, r.gravity, turn) {
+            (true, None, false) => {
+                let pitch = r.pitch.ok_or_else(|| e("pitch", "missing (roll given)"))?;
+                let roll = r.roll.ok_or_else(|| e("roll", "missing (pitch given)"))?;
+                StationKind::Pose {
+                    pitch_deg: angle("pitch", pitch, 90.0)?,
+                    roll_deg: angle("roll", roll, 180.0)?,
+                    yaw_deg: angle("yaw", r.yaw.unwrap_or(0.0), 180.0)?,
+                }
+            }
+            (false, Some(g), false) => {
+                let n = norm(g);
+                if !g.iter().all(|v| v.is_finite()) || !n.is_finite() || n < 1e-9 {
+                    return Err(e("gravity", "must be a finite non-zero vector"));
+                }
+                StationKind::Gravity { dir: g }
+            }
+            (false, None, true) => {
+                let axis = match r.axis {
+                    Some(RawAxis::Name(n)) => axis_by_name(&n)
+                        .ok_or_else(|| e("axis", "must be x, y, z, -x, -y, -z or [ax, ay, az]"))?,
+                    Some(RawAxis::Vector(v)) => {
+                        let n = norm(v);
+                        if !v.iter().all(|x| x.is_finite()) || !n.is_finite() || n < 1e-9 {
+                            return Err(e("axis", "must be a finite non-zero vector"));
+                        }
+                        v
+                    }
+                    None => return Err(e("axis", "missing")),
+                };
+                let rate = r.rate.ok_or_else(|| e("rate", "missing"))?;
+                if !(rate.is_finite() && rate > 0.0 && rate <= 10_000.0) {
+                    return Err(e(
+                        "rate",
+                        "must be finite, > 0 and ≤ 10000 deg/s (direction gives the sign)",
+                    ));
+                }
+                let direction = match r.direction.as_deref() {
+                    Some("cw") => Rotation::Clockwise,
+                    Some("acw") => Rotation::Anticlockwise,
+                    Some(_) => return Err(e("direction", "must be \"cw\" or \"acw\"")),
+                    None => return Err(e("direction", "missing (\"cw\" or \"acw\")")),
+                };
+                StationKind::Turntable {
+                    axis,
+                    rate_deg_s: rate,
+                    direction,
+                }
+            }
+            (false, None, false) => {
+                return Err(e(
+                    "",
+                    "no station given: use pitch/roll[/yaw], gravity, or axis/rate/direction",
+                ))
+            }
+            _ => {
+                return Err(e(
+                    "",
+                    "give exactly one of pitch/roll[/yaw], gravity, or axis/rate/direction",
+                ))
+            }
+        };
+        if kind.triad() != triad {
+            return Err(e(
+                "",
+                &format!(
+                    "a {} station in a {} plan",
+                    kind.triad().as_str(),
+                    triad.as_str()
+                ),
+            ));
+        }
+        Ok(PlanStation { label, kind })
+    }
+
+    pub(super) fn build(c: &Ctx<'_>, r: RawPlan) -> Result<Plan, PlanError> {
+        if r.name.trim().is_empty() {
+            return Err(c.err("name", "must not be empty"));
+        }
+        let samples = match r.samples {
+            None => DEFAULT_SAMPLES,
+            Some(n) if n >= i64::from(MIN_SAMPLES) && n <= 10_000_000 => n as u32,
+            Some(n) => {
+                return Err(c.err(
+                    "samples",
+                    format!("{n} must be in [{MIN_SAMPLES}, 10000000]"),
+                ))
+            }
+        };
+        let settle_s = c.range("settle_s", r.settle_s, 0.0, 3600.0)?;
+        let st = &r.stillness;
+        let stillness = Stillness {
+            window_s: c.positive("stillness.window_s", st.window_s, 3600.0)?,
+            accel_std: c.positive("stillness.accel_std", st.accel_std, 100.0)?,
+            gyro_std: c.positive("stillness.gyro_std", st.gyro_std, 1000.0)?,
+            rate_std: c.positive(
+                "stillness.rate_std",
+                st.rate_std.unwrap_or(st.gyro_std),
+                1000.0,
+            )?,
+        };
+        for t in &r.temperatures_c {
+            c.range("temperatures_c", *t, -60.0, 200.0)?;
+        }
+        for (i, t) in r.temperatures_c.iter().enumerate() {
+            if r.temperatures_c[..i].contains(t) {
+                return Err(c.err("temperatures_c", format!("{t} °C given twice")));
+            }
+        }
+        let station_timeout_s = match r.station_timeout_s {
+            Some(t) => Some(c.positive("station_timeout_s", t, 86_400.0)?),
+            None => None,
+        };
+        if let Some(t) = station_timeout_s {
+            if t <= settle_s {
+                return Err(c.err(
+                    "station_timeout_s",
+                    format!("{t} s must be longer than settle_s = {settle_s} s"),
+                ));
+            }
+        }
+        let gravity = c.range("gravity", r.gravity.unwrap_or(STANDARD_GRAVITY), 9.7, 9.9)?;
+        if r.station.is_empty() {
+            return Err(c.err("station", "a plan needs [[station]] entries"));
+        }
+        let mut stations = Vec::new();
+        for (i, s) in r.station.into_iter().enumerate() {
+            stations.push(station(c, "station", i, s, r.triad)?);
+        }
+        let verify = match r.verify {
+            Some(v) => {
+                let mut out = Vec::new();
+                for (i, s) in v.into_iter().enumerate() {
+                    let s = station(c, "verify", i, s, r.triad)?;
+                    let t = s.kind.truth(gravity);
+                    if stations.iter().any(|p| {
+                        let u = p.kind.truth(gravity);
+                        (0..3).all(|k| (t[k] - u[k]).abs() < 1e-9 * (1.0 + norm(u)))
+                    }) {
+                        return Err(c.serr(
+                            "verify",
+                            i,
+                            &s.label,
+                            "",
+                            "repeats a calibration station; verification needs new ones",
+                        ));
+                    }
+                    out.push(s);
+                }
+                out
+            }
+            None => default_verify(r.triad, &stations, gravity),
+        };
+        Ok(Plan {
+            name: r.name,
+            triad: r.triad,
+            samples,
+            settle_s,
+            stillness,
+            temperatures_c: r.temperatures_c,
+            station_timeout_s,
+            gravity,
+            stations,
+            verify,
+        })
+    }
+}
+
+#[cfg(feature = "std")]
+impl Plan {
+    /// Parse and validate a plan from TOML text; `file` names it in errors.
+    pub fn from_toml_str(text: &str, file: &str) -> Result<Plan, PlanError> {
+        let c = Ctx { file };
+        let raw: file::RawPlan = toml::from_str(text).map_err(|e| PlanError {
+            file: file.to_string(),
+            station: None,
+            key: "",
+            reason: e.message().to_string(),
+        })?;
+        file::build(&c, raw)
+    }
+
+    /// Read and parse a plan file.
+    pub fn load(path: &std::path::Path) -> Result<Plan, PlanError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| PlanError {
+            file: name.clone(),
+            station: None,
+            key: "",
+            reason: e.to_string(),
+        })?;
+        Plan::from_toml_str(&text, &name)
+    }
+}
