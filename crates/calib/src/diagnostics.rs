@@ -197,6 +197,40 @@ fn advice(a: Param, b: Param, stations: &[Station]) -> String {
     }
 }
 
+/// Parameter pairs of the `p × p` covariance `cov` (row-major, θ layout) with |correlation|
+/// above `threshold`, each with advice from the stations' truths. Correlations are
+/// invariant under per-axis scaling of `cov`, so the unscaled `(AᵀA)⁻¹` gives the same pairs.
+pub(crate) fn correlated_pairs(
+    cov: &[f64],
+    p: usize,
+    threshold: f64,
+    stations: &[Station],
+) -> Vec<CorrelatedPair> {
+    let mut correlated = Vec::new();
+    for i in 0..p {
+        for j in (i + 1)..p {
+            let d = libm::sqrt(cov[i * p + i] * cov[j * p + j]);
+            if d.is_nan() || d <= 0.0 {
+                continue;
+            }
+            let rho = cov[i * p + j] / d;
+            if rho.abs() > threshold {
+                let (a, b) = match (Param::from_index(i), Param::from_index(j)) {
+                    (Some(a), Some(b)) => (a, b),
+                    _ => continue,
+                };
+                correlated.push(CorrelatedPair {
+                    a: format!("{a}"),
+                    b: format!("{b}"),
+                    correlation: rho,
+                    advice: advice(a, b, stations),
+                });
+            }
+        }
+    }
+    correlated
+}
+
 /// Sensor axis (row of `M`) a parameter belongs to.
 fn param_row(i: usize) -> usize {
     match Param::from_index(i) {
@@ -386,29 +420,9 @@ pub(crate) fn finish(
         });
     }
     // Correlated pairs.
-    let mut correlated = Vec::new();
-    for i in 0..p {
-        for j in (i + 1)..p {
-            let d = libm::sqrt(cov[i * p + i] * cov[j * p + j]);
-            if d.is_nan() || d <= 0.0 {
-                continue;
-            }
-            let rho = cov[i * p + j] / d;
-            if rho.abs() > opts.correlation_threshold {
-                let (a, b) = match (Param::from_index(i), Param::from_index(j)) {
-                    (Some(a), Some(b)) => (a, b),
-                    _ => continue,
-                };
-                let pair = CorrelatedPair {
-                    a: format!("{a}"),
-                    b: format!("{b}"),
-                    correlation: rho,
-                    advice: advice(a, b, stations),
-                };
-                warnings.push(Warning::Correlated(pair.clone()));
-                correlated.push(pair);
-            }
-        }
+    let correlated = correlated_pairs(&cov, p, opts.correlation_threshold, stations);
+    for pair in &correlated {
+        warnings.push(Warning::Correlated(pair.clone()));
     }
     if weighted && dof > 0 {
         let red = chi2 / dof as f64;

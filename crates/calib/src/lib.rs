@@ -15,6 +15,7 @@
 extern crate alloc;
 
 pub mod allan;
+pub mod design;
 pub mod diagnostics;
 pub mod linalg;
 pub mod model;
@@ -27,6 +28,7 @@ pub mod station;
 pub mod truth;
 
 pub use allan::{overlapping_adev, AllanPoint};
+pub use design::DesignAnalysis;
 pub use diagnostics::{CorrelatedPair, StationResidual, Warning};
 pub use linalg::{Mat3, Vec3};
 pub use model::{

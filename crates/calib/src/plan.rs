@@ -16,20 +16,20 @@
 //! - turntable stations: truth `±rate·axis/|axis|`, clockwise positive (paper), sent to the
 //!   rig as `rotate <sensor> <ax> <ay> <az> <±rate>` (the sign carries the direction).
 //!
-//! The check ([`Plan::check`]) runs the solver itself ([`crate::solve`]) on the plan's truths
-//! with a perfect sensor (mean = truth, equal isotropic covariance): the column scaling,
-//! condition number, rank test and correlated-pair advice are then exactly the solver's
-//! design analysis on those truths, since neither depends on the measured values.
+//! The check ([`Plan::check`]) is the solver's design analysis ([`crate::design::analyse`])
+//! on the plan's truths and temperature set points: the same column scaling, condition
+//! number, rank test and correlated-pair advice the solver reports on captured stations.
 
 use alloc::format;
 use alloc::string::{String, ToString};
 use alloc::vec::Vec;
 use core::fmt;
 
+use crate::design::analyse;
 use crate::diagnostics::{CorrelatedPair, Warning};
 use crate::linalg::Vec3;
 use crate::paramfile::Triad;
-use crate::solve::{solve, SolveOptions};
+use crate::solve::SolveOptions;
 use crate::station::Station;
 use crate::truth::{gravity_truth, turntable_truth, Rotation};
 
@@ -435,8 +435,9 @@ impl Plan {
         }
     }
 
-    /// The perfect-sensor stations the check solves: mean = truth, isotropic covariance of
-    /// one unit² per sample over `samples` samples.
+    /// The stations as the design analysis sees them: truth and temperature (mean = truth,
+    /// an isotropic covariance of one unit² per sample over `samples` samples, so they can
+    /// also be fed to the solver).
     pub fn design_stations(&self) -> Vec<Station> {
         let var = 1.0 / f64::from(self.samples.max(1));
         let cov = [[var, 0.0, 0.0], [0.0, var, 0.0], [0.0, 0.0, var]];
@@ -468,8 +469,8 @@ impl Plan {
             condition_warning: CHECK_CONDITION_WARNING,
             ..SolveOptions::default()
         };
-        let sol = match solve(&self.design_stations(), &opts) {
-            Ok(s) => s,
+        let d = match analyse(&self.design_stations(), &opts) {
+            Ok(d) => d,
             Err(e) => {
                 out.errors.push(format!(
                     "the stations cannot determine the {} parameters: {e}",
@@ -478,10 +479,10 @@ impl Plan {
                 return out;
             }
         };
-        out.condition_number = Some(sol.condition_number);
-        out.correlated = sol.correlated.clone();
-        if self.target_params() == crate::params::N_TEMP && !sol.temperature_fitted {
-            let why = sol
+        out.condition_number = Some(d.condition_number);
+        out.correlated = d.correlated.clone();
+        if self.target_params() == crate::params::N_TEMP && d.n_params != crate::params::N_TEMP {
+            let why = d
                 .warnings
                 .iter()
                 .find(|w| {
@@ -498,8 +499,8 @@ impl Plan {
             ));
             return out;
         }
-        out.n_params = sol.n_params;
-        for w in &sol.warnings {
+        out.n_params = d.n_params;
+        for w in &d.warnings {
             if matches!(w, Warning::IllConditioned { .. } | Warning::Correlated(_)) {
                 out.warnings.push(w.to_string());
             }

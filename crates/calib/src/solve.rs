@@ -246,7 +246,37 @@ pub fn solve(stations: &[Station], opts: &SolveOptions) -> Result<Solution, Solv
         vec![None; stations.len()]
     };
 
-    // Temperature model.
+    let (ref_temp, try_temp) = temperature_choice(stations, opts, &mut warnings);
+    let raw = fit_model(
+        stations,
+        &whiten,
+        ref_temp,
+        try_temp,
+        weighted,
+        &mut warnings,
+    )?;
+    let scan = crate::outliers::scan(
+        stations,
+        &whiten,
+        raw.n_params == N_TEMP,
+        ref_temp,
+        weighted,
+        opts.outlier_threshold,
+        &raw,
+    );
+    Ok(diagnostics::finish(
+        stations, raw, ref_temp, weighted, opts, scan, warnings,
+    ))
+}
+
+/// The temperature model decision shared by [`solve`] and [`crate::design::analyse`]: the
+/// reference temperature and whether to try the 24-parameter model (every station has a
+/// temperature and they span at least `min_temp_span_c`); explains a refusal in `warnings`.
+pub(crate) fn temperature_choice(
+    stations: &[Station],
+    opts: &SolveOptions,
+    warnings: &mut Vec<Warning>,
+) -> (f64, bool) {
     let temps: Option<Vec<f64>> = stations.iter().map(|s| s.temp_c).collect();
     let any_temp = stations.iter().any(|s| s.temp_c.is_some());
     let ref_temp = match (&opts.ref_temp_c, &temps) {
@@ -273,9 +303,22 @@ pub fn solve(stations: &[Station], opts: &SolveOptions) -> Result<Solution, Solv
             None => {}
         }
     }
+    (ref_temp, try_temp)
+}
 
+/// Fit the 24-parameter model when `try_temp` and it is identifiable (else say why in
+/// `warnings`), otherwise the 12-parameter one. Shared by [`solve`] and
+/// [`crate::design::analyse`].
+pub(crate) fn fit_model(
+    stations: &[Station],
+    whiten: &[Option<nalgebra::Matrix3<f64>>],
+    ref_temp: f64,
+    try_temp: bool,
+    weighted: bool,
+    warnings: &mut Vec<Warning>,
+) -> Result<RawFit, SolveError> {
     let temp_fit = if try_temp {
-        match fit(stations, &whiten, Some(ref_temp), weighted) {
+        match fit(stations, whiten, Some(ref_temp), weighted) {
             Ok(f) => Some(f),
             Err(SolveError::RankDeficient { combination, .. }) => {
                 warnings.push(Warning::TemperatureNotIdentifiable { combination });
@@ -292,25 +335,13 @@ pub fn solve(stations: &[Station], opts: &SolveOptions) -> Result<Solution, Solv
     } else {
         None
     };
-    let raw = match temp_fit {
-        Some(f) => f,
-        None => fit(stations, &whiten, None, weighted)?,
-    };
-    let scan = crate::outliers::scan(
-        stations,
-        &whiten,
-        raw.n_params == N_TEMP,
-        ref_temp,
-        weighted,
-        opts.outlier_threshold,
-        &raw,
-    );
-    Ok(diagnostics::finish(
-        stations, raw, ref_temp, weighted, opts, scan, warnings,
-    ))
+    match temp_fit {
+        Some(f) => Ok(f),
+        None => fit(stations, whiten, None, weighted),
+    }
 }
 
-fn check_inputs(stations: &[Station]) -> Result<(), SolveError> {
+pub(crate) fn check_inputs(stations: &[Station]) -> Result<(), SolveError> {
     if stations.len() < 4 {
         return Err(SolveError::TooFewStations {
             got: stations.len(),
