@@ -306,12 +306,15 @@ fn the_check_reports_the_solvers_numbers_on_the_same_stations() {
         let stations: Vec<Station> = plan
             .expanded()
             .iter()
-            .map(|s| {
+            .enumerate()
+            .map(|(i, s)| {
                 let t = s.truth;
+                // Deterministic "noise" of a few mg so the equal-weight fit has residuals.
+                let e = |k: usize| 0.02 * ((7 * i + 3 * k) as f64).sin();
                 let m = [
-                    1.02 * t[0] + 0.01 * t[1] + 0.05,
-                    0.98 * t[1] - 0.02 * t[2] - 0.03,
-                    1.01 * t[2] + 0.2,
+                    1.02 * t[0] + 0.01 * t[1] + 0.05 + e(0),
+                    0.98 * t[1] - 0.02 * t[2] - 0.03 + e(1),
+                    1.01 * t[2] + 0.2 + e(2),
                 ];
                 let cov = [[2e-6, 0.0, 0.0], [0.0, 2e-6, 0.0], [0.0, 0.0, 2e-6]];
                 let st = Station::from_summary(s.label.clone(), t, m, cov, 1000);
@@ -329,6 +332,24 @@ fn the_check_reports_the_solvers_numbers_on_the_same_stations() {
             sol.condition_number
         );
         assert_eq!(check.n_params, sol.n_params, "{name}");
+        // Equal weights (means only): the solver's condition number is the same design's.
+        let means: Vec<Station> = stations
+            .iter()
+            .map(|s| {
+                let st = Station::from_mean(s.label.clone(), s.truth, s.mean);
+                match s.temp_c {
+                    Some(c) => st.with_temp(c),
+                    None => st,
+                }
+            })
+            .collect();
+        let eq = solve(&means, &SolveOptions::default()).unwrap();
+        assert!(
+            (c - eq.condition_number).abs() <= 1e-9 * c,
+            "{name}: {c} vs equal-weight {}",
+            eq.condition_number
+        );
+        assert_eq!(check.correlated.len(), eq.correlated.len(), "{name}");
         let solver_pairs: Vec<(String, String)> = sol
             .warnings
             .iter()
