@@ -1,6 +1,6 @@
 //! The daemons' loop (tokio), shared by `borelink-node` and `borelink-gateway`: a [`Driver`]
-//! owns a sans-IO [`borelink_net::Machine`], the receiving side of a [`borelink_link::Link`]
-//! and a transmitter task, and runs the machine by `borelink_net`'s driving contract.
+//! owns a sans-IO [`borelink_net::Machine`], a [`borelink_link::Link`] and its transmitter,
+//! and runs the machine by `borelink_net`'s driving contract.
 //!
 //! One loop shape for both daemons:
 //! ```text
@@ -10,25 +10,31 @@
 //!     match driver.next(owner_input).await { .. }   // one input: frames, timer, send done, or the daemon's own
 //! }
 //! ```
-//! The transmitter is a task of its own that sends one datagram at a time (the frames ready
-//! together that fit one datagram of a packing UDP link, one frame otherwise), so a slow
-//! serial write or a rate-limited link never stalls reception; the machine chooses the next
-//! frame only when the transmitter is free. Frames already waiting after a receive are handled
-//! before transmitting (up to [`RX_BURST`]), so a burst is acknowledged with one link ack.
+//! The transmitter sends one datagram at a time (the frames ready together that fit one
+//! datagram of a packing UDP link, one frame otherwise). Each send is polled once at once:
+//! on a fast medium (a UDP socket with room) it completes there and then, with no task hop
+//! or channel per datagram, and the machine is asked for the next frame straight away; a send
+//! that has to wait (a full socket, a slow serial write, a rate-limited link) is kept and
+//! polled by [`Driver::next`] beside reception, so it never stalls reception, and the machine
+//! chooses the next frame only when the transmitter is free again. Frames already waiting
+//! after a receive are handled before transmitting (up to [`RX_BURST`]), so a burst is
+//! acknowledged with one link ack.
 //!
 //! Owns no protocol logic and no daemon logic; arrows: `node`, `gateway` → `drive` →
 //! `link`, `net`.
 #![forbid(unsafe_code)]
 
 use std::future::Future;
+use std::pin::Pin;
 
 use borelink_link::{Link, LinkError, LinkSender, Packer};
 use borelink_net::{pump, Host, Instant, Machine, Transmit};
-use tokio::sync::mpsc;
-use tokio::task::JoinHandle;
 
 /// Most extra frames handled after one receive before the machine transmits.
 pub const RX_BURST: usize = 32;
+
+/// Most send failures kept for one report (more are counted in the link's `tx_errors`).
+pub const MAX_KEPT_ERRORS: usize = 16;
 
 /// What [`Driver::next`] waited for.
 #[derive(Debug)]
@@ -39,14 +45,12 @@ pub enum Input<T> {
     ReceiveError(LinkError),
     /// The machine's timer was due and was handled.
     Timer,
-    /// The transmitter finished a datagram of `frames` frames (a failure leaves them to the
-    /// protocol's retransmission).
+    /// The transmitter finished datagrams carrying `frames` frames since the last report
+    /// (a failure leaves its frames to the protocol's retransmission).
     Sent {
         frames: u64,
         result: Result<(), LinkError>,
     },
-    /// The transmitter task is gone (it panicked): nothing can be sent any more.
-    TransmitterGone,
     /// The daemon's own input completed first.
     Owner(T),
 }
@@ -61,10 +65,10 @@ pub struct Driver<M: Machine> {
 }
 
 impl<M: Machine> Driver<M> {
-    /// Starts the transmitter task (must run inside a tokio runtime). The machine's clock
-    /// (`Instant::ZERO`) is now.
+    /// A driver for `machine` over `link` (must run inside a tokio runtime). The machine's
+    /// clock (`Instant::ZERO`) is now.
     pub fn new(machine: M, link: Link) -> Self {
-        let tx = Transmitter::spawn(link.sender());
+        let tx = Transmitter::new(link.sender());
         Driver {
             machine,
             origin: tokio::time::Instant::now(),
@@ -114,20 +118,19 @@ impl<M: Machine> Driver<M> {
     }
 
     /// Waits for one input: frames heard (handed to the machine, a waiting burst with
-    /// them), the machine's timer (handled), the transmitter finishing a datagram, or
-    /// `owner` (the daemon's own inputs; dropped if something else comes first, so it must be
-    /// cancel-safe).
+    /// them), the machine's timer (handled), the transmitter finishing datagrams (reported
+    /// first, without waiting, when sends completed at once), or `owner` (the daemon's own
+    /// inputs; dropped if something else comes first, so it must be cancel-safe).
     pub async fn next<T>(&mut self, owner: impl Future<Output = T>) -> Input<T> {
+        if let Some(report) = self.tx.take_report() {
+            return report;
+        }
         let timer = self.machine.poll_timeout().map(|t| self.deadline(t));
-        let tx_busy = !self.tx.free;
         tokio::select! {
             out = owner => Input::Owner(out),
-            done = self.tx.done.recv(), if tx_busy => {
-                self.tx.free = true;
-                match done {
-                    Some(result) => Input::Sent { frames: self.tx.in_flight, result },
-                    None => Input::TransmitterGone,
-                }
+            result = wait_sending(&mut self.tx.sending) => {
+                self.tx.finished(result);
+                self.tx.take_report().unwrap_or(Input::Sent { frames: 0, result: Ok(()) })
             }
             received = self.link.recv() => match received {
                 Ok(bytes) => {
@@ -157,30 +160,22 @@ impl<M: Machine> Driver<M> {
     /// Sends everything the machine has ready, waiting for each datagram (shutdown). Events
     /// are appended to `events`; send failures are returned (the frames are lost).
     pub async fn flush(&mut self, events: &mut Vec<M::Event>) -> Vec<LinkError> {
-        let mut errors = Vec::new();
         loop {
             self.pump(events);
-            if self.tx.free {
-                return errors;
+            if self.tx.sending.is_none() {
+                return std::mem::take(&mut self.tx.errors);
             }
-            match self.tx.done.recv().await {
-                Some(r) => {
-                    self.tx.free = true;
-                    if let Err(e) = r {
-                        errors.push(e);
-                    }
-                }
-                None => return errors,
-            }
+            let result = wait_sending(&mut self.tx.sending).await;
+            self.tx.finished(result);
         }
     }
 
-    /// Stops the transmitter after the datagram in flight (frames not yet taken stay in the
-    /// machine) and returns the machine's remaining events.
+    /// Lets the datagram in flight finish (frames not yet taken stay in the machine) and
+    /// returns the machine's remaining events.
     pub async fn close(&mut self) -> Vec<M::Event> {
-        self.tx.batches = None;
-        if let Some(task) = self.tx.task.take() {
-            let _ = task.await;
+        if self.tx.sending.is_some() {
+            let result = wait_sending(&mut self.tx.sending).await;
+            self.tx.finished(result);
         }
         std::iter::from_fn(|| self.machine.poll_event()).collect()
     }
@@ -201,32 +196,40 @@ impl<M: Machine> std::ops::DerefMut for Driver<M> {
     }
 }
 
-/// The transmitter task's handle and the datagram being collected for it.
+/// A send that had to wait, with the number of frames its datagram carries.
+type Sending = (
+    Pin<Box<dyn Future<Output = Result<(), LinkError>> + Send>>,
+    u64,
+);
+
+/// The datagram being collected, the send in flight, and what finished since the last
+/// report.
 struct Transmitter {
-    batches: Option<mpsc::Sender<Vec<Vec<u8>>>>,
-    done: mpsc::Receiver<Result<(), LinkError>>,
-    task: Option<JoinHandle<()>>,
+    sender: LinkSender,
     packer: Packer,
-    /// The task is idle (nothing sent and not yet reported done).
-    free: bool,
-    /// Frames of the datagram in flight.
-    in_flight: u64,
+    /// A send that did not complete when first polled (the transmitter is busy).
+    sending: Option<Sending>,
+    /// Frames of datagrams sent since the last report.
+    sent_frames: u64,
+    /// Send failures since the last report (at most [`MAX_KEPT_ERRORS`]).
+    errors: Vec<LinkError>,
 }
 
 impl Transmitter {
-    fn spawn(sender: LinkSender) -> Self {
-        let (batches, batches_rx) = mpsc::channel::<Vec<Vec<u8>>>(1);
-        let (done_tx, done) = mpsc::channel(1);
+    fn new(sender: LinkSender) -> Self {
         let packer = Packer::new(sender.pack_budget());
-        let task = tokio::spawn(transmit(sender, batches_rx, done_tx));
         Transmitter {
-            batches: Some(batches),
-            done,
-            task: Some(task),
+            sender,
             packer,
-            free: true,
-            in_flight: 0,
+            sending: None,
+            sent_frames: 0,
+            errors: Vec::new(),
         }
+    }
+
+    /// The transmitter is free (no send waiting).
+    fn free(&self) -> bool {
+        self.sending.is_none()
     }
 
     /// A frame the machine gave: the datagram goes when it is full.
@@ -238,21 +241,67 @@ impl Transmitter {
 
     /// The datagram collected so far goes if the transmitter is free.
     fn send_ready(&mut self) {
-        if self.free {
+        if self.free() {
             if let Some(batch) = self.packer.take() {
                 self.send(batch);
             }
         }
     }
 
+    /// Starts sending `batch` and polls it once: a send that completes at once is recorded,
+    /// one that has to wait is kept for [`Driver::next`] to finish.
     fn send(&mut self, batch: Vec<Vec<u8>>) {
-        self.in_flight = batch.len() as u64;
-        self.free = false;
-        // The channel holds one batch and is empty while the task is free; if the task is
-        // gone, `done` reports it (`Input::TransmitterGone`).
-        if let Some(b) = &self.batches {
-            let _ = b.try_send(batch);
+        let frames = batch.len() as u64;
+        let sender = self.sender.clone();
+        let mut fut: Pin<Box<dyn Future<Output = Result<(), LinkError>> + Send>> =
+            Box::pin(async move { sender.send_batch(batch).await });
+        match ready_now(fut.as_mut()) {
+            Some(result) => self.finished((frames, result)),
+            None => self.sending = Some((fut, frames)),
         }
+    }
+
+    /// Records a finished send.
+    fn finished(&mut self, (frames, result): (u64, Result<(), LinkError>)) {
+        match result {
+            Ok(()) => self.sent_frames += frames,
+            Err(e) => {
+                if self.errors.len() < MAX_KEPT_ERRORS {
+                    self.errors.push(e);
+                }
+            }
+        }
+    }
+
+    /// What finished since the last report, one input at a time (failures first).
+    fn take_report<T>(&mut self) -> Option<Input<T>> {
+        if let Some(e) = self.errors.pop() {
+            return Some(Input::Sent {
+                frames: 0,
+                result: Err(e),
+            });
+        }
+        if self.sent_frames > 0 {
+            let frames = std::mem::take(&mut self.sent_frames);
+            return Some(Input::Sent {
+                frames,
+                result: Ok(()),
+            });
+        }
+        None
+    }
+}
+
+/// Finishes the send in flight (pending forever when there is none), clearing the slot.
+async fn wait_sending(sending: &mut Option<Sending>) -> (u64, Result<(), LinkError>) {
+    match sending {
+        Some((fut, frames)) => {
+            let result = fut.as_mut().await;
+            let frames = *frames;
+            *sending = None;
+            (frames, result)
+        }
+        None => std::future::pending().await,
     }
 }
 
@@ -275,24 +324,11 @@ impl<M: Machine> Host for PumpHost<'_, M> {
     }
 
     fn transmitter_free(&self) -> bool {
-        self.tx.free
+        self.tx.free()
     }
 
     fn transmit(&mut self, _now: Instant, t: Transmit) {
         self.tx.push(t.bytes);
-    }
-}
-
-async fn transmit(
-    sender: LinkSender,
-    mut batches: mpsc::Receiver<Vec<Vec<u8>>>,
-    done: mpsc::Sender<Result<(), LinkError>>,
-) {
-    while let Some(batch) = batches.recv().await {
-        let r = sender.send_batch(batch).await;
-        if done.send(r).await.is_err() {
-            break;
-        }
     }
 }
 

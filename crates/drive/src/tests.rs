@@ -38,10 +38,10 @@ async fn ready_now_drains_waiting_datagrams_without_blocking() {
     assert_eq!(&buf[..n], &[9]);
 }
 
-/// A gateway driven by the loop beacons through the transmitter task: the peer hears a
+/// A gateway driven by the loop beacons through the transmitter: the peer hears a
 /// datagram, the driver reports the send done, and the machine's timer keeps running.
 #[tokio::test]
-async fn driver_transmits_through_its_task_and_reports_the_send() {
+async fn driver_transmits_and_reports_the_send() {
     let peer = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let cfg = LinkConfig::Udp(UdpConfig {
         bind: "127.0.0.1:0".parse().unwrap(),

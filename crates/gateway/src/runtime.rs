@@ -277,9 +277,6 @@ impl Driver {
                         tracing::warn!(error = %e, "link send failed");
                     }
                 },
-                Input::TransmitterGone => {
-                    break Err(GatewayError::Task("transmitter stopped".into()))
-                }
                 Input::Received(n) => {
                     self.metrics.frames_received.fetch_add(n, Ordering::Relaxed);
                 }

@@ -229,7 +229,7 @@ impl NodeRuntime {
                 Input::Owner(Owner::Shutdown) => break,
                 Input::Owner(Owner::Sample((sensor, sample))) => self.on_sample(sensor, sample),
                 Input::Owner(Owner::Status) => self.submit_status(),
-                Input::ReceiveError(borelink_link::LinkError::Closed) | Input::TransmitterGone => {
+                Input::ReceiveError(borelink_link::LinkError::Closed) => {
                     tracing::error!("link closed");
                     self.finish(&mut events).await?;
                     return Err(NodeError::Link(borelink_link::LinkError::Closed));
