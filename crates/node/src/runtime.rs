@@ -1,7 +1,7 @@
 //! The node daemon loop (tokio): one task owns the `borelink_net::Node` machine, the
 //! parameter store, the correction stage and the batchers; sensor tasks feed it samples, the
 //! link feeds it frames, and it drives the machine with the daemons' shared loop
-//! (`borelink_drive::Driver`: frames, timers, a transmitter task that never stalls
+//! (`borelink_drive::Driver`: frames, timers, a transmitter that never stalls
 //! reception), handling the machine's events itself.
 //!
 //! Start-up order: config → gateway key → store (refuse a corrupt one) → boot epoch
