@@ -8,6 +8,13 @@
 //! its path to [`route`] and its request/response types here, with a JSON shape test.
 #![forbid(unsafe_code)]
 
+pub mod calibration;
+
+pub use calibration::{
+    CalibrationFailure, CalibrationInfo, CalibrationList, CalibrationLogLine, CalibrationRequest,
+    CalibrationResult, ConfirmRequest, PushSummary, StationProgress,
+};
+
 use borelink_proto::{NodeId, Triad};
 use serde::{Deserialize, Serialize};
 
@@ -27,6 +34,18 @@ pub mod route {
     pub const PUSH: &str = "/api/v1/pushes/{id}";
     /// `GET`: Prometheus text format (not JSON).
     pub const METRICS: &str = "/metrics";
+    /// `POST` [`super::CalibrationRequest`]: start a calibration session (201
+    /// [`super::CalibrationInfo`]; 422 with `reason` `plan_refused` when the plan cannot
+    /// determine the parameters). `GET`: every session ([`super::CalibrationList`]).
+    pub const CALIBRATIONS: &str = "/api/v1/calibrations";
+    /// `GET`: one session's state and progress ([`super::CalibrationInfo`]).
+    pub const CALIBRATION: &str = "/api/v1/calibrations/{id}";
+    /// `POST` [`super::ConfirmRequest`]: the rig is set for the current station.
+    pub const CALIBRATION_CONFIRM: &str = "/api/v1/calibrations/{id}/confirm";
+    /// `POST` (no body): cancel the session.
+    pub const CALIBRATION_CANCEL: &str = "/api/v1/calibrations/{id}/cancel";
+    /// `GET`: the result ([`super::CalibrationResult`]; 409 before the solve).
+    pub const CALIBRATION_RESULT: &str = "/api/v1/calibrations/{id}/result";
 
     /// [`NODE`] for `id`.
     pub fn node(id: NodeId) -> String {
@@ -41,6 +60,26 @@ pub mod route {
     /// [`PUSH`] for `id`.
     pub fn push(id: i64) -> String {
         format!("/api/v1/pushes/{id}")
+    }
+
+    /// [`CALIBRATION`] for `id`.
+    pub fn calibration(id: i64) -> String {
+        format!("{CALIBRATIONS}/{id}")
+    }
+
+    /// [`CALIBRATION_CONFIRM`] for `id`.
+    pub fn calibration_confirm(id: i64) -> String {
+        format!("{CALIBRATIONS}/{id}/confirm")
+    }
+
+    /// [`CALIBRATION_CANCEL`] for `id`.
+    pub fn calibration_cancel(id: i64) -> String {
+        format!("{CALIBRATIONS}/{id}/cancel")
+    }
+
+    /// [`CALIBRATION_RESULT`] for `id`.
+    pub fn calibration_result(id: i64) -> String {
+        format!("{CALIBRATIONS}/{id}/result")
     }
 }
 
@@ -62,6 +101,9 @@ pub struct ErrorBody {
     pub error: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
+    /// Itemised reasons (a refused plan's errors), when there are several.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub details: Vec<String>,
 }
 
 /// Body of `POST /api/v1/nodes/{id}/params`. Unknown keys are refused.

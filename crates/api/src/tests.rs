@@ -104,6 +104,7 @@ fn push_accepted_and_push_info_keep_their_keys() {
         version: 4,
         state: "rejected".into(),
         reason: Some("ill_conditioned".into()),
+        details: Vec::new(),
         attempts: 2,
         created_ms: 10,
         updated_ms: 20,
@@ -122,11 +123,13 @@ fn error_body_has_a_reason_only_when_refused_by_content() {
     let plain = ErrorBody {
         error: "unknown node 42".into(),
         reason: None,
+        details: Vec::new(),
     };
     round_trip(&plain, json!({"error": "unknown node 42"}));
     let refused = ErrorBody {
         error: "M is ill-conditioned".into(),
         reason: Some("ill_conditioned".into()),
+        details: Vec::new(),
     };
     round_trip(
         &refused,

@@ -23,6 +23,7 @@ mod outliers;
 pub mod paramfile;
 pub mod params;
 pub mod plan;
+pub mod report;
 pub mod solve;
 pub mod station;
 pub mod truth;
@@ -37,6 +38,7 @@ pub use params::Param;
 pub use plan::{
     Plan, PlanCheck, PlanError, PlanStation, PlannedStation, RigStep, StationKind, Stillness,
 };
+pub use report::{ReportCorrelation, ReportStation, SolveReport};
 pub use solve::{solve, ParamStd, Solution, SolveError, SolveOptions, TemperatureModel, Weighting};
 pub use station::{Station, StationBuilder};
 pub use truth::{gravity_truth, turntable_truth, Rotation, STANDARD_GRAVITY};

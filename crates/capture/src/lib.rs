@@ -31,6 +31,7 @@ pub mod session;
 pub mod spec;
 pub mod station;
 pub mod time;
+pub mod verify;
 mod window;
 
 #[cfg(test)]
@@ -43,3 +44,4 @@ pub use station::{
     SampleRange, StationCapture,
 };
 pub use time::{Duration, Instant};
+pub use verify::{Agreement, AxisError, VerifyReport, VerifyStation};

@@ -77,6 +77,7 @@ pub fn status_error(what: &str, status: StatusCode, text: &str) -> ClientError {
             text.to_string()
         },
         reason: None,
+        details: Vec::new(),
     });
     ClientError::Status {
         what: what.to_string(),

@@ -107,6 +107,7 @@ impl ApiError {
             body: ErrorBody {
                 error: message.into(),
                 reason: None,
+                details: Vec::new(),
             },
         }
     }
@@ -118,6 +119,7 @@ impl ApiError {
             body: ErrorBody {
                 error: message.into(),
                 reason: Some(reason.as_str().to_string()),
+                details: Vec::new(),
             },
         }
     }
