@@ -5,10 +5,11 @@
 //! Non-finite numbers (a condition number of a degenerate design, say) are written as JSON
 //! `null`: the scalar fields that can be non-finite are `Option<f64>`.
 
-use alloc::string::String;
+use alloc::string::{String, ToString};
 use alloc::vec::Vec;
 
 use crate::linalg::{Mat3, Vec3};
+use crate::solve::Solution;
 
 /// One station's line of the report.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -91,4 +92,161 @@ pub struct SolveReport {
     /// σ of `bt`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub b_per_c_std: Option<Vec3>,
+}
+
+/// `Some(v)` if `v` is finite, else `None` (JSON `null`).
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+impl SolveReport {
+    /// The report of a solution: its numbers (non-finite scalars as `None`), its stations and
+    /// correlated pairs, and its warnings followed by `extra_warnings` (e.g. notes from
+    /// reading the input). The temperature terms are present only when they were fitted.
+    pub fn from_solution(sol: &Solution, extra_warnings: &[String]) -> SolveReport {
+        let stations = sol
+            .stations
+            .iter()
+            .map(|s| ReportStation {
+                station: s.label.clone(),
+                n: s.n,
+                truth: s.truth,
+                residual: s.residual,
+                normalized: s.normalized.and_then(finite),
+                outlier: s.outlier,
+                temp_c: s.temp_c.and_then(finite),
+            })
+            .collect();
+        let correlated = sol
+            .correlated
+            .iter()
+            .map(|p| ReportCorrelation {
+                a: p.a.clone(),
+                b: p.b.clone(),
+                correlation: finite(p.correlation),
+                advice: p.advice.clone(),
+            })
+            .collect();
+        let mut warnings: Vec<String> = sol.warnings.iter().map(|w| w.to_string()).collect();
+        warnings.extend(extra_warnings.iter().cloned());
+        let t = sol.temperature_fitted;
+        SolveReport {
+            n_params: sol.n_params,
+            weighted: sol.weighted,
+            m: sol.params.m,
+            b: sol.params.b,
+            m_std: sol.std.m,
+            b_std: sol.std.b,
+            temperature_fitted: sol.temperature_fitted,
+            ref_temp_c: finite(sol.params.ref_temp_c),
+            condition_number: finite(sol.condition_number),
+            residual_rms: finite(sol.residual_rms),
+            chi2: finite(sol.chi2),
+            reduced_chi2: finite(sol.reduced_chi2()),
+            dof: sol.dof,
+            noise_estimate: sol.noise_estimate,
+            correlated,
+            stations,
+            warnings,
+            m_per_c: t.then_some(sol.params.m_per_c),
+            b_per_c: t.then_some(sol.params.b_per_c),
+            m_per_c_std: t.then_some(sol.std.m_per_c),
+            b_per_c_std: t.then_some(sol.std.b_per_c),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solve::{solve, SolveOptions};
+    use crate::station::Station;
+    use crate::truth::{gravity_truth, STANDARD_GRAVITY};
+    use alloc::format;
+    use alloc::vec;
+
+    /// Six tilts and two corners of a sensor with a known bias, each mean off by a little.
+    fn solution() -> Solution {
+        let poses = [
+            (0.0, 0.0),
+            (0.0, 180.0),
+            (90.0, 0.0),
+            (-90.0, 0.0),
+            (0.0, 90.0),
+            (0.0, -90.0),
+            (35.0, 45.0),
+            (-35.0, -135.0),
+        ];
+        let stations: Vec<Station> = poses
+            .iter()
+            .enumerate()
+            .map(|(i, &(p, r))| {
+                let t = gravity_truth(p, r, STANDARD_GRAVITY);
+                let e = 1e-3 * (i as f64 - 3.5);
+                Station::from_mean(
+                    format!("s{i}"),
+                    t,
+                    [t[0] + 0.1 + e, t[1] - 0.2 - e, t[2] + 0.3 + 0.5 * e],
+                )
+            })
+            .collect();
+        solve(&stations, &SolveOptions::default()).unwrap()
+    }
+
+    #[test]
+    fn the_report_carries_the_solution_and_the_extra_warnings() {
+        let sol = solution();
+        let r = SolveReport::from_solution(&sol, &[String::from("3 rows skipped")]);
+        assert_eq!(r.n_params, 12);
+        assert!(!r.weighted);
+        assert_eq!(
+            (r.m, r.b, r.m_std, r.b_std),
+            (sol.params.m, sol.params.b, sol.std.m, sol.std.b)
+        );
+        assert!((r.b[2] - 0.3).abs() < 0.01, "{:?}", r.b);
+        assert_eq!(r.condition_number, Some(sol.condition_number));
+        assert_eq!(r.residual_rms, Some(sol.residual_rms));
+        assert_eq!(r.reduced_chi2, Some(sol.reduced_chi2()));
+        assert_eq!(r.dof, 12);
+        assert_eq!(r.noise_estimate, sol.noise_estimate);
+        assert_eq!(r.stations.len(), 8);
+        assert_eq!(r.stations[7].station, "s7");
+        assert_eq!(r.stations[7].residual, sol.stations[7].residual);
+        let mut want: Vec<String> = sol.warnings.iter().map(|w| w.to_string()).collect();
+        want.push(String::from("3 rows skipped"));
+        assert_eq!(r.warnings, want);
+        assert!(!r.warnings[0].is_empty());
+        assert_eq!((r.m_per_c, r.b_per_c_std), (None, None));
+    }
+
+    #[test]
+    fn non_finite_numbers_become_none() {
+        let mut sol = solution();
+        sol.condition_number = f64::INFINITY;
+        sol.residual_rms = f64::NAN;
+        sol.chi2 = f64::NAN;
+        sol.params.ref_temp_c = f64::NAN;
+        sol.stations[0].normalized = Some(f64::NAN);
+        sol.stations[1].temp_c = Some(f64::INFINITY);
+        sol.correlated = vec![crate::diagnostics::CorrelatedPair {
+            a: String::from("b_z"),
+            b: String::from("M_zz"),
+            correlation: f64::NAN,
+            advice: String::from("tilt"),
+        }];
+        let r = SolveReport::from_solution(&sol, &[]);
+        assert_eq!(r.condition_number, None);
+        assert_eq!(r.residual_rms, None);
+        assert_eq!((r.chi2, r.reduced_chi2), (None, None));
+        assert_eq!(r.ref_temp_c, None);
+        assert_eq!(r.stations[0].normalized, None);
+        assert_eq!(r.stations[1].temp_c, None);
+        assert_eq!(r.correlated[0].correlation, None);
+        assert_eq!(r.correlated[0].a, "b_z");
+        // Temperature terms appear with the fit.
+        sol.temperature_fitted = true;
+        let r = SolveReport::from_solution(&sol, &[]);
+        assert_eq!(r.m_per_c, Some(sol.params.m_per_c));
+        assert_eq!(r.b_per_c_std, Some(sol.std.b_per_c));
+    }
 }

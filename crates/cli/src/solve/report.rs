@@ -3,82 +3,26 @@
 use std::io::Write;
 use std::path::Path;
 
-use borelink_calib::Solution;
+use borelink_calib::{Solution, SolveReport};
 use serde_json::{json, Value};
 
 use super::csvin::CsvStations;
 
-/// Non-finite numbers become JSON null (serde_json would fail on them).
-fn num(v: f64) -> Value {
-    if v.is_finite() {
-        json!(v)
-    } else {
-        Value::Null
-    }
+/// The solver's report ([`SolveReport`], the one builder of its keys) with the notes from
+/// reading the file among its warnings.
+fn solve_report(input: &CsvStations, sol: &Solution) -> SolveReport {
+    SolveReport::from_solution(sol, &input.notes)
 }
 
-fn vec3(v: &[f64; 3]) -> Value {
-    Value::Array(v.iter().map(|x| num(*x)).collect())
-}
-
-fn mat3(m: &[[f64; 3]; 3]) -> Value {
-    Value::Array(m.iter().map(vec3).collect())
-}
-
-/// Warnings of the solve plus notes from reading the file.
-fn warnings(input: &CsvStations, sol: &Solution) -> Vec<String> {
-    let mut w: Vec<String> = sol.warnings.iter().map(|w| w.to_string()).collect();
-    w.extend(input.notes.iter().cloned());
-    w
-}
-
+/// The `--json` object: the solver's report plus `input` (the file) and `rows` (CSV rows
+/// read).
 pub fn json(path: &Path, input: &CsvStations, sol: &Solution) -> Value {
-    let stations: Vec<Value> = sol
-        .stations
-        .iter()
-        .map(|s| {
-            json!({
-                "station": s.label,
-                "n": s.n,
-                "truth": vec3(&s.truth),
-                "residual": vec3(&s.residual),
-                "normalized": s.normalized.map(num),
-                "outlier": s.outlier,
-                "temp_c": s.temp_c.map(num),
-            })
-        })
-        .collect();
-    let correlated: Vec<Value> = sol
-        .correlated
-        .iter()
-        .map(|p| json!({"a": p.a, "b": p.b, "correlation": num(p.correlation), "advice": p.advice}))
-        .collect();
-    let mut v = json!({
-        "input": path.display().to_string(),
-        "rows": input.rows,
-        "n_params": sol.n_params,
-        "weighted": sol.weighted,
-        "m": mat3(&sol.params.m),
-        "b": vec3(&sol.params.b),
-        "m_std": mat3(&sol.std.m),
-        "b_std": vec3(&sol.std.b),
-        "temperature_fitted": sol.temperature_fitted,
-        "ref_temp_c": num(sol.params.ref_temp_c),
-        "condition_number": num(sol.condition_number),
-        "residual_rms": num(sol.residual_rms),
-        "chi2": num(sol.chi2),
-        "reduced_chi2": num(sol.reduced_chi2()),
-        "dof": sol.dof,
-        "noise_estimate": sol.noise_estimate.as_ref().map(vec3),
-        "correlated": correlated,
-        "stations": stations,
-        "warnings": warnings(input, sol),
-    });
-    if sol.temperature_fitted {
-        v["m_per_c"] = mat3(&sol.params.m_per_c);
-        v["b_per_c"] = vec3(&sol.params.b_per_c);
-        v["m_per_c_std"] = mat3(&sol.std.m_per_c);
-        v["b_per_c_std"] = vec3(&sol.std.b_per_c);
+    // A struct of numbers, strings and maps with string keys: serialisation cannot fail
+    // (serde_json writes non-finite floats as null).
+    let mut v = serde_json::to_value(solve_report(input, sol)).unwrap_or(Value::Null);
+    if let Value::Object(map) = &mut v {
+        map.insert("input".into(), json!(path.display().to_string()));
+        map.insert("rows".into(), json!(input.rows));
     }
     v
 }
@@ -184,7 +128,7 @@ pub fn text(
             if s.outlier { "  OUTLIER" } else { "" }
         )?;
     }
-    let warns = warnings(input, sol);
+    let warns = solve_report(input, sol).warnings;
     if !warns.is_empty() {
         writeln!(w)?;
         writeln!(w, "warnings:")?;
