@@ -12,7 +12,12 @@
 //!   ready, and ends with every captured station or a failure. It can be resumed at a station
 //!   index with the stations already captured, and cancelled.
 //!
-//! Both follow the quinn-proto pattern of `borelink-net`: the caller feeds input with the
+//! - [`Calibration`] runs one calibration session end to end on top of them: the plan's
+//!   stations from the raw output, the solve, the push (asked of the host), and
+//!   verification from the raw and then the node's corrected output, with resume after a
+//!   host restart ([`calibration`]).
+//!
+//! All follow the quinn-proto pattern of `borelink-net`: the caller feeds input with the
 //! current monotonic time ([`Instant`]), calls `handle_timeout` when `poll_timeout` has
 //! passed, and drains `poll_event`. The same code runs in the gateway daemon, the simulator
 //! and (issue 16) node firmware: the crate builds without `std` (`--no-default-features`,
@@ -27,6 +32,7 @@
 
 extern crate alloc;
 
+pub mod calibration;
 pub mod session;
 pub mod spec;
 pub mod station;
@@ -37,6 +43,11 @@ mod window;
 #[cfg(test)]
 mod testutil;
 
+pub use calibration::{
+    station_spec, Calibration, CalibrationError, CalibrationSpec, CurrentStation, Event,
+    FailureKind, PushOutcome, PushProgress, Resume, SampleKind, Solved, Stage, State, StreamSample,
+    OUTPUT_SWITCH_RETRIES, OUTPUT_SWITCH_TIMEOUT,
+};
 pub use session::{PlannedStation, SessionCapture, SessionError, SessionEvent, SessionPhase};
 pub use spec::{SpecError, StationSpec, MAX_WINDOW};
 pub use station::{
@@ -44,4 +55,4 @@ pub use station::{
     SampleRange, StationCapture,
 };
 pub use time::{Duration, Instant};
-pub use verify::{Agreement, AxisError, VerifyReport, VerifyStation};
+pub use verify::{Agreement, AxisError, VerifyError, VerifyReport, VerifyStation};

@@ -13,6 +13,7 @@ use crate::time::{Duration, Instant};
 /// Sample period, µs (100 Hz).
 pub(crate) const DT_US: u64 = 10_000;
 
+#[derive(Clone)]
 pub(crate) struct Stream {
     rng: ChaCha8Rng,
     pub(crate) epoch: u32,
