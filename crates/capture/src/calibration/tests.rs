@@ -344,13 +344,13 @@ fn solved(events: &[Event]) -> Solved {
 }
 
 fn verified(events: &[Event]) -> VerifyReport {
-    events
-        .iter()
-        .find_map(|e| match e {
-            Event::Verified(r) => Some(r.clone()),
-            _ => None,
-        })
-        .expect("verified")
+    let mut v = events.iter().filter_map(|e| match e {
+        Event::Verified(r) => Some(r.clone()),
+        _ => None,
+    });
+    let r = v.next().expect("verified");
+    assert!(v.next().is_none(), "verified twice");
+    r
 }
 
 fn failure(events: &[Event]) -> (FailureKind, String) {
