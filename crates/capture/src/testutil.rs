@@ -25,6 +25,8 @@ pub(crate) struct Stream {
     pub(crate) gyro_noise: f64,
     /// Added to accel x, y, z: a sinusoid of this amplitude (m/s²), i.e. the rig moving.
     pub(crate) shake: f64,
+    /// Mean temperature, °C.
+    pub(crate) temp_c: f64,
 }
 
 impl Stream {
@@ -39,6 +41,7 @@ impl Stream {
             accel_noise: 1e-3,
             gyro_noise: 0.01,
             shake: 0.0,
+            temp_c: 25.0,
         }
     }
 
@@ -65,7 +68,7 @@ impl Stream {
             seq: self.seq,
             accel,
             gyro,
-            temp_c: 25.0 + 0.01 * self.gauss(),
+            temp_c: self.temp_c + 0.01 * self.gauss(),
         }
     }
 }

@@ -49,7 +49,8 @@ struct Lab {
     stream: Stream,
     triad: Triad,
     sensor: TriadParams,
-    stations: [Vec<Vec3>; 3],
+    /// Truth and temperature set point of each station, per stage.
+    stations: [Vec<(Vec3, Option<f64>)>; 3],
     /// Pose to reach, and when the rig reports ready (on a whole second, so a resumed
     /// session a few samples late gets the same samples).
     pending: Option<(Vec3, Instant)>,
@@ -75,7 +76,9 @@ impl Lab {
         let mut stream = Stream::new(seed);
         stream.accel_noise = 2e-3;
         stream.gyro_noise = 0.02;
-        let truths = |v: Vec<borelink_calib::PlannedStation>| v.iter().map(|s| s.truth).collect();
+        let truths = |v: Vec<borelink_calib::PlannedStation>| {
+            v.iter().map(|s| (s.truth, s.temp_c)).collect()
+        };
         let mut lab = Lab {
             stream,
             triad: spec.plan.triad,
@@ -100,7 +103,7 @@ impl Lab {
     }
 
     fn set_truth(&mut self, truth: Vec3) {
-        let v = self.sensor.predict(truth, 25.0);
+        let v = self.sensor.predict(truth, self.stream.temp_c);
         match self.triad {
             Triad::Accel => {
                 self.stream.accel = v;
@@ -114,7 +117,9 @@ impl Lab {
     }
 
     fn instruct(&mut self, stage: Stage, index: usize) {
-        let truth = self.stations[stage.index()][index];
+        let (truth, temp) = self.stations[stage.index()][index];
+        // Ambient without a set point.
+        self.stream.temp_c = temp.unwrap_or(25.0);
         let us = (self.stream.t + Duration::from_millis(200)).as_micros();
         let ready = Instant(us.div_ceil(1_000_000) * 1_000_000);
         self.pending = Some((truth, ready));
@@ -360,19 +365,37 @@ fn failure(events: &[Event]) -> (FailureKind, String) {
     }
 }
 
-/// Every parameter within 4 reported standard errors of the configured truth.
+/// Every parameter within 4 reported standard errors of the configured `M` and `b`.
 fn assert_recovers(s: &Solved) {
+    assert_eq!(s.report.n_params, 12);
+    assert_recovers_params(s, &TriadParams::constant(M, B));
+}
+
+/// Every parameter within 4 reported standard errors of `want` (`M0`, `b0` at the report's
+/// reference temperature; the temperature terms when fitted).
+fn assert_recovers_params(s: &Solved, want: &TriadParams) {
     let r = &s.report;
-    assert_eq!(r.n_params, 12);
     assert!(r.weighted);
+    let (m0, b0) = want.at_temperature(r.ref_temp_c.unwrap());
+    let check = |what: &str, got: f64, want: f64, sd: f64| {
+        assert!(sd > 0.0 && sd < 1e-3, "{what} std {sd}");
+        let e = (got - want).abs();
+        assert!(e < 4.0 * sd, "{what}: error {e:e} > 4 x {sd:e}");
+    };
     for i in 0..3 {
-        let (e, sd) = ((r.b[i] - B[i]).abs(), r.b_std[i]);
-        assert!(sd > 0.0 && sd < 1e-3, "b[{i}] std {sd}");
-        assert!(e < 4.0 * sd, "b[{i}]: error {e:e} > 4 x {sd:e}");
+        check("b", r.b[i], b0[i], r.b_std[i]);
         for j in 0..3 {
-            let (e, sd) = ((r.m[i][j] - M[i][j]).abs(), r.m_std[i][j]);
-            assert!(sd > 0.0 && sd < 1e-3, "M[{i}][{j}] std {sd}");
-            assert!(e < 4.0 * sd, "M[{i}][{j}]: error {e:e} > 4 x {sd:e}");
+            check("M", r.m[i][j], m0[i][j], r.m_std[i][j]);
+        }
+    }
+    if r.temperature_fitted {
+        let (mt, bt) = (r.m_per_c.unwrap(), r.b_per_c.unwrap());
+        let (mt_sd, bt_sd) = (r.m_per_c_std.unwrap(), r.b_per_c_std.unwrap());
+        for i in 0..3 {
+            check("bt", bt[i], want.b_per_c[i], bt_sd[i]);
+            for j in 0..3 {
+                check("Mt", mt[i][j], want.m_per_c[i][j], mt_sd[i][j]);
+            }
         }
     }
     assert_eq!(s.params.m, r.m);
@@ -456,6 +479,33 @@ fn a_full_session_recovers_m_and_b_and_verifies_the_pushed_set() {
     assert_eq!(lab.output, SampleKind::Raw);
     assert_eq!(c.ignored(), 0);
     assert_eq!(c.poll_timeout(), None);
+}
+
+#[test]
+fn temperature_set_points_give_the_temperature_terms() {
+    let s = spec("recommended-accel-temp.toml", true, true);
+    let mut lab = Lab::new(&s, 13);
+    lab.sensor.m_per_c = [[3e-4, 0.0, 0.0], [0.0, -2e-4, 0.0], [0.0, 0.0, 1e-4]];
+    lab.sensor.b_per_c = [1e-3, -5e-4, 2e-3];
+    let sensor = lab.sensor;
+    let mut host = Host::new(Policy::Apply);
+    let mut c = Calibration::new(s, lab.stream.t).unwrap();
+    let first = c.poll_event();
+    let Some(Event::Instruct { label, lines, .. }) = &first else {
+        panic!("{first:?}")
+    };
+    assert_eq!(label, "+x up @0C");
+    assert_eq!(lines, &["temp 1 0", "still 1", "pose 1 90 0 0"]);
+    host.handle(&mut c, &mut lab, first.as_ref().unwrap());
+    run(&mut c, &mut lab, &mut host);
+    assert_eq!(c.state(), State::Done, "{:?}", host.events.last());
+    let solved = solved(&host.events);
+    assert_eq!(solved.report.n_params, 24);
+    assert!(solved.report.temperature_fitted);
+    assert_recovers_params(&solved, &sensor);
+    // The node corrects with the temperature model; verified at ambient.
+    let r = verified(&host.events);
+    assert!(r.error_after < 4.0 * r.noise_floor, "{r:?}");
 }
 
 #[test]
