@@ -8,6 +8,10 @@
 //! below its limit) → `Collecting` (N samples into a Welford accumulator, the window still
 //! checked on every sample) → `Done`, or `Failed` from any active state.
 //!
+//! Settling is judged by when a sample was *measured* ([`CaptureSample::measured_at`], the
+//! host's estimate), not when it was delivered: a sample of the old pose that a slow link
+//! delivers after the settle time is counted as stale and never looked at.
+//!
 //! A re-capture drops what was collected and returns to `WaitingForStillness`. Its causes
 //! ([`Recapture`]) during collection: motion (a windowed std above its limit), a sequence gap
 //! within a boot epoch, a new boot epoch (node restart), a non-finite sample, and silence
@@ -32,6 +36,12 @@ pub const DEFAULT_PROGRESS_INTERVAL: Duration = Duration::from_millis(250);
 /// One delivered raw sample, in physical units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CaptureSample {
+    /// When the sample was measured, on the capture's clock (the host's estimate from the
+    /// node's own sample time; never later than its delivery). A sample measured before the
+    /// settle time ended never enters the stillness window, however late it is delivered:
+    /// on a slow or congested link the samples of the old pose keep arriving after the rig
+    /// moved.
+    pub measured_at: Instant,
     /// The node's boot epoch (increments on every restart).
     pub boot_epoch: u32,
     /// Sample sequence number within the boot epoch (consecutive samples differ by 1).
@@ -216,6 +226,7 @@ pub struct StationCapture {
     progress_interval: Duration,
     attempt_started: Instant,
     settle_end: Instant,
+    stale: u64,
     /// Arrival of the last accepted sample (the attempt start before any).
     last_sample_at: Instant,
     /// Any sample accepted during this attempt?
@@ -357,6 +368,7 @@ impl StationCapture {
             progress_interval: DEFAULT_PROGRESS_INTERVAL,
             attempt_started: Instant::ZERO,
             settle_end: Instant::ZERO,
+            stale: 0,
             last_sample_at: Instant::ZERO,
             seen_in_attempt: false,
             position: None,
@@ -401,6 +413,12 @@ impl StationCapture {
     /// Duplicate or old samples ignored so far.
     pub fn ignored(&self) -> u64 {
         self.ignored
+    }
+
+    /// Samples delivered after the settle time that were measured before it ended (not
+    /// looked at).
+    pub fn stale(&self) -> u64 {
+        self.stale
     }
 
     /// The rig is in place: start settling. Ignored unless idle.
@@ -513,6 +531,10 @@ impl StationCapture {
             return;
         }
         match self.phase {
+            Phase::WaitingForStillness if s.measured_at < self.settle_end => {
+                // Measured while the rig was still settling (delivered late): not evidence.
+                self.stale = self.stale.saturating_add(1);
+            }
             Phase::WaitingForStillness => {
                 self.window.push(values);
                 if self.window.is_full() {
@@ -789,6 +811,41 @@ mod tests {
             "motion before collection is no re-capture"
         );
         assert!(done(&ev).is_some());
+    }
+
+    #[test]
+    fn samples_measured_before_the_settle_end_but_delivered_late_are_not_looked_at() {
+        // A slow link: every sample arrives 1.5 s after it was measured, so the first 150
+        // samples delivered after the settle end (1 s) were measured before it, at the old
+        // pose (accel x off by 1 m/s²). None of them may enter the window.
+        let mut st = Stream::new(5);
+        let mut c = started(&st);
+        let lag = Duration::from_millis(1500);
+        let mut ev = Vec::new();
+        for _ in 0..600 {
+            let mut s = st.next_sample();
+            let delivered = st.t + lag;
+            if s.measured_at < Instant::from_millis(1000) {
+                s.accel[0] += 1.0;
+            }
+            if c.poll_timeout().is_some_and(|t| t <= delivered) {
+                c.handle_timeout(delivered);
+            }
+            c.handle_sample(delivered, &s);
+            while let Some(e) = c.poll_event() {
+                ev.push(e);
+            }
+        }
+        // Seqs 1..=99 were measured before 1 s (seq 100 at exactly 1 s) and all delivered
+        // after it (from 1.51 s on): 99 stale samples, then the window of 100..=149.
+        assert_eq!(c.stale(), 99);
+        assert_eq!(first_collected(&ev), Some(150));
+        let d = done(&ev).expect("station done");
+        assert!(
+            (d.station.mean[0] - 0.3).abs() < 0.01,
+            "{:?}",
+            d.station.mean
+        );
     }
 
     #[test]

@@ -64,6 +64,7 @@ impl Stream {
             gyro[k] += self.gyro_noise * self.gauss();
         }
         CaptureSample {
+            measured_at: self.t,
             boot_epoch: self.epoch,
             seq: self.seq,
             accel,

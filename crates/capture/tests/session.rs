@@ -127,6 +127,7 @@ impl Lab {
             gyro[k] = 0.01 * gauss();
         }
         CaptureSample {
+            measured_at: self.t,
             boot_epoch: 7,
             seq: self.seq,
             accel,
