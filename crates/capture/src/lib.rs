@@ -33,6 +33,7 @@
 extern crate alloc;
 
 pub mod calibration;
+pub mod clock;
 pub mod session;
 pub mod spec;
 pub mod station;
@@ -48,6 +49,7 @@ pub use calibration::{
     FailureKind, PushOutcome, PushProgress, Resume, SampleKind, Solved, Stage, State, StreamSample,
     OUTPUT_SWITCH_RETRIES, OUTPUT_SWITCH_TIMEOUT,
 };
+pub use clock::MeasuredClock;
 pub use session::{PlannedStation, SessionCapture, SessionError, SessionEvent, SessionPhase};
 pub use spec::{SpecError, StationSpec, MAX_WINDOW};
 pub use station::{
