@@ -348,6 +348,10 @@ impl Driver {
                     self.metrics.frame_dropped(reason);
                     continue;
                 }
+                GatewayEvent::CommandUpdate { id, state } => {
+                    tracing::debug!(command = id.0, state = state.as_str(), "command update");
+                    continue;
+                }
                 GatewayEvent::PushUpdate { id, state } => match self.pushes.update(id, &state) {
                     Update::Record {
                         push_id,

@@ -1,7 +1,7 @@
 //! borelink Ed25519 key handling for parameter sets.
 //!
 //! Owns: key pair generation, the key file format (`gateway.key` / `gateway.pub`) and signing
-//! [`ParamSet`]s (std). Key ids, the canonical encoding a signature covers, verification and
+//! [`ParamSet`]s and [`SignedCommand`]s (std). Key ids, the canonical encoding a signature covers, verification and
 //! the 16-byte digest carried in [`borelink_proto::ParamAck`] are `borelink-params`' (no_std,
 //! what a node runs), re-exported here so a signer and a verifier cannot disagree.
 //!
@@ -32,11 +32,13 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use borelink_params::VerifyError;
-use borelink_proto::{ParamBody, ParamSet, Signature};
+use borelink_proto::{CommandBody, ParamBody, ParamSet, Signature, SignedCommand};
 use ed25519_dalek::Signer;
 pub use ed25519_dalek::{SigningKey, VerifyingKey};
 
-pub use borelink_params::{canonical_bytes, digest, key_id, DIGEST_LEN, KEY_ID_LEN};
+pub use borelink_params::{
+    canonical_bytes, command_canonical_bytes, digest, key_id, DIGEST_LEN, KEY_ID_LEN,
+};
 /// Domain-separation prefix of the canonical encoding of a [`ParamBody`].
 pub use borelink_proto::PARAMS_SIGNING_DOMAIN as SIGNING_DOMAIN;
 
@@ -75,16 +77,26 @@ pub fn generate() -> SigningKey {
 /// need not fill it in), and the signature covers that id.
 pub fn sign(key: &SigningKey, mut body: ParamBody) -> ParamSet {
     body.key_id = key_id(&key.verifying_key());
-    let bytes = canonical_bytes(&body);
-    let sig = key.sign(&bytes).to_bytes();
+    let signature = signature(key, &canonical_bytes(&body));
+    ParamSet { body, signature }
+}
+
+/// Signs a command `body` with `key`, like [`sign`]: the key id is filled in first and the
+/// signature covers [`command_canonical_bytes`] (the command domain, never a parameter
+/// set's).
+pub fn sign_command(key: &SigningKey, mut body: CommandBody) -> SignedCommand {
+    body.key_id = key_id(&key.verifying_key());
+    let signature = signature(key, &command_canonical_bytes(&body));
+    SignedCommand { body, signature }
+}
+
+fn signature(key: &SigningKey, bytes: &[u8]) -> Signature {
+    let sig = key.sign(bytes).to_bytes();
     let mut r = [0u8; 32];
     let mut s = [0u8; 32];
     r.copy_from_slice(&sig[..32]);
     s.copy_from_slice(&sig[32..]);
-    ParamSet {
-        body,
-        signature: Signature(r, s),
-    }
+    Signature(r, s)
 }
 
 /// Verifies that `set` was signed by `key`: the no-std check of `borelink-params` (the one a

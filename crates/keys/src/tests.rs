@@ -219,3 +219,39 @@ fn uppercase_hex_and_whitespace_accepted() {
     );
     assert_eq!(parse_verifying_key(&text).unwrap(), key.verifying_key());
 }
+
+#[test]
+fn sign_command_verifies_with_the_no_std_check_and_never_as_a_parameter_set() {
+    use borelink_proto::{CommandBody, NodeCommand, SampleKind};
+    let key = fixed_key(3);
+    let cmd = sign_command(
+        &key,
+        CommandBody {
+            target: 2,
+            seq: 11,
+            command: NodeCommand::SetOutput {
+                sensor: 0,
+                kind: SampleKind::Corrected,
+            },
+            key_id: [0; 8],
+        },
+    );
+    assert_eq!(cmd.body.key_id, key_id(&key.verifying_key()));
+    assert_eq!(
+        borelink_params::verify_command(&key.verifying_key(), &cmd),
+        Ok(())
+    );
+    assert_eq!(
+        borelink_params::verify_command(&fixed_key(4).verifying_key(), &cmd),
+        Err(VerifyError::UnknownKey {
+            found: cmd.body.key_id
+        })
+    );
+    // The command's signature on a parameter set with the same key id: refused.
+    let mut set = sign(&key, body());
+    set.signature = cmd.signature;
+    assert!(matches!(
+        verify(&key.verifying_key(), &set),
+        Err(KeyError::BadSignature)
+    ));
+}

@@ -1,7 +1,10 @@
 //! Events the protocol machines hand to their drivers, and the stable names (`as_str`) of the
 //! reasons and states they carry (written by hand, never derived from `Debug`).
 
-use borelink_proto::{NodeId, NodeStatus, ParamAck, ParamOutcome, ParamSet, SampleBatch};
+use borelink_proto::{
+    CommandAck, CommandOutcome, NodeId, NodeStatus, ParamAck, ParamOutcome, ParamSet, SampleBatch,
+    SignedCommand,
+};
 use core::fmt;
 
 /// Why samples were lost for good (the origin cannot resend them). Counted, never silent.
@@ -53,21 +56,52 @@ pub enum NodeEvent {
     ParentChanged { parent: Option<NodeId> },
     /// A frame was dropped (counted by reason).
     FrameDropped { reason: DropReason },
+    /// A command addressed to this node arrived: the owner checks it (the `borelink-params`
+    /// rules), applies it, persists its seq, and calls `Node::command_result` with the ack.
+    CommandReceived(SignedCommand),
 }
 
 /// Identifies one parameter push at the gateway.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct PushId(pub u64);
 
-/// Where a push stands.
+/// Identifies one command delivery at the gateway (its own id space, beside [`PushId`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct CommandId(pub u64);
+
+/// Where a downlink delivery (a parameter push or a command) stands; `A` is the target's
+/// answer.
 #[derive(Clone, Debug, PartialEq)]
-pub enum PushState {
+pub enum DownlinkState<A> {
     /// Queued or in flight; `attempts` sends so far.
     Pending { attempts: u32 },
-    /// The node acknowledged; `ack.outcome` says applied or rejected.
-    Acknowledged(ParamAck),
+    /// The node acknowledged; the ack's outcome says applied or rejected.
+    Acknowledged(A),
     /// Deadline passed without an ack.
     Failed { attempts: u32 },
+}
+
+/// Where a parameter push stands.
+pub type PushState = DownlinkState<ParamAck>;
+/// Where a command stands.
+pub type CommandState = DownlinkState<CommandAck>;
+
+/// An answer that says applied or rejected (names the acknowledged state).
+pub trait AckOutcome {
+    /// Did the node apply it?
+    fn applied(&self) -> bool;
+}
+
+impl AckOutcome for ParamAck {
+    fn applied(&self) -> bool {
+        matches!(self.outcome, ParamOutcome::Applied)
+    }
+}
+
+impl AckOutcome for CommandAck {
+    fn applied(&self) -> bool {
+        matches!(self.outcome, CommandOutcome::Applied)
+    }
 }
 
 impl LossReason {
@@ -113,7 +147,14 @@ impl DropReason {
     }
 }
 
-impl PushState {
+impl<A> DownlinkState<A> {
+    /// Queued or in flight.
+    pub fn is_pending(&self) -> bool {
+        matches!(self, DownlinkState::Pending { .. })
+    }
+}
+
+impl<A: AckOutcome> DownlinkState<A> {
     /// Name of a push still queued or in flight.
     pub const PENDING: &'static str = "pending";
     /// Name of a push the node acknowledged as applied.
@@ -123,23 +164,17 @@ impl PushState {
     /// Name of a push whose deadline passed without an acknowledgement.
     pub const FAILED: &'static str = "failed";
     /// Every state name, in lifecycle order.
-    pub const NAMES: [&'static str; 4] = [
-        PushState::PENDING,
-        PushState::APPLIED,
-        PushState::REJECTED,
-        PushState::FAILED,
-    ];
+    pub const NAMES: [&'static str; 4] =
+        [Self::PENDING, Self::APPLIED, Self::REJECTED, Self::FAILED];
 
     /// The state's stable name: an acknowledgement is named by its outcome (`"applied"` or
     /// `"rejected"`), as the gateway stores it.
     pub fn as_str(&self) -> &'static str {
         match self {
-            PushState::Pending { .. } => PushState::PENDING,
-            PushState::Acknowledged(ack) => match ack.outcome {
-                ParamOutcome::Applied => PushState::APPLIED,
-                ParamOutcome::Rejected(_) => PushState::REJECTED,
-            },
-            PushState::Failed { .. } => PushState::FAILED,
+            DownlinkState::Pending { .. } => Self::PENDING,
+            DownlinkState::Acknowledged(ack) if ack.applied() => Self::APPLIED,
+            DownlinkState::Acknowledged(_) => Self::REJECTED,
+            DownlinkState::Failed { .. } => Self::FAILED,
         }
     }
 }
@@ -175,6 +210,11 @@ pub enum GatewayEvent {
     },
     FrameDropped {
         reason: DropReason,
+    },
+    /// A command's delivery progressed (sent, acknowledged, failed).
+    CommandUpdate {
+        id: CommandId,
+        state: CommandState,
     },
 }
 

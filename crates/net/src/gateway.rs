@@ -1,22 +1,23 @@
 //! The surface gateway's protocol machine: rank-0 beacons, deduplication by
 //! (origin, boot epoch, sensor, seq), per-origin gap tracking and in-order delivery
 //! ([`crate::stream`]), end-to-end acks under an air-time budget, downward routes learned
-//! from upward traffic, and parameter pushes with retries until acknowledged or failed
-//! ([`crate::push`]).
+//! from upward traffic, and downlink deliveries (parameter pushes and node commands) with
+//! retries until acknowledged or failed ([`crate::push`], one tracker for both kinds).
 
 use crate::links::{LinkTiming, Links, RouteTable};
 use crate::node::{encode_queued, jitter, max_frame_bytes};
-use crate::push::Pushes;
+use crate::push::{Downlink, Pushes};
 use crate::queue::{Class, Dest, Queued, Queues};
 use crate::stats::GatewayStats;
 use crate::stream::{Stream, StreamInfo, StreamMeta, StreamOut};
 use crate::wire;
 use crate::{
-    DropReason, Duration, GatewayConfig, GatewayEvent, Instant, LostSamples, PushId, PushState,
-    Transmit,
+    CommandId, CommandState, DownlinkState, DropReason, Duration, GatewayConfig, GatewayEvent,
+    Instant, LostSamples, PushId, PushState, Transmit,
 };
 use borelink_proto::{
-    Beacon, Message, NodeId, NodeStatus, ParamSet, SampleBatch, GATEWAY_ID, MAX_SAMPLES_PER_BATCH,
+    Beacon, Message, NodeId, NodeStatus, ParamSet, SampleBatch, SignedCommand, GATEWAY_ID,
+    MAX_SAMPLES_PER_BATCH,
 };
 use std::collections::{BTreeMap, VecDeque};
 
@@ -38,7 +39,8 @@ pub struct Gateway {
     down: Queues,
     origins: BTreeMap<NodeId, OriginInfo>,
     streams: BTreeMap<(NodeId, u8), Stream>,
-    pushes: Pushes,
+    pushes: Pushes<ParamSet>,
+    commands: Pushes<SignedCommand>,
     beacon_seq: u16,
     next_beacon: Instant,
     beacon_pending: bool,
@@ -64,6 +66,7 @@ impl Gateway {
             origins: BTreeMap::new(),
             streams: BTreeMap::new(),
             pushes: Pushes::new(config.push_capacity, config.push_retry_interval),
+            commands: Pushes::new(config.push_capacity, config.push_retry_interval),
             beacon_seq: 0,
             next_beacon: now + jitter(config.beacon_interval, GATEWAY_ID, 0),
             beacon_pending: true,
@@ -136,6 +139,7 @@ impl Gateway {
             Message::Samples(b) => b.origin,
             Message::Status(s) => s.node,
             Message::ParamAck(a) => a.node,
+            Message::CommandAck(a) => a.node,
             _ => return,
         };
         self.routes.learn(origin, from, now);
@@ -143,6 +147,7 @@ impl Gateway {
             self.routes.learn(from, from, now);
         }
         self.pushes.node_heard(origin, now);
+        self.commands.node_heard(origin, now);
         match msg {
             Message::Samples(b) => {
                 if self.origin_epoch(now, b.origin, b.boot_epoch) {
@@ -165,6 +170,19 @@ impl Gateway {
                     tracing::info!(push = id.0, node = a.node, outcome = ?a.outcome, "push acknowledged");
                     self.stats.pushes_acknowledged += 1;
                     self.push_event(GatewayEvent::PushUpdate { id, state });
+                }
+            }
+            Message::CommandAck(a) => {
+                if let Some((id, state)) = self.commands.on_ack(&a) {
+                    tracing::info!(
+                        command = id.0,
+                        node = a.node,
+                        seq = a.seq,
+                        outcome = a.outcome.as_str(),
+                        "command acknowledged"
+                    );
+                    self.stats.commands_acknowledged += 1;
+                    self.push_event(GatewayEvent::CommandUpdate { id, state });
                 }
             }
             _ => {}
@@ -437,19 +455,57 @@ impl Gateway {
             self.stats.pushes_failed += 1;
             self.push_event(GatewayEvent::PushUpdate { id, state });
         }
-        for id in self.pushes.due(now) {
-            let Some(p) = self.pushes.get(id) else {
+        for (id, state) in self.commands.expire(now) {
+            tracing::warn!(
+                command = id.0,
+                "command failed: deadline passed without acknowledgement"
+            );
+            self.stats.commands_failed += 1;
+            self.push_event(GatewayEvent::CommandUpdate { id, state });
+        }
+        let sent = self.send_due(
+            now,
+            |g| &mut g.pushes,
+            |id, state| GatewayEvent::PushUpdate { id, state },
+        );
+        self.stats.push_transmissions += sent;
+        let sent = self.send_due(
+            now,
+            |g| &mut g.commands,
+            |id, state| GatewayEvent::CommandUpdate { id, state },
+        );
+        self.stats.command_transmissions += sent;
+        let horizon = self.config.e2e_ack_interval * 30;
+        if let Some(before) = now.as_micros().checked_sub(horizon.as_micros() as u64) {
+            self.routes.expire(Instant(before));
+            self.links.expire(Instant(before), &[]);
+        }
+        if self.next_ack_check.is_some_and(|t| t <= now) {
+            self.schedule_acks(now);
+        }
+    }
+
+    /// Queue a copy of every delivery of `tracker` that is due (deferring those without a
+    /// route); returns how many were queued.
+    fn send_due<T: Downlink>(
+        &mut self,
+        now: Instant,
+        tracker: fn(&mut Self) -> &mut Pushes<T>,
+        event: fn(T::Id, DownlinkState<T::Ack>) -> GatewayEvent,
+    ) -> u64 {
+        let mut sent = 0;
+        for id in tracker(self).due(now) {
+            let Some(p) = tracker(self).get(id) else {
                 continue;
             };
-            let target = p.set.body.target;
+            let (target, msg) = (p.item.target(), p.item.message());
             if self.next_hop(target).is_none() {
-                self.pushes.defer(id, now);
+                tracker(self).defer(id, now);
                 continue;
             }
-            let msg = Message::Params(p.set.clone());
             let Some((body, size)) = encode_queued(GATEWAY_ID, &msg) else {
                 self.drop_counted(DropReason::Oversize);
-                self.pushes.defer(id, now);
+                tracker(self).defer(id, now);
                 continue;
             };
             self.push_down(Queued {
@@ -461,19 +517,12 @@ impl Gateway {
                 size,
                 reroutes: 0,
             });
-            self.stats.push_transmissions += 1;
-            if let Some(state) = self.pushes.sent(id, now) {
-                self.push_event(GatewayEvent::PushUpdate { id, state });
+            sent += 1;
+            if let Some(state) = tracker(self).sent(id, now) {
+                self.push_event(event(id, state));
             }
         }
-        let horizon = self.config.e2e_ack_interval * 30;
-        if let Some(before) = now.as_micros().checked_sub(horizon.as_micros() as u64) {
-            self.routes.expire(Instant(before));
-            self.links.expire(Instant(before), &[]);
-        }
-        if self.next_ack_check.is_some_and(|t| t <= now) {
-            self.schedule_acks(now);
-        }
+        sent
     }
 
     pub fn poll_transmit(&mut self, now: Instant) -> Option<Transmit> {
@@ -543,6 +592,7 @@ impl Gateway {
             Some(self.next_beacon),
             self.next_ack_check,
             self.pushes.next_timeout(),
+            self.commands.next_timeout(),
         ]
         .into_iter()
         .flatten()
@@ -575,6 +625,35 @@ impl Gateway {
                 id
             }
         }
+    }
+
+    /// Start delivering a signed command to `command.body.target`, like a push: resent until
+    /// the node's `CommandAck` or the push deadline. Progress comes as
+    /// `GatewayEvent::CommandUpdate`.
+    pub fn send_command(&mut self, now: Instant, command: SignedCommand) -> CommandId {
+        self.stats.commands_started += 1;
+        match self.commands.start(now, command, self.config.push_deadline) {
+            Ok(id) => {
+                self.push_event(GatewayEvent::CommandUpdate {
+                    id,
+                    state: CommandState::Pending { attempts: 0 },
+                });
+                self.handle_timeout(now);
+                id
+            }
+            Err(id) => {
+                self.stats.commands_failed += 1;
+                self.push_event(GatewayEvent::CommandUpdate {
+                    id,
+                    state: CommandState::Failed { attempts: 0 },
+                });
+                id
+            }
+        }
+    }
+
+    pub fn command_state(&self, id: CommandId) -> Option<CommandState> {
+        self.commands.state(id)
     }
 
     pub fn push_state(&self, id: PushId) -> Option<PushState> {

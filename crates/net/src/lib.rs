@@ -19,7 +19,8 @@
 //!
 //! Public API (everything else is crate-private): the machines [`Node`] and [`Gateway`] with
 //! their configs ([`NodeConfig`], [`GatewayConfig`]), the events they emit ([`NodeEvent`],
-//! [`GatewayEvent`], [`LostSamples`], [`PushId`], [`PushState`]) and the reasons in them
+//! [`GatewayEvent`], [`LostSamples`], [`PushId`], [`PushState`], [`CommandId`],
+//! [`CommandState`], both states a [`DownlinkState`]) and the reasons in them
 //! ([`DropReason`], [`LossReason`], each with a stable `as_str()` name), their read-only views
 //! ([`NodeStats`], [`GatewayStats`], [`DropCounts`], [`LossCounts`], [`StreamInfo`],
 //! [`NeighborInfo`]), the clock ([`Instant`], [`Duration`]) and [`Transmit`].
@@ -50,7 +51,10 @@ mod wire;
 
 pub use config::{GatewayConfig, NodeConfig};
 pub use drive::{pump, Host, Machine};
-pub use event::{DropReason, GatewayEvent, LossReason, LostSamples, NodeEvent, PushId, PushState};
+pub use event::{
+    AckOutcome, CommandId, CommandState, DownlinkState, DropReason, GatewayEvent, LossReason,
+    LostSamples, NodeEvent, PushId, PushState,
+};
 pub use gateway::Gateway;
 pub use inspect::NeighborInfo;
 pub use node::Node;

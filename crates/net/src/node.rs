@@ -1,11 +1,11 @@
 //! The string node's protocol machine: its state, frame intake and dispatch, hop-by-hop ARQ,
 //! bounded priority queues with per-origin fairness, transmit selection and timers. What a
 //! node does as a relay (other origins' frames, up and down) lives in [`crate::relay`], what
-//! it does as an origin (own batches, the resend ring, parameter sets for it) in
+//! it does as an origin (own batches, the resend ring, parameter sets and commands for it) in
 //! [`crate::origin`], parent selection and repair in [`crate::routing`].
 
 use crate::links::{LinkTiming, Links, RouteTable, INFINITE_RANK};
-use crate::origin::ParamMemo;
+use crate::origin::{CommandMemo, ParamMemo};
 use crate::queue::{Class, Dest, Queued, Queues};
 use crate::relay::upward_origin;
 use crate::ring::Ring;
@@ -46,6 +46,7 @@ pub struct Node {
     pub(crate) next_maintenance: Instant,
     pub(crate) status_template: Option<NodeStatus>,
     pub(crate) params: VecDeque<ParamMemo>,
+    pub(crate) commands: VecDeque<CommandMemo>,
     pub(crate) events: VecDeque<NodeEvent>,
     pub(crate) stats: NodeStats,
 }
@@ -84,6 +85,7 @@ impl Node {
             next_maintenance: now + maintenance_tick(&config),
             status_template: None,
             params: VecDeque::new(),
+            commands: VecDeque::new(),
             events: VecDeque::new(),
             stats: NodeStats::default(),
             started: now,
@@ -187,7 +189,10 @@ impl Node {
     fn dispatch(&mut self, now: Instant, from: NodeId, msg: Message, body: Vec<u8>) {
         let me = self.config.id;
         match msg {
-            Message::Samples(_) | Message::Status(_) | Message::ParamAck(_) => {
+            Message::Samples(_)
+            | Message::Status(_)
+            | Message::ParamAck(_)
+            | Message::CommandAck(_) => {
                 let origin = upward_origin(&msg).unwrap_or(from);
                 let class = Class::of(&msg);
                 self.relay_up(now, from, origin, class, Some(msg), body);
@@ -198,6 +203,14 @@ impl Node {
                 } else {
                     let target = set.body.target;
                     self.forward_down(from, Message::Params(set), body, target);
+                }
+            }
+            Message::Command(cmd) => {
+                if cmd.body.target == me {
+                    self.on_command(cmd);
+                } else {
+                    let target = cmd.body.target;
+                    self.forward_down(from, Message::Command(cmd), body, target);
                 }
             }
             Message::EndToEndAck(ack) => {

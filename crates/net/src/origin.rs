@@ -1,12 +1,15 @@
 //! The origin side of the node machine: this node's own sensor batches (the end-to-end
 //! resend ring, `ring.rs`, and the own flow of the uplink queue), loss episodes pulling the
-//! status forward, and parameter sets addressed to this node (handed to the owner, answered
-//! with its verdict, retries re-acknowledged from memory).
+//! status forward, and parameter sets and commands addressed to this node (handed to the
+//! owner, answered with its verdict, retries re-acknowledged from memory).
 
 use crate::node::{encode_queued, max_frame_bytes, Node};
 use crate::queue::{Class, Dest, Queued};
 use crate::{DropReason, Instant, NodeEvent};
-use borelink_proto::{Message, ParamAck, SampleBatch, Triad, MAX_SAMPLES_PER_BATCH};
+use borelink_proto::{
+    CommandAck, Message, ParamAck, SampleBatch, Signature, SignedCommand, Triad,
+    MAX_SAMPLES_PER_BATCH,
+};
 use std::collections::VecDeque;
 
 /// Recent parameter-set answers remembered to re-acknowledge retries.
@@ -24,7 +27,55 @@ pub(crate) struct ParamMemo {
     pub ack: Option<ParamAck>,
 }
 
+/// A command handed to the owner: its seq and signature (a retry carries both unchanged),
+/// and the owner's answer once given.
+#[derive(Clone, Debug)]
+pub(crate) struct CommandMemo {
+    pub seq: u64,
+    pub signature: Signature,
+    pub ack: Option<CommandAck>,
+}
+
 impl Node {
+    /// A command for this node: a retry of one already handed over is answered from memory
+    /// (or waits for the owner's answer); anything else goes to the owner.
+    pub(crate) fn on_command(&mut self, cmd: SignedCommand) {
+        if let Some(memo) = self
+            .commands
+            .iter()
+            .find(|m| m.seq == cmd.body.seq && m.signature == cmd.signature)
+        {
+            if let Some(ack) = memo.ack.clone() {
+                self.enqueue(Message::CommandAck(ack), self.config.id, Dest::Up, 0);
+            }
+            return;
+        }
+        if self.commands.len() >= RECENT_PARAMS {
+            self.commands.pop_front();
+        }
+        self.commands.push_back(CommandMemo {
+            seq: cmd.body.seq,
+            signature: cmd.signature,
+            ack: None,
+        });
+        self.push_event(NodeEvent::CommandReceived(cmd));
+    }
+
+    /// The owner's answer to a `NodeEvent::CommandReceived`: sent up to the gateway (and
+    /// remembered, so the gateway's retries of that command get it again).
+    pub fn command_result(&mut self, now: Instant, ack: CommandAck) {
+        let _ = now;
+        if let Some(memo) = self
+            .commands
+            .iter_mut()
+            .rev()
+            .find(|m| m.seq == ack.seq && m.ack.is_none())
+        {
+            memo.ack = Some(ack.clone());
+        }
+        self.enqueue(Message::CommandAck(ack), self.config.id, Dest::Up, 0);
+    }
+
     pub(crate) fn on_params(&mut self, set: borelink_proto::ParamSet) {
         let key = (set.body.sensor, set.body.triad, set.body.version);
         let signature = Some(set.signature);

@@ -1,31 +1,83 @@
-//! The gateway's parameter pushes: each is resent (doubling interval, capped at four times
-//! `push_retry_interval`) until the target's `ParamAck` arrives or the push deadline
-//! passes, then it fails explicitly. A push to a node without a known route waits (it is
-//! retried as soon as the node is heard). Bounded: at most `capacity` pushes are tracked;
-//! finished ones are forgotten oldest first.
+//! The gateway's downlink deliveries, one tracker for both kinds ([`Downlink`]: parameter
+//! pushes and node commands): each is resent (doubling interval, capped at four times
+//! `push_retry_interval`) until the target's answer (`ParamAck` / `CommandAck`) arrives or
+//! the deadline passes, then it fails explicitly. A delivery to a node without a known route
+//! waits (it is retried as soon as the node is heard). Bounded: at most `capacity` are
+//! tracked per kind; finished ones are forgotten oldest first.
 
-use crate::{Duration, Instant, PushId, PushState};
-use borelink_proto::{NodeId, ParamAck, ParamSet};
+use crate::{CommandId, DownlinkState, Duration, Instant, PushId};
+use borelink_proto::{CommandAck, Message, NodeId, ParamAck, ParamSet, SignedCommand};
 use std::collections::BTreeMap;
 
+/// What can be delivered down with retries: its target, the message carrying it and which
+/// answer acknowledges it.
+pub trait Downlink: Clone + core::fmt::Debug {
+    /// The target's answer.
+    type Ack: Clone + core::fmt::Debug;
+    /// The id the machine hands out for one delivery.
+    type Id: Copy + Ord + core::fmt::Debug;
+    fn id(n: u64) -> Self::Id;
+    fn target(&self) -> NodeId;
+    fn message(&self) -> Message;
+    /// Does `ack` answer this delivery?
+    fn answered_by(&self, ack: &Self::Ack) -> bool;
+}
+
+impl Downlink for ParamSet {
+    type Ack = ParamAck;
+    type Id = PushId;
+    fn id(n: u64) -> PushId {
+        PushId(n)
+    }
+    fn target(&self) -> NodeId {
+        self.body.target
+    }
+    fn message(&self) -> Message {
+        Message::Params(self.clone())
+    }
+    fn answered_by(&self, ack: &ParamAck) -> bool {
+        self.body.target == ack.node
+            && self.body.sensor == ack.sensor
+            && self.body.triad == ack.triad
+            && self.body.version == ack.version
+    }
+}
+
+impl Downlink for SignedCommand {
+    type Ack = CommandAck;
+    type Id = CommandId;
+    fn id(n: u64) -> CommandId {
+        CommandId(n)
+    }
+    fn target(&self) -> NodeId {
+        self.body.target
+    }
+    fn message(&self) -> Message {
+        Message::Command(self.clone())
+    }
+    fn answered_by(&self, ack: &CommandAck) -> bool {
+        self.body.target == ack.node && self.body.seq == ack.seq
+    }
+}
+
 #[derive(Clone, Debug)]
-pub struct Push {
-    pub set: ParamSet,
-    pub state: PushState,
+pub struct Push<T: Downlink> {
+    pub item: T,
+    pub state: DownlinkState<T::Ack>,
     pub attempts: u32,
     pub deadline: Instant,
     pub next_attempt: Instant,
 }
 
 #[derive(Debug)]
-pub struct Pushes {
+pub struct Pushes<T: Downlink> {
     capacity: usize,
     retry: Duration,
     next_id: u64,
-    pushes: BTreeMap<PushId, Push>,
+    pushes: BTreeMap<T::Id, Push<T>>,
 }
 
-impl Pushes {
+impl<T: Downlink> Pushes<T> {
     pub fn new(capacity: usize, retry: Duration) -> Self {
         Pushes {
             capacity: capacity.max(1),
@@ -35,20 +87,16 @@ impl Pushes {
         }
     }
 
-    /// Register a push; `Err(id)` if the table is full of pending pushes (the caller fails it).
-    pub fn start(
-        &mut self,
-        now: Instant,
-        set: ParamSet,
-        deadline: Duration,
-    ) -> Result<PushId, PushId> {
-        let id = PushId(self.next_id);
+    /// Register a delivery; `Err(id)` if the table is full of pending ones (the caller
+    /// fails it).
+    pub fn start(&mut self, now: Instant, item: T, deadline: Duration) -> Result<T::Id, T::Id> {
+        let id = T::id(self.next_id);
         self.next_id += 1;
         if self.pushes.len() >= self.capacity {
             let finished = self
                 .pushes
                 .iter()
-                .find(|(_, p)| !matches!(p.state, PushState::Pending { .. }))
+                .find(|(_, p)| !p.state.is_pending())
                 .map(|(id, _)| *id);
             match finished {
                 Some(old) => {
@@ -60,8 +108,8 @@ impl Pushes {
         self.pushes.insert(
             id,
             Push {
-                set,
-                state: PushState::Pending { attempts: 0 },
+                item,
+                state: DownlinkState::Pending { attempts: 0 },
                 attempts: 0,
                 deadline: now + deadline,
                 next_attempt: now,
@@ -70,77 +118,77 @@ impl Pushes {
         Ok(id)
     }
 
-    pub fn state(&self, id: PushId) -> Option<PushState> {
+    pub fn state(&self, id: T::Id) -> Option<DownlinkState<T::Ack>> {
         self.pushes.get(&id).map(|p| p.state.clone())
     }
 
-    pub fn iter(&self) -> impl Iterator<Item = (PushId, &Push)> {
+    pub fn iter(&self) -> impl Iterator<Item = (T::Id, &Push<T>)> {
         self.pushes.iter().map(|(id, p)| (*id, p))
     }
 
-    /// Pushes due for a transmission at `now` (pending, attempt time reached).
-    pub fn due(&self, now: Instant) -> Vec<PushId> {
+    /// Deliveries due for a transmission at `now` (pending, attempt time reached).
+    pub fn due(&self, now: Instant) -> Vec<T::Id> {
         self.pushes
             .iter()
-            .filter(|(_, p)| matches!(p.state, PushState::Pending { .. }) && p.next_attempt <= now)
+            .filter(|(_, p)| p.state.is_pending() && p.next_attempt <= now)
             .map(|(id, _)| *id)
             .collect()
     }
 
-    pub fn get(&self, id: PushId) -> Option<&Push> {
+    pub fn get(&self, id: T::Id) -> Option<&Push<T>> {
         self.pushes.get(&id)
     }
 
     /// A copy was sent: count it and schedule the next try.
-    pub fn sent(&mut self, id: PushId, now: Instant) -> Option<PushState> {
+    pub fn sent(&mut self, id: T::Id, now: Instant) -> Option<DownlinkState<T::Ack>> {
         let retry = self.retry;
         let p = self.pushes.get_mut(&id)?;
         p.attempts += 1;
         let factor = 1u32 << (p.attempts - 1).min(2);
         p.next_attempt = now + retry * factor;
-        p.state = PushState::Pending {
+        p.state = DownlinkState::Pending {
             attempts: p.attempts,
         };
         Some(p.state.clone())
     }
 
     /// No route to the target right now: look again later (or when it is heard).
-    pub fn defer(&mut self, id: PushId, now: Instant) {
+    pub fn defer(&mut self, id: T::Id, now: Instant) {
         if let Some(p) = self.pushes.get_mut(&id) {
             p.next_attempt = now + self.retry;
         }
     }
 
-    /// `node` was heard: pushes waiting for a route to it are retried now.
+    /// `node` was heard: deliveries waiting for a route to it are retried now.
     pub fn node_heard(&mut self, node: NodeId, now: Instant) {
         for p in self.pushes.values_mut() {
-            if p.set.body.target == node && p.attempts == 0 && p.next_attempt > now {
-                if let PushState::Pending { .. } = p.state {
-                    p.next_attempt = now;
-                }
+            if p.item.target() == node
+                && p.attempts == 0
+                && p.next_attempt > now
+                && p.state.is_pending()
+            {
+                p.next_attempt = now;
             }
         }
     }
 
-    /// A `ParamAck` arrived: the matching pending push (newest first) is acknowledged.
-    pub fn on_ack(&mut self, ack: &ParamAck) -> Option<(PushId, PushState)> {
-        let (id, p) = self.pushes.iter_mut().rev().find(|(_, p)| {
-            matches!(p.state, PushState::Pending { .. })
-                && p.set.body.target == ack.node
-                && p.set.body.sensor == ack.sensor
-                && p.set.body.triad == ack.triad
-                && p.set.body.version == ack.version
-        })?;
-        p.state = PushState::Acknowledged(ack.clone());
+    /// An answer arrived: the matching pending delivery (newest first) is acknowledged.
+    pub fn on_ack(&mut self, ack: &T::Ack) -> Option<(T::Id, DownlinkState<T::Ack>)> {
+        let (id, p) = self
+            .pushes
+            .iter_mut()
+            .rev()
+            .find(|(_, p)| p.state.is_pending() && p.item.answered_by(ack))?;
+        p.state = DownlinkState::Acknowledged(ack.clone());
         Some((*id, p.state.clone()))
     }
 
-    /// Deadlines passed: those pushes fail.
-    pub fn expire(&mut self, now: Instant) -> Vec<(PushId, PushState)> {
+    /// Deadlines passed: those deliveries fail.
+    pub fn expire(&mut self, now: Instant) -> Vec<(T::Id, DownlinkState<T::Ack>)> {
         let mut out = Vec::new();
         for (id, p) in self.pushes.iter_mut() {
-            if matches!(p.state, PushState::Pending { .. }) && p.deadline <= now {
-                p.state = PushState::Failed {
+            if p.state.is_pending() && p.deadline <= now {
+                p.state = DownlinkState::Failed {
                     attempts: p.attempts,
                 };
                 out.push((*id, p.state.clone()));
@@ -149,11 +197,11 @@ impl Pushes {
         out
     }
 
-    /// Next attempt or deadline of any pending push.
+    /// Next attempt or deadline of any pending delivery.
     pub fn next_timeout(&self) -> Option<Instant> {
         self.pushes
             .values()
-            .filter(|p| matches!(p.state, PushState::Pending { .. }))
+            .filter(|p| p.state.is_pending())
             .map(|p| p.next_attempt.min(p.deadline))
             .min()
     }
@@ -162,6 +210,7 @@ impl Pushes {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::PushState;
     use borelink_proto::{ParamBody, ParamOutcome, Signature, Triad};
 
     fn set(target: NodeId, version: u64) -> ParamSet {
@@ -196,7 +245,7 @@ mod tests {
     #[test]
     fn lifecycle_retries_ack_and_deadline() {
         let s = Duration::from_secs(1);
-        let mut p = Pushes::new(8, s * 10);
+        let mut p = Pushes::<ParamSet>::new(8, s * 10);
         let a = p.start(Instant::ZERO, set(4, 1), s * 100).unwrap();
         let b = p.start(Instant::ZERO, set(5, 1), s * 100).unwrap();
         assert_eq!(p.due(Instant::ZERO), vec![a, b]);
@@ -223,12 +272,55 @@ mod tests {
     #[test]
     fn capacity_forgets_finished_first_and_refuses_when_all_pending() {
         let s = Duration::from_secs(1);
-        let mut p = Pushes::new(2, s);
+        let mut p = Pushes::<ParamSet>::new(2, s);
         let a = p.start(Instant::ZERO, set(4, 1), s * 100).unwrap();
         let _b = p.start(Instant::ZERO, set(5, 1), s * 100).unwrap();
         assert!(p.start(Instant::ZERO, set(6, 1), s * 100).is_err());
         p.on_ack(&ack(4, 1)).unwrap();
         let c = p.start(Instant::ZERO, set(6, 1), s * 100).unwrap();
         assert!(p.state(a).is_none() && p.state(c).is_some());
+    }
+
+    #[test]
+    fn commands_are_tracked_by_target_and_seq() {
+        use crate::CommandState;
+        use borelink_proto::{CommandBody, CommandOutcome, NodeCommand, SampleKind};
+        let cmd = |target, seq| SignedCommand {
+            body: CommandBody {
+                target,
+                seq,
+                command: NodeCommand::SetOutput {
+                    sensor: 0,
+                    kind: SampleKind::Corrected,
+                },
+                key_id: [0; 8],
+            },
+            signature: Signature([0; 32], [0; 32]),
+        };
+        let s = Duration::from_secs(1);
+        let mut p = Pushes::<SignedCommand>::new(4, s);
+        let a = p.start(Instant::ZERO, cmd(3, 7), s * 10).unwrap();
+        assert_eq!(a, CommandId(1));
+        assert!(matches!(
+            p.get(a).unwrap().item.message(),
+            Message::Command(_)
+        ));
+        p.sent(a, Instant::ZERO);
+        let ack = |node, seq| CommandAck {
+            node,
+            seq,
+            outcome: CommandOutcome::Applied,
+        };
+        assert!(p.on_ack(&ack(3, 6)).is_none());
+        assert!(p.on_ack(&ack(4, 7)).is_none());
+        let (id, st) = p.on_ack(&ack(3, 7)).unwrap();
+        assert_eq!(id, a);
+        assert_eq!(st.as_str(), "applied");
+        let b = p.start(Instant::ZERO, cmd(3, 8), s * 10).unwrap();
+        p.sent(b, Instant::ZERO);
+        assert_eq!(
+            p.expire(Instant::ZERO + s * 10),
+            vec![(b, CommandState::Failed { attempts: 1 })]
+        );
     }
 }

@@ -66,6 +66,7 @@ pub(crate) fn upward_origin(msg: &Message) -> Option<NodeId> {
         Message::Samples(b) => Some(b.origin),
         Message::Status(s) => Some(s.node),
         Message::ParamAck(a) => Some(a.node),
+        Message::CommandAck(a) => Some(a.node),
         _ => None,
     }
 }

@@ -100,4 +100,8 @@ pub struct GatewayStats {
     pub pushes_acknowledged: u64,
     pub pushes_failed: u64,
     pub push_transmissions: u64,
+    pub commands_started: u64,
+    pub commands_acknowledged: u64,
+    pub commands_failed: u64,
+    pub command_transmissions: u64,
 }

@@ -5,7 +5,8 @@
 //! number (so the stream has no gap) and counted. Saturated fields are counted too.
 //! A batch holds `samples_per_frame` consecutive samples; it is closed early when the
 //! active parameter versions change (every batch names the versions its samples were
-//! corrected with), and on [`Batcher::flush`] (shutdown).
+//! corrected with), when the output kind changes ([`Batcher::set_kind`]: one batch never
+//! mixes raw and corrected samples), and on [`Batcher::flush`] (shutdown).
 
 use borelink_imu::Sample;
 use borelink_proto::{NodeId, PhysicalSample, QuantSample, SampleBatch, SampleKind, Samples};
@@ -78,6 +79,17 @@ impl Batcher {
 
     pub fn kind(&self) -> SampleKind {
         self.kind
+    }
+
+    /// Switches the output kind from the next sample on. The pending batch (samples of the
+    /// old kind) is closed first and returned, so one batch never mixes kinds.
+    pub fn set_kind(&mut self, kind: SampleKind) -> Option<SampleBatch> {
+        if kind == self.kind {
+            return None;
+        }
+        let closed = self.flush();
+        self.kind = kind;
+        closed
     }
 
     /// Adds one sample taken at `timestamp_ms` since boot, corrected (or not) with the
@@ -209,6 +221,25 @@ mod tests {
         assert_eq!(out[0].kind, SampleKind::Corrected);
         let next = b.flush().unwrap();
         assert_eq!((next.first_seq, next.accel_params_version), (3, 2));
+    }
+
+    #[test]
+    fn switching_the_kind_closes_the_batch_of_the_old_kind() {
+        let mut b = Batcher::new(1, 0, 1, 20.0, SampleKind::Raw, 8);
+        let mut out = Vec::new();
+        for i in 0..3 {
+            b.push(&sample(i), u64::from(i), (0, 0), &mut out);
+        }
+        assert!(b.set_kind(SampleKind::Raw).is_none(), "no change, no flush");
+        let closed = b.set_kind(SampleKind::Corrected).unwrap();
+        assert_eq!((closed.kind, closed.samples.0.len()), (SampleKind::Raw, 3));
+        assert_eq!(b.kind(), SampleKind::Corrected);
+        for i in 3..5 {
+            b.push(&sample(i), u64::from(i), (0, 0), &mut out);
+        }
+        let next = b.flush().unwrap();
+        assert_eq!((next.kind, next.first_seq), (SampleKind::Corrected, 3));
+        assert!(b.set_kind(SampleKind::Raw).is_none(), "nothing pending");
     }
 
     #[test]

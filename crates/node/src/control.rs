@@ -9,7 +9,7 @@
 //! | `still <sensor>` | stop the turntable |
 //! | `temp <sensor> <celsius>` / `temp <sensor> auto` | force / release the sensor temperature |
 //! | `read <sensor>` | latest raw and corrected reading, as JSON |
-//! | `status` | node state (boot epoch, versions, counters), as JSON |
+//! | `status` | node state (boot epoch, versions, each sensor's output kind `outputs`, counters), as JSON |
 //! | `help` | the command list |
 //!
 //! Lines are limited to [`MAX_LINE`] bytes; at most [`MAX_CLIENTS`] connections at once.
@@ -19,7 +19,7 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 
 use borelink_imu::{Pose, Rotation};
-use borelink_proto::ParamOutcome;
+use borelink_proto::{CommandOutcome, ParamOutcome};
 use serde_json::json;
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
 use tokio::net::{TcpListener, TcpStream};
@@ -245,6 +245,17 @@ pub async fn execute(line: &str, handle: &NodeHandle) -> Result<Option<serde_jso
                     "reason": match a.outcome {
                         ParamOutcome::Applied => None,
                         ParamOutcome::Rejected(r) => Some(r.as_str()),
+                    },
+                })),
+                "outputs": s.outputs.iter().map(|k| k.as_str()).collect::<Vec<_>>(),
+                "commands_applied": s.commands_applied,
+                "commands_rejected": s.commands_rejected,
+                "last_command": s.last_command_ack.as_ref().map(|a| json!({
+                    "seq": a.seq,
+                    "outcome": a.outcome.as_str(),
+                    "reason": match a.outcome {
+                        CommandOutcome::Applied => None,
+                        CommandOutcome::Rejected(r) => Some(r.as_str()),
                     },
                 })),
                 "samples_lost": s.samples_lost,

@@ -4,6 +4,12 @@
 //! (`borelink_drive::Driver`: frames, timers, a transmitter that never stalls
 //! reception), handling the machine's events itself.
 //!
+//! Commands (`NodeEvent::CommandReceived`): the rule book's `Validator::check_command`, then
+//! the seq persisted in the store (a replay after a restart is refused), then applied
+//! (`SetOutput`: the sensor's batcher closes its batch and switches kind from the next
+//! sample), then acknowledged. The switch lives in RAM only: a restart returns every sensor
+//! to its configured `send` mode (the calibration service asks again).
+//!
 //! Start-up order: config → gateway key → store (refuse a corrupt one) → boot epoch
 //! incremented and persisted → active sets installed in the correction stage → link opened →
 //! sensors started → loop. Nothing is transmitted before the new epoch is on disk.
@@ -21,8 +27,8 @@ use borelink_link::Link;
 use borelink_net::{Instant, NodeEvent};
 use borelink_params::{CorrectionStage, NodeLimits, Reading, Validator, Verdict};
 use borelink_proto::{
-    CorrectedReading, NodeStatus, ParamAck, ParamOutcome, ParamSet, RejectReason, SampleBatch,
-    SensorStatus, Triad,
+    CommandAck, CommandOutcome, CorrectedReading, NodeCommand, NodeStatus, ParamAck, ParamOutcome,
+    ParamSet, RejectReason, SampleBatch, SampleKind, SensorStatus, SignedCommand, Triad,
 };
 use tokio::sync::mpsc;
 
@@ -75,6 +81,12 @@ pub struct Snapshot {
     pub params_applied: u64,
     pub params_rejected: u64,
     pub last_ack: Option<ParamAck>,
+    /// Each sensor's current output kind (its configured `send` mode until a command
+    /// switches it).
+    pub outputs: Vec<SampleKind>,
+    pub commands_applied: u64,
+    pub commands_rejected: u64,
+    pub last_command_ack: Option<CommandAck>,
     pub samples_lost: u64,
     pub frames_dropped: u64,
     pub correction_fallbacks: u64,
@@ -162,6 +174,7 @@ impl NodeRuntime {
                 boot_epoch,
                 sensors: vec![None; cfg.sensors.len()],
                 versions,
+                outputs: cfg.sensors.iter().map(|s| s.send.kind()).collect(),
                 ..Snapshot::default()
             })),
             rigs: Arc::new(rigs),
@@ -298,6 +311,11 @@ impl NodeRuntime {
                 let now = self.now();
                 self.net.param_result(now, ack);
             }
+            NodeEvent::CommandReceived(cmd) => {
+                let ack = self.handle_command(&cmd);
+                let now = self.now();
+                self.net.command_result(now, ack);
+            }
             NodeEvent::SamplesLost(lost) => {
                 tracing::warn!(
                     sensor = lost.sensor,
@@ -395,6 +413,72 @@ impl NodeRuntime {
         }
         self.update(|s| s.last_ack = Some(ack.clone()));
         ack
+    }
+
+    /// Validate (the `borelink-params` rule book, against the last accepted seq) → persist
+    /// the seq → apply → ack. Nothing changes unless all succeed.
+    pub fn handle_command(&mut self, cmd: &SignedCommand) -> CommandAck {
+        let b = &cmd.body;
+        let validator = Validator {
+            node: self.cfg.id,
+            sensor_count: self.cfg.sensors.len(),
+            gateway_key: &self.gateway_key,
+            limits: self.limits(),
+        };
+        let outcome = match validator.check_command(cmd, self.store.command_seq()) {
+            Err(refusal) => {
+                tracing::warn!(seq = b.seq, detail = %refusal, "command refused by the rule book");
+                Err(refusal.reason())
+            }
+            Ok(()) => match self.store.put_command_seq(b.seq) {
+                Err(e) => {
+                    tracing::error!(seq = b.seq, error = %e, "cannot persist the command seq");
+                    Err(RejectReason::StorageFailed)
+                }
+                Ok(()) => {
+                    self.apply_command(b.command);
+                    Ok(())
+                }
+            },
+        };
+        let ack = CommandAck {
+            node: self.cfg.id,
+            seq: b.seq,
+            outcome: match outcome {
+                Ok(()) => CommandOutcome::Applied,
+                Err(reason) => CommandOutcome::Rejected(reason),
+            },
+        };
+        self.update(|s| {
+            match outcome {
+                Ok(()) => s.commands_applied += 1,
+                Err(_) => s.commands_rejected += 1,
+            }
+            s.last_command_ack = Some(ack.clone());
+        });
+        ack
+    }
+
+    /// Carries out an accepted command (the rules checked that its sensor exists).
+    fn apply_command(&mut self, command: NodeCommand) {
+        match command {
+            NodeCommand::SetOutput { sensor, kind } => {
+                let i = usize::from(sensor);
+                let Some(batcher) = self.batchers.get_mut(i) else {
+                    return;
+                };
+                if let Some(batch) = batcher.set_kind(kind) {
+                    let now = self.now();
+                    self.net.submit_samples(now, batch);
+                }
+                tracing::info!(sensor, kind = kind.as_str(), "sensor output switched");
+                self.update(|s| {
+                    if let Some(slot) = s.outputs.get_mut(i) {
+                        *slot = kind;
+                    }
+                });
+            }
+        }
     }
 
     fn on_sample(&mut self, sensor: u8, sample: Sample) {

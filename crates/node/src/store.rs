@@ -1,5 +1,7 @@
-//! The node's persistent state: the active parameter set per (sensor, triad) and the boot
-//! epoch counter, in one JSON file per node (`<data_dir>/node-state.json`).
+//! The node's persistent state: the active parameter set per (sensor, triad), the boot
+//! epoch counter and the seq of the last command accepted (so a replayed command is refused
+//! after a restart too), in one JSON file per node (`<data_dir>/node-state.json`; a file
+//! written before commands existed has no `command_seq` and reads as none accepted).
 //!
 //! Writes are atomic: the new content goes to `node-state.json.tmp`, is fsynced, renamed over
 //! the old file, and the directory is fsynced, so after a crash at any point the file holds
@@ -54,6 +56,9 @@ struct StateFile {
     node: NodeId,
     boot_epoch: u32,
     params: Vec<StoredSet>,
+    /// Seq of the last command accepted (`None`: never one).
+    #[serde(default)]
+    command_seq: Option<u64>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -71,6 +76,7 @@ pub struct ParamStore {
     node: NodeId,
     boot_epoch: u32,
     params: BTreeMap<(u8, Triad), ParamSet>,
+    command_seq: Option<u64>,
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
@@ -97,6 +103,7 @@ impl ParamStore {
             node,
             boot_epoch: 0,
             params: BTreeMap::new(),
+            command_seq: None,
         };
         match fs::metadata(&path) {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(store),
@@ -122,6 +129,7 @@ impl ParamStore {
             ));
         }
         store.boot_epoch = file.boot_epoch;
+        store.command_seq = file.command_seq;
         for (i, stored) in file.params.into_iter().enumerate() {
             let body = &stored.set.body;
             let expect = borelink_keys::hex(&borelink_keys::digest(body));
@@ -155,7 +163,7 @@ impl ParamStore {
             .boot_epoch
             .checked_add(1)
             .ok_or(StoreError::EpochExhausted)?;
-        self.write(next, &self.params)?;
+        self.write(next, &self.params, self.command_seq)?;
         self.boot_epoch = next;
         Ok(next)
     }
@@ -180,14 +188,26 @@ impl ParamStore {
     pub fn put(&mut self, set: ParamSet) -> Result<(), StoreError> {
         let mut next = self.params.clone();
         next.insert((set.body.sensor, set.body.triad), set);
-        self.write(self.boot_epoch, &next)?;
+        self.write(self.boot_epoch, &next, self.command_seq)?;
         self.params = next;
+        Ok(())
+    }
+
+    /// Seq of the last command accepted (`None`: never one).
+    pub fn command_seq(&self) -> Option<u64> {
+        self.command_seq
+    }
+
+    /// Records `seq` as the last command accepted, durably. On error nothing changes.
+    pub fn put_command_seq(&mut self, seq: u64) -> Result<(), StoreError> {
+        self.write(self.boot_epoch, &self.params, Some(seq))?;
+        self.command_seq = Some(seq);
         Ok(())
     }
 
     /// Rewrites the file with the current state (used at shutdown).
     pub fn flush(&self) -> Result<(), StoreError> {
-        self.write(self.boot_epoch, &self.params)
+        self.write(self.boot_epoch, &self.params, self.command_seq)
     }
 
     /// Path of the state file.
@@ -199,6 +219,7 @@ impl ParamStore {
         &self,
         boot_epoch: u32,
         params: &BTreeMap<(u8, Triad), ParamSet>,
+        command_seq: Option<u64>,
     ) -> Result<(), StoreError> {
         let file = StateFile {
             format: STORE_FORMAT,
@@ -211,6 +232,7 @@ impl ParamStore {
                     set: set.clone(),
                 })
                 .collect(),
+            command_seq,
         };
         let mut bytes = serde_json::to_vec_pretty(&file).map_err(|e| StoreError::Io {
             path: self.path(),
@@ -282,6 +304,32 @@ mod tests {
         assert_eq!(s.active(0, Triad::Gyro), None);
         assert_eq!(s.all().count(), 2);
         assert_eq!(s.boot_epoch(), 1);
+    }
+
+    #[test]
+    fn command_seq_survives_reopen_and_old_files_read_as_none() {
+        let dir = TempDir::new("store-command-seq");
+        let mut s = ParamStore::open(dir.path(), 3).unwrap();
+        s.begin_boot().unwrap();
+        assert_eq!(s.command_seq(), None);
+        s.put_command_seq(7).unwrap();
+        s.put(signed(&test_key(), 3, 0, Triad::Accel, 1)).unwrap();
+        let mut s = ParamStore::open(dir.path(), 3).unwrap();
+        assert_eq!(s.command_seq(), Some(7));
+        s.begin_boot().unwrap();
+        assert_eq!(
+            ParamStore::open(dir.path(), 3).unwrap().command_seq(),
+            Some(7)
+        );
+        // A file from before commands existed.
+        let old = TempDir::new("store-command-seq-old");
+        fs::write(
+            old.path().join(STATE_FILE),
+            b"{\"format\": 1, \"node\": 3, \"boot_epoch\": 4, \"params\": []}",
+        )
+        .unwrap();
+        let s = ParamStore::open(old.path(), 3).unwrap();
+        assert_eq!((s.boot_epoch(), s.command_seq()), (4, None));
     }
 
     #[test]

@@ -3,15 +3,21 @@
 //! rejected with the old set kept, and after a restart the set is still active and the boot
 //! epoch has advanced. The node's UDP link packs frames that are ready together (after the
 //! gateway stalls) into shared datagrams, which the gateway splits back into frames.
+//! Signed commands switch a sensor's output kind; replays and strangers are refused.
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use borelink_keys::SigningKey;
-use borelink_net::{Gateway, GatewayConfig, GatewayEvent, Instant, PushId, PushState};
+use borelink_net::{
+    CommandId, CommandState, Gateway, GatewayConfig, GatewayEvent, Instant, PushId, PushState,
+};
 use borelink_node::{NodeConfig, NodeHandle, NodeRuntime};
-use borelink_proto::{ParamBody, ParamOutcome, ParamSet, RejectReason, SampleKind, Triad};
+use borelink_proto::{
+    CommandBody, CommandOutcome, NodeCommand, ParamBody, ParamOutcome, ParamSet, RejectReason,
+    SampleKind, SignedCommand, Triad,
+};
 use tokio::net::UdpSocket;
 use tokio::sync::oneshot;
 
@@ -128,6 +134,67 @@ impl TestGateway {
             .await;
         assert!(ok, "push {id:?} not acknowledged in time");
         acked(&self.events, id).unwrap()
+    }
+}
+
+impl TestGateway {
+    async fn command(&mut self, cmd: SignedCommand) -> CommandOutcome {
+        let now = self.now();
+        let id = self.gw.send_command(now, cmd);
+        let ok = self
+            .drive_until(Duration::from_secs(20), |evs| {
+                command_acked(evs, id).is_some()
+            })
+            .await;
+        assert!(ok, "command {id:?} not acknowledged in time");
+        match command_acked(&self.events, id) {
+            Some(CommandState::Acknowledged(ack)) => ack.outcome,
+            other => panic!("{other:?}"),
+        }
+    }
+
+    /// Drives until a batch of node 4 of `kind` starting at or after `from_seq` arrives;
+    /// returns its first seq.
+    async fn until_kind(&mut self, kind: SampleKind, epoch: u32) -> u32 {
+        let start = self.events.len();
+        let ok = self
+            .drive_until(Duration::from_secs(20), |evs| {
+                evs[start..].iter().any(|e| {
+                    matches!(e, GatewayEvent::Delivered(b)
+                        if b.origin == 4 && b.boot_epoch == epoch && b.kind == kind)
+                })
+            })
+            .await;
+        assert!(ok, "no {kind:?} batch");
+        self.events[start..]
+            .iter()
+            .find_map(|e| match e {
+                GatewayEvent::Delivered(b)
+                    if b.origin == 4 && b.boot_epoch == epoch && b.kind == kind =>
+                {
+                    Some(b.first_seq)
+                }
+                _ => None,
+            })
+            .unwrap()
+    }
+}
+
+fn command_acked(evs: &[GatewayEvent], id: CommandId) -> Option<CommandState> {
+    evs.iter().rev().find_map(|e| match e {
+        GatewayEvent::CommandUpdate { id: i, state } if *i == id && !state.is_pending() => {
+            Some(state.clone())
+        }
+        _ => None,
+    })
+}
+
+fn set_output(seq: u64, sensor: u8, kind: SampleKind) -> CommandBody {
+    CommandBody {
+        target: 4,
+        seq,
+        command: NodeCommand::SetOutput { sensor, kind },
+        key_id: [0; 8],
     }
 }
 
@@ -436,6 +503,95 @@ async fn frames_ready_together_share_a_datagram() {
     assert!(gw.events[before..]
         .iter()
         .any(|e| matches!(e, GatewayEvent::Delivered(b) if b.origin == 4)));
+    stop(node).await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn commands_switch_the_output_and_replays_and_strangers_are_refused() {
+    let dir = tempdir_named("command");
+    let (key, sock, gw_addr, node_addr) = world(&dir).await;
+    let cfg = node_config(&dir, node_addr, gw_addr);
+    let gw_cfg = GatewayConfig {
+        beacon_interval: Duration::from_millis(500),
+        ..GatewayConfig::default()
+    };
+    let mut gw = TestGateway::new(Gateway::new(gw_cfg, Instant::ZERO), sock, node_addr);
+    let node = start(cfg.clone()).await;
+    gw.until_samples().await;
+    assert_eq!(node.handle.snapshot().outputs, vec![SampleKind::Corrected]);
+
+    // Switch to raw: applied, the batches become raw; no batch mixes kinds (each batch
+    // carries one kind, and the stream stays gapless: checked by the gateway machine).
+    let to_raw = borelink_keys::sign_command(&key, set_output(10, 0, SampleKind::Raw));
+    assert_eq!(gw.command(to_raw.clone()).await, CommandOutcome::Applied);
+    assert_eq!(node.handle.snapshot().outputs, vec![SampleKind::Raw]);
+    let first_raw = gw.until_kind(SampleKind::Raw, 1).await;
+    // Every corrected batch delivered ends before the first raw one starts.
+    let last_corrected_end = gw
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            GatewayEvent::Delivered(b) if b.kind == SampleKind::Corrected => {
+                Some(b.first_seq + b.samples.0.len() as u32)
+            }
+            _ => None,
+        })
+        .max()
+        .unwrap();
+    assert!(
+        last_corrected_end <= first_raw,
+        "{last_corrected_end} > {first_raw}"
+    );
+
+    // A replay of an older seq (another body, so the machine hands it over): stale.
+    let old = borelink_keys::sign_command(&key, set_output(9, 0, SampleKind::Corrected));
+    assert_eq!(
+        gw.command(old).await,
+        CommandOutcome::Rejected(RejectReason::StaleVersion)
+    );
+    // A stranger's key, a tampered command, an unknown sensor: refused, nothing changes.
+    let stranger = SigningKey::from_bytes(&[6; 32]);
+    let foreign = borelink_keys::sign_command(&stranger, set_output(11, 0, SampleKind::Corrected));
+    assert_eq!(
+        gw.command(foreign).await,
+        CommandOutcome::Rejected(RejectReason::UnknownKey)
+    );
+    let mut tampered = borelink_keys::sign_command(&key, set_output(12, 0, SampleKind::Raw));
+    tampered.body.command = NodeCommand::SetOutput {
+        sensor: 0,
+        kind: SampleKind::Corrected,
+    };
+    assert_eq!(
+        gw.command(tampered).await,
+        CommandOutcome::Rejected(RejectReason::BadSignature)
+    );
+    let unknown = borelink_keys::sign_command(&key, set_output(13, 3, SampleKind::Corrected));
+    assert_eq!(
+        gw.command(unknown).await,
+        CommandOutcome::Rejected(RejectReason::UnknownSensor)
+    );
+    let snap = node.handle.snapshot();
+    assert_eq!(snap.outputs, vec![SampleKind::Raw]);
+    assert_eq!((snap.commands_applied, snap.commands_rejected), (1, 4));
+
+    // Back to corrected.
+    let back = borelink_keys::sign_command(&key, set_output(14, 0, SampleKind::Corrected));
+    assert_eq!(gw.command(back).await, CommandOutcome::Applied);
+    gw.until_kind(SampleKind::Corrected, 1).await;
+    stop(node).await;
+
+    // After a restart: the configured mode again, and the last seq is still remembered, so
+    // the captured command replayed (the machine's memory is gone) is stale.
+    let node = start(cfg).await;
+    assert_eq!(node.boot_epoch, 2);
+    assert_eq!(node.handle.snapshot().outputs, vec![SampleKind::Corrected]);
+    assert_eq!(
+        gw.command(to_raw).await,
+        CommandOutcome::Rejected(RejectReason::StaleVersion)
+    );
+    gw.until_kind(SampleKind::Corrected, 2).await;
+    assert_eq!(node.handle.snapshot().outputs, vec![SampleKind::Corrected]);
     stop(node).await;
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -3,11 +3,12 @@
 //! an accepted one.
 //!
 //! Owns:
-//! - [`digest`]: the canonical bytes a signature covers, the 16-byte digest, key ids and
-//!   Ed25519 verification (`borelink-keys` adds key files and signing on top, with `std`);
+//! - [`digest`]: the canonical bytes a signature covers (parameter sets and commands, each
+//!   with its own domain prefix), the 16-byte digest, key ids and Ed25519 verification (`borelink-keys` adds key files and signing on top, with `std`);
 //! - [`rules`]: every acceptance rule (key, signature, target, sensor, version, finite,
 //!   invertible, conditioning, plausibility), the limits a node reports in its status, and
-//!   the [`Validator`] a node runs; the gateway runs the content part before signing;
+//!   the [`Validator`] a node runs (for parameter sets and for commands,
+//!   [`Validator::check_command`]); the gateway runs the content part before signing;
 //! - [`correct`]: the correction stage `true ≈ M(T)⁻¹ · (measured − b(T))` per sensor and
 //!   triad.
 //!
@@ -30,7 +31,8 @@ mod testutil;
 
 pub use correct::{CorrectionStage, Prepared, Reading, StageError, TEMP_STEP_C};
 pub use digest::{
-    canonical_bytes, digest, key_id, verify, VerifyError, VerifyingKey, DIGEST_LEN, KEY_ID_LEN,
+    canonical_bytes, command_canonical_bytes, digest, key_id, verify, verify_command, VerifyError,
+    VerifyingKey, DIGEST_LEN, KEY_ID_LEN,
 };
 pub use rules::{
     check_target, check_values, max_bias, triad_params, NodeLimits, Refusal, Validator, Verdict,

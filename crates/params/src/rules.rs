@@ -12,6 +12,11 @@
 //!    2-norm condition number at most the node's limit (`ill_conditioned`), and plausible
 //!    (`implausible`, below).
 //!
+//! A command ([`Validator::check_command`]) passes the same rules 1 and 2 (key, signature
+//! over the command's own canonical bytes, target, the sensor it names) and then its
+//! sequence number must be strictly greater than the last one the node accepted
+//! (`stale_version`: a replay, or an old command). It carries no values to check.
+//!
 //! The gateway runs 2 (sensor count when the node reported one) and 4 with the node's
 //! reported [`NodeLimits`] before it signs anything; the version rule is its own.
 //!
@@ -37,9 +42,11 @@
 use borelink_calib::linalg::singular_values3;
 use borelink_calib::model::{CorrectionError, TriadParams};
 use borelink_proto::quant::{ACCEL, GYRO};
-use borelink_proto::{NodeId, ParamBody, ParamSet, RejectReason, Triad};
+use borelink_proto::{
+    NodeCommand, NodeId, ParamBody, ParamSet, RejectReason, SignedCommand, Triad,
+};
 
-use crate::digest::{digest, verify, VerifyError, VerifyingKey, KEY_ID_LEN};
+use crate::digest::{digest, verify, verify_command, VerifyError, VerifyingKey, KEY_ID_LEN};
 
 /// Default limit on the 2-norm condition number of a pushed `M0` (a node's
 /// `max_condition_number` when its config names none; what the gateway assumes for a node it
@@ -339,6 +346,45 @@ impl Validator<'_> {
         }
         check_values(body, &self.limits)?;
         Ok(Verdict::Apply)
+    }
+}
+
+impl Validator<'_> {
+    /// Validates a command against `last_seq`, the sequence number of the last command this
+    /// node accepted (`None`: never one): key and signature, target, the named sensor
+    /// exists, `seq > last_seq`. `Ok` means apply it (then persist its seq as the last).
+    pub fn check_command(
+        &self,
+        command: &SignedCommand,
+        last_seq: Option<u64>,
+    ) -> Result<(), Refusal> {
+        verify_command(self.gateway_key, command)?;
+        let body = &command.body;
+        if body.target != self.node {
+            return Err(Refusal::WrongTarget {
+                target: body.target,
+                node: self.node,
+            });
+        }
+        match body.command {
+            NodeCommand::SetOutput { sensor, .. } => {
+                if usize::from(sensor) >= self.sensor_count {
+                    return Err(Refusal::UnknownSensor {
+                        sensor,
+                        count: self.sensor_count,
+                    });
+                }
+            }
+        }
+        if let Some(last) = last_seq {
+            if body.seq <= last {
+                return Err(Refusal::StaleVersion {
+                    version: body.seq,
+                    active: last,
+                });
+            }
+        }
+        Ok(())
     }
 }
 

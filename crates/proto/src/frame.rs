@@ -13,7 +13,8 @@ use crc::{Crc, Table, CRC_32_ISCSI};
 
 use crate::cobs;
 use crate::message::{
-    Frame, Message, NodeId, ParamBody, MAX_SACK_RANGES, MAX_SENSORS_PER_NODE, PROTOCOL_VERSION,
+    CommandBody, Frame, Message, NodeId, ParamBody, MAX_SACK_RANGES, MAX_SENSORS_PER_NODE,
+    PROTOCOL_VERSION,
 };
 use crate::samples::MAX_SAMPLES_PER_BATCH;
 
@@ -49,6 +50,11 @@ const MIN_PAYLOAD_LEN: usize = 1 + CRC_LEN;
 
 /// Domain-separation prefix of [`ParamBody::signing_bytes`].
 pub const PARAMS_SIGNING_DOMAIN: &[u8] = b"borelink/params/v1\0";
+
+/// Domain-separation prefix of [`CommandBody::signing_bytes`]: differs from
+/// [`PARAMS_SIGNING_DOMAIN`] within the first bytes, so no signed parameter set can be
+/// replayed as a command or the other way round.
+pub const COMMAND_SIGNING_DOMAIN: &[u8] = b"borelink/command/v1\0";
 
 /// Why a frame could not be encoded.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
@@ -245,6 +251,20 @@ impl ParamBody {
         match postcard::to_extend(self, out) {
             Ok(bytes) => bytes,
             Err(e) => unreachable!("postcard failed on a ParamBody: {e}"),
+        }
+    }
+}
+
+impl CommandBody {
+    /// The bytes the Ed25519 signature covers: [`COMMAND_SIGNING_DOMAIN`] followed by the
+    /// canonical postcard encoding of the body.
+    pub fn signing_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(COMMAND_SIGNING_DOMAIN.len() + 32);
+        out.extend_from_slice(COMMAND_SIGNING_DOMAIN);
+        // Serialising plain integers, enums and arrays into a Vec cannot fail.
+        match postcard::to_extend(self, out) {
+            Ok(bytes) => bytes,
+            Err(e) => unreachable!("postcard failed on a CommandBody: {e}"),
         }
     }
 }
@@ -460,5 +480,79 @@ mod tests {
         other.version = 8;
         assert_ne!(other.signing_bytes(), a);
         assert_eq!(body.clone().signing_bytes(), a);
+    }
+
+    #[test]
+    fn command_signing_bytes_have_their_own_domain() {
+        use crate::message::{NodeCommand, SampleKind};
+        let body = CommandBody {
+            target: 4,
+            seq: 9,
+            command: NodeCommand::SetOutput {
+                sensor: 1,
+                kind: SampleKind::Corrected,
+            },
+            key_id: [1, 2, 3, 4, 5, 6, 7, 8],
+        };
+        let a = body.signing_bytes();
+        assert!(a.starts_with(COMMAND_SIGNING_DOMAIN));
+        assert!(!a.starts_with(PARAMS_SIGNING_DOMAIN));
+        assert_eq!(
+            &a[COMMAND_SIGNING_DOMAIN.len()..],
+            postcard::to_allocvec(&body).unwrap()
+        );
+        // Neither prefix is a prefix of the other: the two byte sets never coincide.
+        let n = PARAMS_SIGNING_DOMAIN
+            .len()
+            .min(COMMAND_SIGNING_DOMAIN.len());
+        assert_ne!(PARAMS_SIGNING_DOMAIN[..n], COMMAND_SIGNING_DOMAIN[..n]);
+    }
+
+    /// Every truncation of a command or command-ack frame's postcard body, wrapped with a
+    /// valid CRC (so it reaches postcard), is an error, never a panic or a different frame.
+    #[test]
+    fn truncated_command_bodies_behind_a_valid_crc_are_errors() {
+        use crate::message::{
+            CommandAck, CommandOutcome, NodeCommand, RejectReason, SampleKind, SignedCommand,
+        };
+        use crate::Signature;
+        let messages = [
+            Message::Command(SignedCommand {
+                body: CommandBody {
+                    target: 300,
+                    seq: u64::MAX - 3,
+                    command: NodeCommand::SetOutput {
+                        sensor: 2,
+                        kind: SampleKind::Corrected,
+                    },
+                    key_id: [9; 8],
+                },
+                signature: Signature([7; 32], [0xAB; 32]),
+            }),
+            Message::CommandAck(CommandAck {
+                node: 300,
+                seq: 1 << 40,
+                outcome: CommandOutcome::Rejected(RejectReason::StaleVersion),
+            }),
+        ];
+        for message in messages {
+            let frame = Frame {
+                message,
+                receiver: Some(3),
+                link_seq: 1000,
+                ..beacon()
+            };
+            let body = postcard::to_allocvec(&frame).unwrap();
+            for len in 1..body.len() {
+                let mut payload = body[..len].to_vec();
+                let crc = CRC32C.checksum(&payload);
+                payload.extend_from_slice(&crc.to_le_bytes());
+                let mut bytes = Vec::new();
+                cobs::encode_into(&payload, &mut bytes);
+                assert!(decode_datagram(&bytes).is_err(), "truncated to {len}");
+            }
+            let bytes = encode_frame(&frame).unwrap();
+            assert_eq!(decode_datagram(&bytes).unwrap(), frame);
+        }
     }
 }

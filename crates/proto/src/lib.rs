@@ -53,8 +53,8 @@ pub mod stream;
 
 pub use frame::{
     decode_datagram, decode_datagram_header, encode_frame, encode_frame_into, DecodeError,
-    EncodeError, FrameHeader, CRC32C, FRAME_DELIMITER, MAX_FRAME_LEN, MAX_PAYLOAD_LEN,
-    PARAMS_SIGNING_DOMAIN,
+    EncodeError, FrameHeader, COMMAND_SIGNING_DOMAIN, CRC32C, FRAME_DELIMITER, MAX_FRAME_LEN,
+    MAX_PAYLOAD_LEN, PARAMS_SIGNING_DOMAIN,
 };
 pub use message::*;
 pub use names::UnknownTriad;

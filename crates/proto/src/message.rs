@@ -46,6 +46,10 @@ pub enum Message {
     ParamAck(ParamAck),
     EndToEndAck(EndToEndAck),
     LinkAck(LinkAck),
+    /// A signed command for one node, sent down from the gateway (routed like `Params`).
+    Command(SignedCommand),
+    /// The node's answer to a command, sent up (routed like `ParamAck`).
+    CommandAck(CommandAck),
 }
 
 /// Routing advertisement, broadcast periodically by the gateway and by every joined node.
@@ -278,4 +282,50 @@ pub struct LinkAck {
     pub cumulative: u16,
     /// Bit `i` set = `cumulative + 1 + i` also received (selective).
     pub selective: u32,
+}
+
+/// What a command asks a node to do. Append-only.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum NodeCommand {
+    /// From the next sample on, `sensor`'s batches carry `kind` (raw or corrected output).
+    SetOutput { sensor: u8, kind: SampleKind },
+}
+
+/// The signed part of a command. The signature covers [`CommandBody::signing_bytes`]
+/// (a domain-separation prefix other than a parameter set's, so a signature over one can
+/// never verify as the other).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CommandBody {
+    pub target: NodeId,
+    /// Strictly increasing per target: the node accepts only a seq above the last it
+    /// accepted (persisted), so a replayed command is refused (`stale_version`).
+    pub seq: u64,
+    pub command: NodeCommand,
+    /// Identifies the signing key (first 8 bytes of SHA-256 of the Ed25519 public key).
+    pub key_id: [u8; 8],
+}
+
+/// A command for one node, sent down from the gateway.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SignedCommand {
+    pub body: CommandBody,
+    /// Ed25519 signature over [`CommandBody::signing_bytes`].
+    pub signature: Signature,
+}
+
+/// What the node did with a command. Append-only.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum CommandOutcome {
+    Applied,
+    /// Refused: `bad_signature`, `unknown_key`, `stale_version` (seq not above the last
+    /// accepted: a replay), `wrong_target`, `unknown_sensor`, `storage_failed`.
+    Rejected(RejectReason),
+}
+
+/// The node's answer to a command, sent up to the gateway.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CommandAck {
+    pub node: NodeId,
+    pub seq: u64,
+    pub outcome: CommandOutcome,
 }

@@ -2,7 +2,7 @@
 //! command lines and simulator reports. A name is written here once, by hand, never derived
 //! from `Debug`, so renaming a variant cannot silently rename a column value or a metric label.
 
-use crate::message::{RejectReason, Triad};
+use crate::message::{CommandOutcome, RejectReason, SampleKind, Triad};
 use core::fmt;
 use core::str::FromStr;
 
@@ -101,6 +101,45 @@ impl fmt::Display for RejectReason {
     }
 }
 
+impl SampleKind {
+    /// Both kinds, in declaration (wire) order.
+    pub const ALL: [SampleKind; 2] = [SampleKind::Raw, SampleKind::Corrected];
+
+    /// `"raw"` or `"corrected"`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            SampleKind::Raw => "raw",
+            SampleKind::Corrected => "corrected",
+        }
+    }
+
+    /// The kind named `name` (the inverse of [`SampleKind::as_str`]).
+    pub fn from_name(name: &str) -> Option<SampleKind> {
+        SampleKind::ALL.into_iter().find(|k| k.as_str() == name)
+    }
+}
+
+impl fmt::Display for SampleKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl CommandOutcome {
+    /// Name of an applied command.
+    pub const APPLIED: &'static str = "applied";
+    /// Name of a refused command.
+    pub const REJECTED: &'static str = "rejected";
+
+    /// `"applied"` or `"rejected"` (the reason has its own name).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            CommandOutcome::Applied => CommandOutcome::APPLIED,
+            CommandOutcome::Rejected(_) => CommandOutcome::REJECTED,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -140,5 +179,18 @@ mod tests {
             }
         }
         assert_eq!(RejectReason::IllConditioned.as_str(), "ill_conditioned");
+    }
+
+    #[test]
+    fn sample_kind_names_round_trip() {
+        for k in SampleKind::ALL {
+            assert_eq!(SampleKind::from_name(k.as_str()), Some(k));
+        }
+        assert_eq!(SampleKind::Corrected.as_str(), "corrected");
+        assert_eq!(SampleKind::from_name("Raw"), None);
+        assert_eq!(
+            CommandOutcome::Rejected(RejectReason::StaleVersion).as_str(),
+            "rejected"
+        );
     }
 }

@@ -55,6 +55,17 @@ proptest! {
     fn link_ack_round_trips(m in link_ack()) { check(&wrap(Message::LinkAck(m)))?; }
 
     #[test]
+    fn command_round_trips(m in signed_command()) { check(&wrap(Message::Command(m)))?; }
+
+    #[test]
+    fn command_ack_round_trips(m in command_ack()) { check(&wrap(Message::CommandAck(m)))?; }
+
+    #[test]
+    fn command_signing_bytes_differ_when_the_body_does(a in signed_command(), b in signed_command()) {
+        prop_assert_eq!(a.body == b.body, a.body.signing_bytes() == b.body.signing_bytes());
+    }
+
+    #[test]
     fn signing_bytes_differ_when_the_body_does(a in param_body(), b in param_body()) {
         prop_assert_eq!(a == b, a.signing_bytes() == b.signing_bytes());
     }

@@ -117,6 +117,8 @@ pub(crate) struct Station {
     // Persisted state (survives crashes): boot epoch counter and applied parameter sets.
     pub boot_epoch: u32,
     pub params: BTreeMap<(u8, Triad), ParamSet>,
+    /// Seq of the last command accepted (`None`: never one): a replay is refused.
+    pub command_seq: Option<u64>,
     // Sensor state (RAM).
     pub boot_at: u64,
     pub phase_us: u64,
@@ -145,6 +147,7 @@ impl Station {
             outages: 0,
             boot_epoch: 1,
             params: BTreeMap::new(),
+            command_seq: None,
             boot_at: 0,
             phase_us: 0,
             next_seq: 0,

@@ -1,5 +1,6 @@
 //! What surrounds the machines: the node owner model (sensor batches, status reports,
-//! "validate + persist" of parameter sets by the node's rule book `borelink-params`, boot and
+//! "validate + persist" of parameter sets and commands by the node's rule book
+//! `borelink-params`, boot and
 //! crash with only persisted state surviving), the gateway operator (pushes), the fault actions, and the handling of every
 //! event the machines emit (accounting, latency, push outcomes).
 
@@ -10,8 +11,8 @@ use crate::traffic;
 use borelink_net::{GatewayEvent, Instant, Node, NodeEvent, PushState};
 use borelink_params::{NodeLimits, Validator, Verdict};
 use borelink_proto::{
-    CorrectedReading, NodeStatus, ParamAck, ParamBody, ParamOutcome, ParamSet, SampleBatch,
-    SampleKind, Samples, SensorStatus, Triad,
+    CommandAck, CommandOutcome, CorrectedReading, NodeStatus, ParamAck, ParamBody, ParamOutcome,
+    ParamSet, SampleBatch, SampleKind, Samples, SensorStatus, SignedCommand, Triad,
 };
 use rand::Rng;
 use std::collections::BTreeMap;
@@ -193,6 +194,39 @@ impl Sim {
         self.pump(i);
     }
 
+    /// The owner's handling of a command: the node's rule book
+    /// (`Validator::check_command`: key, signature, target, sensor, seq above the last
+    /// accepted, which is persisted state and survives crashes), then the ack. The simulator
+    /// does not model send modes (its samples are synthetic counts, always `Raw`), so an
+    /// accepted `SetOutput` changes nothing else: the command is never dropped silently.
+    pub(crate) fn apply_command(&mut self, i: usize, cmd: &SignedCommand) {
+        let gateway_key = self.signing_key.verifying_key();
+        let s = &mut self.st[i];
+        let validator = Validator {
+            node: s.id,
+            sensor_count: usize::from(SENSOR) + 1,
+            gateway_key: &gateway_key,
+            limits: NodeLimits::default(),
+        };
+        let outcome = match validator.check_command(cmd, s.command_seq) {
+            Ok(()) => {
+                s.command_seq = Some(cmd.body.seq);
+                CommandOutcome::Applied
+            }
+            Err(refusal) => CommandOutcome::Rejected(refusal.reason()),
+        };
+        let ack = CommandAck {
+            node: s.id,
+            seq: cmd.body.seq,
+            outcome,
+        };
+        let now = Instant(self.now);
+        if let Some(n) = self.st[i].node_mut() {
+            n.command_result(now, ack);
+        }
+        self.pump(i);
+    }
+
     pub(crate) fn node_event(&mut self, i: usize, e: &NodeEvent) {
         match e {
             NodeEvent::ParamsReceived(set) => {
@@ -209,6 +243,7 @@ impl Sim {
                     self.q.push(self.now + delay, ev);
                 }
             }
+            NodeEvent::CommandReceived(cmd) => self.apply_command(i, cmd),
             NodeEvent::SamplesLost(lost) => self.checker.lost_samples(lost, true),
             NodeEvent::ParentChanged { .. } => self.c.parent_changes += 1,
             NodeEvent::FrameDropped { reason } => {
@@ -240,6 +275,8 @@ impl Sim {
                     }
                 }
             }
+            // The shipped scenarios send no commands; tests read the machine's state.
+            GatewayEvent::CommandUpdate { .. } => {}
             GatewayEvent::NodeSeen { .. } => self.c.node_seen += 1,
             GatewayEvent::FrameDropped { reason } => {
                 *self
@@ -447,5 +484,95 @@ impl Sim {
             }
             FaultKind::Crash | FaultKind::Insert => {}
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::{Scenario, Sim};
+    use borelink_net::CommandState;
+    use borelink_proto::{CommandBody, CommandOutcome, NodeCommand, RejectReason, SampleKind};
+
+    const SCENARIO: &str = r#"
+name = "commands"
+seed = 3
+duration_s = 40
+
+[string]
+nodes = 3
+spacing_m = 30
+radio_range_m = 65
+
+[link]
+bit_rate_bps = 57600
+latency_ms = 5
+loss = 0.0
+bit_error_rate = 0.0
+
+[traffic]
+sample_rate_hz = 20
+samples_per_frame = 10
+"#;
+
+    fn body(target: u16, seq: u64, sensor: u8) -> CommandBody {
+        CommandBody {
+            target,
+            seq,
+            command: NodeCommand::SetOutput {
+                sensor,
+                kind: SampleKind::Corrected,
+            },
+            key_id: [0; 8],
+        }
+    }
+
+    /// Commands sent at start to the deepest node through the simulated string: each is
+    /// answered by the node owner through the same rule book as a node daemon.
+    #[test]
+    fn simulated_nodes_answer_commands_with_the_rule_book() {
+        let sc = Scenario::from_toml(SCENARIO).unwrap();
+        let mut sim = Sim::new(&sc, 3).unwrap();
+        let key = sim.signing_key.clone();
+        let stranger = borelink_keys::SigningKey::from_bytes(&[9; 32]);
+        let sends = [
+            borelink_keys::sign_command(&key, body(3, 5, 0)),
+            borelink_keys::sign_command(&stranger, body(3, 6, 0)),
+            borelink_keys::sign_command(&key, body(3, 4, 0)),
+            borelink_keys::sign_command(&key, body(3, 7, 1)),
+        ];
+        let g = sim.st[0]
+            .machine
+            .as_deref_mut()
+            .and_then(|m| m.gateway_mut())
+            .unwrap();
+        let ids: Vec<_> = sends
+            .into_iter()
+            .map(|c| g.send_command(borelink_net::Instant::ZERO, c))
+            .collect();
+        sim.run().unwrap();
+        let g = sim.st[0]
+            .machine
+            .as_deref_mut()
+            .and_then(|m| m.gateway_mut())
+            .unwrap();
+        let outcome = |id| match g.command_state(id) {
+            Some(CommandState::Acknowledged(ack)) => ack.outcome,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(outcome(ids[0]), CommandOutcome::Applied);
+        assert_eq!(
+            outcome(ids[1]),
+            CommandOutcome::Rejected(RejectReason::UnknownKey)
+        );
+        assert_eq!(
+            outcome(ids[2]),
+            CommandOutcome::Rejected(RejectReason::StaleVersion)
+        );
+        assert_eq!(
+            outcome(ids[3]),
+            CommandOutcome::Rejected(RejectReason::UnknownSensor)
+        );
+        let i = sim.ids[&3];
+        assert_eq!(sim.st[i].command_seq, Some(5));
     }
 }

@@ -6,11 +6,13 @@
 #![allow(dead_code)]
 
 use borelink_net::{
-    Duration, Gateway, GatewayConfig, GatewayEvent, Instant, Node, NodeConfig, NodeEvent, PushId,
+    CommandId, Duration, Gateway, GatewayConfig, GatewayEvent, Instant, Node, NodeConfig,
+    NodeEvent, PushId,
 };
 use borelink_proto::{
-    NodeId, ParamAck, ParamBody, ParamOutcome, ParamSet, QuantSample, SampleBatch, SampleKind,
-    Samples, Signature, Triad, GATEWAY_ID,
+    CommandAck, CommandBody, CommandOutcome, NodeCommand, NodeId, ParamAck, ParamBody,
+    ParamOutcome, ParamSet, QuantSample, SampleBatch, SampleKind, Samples, Signature,
+    SignedCommand, Triad, GATEWAY_ID,
 };
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BTreeSet, BinaryHeap};
@@ -54,6 +56,8 @@ pub struct NodeSlot {
     pub busy_until: Instant,
     pub events: Vec<NodeEvent>,
     pub applied: Vec<ParamSet>,
+    /// Commands handed to this node's owner (acknowledged as applied).
+    pub commands: Vec<SignedCommand>,
 }
 
 pub struct World {
@@ -127,6 +131,7 @@ impl World {
                 busy_until: self.now,
                 events: Vec::new(),
                 applied: Vec::new(),
+                commands: Vec::new(),
             },
         );
     }
@@ -217,6 +222,26 @@ impl World {
         id
     }
 
+    /// Start delivering a `SetOutput` command with `seq` to `target` (unsigned: the harness
+    /// owner applies everything; the rules are `borelink-params`').
+    pub fn command(&mut self, target: NodeId, seq: u64) -> CommandId {
+        let cmd = SignedCommand {
+            body: CommandBody {
+                target,
+                seq,
+                command: NodeCommand::SetOutput {
+                    sensor: 0,
+                    kind: SampleKind::Corrected,
+                },
+                key_id: [0; 8],
+            },
+            signature: Signature([seq as u8; 32], [0; 32]),
+        };
+        let id = self.gateway.send_command(self.now, cmd);
+        self.drain_events();
+        id
+    }
+
     fn drain_events(&mut self) {
         while let Some(ev) = self.gateway.poll_event() {
             self.gw_events.push(ev);
@@ -239,6 +264,17 @@ impl World {
                             version: set.body.version,
                             digest: [0; 16],
                             outcome: ParamOutcome::Applied,
+                        },
+                    );
+                }
+                if let NodeEvent::CommandReceived(cmd) = &ev {
+                    slot.commands.push(cmd.clone());
+                    node.command_result(
+                        now,
+                        CommandAck {
+                            node: cmd.body.target,
+                            seq: cmd.body.seq,
+                            outcome: CommandOutcome::Applied,
                         },
                     );
                 }

@@ -246,3 +246,79 @@ fn refusals_name_their_reason_and_explain() {
     assert!(text.contains("singular values"), "{text}");
     assert!(text.contains("0.5..2"), "{text}");
 }
+
+fn check_cmd(cmd: &SignedCommand, last: Option<u64>) -> Result<(), RejectReason> {
+    let key = test_key().verifying_key();
+    Validator {
+        node: 2,
+        sensor_count: 2,
+        gateway_key: &key,
+        limits: NodeLimits::default(),
+    }
+    .check_command(cmd, last)
+    .map_err(|r| r.reason())
+}
+
+#[test]
+fn command_rules_in_order() {
+    use crate::testutil::{command, sign_command};
+    use borelink_proto::SampleKind::Corrected;
+    let ok = sign_command(&test_key(), command(2, 5, 1, Corrected));
+    assert_eq!(check_cmd(&ok, None), Ok(()));
+    assert_eq!(check_cmd(&ok, Some(4)), Ok(()));
+    // Replayed or older: stale.
+    assert_eq!(check_cmd(&ok, Some(5)), Err(RejectReason::StaleVersion));
+    assert_eq!(check_cmd(&ok, Some(9)), Err(RejectReason::StaleVersion));
+    // Another key.
+    let other = SigningKey::from_bytes(&[7; 32]);
+    let foreign = sign_command(&other, command(2, 5, 1, Corrected));
+    assert_eq!(check_cmd(&foreign, None), Err(RejectReason::UnknownKey));
+    // The right key id, a tampered body: the signature no longer verifies.
+    let mut tampered = ok.clone();
+    tampered.body.seq = 6;
+    assert_eq!(check_cmd(&tampered, None), Err(RejectReason::BadSignature));
+    // Key before target: a stranger's command for another node is unknown_key.
+    let wrong = sign_command(&test_key(), command(3, 5, 1, Corrected));
+    assert_eq!(check_cmd(&wrong, None), Err(RejectReason::WrongTarget));
+    let sensor = sign_command(&test_key(), command(2, 5, 2, Corrected));
+    assert_eq!(check_cmd(&sensor, None), Err(RejectReason::UnknownSensor));
+}
+
+#[test]
+fn a_signature_never_crosses_between_parameter_sets_and_commands() {
+    use crate::testutil::{command, sign_command, signature};
+    use borelink_proto::{SampleKind, COMMAND_SIGNING_DOMAIN, PARAMS_SIGNING_DOMAIN};
+    let key = test_key();
+    let id = crate::key_id(&key.verifying_key());
+    // A command body signed as if it were a parameter body (the params domain): refused.
+    let mut body = command(2, 1, 0, SampleKind::Corrected);
+    body.key_id = id;
+    let mut as_params = PARAMS_SIGNING_DOMAIN.to_vec();
+    as_params.extend_from_slice(&body.signing_bytes()[COMMAND_SIGNING_DOMAIN.len()..]);
+    let forged = SignedCommand {
+        signature: signature(&key, &as_params),
+        body: body.clone(),
+    };
+    assert_eq!(check_cmd(&forged, None), Err(RejectReason::BadSignature));
+    let genuine = sign_command(&key, body);
+    assert_eq!(check_cmd(&genuine, None), Ok(()));
+    // A parameter body signed in the command domain: refused by the parameter rules.
+    let mut pbody = crate::testutil::body(2, 0, Triad::Gyro, 1);
+    pbody.key_id = id;
+    let mut as_command = COMMAND_SIGNING_DOMAIN.to_vec();
+    as_command.extend_from_slice(&pbody.signing_bytes()[PARAMS_SIGNING_DOMAIN.len()..]);
+    let forged = ParamSet {
+        signature: signature(&key, &as_command),
+        body: pbody.clone(),
+    };
+    assert_eq!(check(&forged, None), Err(RejectReason::BadSignature));
+    assert_eq!(check(&sign(&key, pbody.clone()), None), Ok(Verdict::Apply));
+    assert_eq!(check(&sign(&key, pbody.clone()), None), Ok(Verdict::Apply));
+    // A real parameter set's signature moved onto a command: refused.
+    let set = sign(&key, pbody);
+    let moved = SignedCommand {
+        signature: set.signature,
+        body: genuine.body.clone(),
+    };
+    assert_eq!(check_cmd(&moved, None), Err(RejectReason::BadSignature));
+}

@@ -279,6 +279,39 @@ pub fn link_ack() -> impl Strategy<Value = LinkAck> {
     })
 }
 
+pub fn signed_command() -> impl Strategy<Value = SignedCommand> {
+    (
+        any::<u16>(),
+        any::<u64>(),
+        any::<u8>(),
+        sample_kind(),
+        any::<[u8; 8]>(),
+        any::<[u8; 32]>(),
+        any::<[u8; 32]>(),
+    )
+        .prop_map(|(target, seq, sensor, kind, key_id, a, b)| SignedCommand {
+            body: CommandBody {
+                target,
+                seq,
+                command: NodeCommand::SetOutput { sensor, kind },
+                key_id,
+            },
+            signature: Signature(a, b),
+        })
+}
+
+pub fn command_ack() -> impl Strategy<Value = CommandAck> {
+    (
+        any::<u16>(),
+        any::<u64>(),
+        prop_oneof![
+            Just(CommandOutcome::Applied),
+            reject_reason().prop_map(CommandOutcome::Rejected)
+        ],
+    )
+        .prop_map(|(node, seq, outcome)| CommandAck { node, seq, outcome })
+}
+
 pub fn message() -> impl Strategy<Value = Message> {
     prop_oneof![
         beacon().prop_map(Message::Beacon),
@@ -288,6 +321,8 @@ pub fn message() -> impl Strategy<Value = Message> {
         param_ack().prop_map(Message::ParamAck),
         end_to_end_ack().prop_map(Message::EndToEndAck),
         link_ack().prop_map(Message::LinkAck),
+        signed_command().prop_map(Message::Command),
+        command_ack().prop_map(Message::CommandAck),
     ]
 }
 
