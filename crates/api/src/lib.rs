@@ -81,6 +81,24 @@ pub mod route {
     pub fn calibration_result(id: i64) -> String {
         format!("{CALIBRATIONS}/{id}/result")
     }
+
+    // --- Node commands (issue 10) ---
+
+    /// `POST` [`super::OutputRequest`]: sign and send a `SetOutput` command (202
+    /// [`super::CommandInfo`]).
+    pub const NODE_OUTPUT: &str = "/api/v1/nodes/{id}/output";
+    /// `GET`: where a command stands ([`super::CommandInfo`]).
+    pub const COMMAND: &str = "/api/v1/commands/{id}";
+
+    /// [`NODE_OUTPUT`] for `id`.
+    pub fn node_output(id: NodeId) -> String {
+        format!("{NODES}/{id}/output")
+    }
+
+    /// [`COMMAND`] for `id`.
+    pub fn command(id: u64) -> String {
+        format!("/api/v1/commands/{id}")
+    }
 }
 
 /// The parameter-file format tag a [`PushRequest`] may carry in `format`.
@@ -256,6 +274,35 @@ pub struct NodeList {
     pub nodes: Vec<NodeInfo>,
     /// The gateway's clock at the query (Unix ms).
     pub now_ms: i64,
+}
+
+// --- Node commands (issue 10) ---
+
+/// Body of `POST /api/v1/nodes/{id}/output`: switch one sensor's output. `kind` is a
+/// `SampleKind::as_str` name, `"raw"` or `"corrected"`. Unknown keys are refused.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputRequest {
+    pub sensor: u8,
+    pub kind: String,
+}
+
+/// A command as the gateway tracks it: the 202 answer to an [`OutputRequest`] and
+/// `GET /api/v1/commands/{id}`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CommandInfo {
+    pub command_id: u64,
+    pub node: NodeId,
+    pub sensor: u8,
+    /// `raw` or `corrected`.
+    pub kind: String,
+    /// The command's seq (strictly increasing per node, across gateway restarts).
+    pub seq: u64,
+    /// `pending`, `applied`, `rejected` or `failed` (no ack by the deadline).
+    pub state: String,
+    /// The node's reason name when rejected.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
 }
 
 #[cfg(test)]

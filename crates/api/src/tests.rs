@@ -104,7 +104,6 @@ fn push_accepted_and_push_info_keep_their_keys() {
         version: 4,
         state: "rejected".into(),
         reason: Some("ill_conditioned".into()),
-        details: Vec::new(),
         attempts: 2,
         created_ms: 10,
         updated_ms: 20,
@@ -185,4 +184,39 @@ fn routes_build_the_paths_the_server_routes() {
         route::NODE_PARAMS.replace("{id}", "3")
     );
     assert_eq!(route::push(7), route::PUSH.replace("{id}", "7"));
+}
+
+#[test]
+fn output_request_and_command_info_keep_their_keys() {
+    let req: OutputRequest =
+        serde_json::from_value(json!({"sensor": 0, "kind": "corrected"})).unwrap();
+    assert_eq!(req.kind, "corrected");
+    assert!(
+        serde_json::from_value::<OutputRequest>(json!({"sensor": 0, "kind": "raw", "x": 1}))
+            .is_err()
+    );
+    let info = CommandInfo {
+        command_id: 3,
+        node: 4,
+        sensor: 0,
+        kind: "raw".into(),
+        seq: 17,
+        state: "pending".into(),
+        reason: None,
+    };
+    round_trip(
+        &info,
+        json!({"command_id": 3, "node": 4, "sensor": 0, "kind": "raw", "seq": 17, "state": "pending"}),
+    );
+    let rejected = CommandInfo {
+        state: "rejected".into(),
+        reason: Some("stale_version".into()),
+        ..info
+    };
+    assert_eq!(
+        serde_json::to_value(&rejected).unwrap()["reason"],
+        "stale_version"
+    );
+    assert_eq!(route::node_output(4), "/api/v1/nodes/4/output");
+    assert_eq!(route::command(3), "/api/v1/commands/3");
 }

@@ -9,6 +9,8 @@
 //! - `GET  /api/v1/nodes/{id}`          one node
 //! - `POST /api/v1/nodes/{id}/params`   sign and push a parameter set -> 202 `{push_id, ...}`
 //! - `GET  /api/v1/pushes/{id}`         where a push stands
+//! - `POST /api/v1/nodes/{id}/output`   sign and send a `SetOutput` command -> 202 `CommandInfo`
+//! - `GET  /api/v1/commands/{id}`       where a command stands
 //! - `GET  /metrics`                    Prometheus text format
 
 use std::sync::{Arc, Mutex};
@@ -19,13 +21,17 @@ use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
-use borelink_api::{route, ErrorBody, NodeInfo, NodeList, PushAccepted, PushInfo, RateCheck};
+use borelink_api::{
+    route, CommandInfo, ErrorBody, NodeInfo, NodeList, OutputRequest, PushAccepted, PushInfo,
+    RateCheck,
+};
 use borelink_keys::SigningKey;
-use borelink_proto::{NodeId, ParamBody, ParamSet, RejectReason, MAX_SENSORS_PER_NODE};
+use borelink_proto::{NodeId, ParamBody, ParamSet, RejectReason, SampleKind, MAX_SENSORS_PER_NODE};
 use tokio::sync::mpsc;
 
 pub use borelink_api::{PushRequest, DEFAULT_REF_TEMP_C, PARAM_FILE_FORMAT};
 
+use crate::commands::{CommandError, CommandHandle};
 use crate::metrics::{self, RuntimeMetrics};
 use crate::store::{unix_ms, StoreError, StoreHandle, StoreReader};
 
@@ -40,6 +46,8 @@ pub struct PushCommand {
 #[derive(Clone)]
 pub struct ApiState {
     inner: Arc<Inner>,
+    /// Node commands (`None`: this API state sends none; their endpoints answer 503).
+    commands: Option<CommandHandle>,
 }
 
 struct Inner {
@@ -73,7 +81,14 @@ impl ApiState {
                 expected_rate_hz,
                 push_lock: tokio::sync::Mutex::new(()),
             }),
+            commands: None,
         })
+    }
+
+    /// The same state with node commands sent through `commands`.
+    pub fn with_commands(mut self, commands: CommandHandle) -> ApiState {
+        self.commands = Some(commands);
+        self
     }
 
     /// Runs `f` with the read connection on the blocking pool.
@@ -147,6 +162,8 @@ pub fn router(state: ApiState) -> Router {
         .route(route::NODE, get(get_node))
         .route(route::NODE_PARAMS, post(post_params))
         .route(route::PUSH, get(get_push))
+        .route(route::NODE_OUTPUT, post(post_output))
+        .route(route::COMMAND, get(get_command))
         .route(route::METRICS, get(get_metrics))
         .fallback(|| async { ApiError::not_found("no such endpoint") })
         .method_not_allowed_fallback(|| async {
@@ -384,6 +401,59 @@ async fn post_params(
         state: "pending".into(),
     };
     Ok((StatusCode::ACCEPTED, Json(answer)).into_response())
+}
+
+fn commands(st: &ApiState) -> Result<&CommandHandle, ApiError> {
+    st.commands.as_ref().ok_or_else(|| {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "this gateway sends no node commands",
+        )
+    })
+}
+
+async fn post_output(
+    State(st): State<ApiState>,
+    Path(id): Path<String>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    let node = parse_node_id(&id)?;
+    let req: OutputRequest = serde_json::from_slice(&body)
+        .map_err(|e| ApiError::bad_request(format!("bad request body: {e}")))?;
+    let kind = SampleKind::from_name(&req.kind).ok_or_else(|| {
+        ApiError::bad_request(format!(
+            "bad kind {:?}: expected \"raw\" or \"corrected\"",
+            req.kind
+        ))
+    })?;
+    if usize::from(req.sensor) >= MAX_SENSORS_PER_NODE {
+        return Err(ApiError::bad_request(format!(
+            "bad sensor {}: a node has at most {MAX_SENSORS_PER_NODE} sensors",
+            req.sensor
+        )));
+    }
+    let ticket = commands(&st)?
+        .set_output(node, req.sensor, kind)
+        .await
+        .map_err(|e| match e {
+            CommandError::UnknownNode(_) => ApiError::not_found(e.to_string()),
+            CommandError::UnknownSensor { .. } => ApiError::bad_request(e.to_string()),
+            CommandError::SeqExhausted(_) => ApiError::new(StatusCode::CONFLICT, e.to_string()),
+            CommandError::ShuttingDown => {
+                ApiError::new(StatusCode::SERVICE_UNAVAILABLE, e.to_string())
+            }
+            CommandError::Store(_) => ApiError::internal(e.to_string()),
+        })?;
+    Ok((StatusCode::ACCEPTED, Json(ticket.info())).into_response())
+}
+
+async fn get_command(
+    State(st): State<ApiState>,
+    Path(id): Path<String>,
+) -> Result<Json<CommandInfo>, ApiError> {
+    let unknown = || ApiError::not_found(format!("unknown command {id:?}"));
+    let n: u64 = id.parse().map_err(|_| unknown())?;
+    commands(&st)?.get(n).map(Json).ok_or_else(unknown)
 }
 
 #[cfg(test)]

@@ -1,10 +1,12 @@
 //! borelink surface gateway runtime: drives the sans-IO `borelink_net::Gateway` over a
 //! `borelink-link` medium, stores every delivered sample and protocol record in SQLite
 //! ([`store`]), signs and pushes parameter sets (resumed across restarts: [`pushes`]) after
-//! refusing what the target node would refuse ([`accept`]), and serves the HTTP API ([`api`]).
+//! refusing what the target node would refuse ([`accept`]), sends signed node commands
+//! ([`commands`]: [`CommandHandle`]), and serves the HTTP API ([`api`]).
 
 pub mod accept;
 pub mod api;
+pub mod commands;
 pub mod config;
 pub mod metrics;
 pub mod pushes;
@@ -12,5 +14,6 @@ pub mod runtime;
 pub mod store;
 pub mod units;
 
+pub use commands::{CommandError, CommandHandle, CommandStatus, CommandTicket};
 pub use config::GatewayFileConfig;
 pub use runtime::{start, GatewayError, RunSummary, RunningGateway};

@@ -1,6 +1,7 @@
 //! The gateway daemon: drives the sans-IO `borelink_net::Gateway` over a `borelink_link::Link`
 //! with the daemons' shared loop (`borelink_drive::Driver`: frames, timers, a transmitter
-//! task; events -> the store), serves the HTTP API, resumes the pushes a
+//! task; events -> the store), serves the HTTP API, sends node commands
+//! ([`crate::commands`]), resumes the pushes a
 //! previous run left pending ([`crate::pushes`]), and shuts down gracefully (stop the API,
 //! flush and close the store).
 
@@ -16,6 +17,7 @@ use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
 
 use crate::api::{self, ApiState, PushCommand};
+use crate::commands::{CommandDriver, CommandHandle, CommandRequest};
 use crate::config::GatewayFileConfig;
 use crate::metrics::RuntimeMetrics;
 use crate::pushes::{plan_resume, PushTable, Update};
@@ -60,6 +62,7 @@ pub struct RunningGateway {
     boot_epoch: u32,
     stop: watch::Sender<bool>,
     task: JoinHandle<Result<RunSummary, GatewayError>>,
+    commands: CommandHandle,
 }
 
 impl RunningGateway {
@@ -75,6 +78,11 @@ impl RunningGateway {
 
     pub fn boot_epoch(&self) -> u32 {
         self.boot_epoch
+    }
+
+    /// The handle on node commands (`SetOutput`).
+    pub fn commands(&self) -> CommandHandle {
+        self.commands.clone()
     }
 
     /// Stops everything, flushes the store and reports.
@@ -140,6 +148,9 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
 
     let metrics = Arc::new(RuntimeMetrics::default());
     let (push_tx, push_rx) = mpsc::channel(64);
+    // Node commands (issue 10): the handle the API and the calibration service hold.
+    let (command_tx, command_rx) = mpsc::channel(64);
+    let commands = CommandHandle::new(store.path(), store.handle(), key.clone(), command_tx)?;
     let state = ApiState::new(
         store.path(),
         store.handle(),
@@ -147,7 +158,8 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         push_tx,
         metrics.clone(),
         config.expect.sample_rate_hz,
-    )?;
+    )?
+    .with_commands(commands.clone());
     let (stop, stop_rx) = watch::channel(false);
     let mut http_stop = stop_rx.clone();
     let http = tokio::spawn(async move {
@@ -165,6 +177,8 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         pushes: PushTable::default(),
         expected_rate_hz: config.expect.sample_rate_hz,
         warned_rate: std::collections::HashSet::new(),
+        commands: CommandDriver::default(),
+        command_rx,
     };
     for r in plan.resume {
         let now = driver.net.now();
@@ -192,6 +206,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         boot_epoch,
         stop,
         task,
+        commands,
     })
 }
 
@@ -240,6 +255,9 @@ struct Driver {
     pushes: PushTable,
     expected_rate_hz: Option<u16>,
     warned_rate: std::collections::HashSet<u16>,
+    /// Node commands: started from `command_rx`, their updates sent to their tickets.
+    commands: CommandDriver,
+    command_rx: mpsc::Receiver<CommandRequest>,
 }
 
 impl Driver {
@@ -256,11 +274,13 @@ impl Driver {
                 break Err(e);
             }
             let push_expiry = sleep_until(self.pushes.next_deadline());
+            let command_rx = &mut self.command_rx;
             let owner = async {
                 tokio::select! {
                     biased;
                     () = stopped(&mut stop_rx) => Owner::Stop,
                     cmd = push_rx.recv() => Owner::Push(cmd),
+                    Some(req) = command_rx.recv() => Owner::Command(req),
                     () = push_expiry => Owner::PushExpiry,
                 }
             };
@@ -292,6 +312,10 @@ impl Driver {
                         let id = self.net.machine().push_params(now, cmd.set);
                         self.pushes.started(id, cmd.push_id);
                     }
+                }
+                Input::Owner(Owner::Command(req)) => {
+                    let now = self.net.now();
+                    self.commands.start(self.net.machine(), now, req);
                 }
                 Input::Owner(Owner::PushExpiry) => {
                     if let Err(e) = self.expire_resumed_pushes().await {
@@ -349,7 +373,7 @@ impl Driver {
                     continue;
                 }
                 GatewayEvent::CommandUpdate { id, state } => {
-                    tracing::debug!(command = id.0, state = state.as_str(), "command update");
+                    self.commands.update(id, &state);
                     continue;
                 }
                 GatewayEvent::PushUpdate { id, state } => match self.pushes.update(id, &state) {
@@ -432,6 +456,8 @@ impl Driver {
 enum Owner {
     Stop,
     Push(Option<PushCommand>),
+    /// A signed node command from the [`CommandHandle`].
+    Command(CommandRequest),
     PushExpiry,
 }
 

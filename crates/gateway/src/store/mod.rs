@@ -12,6 +12,7 @@ use borelink_proto::{ParamSet, RejectReason};
 use rusqlite::Connection;
 use tokio::sync::{mpsc, oneshot};
 
+mod commands;
 mod limits;
 mod losses;
 mod pending;
@@ -254,6 +255,25 @@ impl StoreHandle {
         self.send(StoreMsg::NewPush {
             set,
             at_ms: unix_ms(),
+            reply: tx,
+        })
+        .await?;
+        rx.await.map_err(|_| StoreError::Closed)?
+    }
+}
+
+impl StoreHandle {
+    /// Records `seq` as the last command seq allocated for `node` (committed before this
+    /// returns).
+    pub async fn command_seq(
+        &self,
+        node: borelink_proto::NodeId,
+        seq: u64,
+    ) -> Result<(), StoreError> {
+        let (tx, rx) = oneshot::channel();
+        self.send(StoreMsg::CommandSeq {
+            node,
+            seq,
             reply: tx,
         })
         .await?;

@@ -15,6 +15,8 @@
 //! - `node_limits`: the limits each node's latest status reported (its condition-number limit
 //!   for pushed sets; `NULL` = none stated). Added without a schema version change: `CREATE
 //!   TABLE IF NOT EXISTS` adds it to an older database, and older gateways ignore it.
+//! - `command_seqs`: the last node-command seq allocated per node (issue 10; added like
+//!   `node_limits`, without a schema version change).
 //! - `meta`: the gateway's boot epoch (incremented at every start).
 
 use rusqlite::Connection;
@@ -136,6 +138,10 @@ CREATE TABLE IF NOT EXISTS node_limits (
     node INTEGER PRIMARY KEY,
     max_condition_number REAL,
     reported_ms INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS command_seqs (
+    node INTEGER PRIMARY KEY,
+    seq INTEGER NOT NULL
 );
 CREATE TABLE IF NOT EXISTS param_activations (
     id INTEGER PRIMARY KEY,

@@ -61,6 +61,12 @@ pub enum StoreMsg {
     },
     /// An acknowledgement a node sent (applied or rejected).
     Ack { ack: ParamAck, at_ms: i64 },
+    /// The last command seq allocated for `node`; committed before the reply.
+    CommandSeq {
+        node: NodeId,
+        seq: u64,
+        reply: oneshot::Sender<Result<(), StoreError>>,
+    },
     /// Commit everything received so far, then reply.
     Flush {
         reply: oneshot::Sender<Result<(), StoreError>>,
@@ -244,6 +250,18 @@ impl Writer {
                     }
                 }
             }
+            StoreMsg::CommandSeq { node, seq, reply } => {
+                self.begin()?;
+                match super::commands::record(&self.conn, node, seq) {
+                    Ok(()) => {
+                        let _ = reply.send(self.commit());
+                    }
+                    Err(e) => {
+                        self.rollback();
+                        let _ = reply.send(Err(e));
+                    }
+                }
+            }
             other => {
                 self.begin()?;
                 self.in_savepoint(|w| w.handle_record(other))?;
@@ -290,6 +308,7 @@ impl Writer {
             StoreMsg::Samples { .. }
             | StoreMsg::Flush { .. }
             | StoreMsg::NewPush { .. }
+            | StoreMsg::CommandSeq { .. }
             | StoreMsg::Close => {}
         }
         Ok(())
