@@ -607,24 +607,16 @@ impl Gateway {
     /// acknowledges or the deadline passes. Progress comes as `GatewayEvent::PushUpdate`.
     pub fn push_params(&mut self, now: Instant, set: ParamSet) -> PushId {
         self.stats.pushes_started += 1;
-        match self.pushes.start(now, set, self.config.push_deadline) {
-            Ok(id) => {
-                self.push_event(GatewayEvent::PushUpdate {
-                    id,
-                    state: PushState::Pending { attempts: 0 },
-                });
-                self.handle_timeout(now);
-                id
-            }
-            Err(id) => {
-                self.stats.pushes_failed += 1;
-                self.push_event(GatewayEvent::PushUpdate {
-                    id,
-                    state: PushState::Failed { attempts: 0 },
-                });
-                id
-            }
-        }
+        let started = self.start_delivery(
+            now,
+            set,
+            |g| &mut g.pushes,
+            |id, state| GatewayEvent::PushUpdate { id, state },
+        );
+        started.unwrap_or_else(|id| {
+            self.stats.pushes_failed += 1;
+            id
+        })
     }
 
     /// Start delivering a signed command to `command.body.target`, like a push: resent until
@@ -632,22 +624,37 @@ impl Gateway {
     /// `GatewayEvent::CommandUpdate`.
     pub fn send_command(&mut self, now: Instant, command: SignedCommand) -> CommandId {
         self.stats.commands_started += 1;
-        match self.commands.start(now, command, self.config.push_deadline) {
+        let started = self.start_delivery(
+            now,
+            command,
+            |g| &mut g.commands,
+            |id, state| GatewayEvent::CommandUpdate { id, state },
+        );
+        started.unwrap_or_else(|id| {
+            self.stats.commands_failed += 1;
+            id
+        })
+    }
+
+    /// Registers a delivery in `tracker` and sends it at once if it can; `Err(id)` when the
+    /// tracker is full of pending ones (it failed at once). The first state is an event.
+    fn start_delivery<T: Downlink>(
+        &mut self,
+        now: Instant,
+        item: T,
+        tracker: fn(&mut Self) -> &mut Pushes<T>,
+        event: fn(T::Id, DownlinkState<T::Ack>) -> GatewayEvent,
+    ) -> Result<T::Id, T::Id> {
+        let deadline = self.config.push_deadline;
+        match tracker(self).start(now, item, deadline) {
             Ok(id) => {
-                self.push_event(GatewayEvent::CommandUpdate {
-                    id,
-                    state: CommandState::Pending { attempts: 0 },
-                });
+                self.push_event(event(id, DownlinkState::Pending { attempts: 0 }));
                 self.handle_timeout(now);
-                id
+                Ok(id)
             }
             Err(id) => {
-                self.stats.commands_failed += 1;
-                self.push_event(GatewayEvent::CommandUpdate {
-                    id,
-                    state: CommandState::Failed { attempts: 0 },
-                });
-                id
+                self.push_event(event(id, DownlinkState::Failed { attempts: 0 }));
+                Err(id)
             }
         }
     }

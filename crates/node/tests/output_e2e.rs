@@ -5,43 +5,24 @@
 //! handle (`RunningGateway::commands`) drives the same path.
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
 use borelink_gateway::store::{ExportFilter, StoreReader};
-use borelink_gateway::{CommandStatus, GatewayFileConfig};
+use borelink_gateway::CommandStatus;
 use borelink_node::{NodeConfig, NodeRuntime};
 use borelink_proto::SampleKind;
 use serde_json::Value;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::TcpStream;
 use tokio::sync::oneshot;
 
-fn tempdir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("borelink-node-e2e-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+/// The gateway's integration-test helpers (temporary directory, HTTP client, gateway config).
+#[path = "../../gateway/tests/common/mod.rs"]
+mod common;
 
-/// One HTTP/1.1 request on its own connection: (status, JSON body).
+/// One request through the shared client, its body parsed as JSON.
 async fn http(addr: SocketAddr, method: &str, path: &str, body: &str) -> (u16, Value) {
-    let mut s = TcpStream::connect(addr).await.unwrap();
-    let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\
-         Content-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
-        body.len()
-    );
-    s.write_all(req.as_bytes()).await.unwrap();
-    let mut out = Vec::new();
-    tokio::time::timeout(Duration::from_secs(5), s.read_to_end(&mut out))
-        .await
-        .unwrap()
-        .unwrap();
-    let text = String::from_utf8(out).unwrap();
-    let (head, rest) = text.split_once("\r\n\r\n").unwrap();
-    let status = head.split(' ').nth(1).unwrap().parse().unwrap();
-    (status, serde_json::from_str(rest).unwrap_or(Value::Null))
+    let (code, text) = common::http(addr, method, path, Some(body)).await;
+    (code, serde_json::from_str(&text).unwrap_or(Value::Null))
 }
 
 /// Polls `f` every 50 ms for at most 20 s.
@@ -107,26 +88,15 @@ async fn set_output(http_addr: SocketAddr, kind: &str) -> u64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn post_output_switches_the_stored_batches_between_raw_and_corrected() {
-    let dir = tempdir("output");
-    let key = borelink_keys::generate();
-    let key_path = dir.join("gateway.key");
-    borelink_keys::write_signing_key(&key_path, &key, false).unwrap();
-    borelink_keys::write_verifying_key(&dir.join("gateway.pub"), &key.verifying_key(), false)
-        .unwrap();
+    let dir = common::temp_dir("node-output");
     let node_addr = std::net::UdpSocket::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
         .unwrap();
-    let db = dir.join("data/gateway.db");
-    let text = format!(
-        "db = {db:?}\nhttp_bind = \"127.0.0.1:0\"\nsigning_key = {key:?}\n\
-         [link]\nkind = \"udp\"\nbind = \"127.0.0.1:0\"\npeers = [\"{node_addr}\"]\n\
-         [protocol]\nbeacon_interval_s = 0.2\ne2e_ack_interval_s = 0.2\npush_retry_interval_s = 0.5\npush_deadline_s = 30\n\
-         [store]\nbatch_interval_s = 0.05\n",
-        db = db.display().to_string(),
-        key = key_path.display().to_string(),
-    );
-    let config = GatewayFileConfig::parse(&text, &dir.join("gateway.toml")).unwrap();
+    let (config, key) = common::gateway_config(&dir, node_addr, "push_deadline_s = 30");
+    borelink_keys::write_verifying_key(&dir.join("gateway.pub"), &key.verifying_key(), false)
+        .unwrap();
+    let db = config.db.clone();
     let gw = borelink_gateway::start(&config).await.unwrap();
     let http_addr = gw.http_addr();
     let gw_link = gw.link_addr().unwrap();
