@@ -3,13 +3,28 @@
 //! 0.005 deg/s, temperature 0.01 °C per count), and per-sample node timestamps from a
 //! batch's start time and nominal rate.
 
-use borelink_proto::QuantSample;
+use borelink_proto::{QuantSample, SampleKind};
 
 pub use borelink_proto::PhysicalSample as Physical;
 
 /// Dequantises one sample with the protocol's quanta.
 pub fn dequantise(q: &QuantSample) -> Physical {
     q.to_physical()
+}
+
+/// The stored name of a sample kind (`samples.kind`, `calibrations.restore_output`).
+pub fn kind_name(kind: SampleKind) -> &'static str {
+    match kind {
+        SampleKind::Raw => "raw",
+        SampleKind::Corrected => "corrected",
+    }
+}
+
+/// The sample kind named `name` (the inverse of [`kind_name`]).
+pub fn kind_from_name(name: &str) -> Option<SampleKind> {
+    [SampleKind::Raw, SampleKind::Corrected]
+        .into_iter()
+        .find(|k| kind_name(*k) == name)
 }
 
 /// Milliseconds from a batch's first sample to its sample `i` at `rate_hz` (0 = unknown
@@ -37,6 +52,14 @@ mod tests {
         assert!((p.accel[2] + 0.001).abs() < 1e-12);
         assert!((p.gyro[0] - 1.0).abs() < 1e-12);
         assert!((p.temp_c - 25.12).abs() < 1e-9);
+    }
+
+    #[test]
+    fn kind_names_round_trip() {
+        for k in [SampleKind::Raw, SampleKind::Corrected] {
+            assert_eq!(kind_from_name(kind_name(k)), Some(k));
+        }
+        assert_eq!(kind_from_name("Raw"), None);
     }
 
     #[test]

@@ -12,6 +12,7 @@ use borelink_proto::{ParamSet, RejectReason};
 use rusqlite::Connection;
 use tokio::sync::{mpsc, oneshot};
 
+pub mod calibrations;
 mod limits;
 mod losses;
 mod pending;
@@ -245,6 +246,23 @@ impl StoreHandle {
         let (tx, rx) = oneshot::channel();
         self.blocking_send(StoreMsg::Flush { reply: tx })?;
         rx.blocking_recv().map_err(|_| StoreError::Closed)?
+    }
+
+    /// Records a new calibration session with its first progress (committed before this
+    /// returns); the session id.
+    pub async fn new_calibration(
+        &self,
+        session: calibrations::NewSession,
+        progress: calibrations::SessionProgress,
+    ) -> Result<i64, StoreError> {
+        let (tx, rx) = oneshot::channel();
+        self.send(StoreMsg::NewCalibration {
+            session: Box::new(session),
+            progress: Box::new(progress),
+            reply: tx,
+        })
+        .await?;
+        rx.await.map_err(|_| StoreError::Closed)?
     }
 
     /// Records a signed parameter set and a pending push of it (committed before this

@@ -16,6 +16,11 @@
 //!   for pushed sets; `NULL` = none stated). Added without a schema version change: `CREATE
 //!   TABLE IF NOT EXISTS` adds it to an older database, and older gateways ignore it.
 //! - `meta`: the gateway's boot epoch (incremented at every start).
+//! - `calibrations` / `calibration_stations`: the calibration service's sessions (request,
+//!   state, warnings, log, failure, solver report and parameters, push, verification report)
+//!   and their captured stations (truth, mean, covariance, count, temperature, sample range,
+//!   re-captures), see `store::calibrations`. Added like `node_limits`, without a schema
+//!   version change: an older database gains them at open, older gateways ignore them.
 
 use rusqlite::Connection;
 
@@ -145,6 +150,59 @@ CREATE TABLE IF NOT EXISTS param_activations (
     version INTEGER NOT NULL,
     since_ms INTEGER NOT NULL,
     source TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS calibrations (
+    id INTEGER PRIMARY KEY,
+    node INTEGER NOT NULL,
+    sensor INTEGER NOT NULL,
+    triad TEXT NOT NULL CHECK (triad IN ('accel', 'gyro')),
+    plan_name TEXT NOT NULL,
+    plan_text TEXT NOT NULL,
+    rig TEXT NOT NULL,
+    push INTEGER NOT NULL,
+    verify INTEGER NOT NULL,
+    samples INTEGER,
+    settle_s REAL,
+    rate_hz REAL NOT NULL,
+    restore_output TEXT NOT NULL CHECK (restore_output IN ('raw', 'corrected')),
+    reference_json TEXT,
+    state TEXT NOT NULL,
+    stations_done INTEGER NOT NULL DEFAULT 0,
+    stations_total INTEGER NOT NULL DEFAULT 0,
+    warnings_json TEXT NOT NULL DEFAULT '[]',
+    log_json TEXT NOT NULL DEFAULT '[]',
+    failure_kind TEXT,
+    failure_message TEXT,
+    report_json TEXT,
+    params_json TEXT,
+    push_id INTEGER,
+    push_version INTEGER,
+    push_outcome TEXT,
+    push_reason TEXT,
+    verify_json TEXT,
+    created_ms INTEGER NOT NULL,
+    updated_ms INTEGER NOT NULL
+);
+CREATE INDEX IF NOT EXISTS calibrations_node ON calibrations (node, sensor, triad);
+CREATE TABLE IF NOT EXISTS calibration_stations (
+    id INTEGER PRIMARY KEY,
+    session INTEGER NOT NULL REFERENCES calibrations (id),
+    stage TEXT NOT NULL,
+    idx INTEGER NOT NULL,
+    label TEXT NOT NULL,
+    truth_x REAL NOT NULL, truth_y REAL NOT NULL, truth_z REAL NOT NULL,
+    mean_x REAL NOT NULL, mean_y REAL NOT NULL, mean_z REAL NOT NULL,
+    cov_json TEXT,
+    n INTEGER NOT NULL,
+    temp_c REAL,
+    boot_epoch INTEGER NOT NULL,
+    first_seq INTEGER NOT NULL,
+    last_seq INTEGER NOT NULL,
+    recaptures INTEGER NOT NULL,
+    recaptures_json TEXT NOT NULL,
+    ignored INTEGER NOT NULL,
+    captured_ms INTEGER NOT NULL,
+    UNIQUE (session, stage, idx)
 );
 "#;
 

@@ -18,6 +18,7 @@ use borelink_proto::{NodeId, NodeStatus, ParamAck, ParamSet, SampleBatch, Triad}
 use rusqlite::Connection;
 use tokio::sync::{mpsc, oneshot};
 
+use super::calibrations::{CalibrationWrite, NewSession, SessionProgress};
 use super::{PushRecordState, StoreCounters, StoreError};
 
 mod ingest;
@@ -61,6 +62,14 @@ pub enum StoreMsg {
     },
     /// An acknowledgement a node sent (applied or rejected).
     Ack { ack: ParamAck, at_ms: i64 },
+    /// Calibration service: record a new session; replies with its id (committed first).
+    NewCalibration {
+        session: Box<NewSession>,
+        progress: Box<SessionProgress>,
+        reply: oneshot::Sender<Result<i64, StoreError>>,
+    },
+    /// Calibration service: a session's progress or a captured station.
+    Calibration(Box<CalibrationWrite>),
     /// Commit everything received so far, then reply.
     Flush {
         reply: oneshot::Sender<Result<(), StoreError>>,
@@ -244,6 +253,23 @@ impl Writer {
                     }
                 }
             }
+            StoreMsg::NewCalibration {
+                session,
+                progress,
+                reply,
+            } => {
+                self.begin()?;
+                match super::calibrations::insert_session(&self.conn, &session, &progress) {
+                    Ok(id) => {
+                        let r = self.commit().map(|()| id);
+                        let _ = reply.send(r);
+                    }
+                    Err(e) => {
+                        self.rollback();
+                        let _ = reply.send(Err(e));
+                    }
+                }
+            }
             other => {
                 self.begin()?;
                 self.in_savepoint(|w| w.handle_record(other))?;
@@ -287,9 +313,11 @@ impl Writer {
                 at_ms,
             } => self.update_push(push_id, &state, attempts, at_ms)?,
             StoreMsg::Ack { ack, at_ms } => self.insert_ack(&ack, at_ms)?,
+            StoreMsg::Calibration(w) => super::calibrations::write(&self.conn, &w)?,
             StoreMsg::Samples { .. }
             | StoreMsg::Flush { .. }
             | StoreMsg::NewPush { .. }
+            | StoreMsg::NewCalibration { .. }
             | StoreMsg::Close => {}
         }
         Ok(())

@@ -6,7 +6,7 @@ use std::ops::Range;
 use std::sync::atomic::Ordering;
 
 use borelink_net::LossReason;
-use borelink_proto::{NodeId, SampleBatch, SampleKind, Triad};
+use borelink_proto::{NodeId, SampleBatch, Triad};
 use rusqlite::params;
 
 use super::nodes::UPSERT_NODE_SEEN;
@@ -24,10 +24,7 @@ impl Writer {
         batch: &SampleBatch,
         received_ms: i64,
     ) -> Result<(), StoreError> {
-        let kind = match batch.kind {
-            SampleKind::Raw => "raw",
-            SampleKind::Corrected => "corrected",
-        };
+        let kind = crate::units::kind_name(batch.kind);
         let n = batch.samples.0.len();
         let mut stored = 0u64;
         {
