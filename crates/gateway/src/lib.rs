@@ -5,6 +5,7 @@
 
 pub mod accept;
 pub mod api;
+pub mod calibration;
 pub mod config;
 pub mod metrics;
 pub mod pushes;
