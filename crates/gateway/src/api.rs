@@ -19,12 +19,16 @@ use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
-use borelink_api::{route, ErrorBody, NodeInfo, NodeList, PushAccepted, PushInfo, RateCheck};
+use borelink_api::{route, ErrorBody, NodeInfo, NodeList, PushInfo, RateCheck};
 use borelink_keys::SigningKey;
-use borelink_proto::{NodeId, ParamBody, ParamSet, RejectReason, MAX_SENSORS_PER_NODE};
+use borelink_proto::{NodeId, ParamSet, RejectReason};
 use tokio::sync::mpsc;
 
 pub use borelink_api::{PushRequest, DEFAULT_REF_TEMP_C, PARAM_FILE_FORMAT};
+
+pub mod push;
+
+pub use push::{PushFailure, Pusher};
 
 use crate::metrics::{self, RuntimeMetrics};
 use crate::store::{unix_ms, StoreError, StoreHandle, StoreReader};
@@ -43,14 +47,11 @@ pub struct ApiState {
 }
 
 struct Inner {
-    reader: Mutex<StoreReader>,
+    reader: Arc<Mutex<StoreReader>>,
     store: StoreHandle,
-    key: SigningKey,
-    pushes: mpsc::Sender<PushCommand>,
+    pusher: Arc<Pusher>,
     metrics: Arc<RuntimeMetrics>,
     expected_rate_hz: Option<u16>,
-    /// Serialises version assignment so two concurrent pushes cannot pick the same version.
-    push_lock: tokio::sync::Mutex<()>,
 }
 
 impl ApiState {
@@ -62,18 +63,22 @@ impl ApiState {
         metrics: Arc<RuntimeMetrics>,
         expected_rate_hz: Option<u16>,
     ) -> Result<ApiState, StoreError> {
-        let reader = StoreReader::open(db_path)?;
+        let reader = Arc::new(Mutex::new(StoreReader::open(db_path)?));
+        let pusher = Arc::new(Pusher::new(reader.clone(), store.clone(), key, pushes));
         Ok(ApiState {
             inner: Arc::new(Inner {
-                reader: Mutex::new(reader),
+                reader,
                 store,
-                key,
-                pushes,
+                pusher,
                 metrics,
                 expected_rate_hz,
-                push_lock: tokio::sync::Mutex::new(()),
             }),
         })
+    }
+
+    /// The signed-push path (shared with the calibration service).
+    pub fn pusher(&self) -> Arc<Pusher> {
+        self.inner.pusher.clone()
     }
 
     /// Runs `f` with the read connection on the blocking pool.
@@ -81,15 +86,23 @@ impl ApiState {
         &self,
         f: impl FnOnce(&StoreReader) -> Result<T, StoreError> + Send + 'static,
     ) -> Result<T, ApiError> {
-        let inner = self.inner.clone();
-        tokio::task::spawn_blocking(move || {
-            let reader = inner.reader.lock().unwrap_or_else(|p| p.into_inner());
-            f(&reader)
-        })
-        .await
-        .map_err(|e| ApiError::internal(format!("query task: {e}")))?
-        .map_err(|e| ApiError::internal(e.to_string()))
+        blocking_read(&self.inner.reader, f).await
     }
+}
+
+/// Runs `f` with `reader` on the blocking pool.
+async fn blocking_read<T: Send + 'static>(
+    reader: &Arc<Mutex<StoreReader>>,
+    f: impl FnOnce(&StoreReader) -> Result<T, StoreError> + Send + 'static,
+) -> Result<T, ApiError> {
+    let reader = reader.clone();
+    tokio::task::spawn_blocking(move || {
+        let reader = reader.lock().unwrap_or_else(|p| p.into_inner());
+        f(&reader)
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("query task: {e}")))?
+    .map_err(|e| ApiError::internal(e.to_string()))
 }
 
 /// An error answer: status code + [`ErrorBody`] (`{"error": message}`, and `"reason"` when
@@ -122,6 +135,14 @@ impl ApiError {
                 details: Vec::new(),
             },
         }
+    }
+    /// The answer's message.
+    pub fn message(&self) -> &str {
+        &self.body.error
+    }
+    /// The answer's status code.
+    pub fn status(&self) -> StatusCode {
+        self.status
     }
     fn bad_request(message: impl Into<String>) -> Self {
         Self::new(StatusCode::BAD_REQUEST, message)
@@ -229,36 +250,6 @@ async fn get_metrics(State(st): State<ApiState>) -> Result<Response, ApiError> {
         .into_response())
 }
 
-/// Narrows to f32 (the wire type) and checks every value stays finite.
-fn finite_f32(name: &str, v: f64) -> Result<f32, ApiError> {
-    let x = v as f32;
-    if x.is_finite() {
-        Ok(x)
-    } else {
-        Err(ApiError::bad_request(format!(
-            "{name} is not a finite 32-bit value: {v}"
-        )))
-    }
-}
-
-fn mat(name: &str, m: &[[f64; 3]; 3]) -> Result<[[f32; 3]; 3], ApiError> {
-    let mut out = [[0f32; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            out[i][j] = finite_f32(&format!("{name}[{i}][{j}]"), m[i][j])?;
-        }
-    }
-    Ok(out)
-}
-
-fn vec3(name: &str, v: &[f64; 3]) -> Result<[f32; 3], ApiError> {
-    let mut out = [0f32; 3];
-    for i in 0..3 {
-        out[i] = finite_f32(&format!("{name}[{i}]"), v[i])?;
-    }
-    Ok(out)
-}
-
 async fn post_params(
     State(st): State<ApiState>,
     Path(id): Path<String>,
@@ -267,123 +258,11 @@ async fn post_params(
     let target = parse_node_id(&id)?;
     let req: PushRequest = serde_json::from_slice(&body)
         .map_err(|e| ApiError::bad_request(format!("bad request body: {e}")))?;
-    if let Some(f) = req.format.as_deref().filter(|f| *f != PARAM_FILE_FORMAT) {
-        return Err(ApiError::bad_request(format!(
-            "unsupported format {f:?} (expected {PARAM_FILE_FORMAT:?})"
-        )));
+    match st.inner.pusher.push(target, &req).await {
+        Ok(answer) => Ok((StatusCode::ACCEPTED, Json(answer)).into_response()),
+        Err(PushFailure::Refused(refused)) => Ok(refused.into_response()),
+        Err(PushFailure::Api(e)) => Err(e),
     }
-    let triad = req.triad().ok_or_else(|| {
-        ApiError::bad_request(format!(
-            "bad triad {:?}: expected \"accel\" or \"gyro\"",
-            req.triad
-        ))
-    })?;
-    if usize::from(req.sensor) >= MAX_SENSORS_PER_NODE {
-        return Err(ApiError::bad_request(format!(
-            "bad sensor {}: a node has at most {MAX_SENSORS_PER_NODE} sensors (0..={})",
-            req.sensor,
-            MAX_SENSORS_PER_NODE - 1
-        )));
-    }
-    let m = mat("m", &req.m)?;
-    let b = vec3("b", &req.b)?;
-    let m_per_c = mat("m_per_c", &req.m_per_c)?;
-    let b_per_c = vec3("b_per_c", &req.b_per_c)?;
-    let ref_temp_c = finite_f32("ref_temp_c", req.ref_temp_c)?;
-
-    let _guard = st.inner.push_lock.lock().await;
-    let sensor = req.sensor;
-    let triad_name = triad.as_str();
-    let now = unix_ms();
-    let (node, sensors, max_known) = st
-        .read(move |r| {
-            Ok((
-                r.node(target, now)?,
-                r.reported_sensors(target)?,
-                r.max_param_version(target, sensor, triad_name)?,
-            ))
-        })
-        .await?;
-    if node.is_none() {
-        return Err(ApiError::not_found(format!(
-            "unknown node {target}: never heard by this gateway"
-        )));
-    }
-    if let Some(list) = sensors {
-        if !list.contains(&sensor) {
-            return Err(ApiError::bad_request(format!(
-                "node {target} reports no sensor {sensor} (it has {list:?})"
-            )));
-        }
-    }
-    let version = match req.version {
-        Some(v) if v <= max_known => {
-            return Err(ApiError::new(
-                StatusCode::CONFLICT,
-                format!("version {v} is not above the highest known version {max_known} for node {target} sensor {sensor} {triad_name}"),
-            ))
-        }
-        Some(v) => v,
-        None => max_known
-            .checked_add(1)
-            .ok_or_else(|| ApiError::new(StatusCode::CONFLICT, "version space exhausted"))?,
-    };
-    let body = ParamBody {
-        target,
-        sensor,
-        triad,
-        version,
-        m,
-        b,
-        m_per_c,
-        b_per_c,
-        ref_temp_c,
-        key_id: [0; 8],
-    };
-    let checked = body.clone();
-    if let Some(refused) = st.read(move |r| crate::accept::check(r, &checked)).await? {
-        return Ok(refused.into_response());
-    }
-    let set = borelink_keys::sign(&st.inner.key, body);
-    let push_id = st
-        .inner
-        .store
-        .new_push(set.clone())
-        .await
-        .map_err(|e| match e {
-            StoreError::VersionExists { .. } => ApiError::new(StatusCode::CONFLICT, e.to_string()),
-            other => ApiError::internal(other.to_string()),
-        })?;
-    if st
-        .inner
-        .pushes
-        .send(PushCommand { push_id, set })
-        .await
-        .is_err()
-    {
-        return Err(ApiError::new(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "the gateway is shutting down",
-        ));
-    }
-    tracing::info!(
-        push_id,
-        node = target,
-        sensor,
-        triad = triad_name,
-        version,
-        "parameter push started"
-    );
-    let answer = PushAccepted {
-        push_id,
-        node: target,
-        sensor,
-        triad,
-        version,
-        key_id: borelink_keys::hex(&borelink_keys::key_id(&st.inner.key.verifying_key())),
-        state: "pending".into(),
-    };
-    Ok((StatusCode::ACCEPTED, Json(answer)).into_response())
 }
 
 #[cfg(test)]

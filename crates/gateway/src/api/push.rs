@@ -1,0 +1,230 @@
+//! The one signed-push path, shared by `POST /api/v1/nodes/{id}/params` and the calibration
+//! service's push step: check the request, allocate the version, refuse by content what the
+//! target node would refuse (`crate::accept`), sign, store the set and its pending push, and
+//! hand it to the runtime. Nothing is signed or stored when any check fails.
+
+use std::sync::{Arc, Mutex};
+
+use axum::http::StatusCode;
+use borelink_api::{PushAccepted, PushRequest, PARAM_FILE_FORMAT};
+use borelink_keys::SigningKey;
+use borelink_proto::{NodeId, ParamBody, MAX_SENSORS_PER_NODE};
+use tokio::sync::mpsc;
+
+use super::{blocking_read, ApiError, PushCommand};
+use crate::accept::Refused;
+use crate::store::{unix_ms, StoreError, StoreHandle, StoreReader};
+
+/// Why a push was not started.
+#[derive(Debug)]
+pub enum PushFailure {
+    /// The request cannot be pushed as asked (bad values, unknown node, version conflict,
+    /// shutting down...).
+    Api(ApiError),
+    /// The target node would refuse it by content; nothing was signed.
+    Refused(Refused),
+}
+
+impl From<ApiError> for PushFailure {
+    fn from(e: ApiError) -> Self {
+        PushFailure::Api(e)
+    }
+}
+
+impl PushFailure {
+    /// What went wrong, for people.
+    pub fn message(&self) -> &str {
+        match self {
+            PushFailure::Api(e) => e.message(),
+            PushFailure::Refused(r) => &r.message,
+        }
+    }
+}
+
+/// Signs and starts pushes (see the module doc). One per gateway, shared.
+pub struct Pusher {
+    reader: Arc<Mutex<StoreReader>>,
+    store: StoreHandle,
+    key: SigningKey,
+    pushes: mpsc::Sender<PushCommand>,
+    /// Serialises version assignment so two concurrent pushes cannot pick the same version.
+    lock: tokio::sync::Mutex<()>,
+}
+
+/// Narrows to f32 (the wire type) and checks every value stays finite.
+fn finite_f32(name: &str, v: f64) -> Result<f32, ApiError> {
+    let x = v as f32;
+    if x.is_finite() {
+        Ok(x)
+    } else {
+        Err(ApiError::bad_request(format!(
+            "{name} is not a finite 32-bit value: {v}"
+        )))
+    }
+}
+
+fn mat(name: &str, m: &[[f64; 3]; 3]) -> Result<[[f32; 3]; 3], ApiError> {
+    let mut out = [[0f32; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            out[i][j] = finite_f32(&format!("{name}[{i}][{j}]"), m[i][j])?;
+        }
+    }
+    Ok(out)
+}
+
+fn vec3(name: &str, v: &[f64; 3]) -> Result<[f32; 3], ApiError> {
+    let mut out = [0f32; 3];
+    for i in 0..3 {
+        out[i] = finite_f32(&format!("{name}[{i}]"), v[i])?;
+    }
+    Ok(out)
+}
+
+impl Pusher {
+    pub(super) fn new(
+        reader: Arc<Mutex<StoreReader>>,
+        store: StoreHandle,
+        key: SigningKey,
+        pushes: mpsc::Sender<PushCommand>,
+    ) -> Pusher {
+        Pusher {
+            reader,
+            store,
+            key,
+            pushes,
+            lock: tokio::sync::Mutex::new(()),
+        }
+    }
+
+    /// Checks, versions, signs, stores and starts the push of `req` to `target`.
+    pub async fn push(
+        &self,
+        target: NodeId,
+        req: &PushRequest,
+    ) -> Result<PushAccepted, PushFailure> {
+        if let Some(f) = req.format.as_deref().filter(|f| *f != PARAM_FILE_FORMAT) {
+            return Err(ApiError::bad_request(format!(
+                "unsupported format {f:?} (expected {PARAM_FILE_FORMAT:?})"
+            ))
+            .into());
+        }
+        let triad = req.triad().ok_or_else(|| {
+            ApiError::bad_request(format!(
+                "bad triad {:?}: expected \"accel\" or \"gyro\"",
+                req.triad
+            ))
+        })?;
+        if usize::from(req.sensor) >= MAX_SENSORS_PER_NODE {
+            return Err(ApiError::bad_request(format!(
+                "bad sensor {}: a node has at most {MAX_SENSORS_PER_NODE} sensors (0..={})",
+                req.sensor,
+                MAX_SENSORS_PER_NODE - 1
+            ))
+            .into());
+        }
+        let m = mat("m", &req.m)?;
+        let b = vec3("b", &req.b)?;
+        let m_per_c = mat("m_per_c", &req.m_per_c)?;
+        let b_per_c = vec3("b_per_c", &req.b_per_c)?;
+        let ref_temp_c = finite_f32("ref_temp_c", req.ref_temp_c)?;
+
+        let _guard = self.lock.lock().await;
+        let sensor = req.sensor;
+        let triad_name = triad.as_str();
+        let now = unix_ms();
+        let (node, sensors, max_known) = blocking_read(&self.reader, move |r| {
+            Ok((
+                r.node(target, now)?,
+                r.reported_sensors(target)?,
+                r.max_param_version(target, sensor, triad_name)?,
+            ))
+        })
+        .await?;
+        if node.is_none() {
+            return Err(ApiError::not_found(format!(
+                "unknown node {target}: never heard by this gateway"
+            ))
+            .into());
+        }
+        if let Some(list) = sensors {
+            if !list.contains(&sensor) {
+                return Err(ApiError::bad_request(format!(
+                    "node {target} reports no sensor {sensor} (it has {list:?})"
+                ))
+                .into());
+            }
+        }
+        let version = match req.version {
+            Some(v) if v <= max_known => {
+                return Err(ApiError::new(
+                    StatusCode::CONFLICT,
+                    format!("version {v} is not above the highest known version {max_known} for node {target} sensor {sensor} {triad_name}"),
+                )
+                .into())
+            }
+            Some(v) => v,
+            None => max_known
+                .checked_add(1)
+                .ok_or_else(|| ApiError::new(StatusCode::CONFLICT, "version space exhausted"))?,
+        };
+        let body = ParamBody {
+            target,
+            sensor,
+            triad,
+            version,
+            m,
+            b,
+            m_per_c,
+            b_per_c,
+            ref_temp_c,
+            key_id: [0; 8],
+        };
+        let checked = body.clone();
+        if let Some(refused) =
+            blocking_read(&self.reader, move |r| crate::accept::check(r, &checked)).await?
+        {
+            return Err(PushFailure::Refused(refused));
+        }
+        let set = borelink_keys::sign(&self.key, body);
+        let push_id = self
+            .store
+            .new_push(set.clone())
+            .await
+            .map_err(|e| match e {
+                StoreError::VersionExists { .. } => {
+                    ApiError::new(StatusCode::CONFLICT, e.to_string())
+                }
+                other => ApiError::internal(other.to_string()),
+            })?;
+        if self
+            .pushes
+            .send(PushCommand { push_id, set })
+            .await
+            .is_err()
+        {
+            return Err(ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "the gateway is shutting down",
+            )
+            .into());
+        }
+        tracing::info!(
+            push_id,
+            node = target,
+            sensor,
+            triad = triad_name,
+            version,
+            "parameter push started"
+        );
+        Ok(PushAccepted {
+            push_id,
+            node: target,
+            sensor,
+            triad,
+            version,
+            key_id: borelink_keys::hex(&borelink_keys::key_id(&self.key.verifying_key())),
+            state: "pending".into(),
+        })
+    }
+}
