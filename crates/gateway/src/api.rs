@@ -10,6 +10,7 @@
 //! - `POST /api/v1/nodes/{id}/params`   sign and push a parameter set -> 202 `{push_id, ...}`
 //! - `GET  /api/v1/pushes/{id}`         where a push stands
 //! - `GET  /metrics`                    Prometheus text format
+//! - `/api/v1/calibrations...`          the calibration service ([`calibration`])
 
 use std::sync::{Arc, Mutex};
 
@@ -26,6 +27,7 @@ use tokio::sync::mpsc;
 
 pub use borelink_api::{PushRequest, DEFAULT_REF_TEMP_C, PARAM_FILE_FORMAT};
 
+pub mod calibration;
 pub mod push;
 
 pub use push::{PushFailure, Pusher};
@@ -44,6 +46,8 @@ pub struct PushCommand {
 #[derive(Clone)]
 pub struct ApiState {
     inner: Arc<Inner>,
+    /// The calibration service (its routes answer 503 without one).
+    calibration: Option<crate::calibration::CalibrationHandle>,
 }
 
 struct Inner {
@@ -73,7 +77,14 @@ impl ApiState {
                 metrics,
                 expected_rate_hz,
             }),
+            calibration: None,
         })
+    }
+
+    /// The state with the calibration service's handle (its routes answer from then on).
+    pub fn with_calibration(mut self, handle: crate::calibration::CalibrationHandle) -> Self {
+        self.calibration = Some(handle);
+        self
     }
 
     /// The signed-push path (shared with the calibration service).
@@ -169,6 +180,14 @@ pub fn router(state: ApiState) -> Router {
         .route(route::NODE_PARAMS, post(post_params))
         .route(route::PUSH, get(get_push))
         .route(route::METRICS, get(get_metrics))
+        .route(
+            route::CALIBRATIONS,
+            get(calibration::list).post(calibration::create),
+        )
+        .route(route::CALIBRATION, get(calibration::get))
+        .route(route::CALIBRATION_CONFIRM, post(calibration::confirm))
+        .route(route::CALIBRATION_CANCEL, post(calibration::cancel))
+        .route(route::CALIBRATION_RESULT, get(calibration::result))
         .fallback(|| async { ApiError::not_found("no such endpoint") })
         .method_not_allowed_fallback(|| async {
             ApiError::new(

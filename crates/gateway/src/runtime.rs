@@ -16,6 +16,7 @@ use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
 
 use crate::api::{self, ApiState, PushCommand};
+use crate::calibration::{self, samples::SampleTap};
 use crate::config::GatewayFileConfig;
 use crate::metrics::RuntimeMetrics;
 use crate::pushes::{plan_resume, PushTable, Update};
@@ -149,6 +150,8 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         config.expect.sample_rate_hz,
     )?;
     let (stop, stop_rx) = watch::channel(false);
+    let (state, calibration_tap, calibration_task) =
+        start_calibration(&store, state, stop_rx.clone())?;
     let mut http_stop = stop_rx.clone();
     let http = tokio::spawn(async move {
         axum::serve(listener, api::router(state))
@@ -165,6 +168,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         pushes: PushTable::default(),
         expected_rate_hz: config.expect.sample_rate_hz,
         warned_rate: std::collections::HashSet::new(),
+        calibration: calibration_tap,
     };
     for r in plan.resume {
         let now = driver.net.now();
@@ -181,7 +185,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
     let task = tokio::spawn(run(
         driver,
         store,
-        http,
+        (http, calibration_task),
         push_rx,
         (stop.clone(), stop_rx),
         boot_epoch,
@@ -197,10 +201,29 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
 
 type HttpTask = JoinHandle<std::io::Result<()>>;
 
+/// Calibration service: the service task (resuming unfinished sessions), the driver's sample
+/// tap, and the API state with the service's handle.
+fn start_calibration(
+    store: &Store,
+    state: ApiState,
+    stop_rx: watch::Receiver<bool>,
+) -> Result<(ApiState, SampleTap, JoinHandle<()>), GatewayError> {
+    let (tap, tap_rx) = calibration::samples::tap(calibration::samples::TAP_CAPACITY);
+    let (handle, task) = calibration::start(
+        calibration::ServiceConfig::default(),
+        store.path().to_path_buf(),
+        store.handle(),
+        state.pusher(),
+        tap_rx,
+        stop_rx,
+    )?;
+    Ok((state.with_calibration(handle), tap, task))
+}
+
 async fn run(
     mut driver: Driver,
     store: Store,
-    http: HttpTask,
+    (http, calibration): (HttpTask, JoinHandle<()>),
     push_rx: mpsc::Receiver<PushCommand>,
     (stop, stop_rx): (watch::Sender<bool>, watch::Receiver<bool>),
     boot_epoch: u32,
@@ -212,6 +235,10 @@ async fn run(
         Ok(r) => r.map_err(GatewayError::Http),
         Err(e) => Err(GatewayError::Task(e.to_string())),
     };
+    // The calibration service writes its last progress before the store is flushed.
+    let calibration_result = calibration
+        .await
+        .map_err(|e| GatewayError::Task(e.to_string()));
     let flushed = driver.store.flush().await;
     let summary = RunSummary {
         boot_epoch,
@@ -226,6 +253,7 @@ async fn run(
         .map_err(|e| GatewayError::Task(e.to_string()))?;
     loop_result?;
     http_result?;
+    calibration_result?;
     flushed?;
     closed?;
     tracing::info!(?summary, "gateway stopped; store flushed");
@@ -240,6 +268,8 @@ struct Driver {
     pushes: PushTable,
     expected_rate_hz: Option<u16>,
     warned_rate: std::collections::HashSet<u16>,
+    /// Delivered batches for the calibration service's sessions.
+    calibration: SampleTap,
 }
 
 impl Driver {
@@ -313,6 +343,7 @@ impl Driver {
             let msg = match ev {
                 GatewayEvent::Delivered(batch) => {
                     self.check_rate(batch.origin, batch.rate_hz);
+                    self.calibration.offer(&batch);
                     StoreMsg::Samples {
                         batch,
                         received_ms: at_ms,

@@ -94,11 +94,23 @@ pub struct StoredStation {
 #[derive(Debug)]
 pub enum CalibrationWrite {
     /// The session's progress changed.
-    Progress { id: i64, progress: SessionProgress },
+    Progress {
+        id: i64,
+        progress: Box<SessionProgress>,
+    },
+    /// A session that cannot be run (not even read back) is failed: only its state and
+    /// failure are written.
+    Fail {
+        id: i64,
+        /// `borelink_api::calibration::failure` name.
+        kind: String,
+        message: String,
+        at_ms: i64,
+    },
     /// A station was captured (a re-written station replaces the stored one).
     Station {
         session: i64,
-        station: StoredStation,
+        station: Box<StoredStation>,
         at_ms: i64,
     },
 }
@@ -246,6 +258,25 @@ pub(super) fn write(conn: &Connection, w: &CalibrationWrite) -> Result<(), Store
             station,
             at_ms,
         } => insert_station(conn, *session, station, *at_ms),
+        CalibrationWrite::Fail {
+            id,
+            kind,
+            message,
+            at_ms,
+        } => {
+            conn.prepare_cached(
+                "UPDATE calibrations SET state = ?2, failure_kind = ?3, failure_message = ?4, \
+                 updated_ms = ?5 WHERE id = ?1",
+            )?
+            .execute(params![
+                id,
+                borelink_api::calibration::state::FAILED,
+                kind,
+                message,
+                at_ms
+            ])?;
+            Ok(())
+        }
     }
 }
 
@@ -610,7 +641,7 @@ mod tests {
         for s in &stations {
             h.send(StoreMsg::Calibration(Box::new(CalibrationWrite::Station {
                 session: id,
-                station: s.clone(),
+                station: Box::new(s.clone()),
                 at_ms: 2_000,
             })))
             .await
@@ -638,7 +669,7 @@ mod tests {
         h.send(StoreMsg::Calibration(Box::new(
             CalibrationWrite::Progress {
                 id,
-                progress: progress.clone(),
+                progress: Box::new(progress.clone()),
             },
         )))
         .await
