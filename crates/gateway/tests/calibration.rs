@@ -512,3 +512,59 @@ async fn a_gateway_restart_mid_session_resumes_it_without_capturing_again() {
     gw.shutdown().await.unwrap();
     lab.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_that_cannot_be_resumed_is_failed_with_the_reason() {
+    use borelink_gateway::store::calibrations::{NewSession, SessionProgress};
+    use borelink_gateway::store::{Store, WriterConfig};
+    let dir = temp_dir("cal-unresumable");
+    let (config, _key) = gateway_config(&dir, free_udp_port(), "");
+    let id = {
+        let store = Store::open(&config.db, WriterConfig::default()).unwrap();
+        let session = NewSession {
+            node: 1,
+            sensor: 0,
+            triad: borelink_proto::Triad::Accel,
+            plan_name: "gone.toml".into(),
+            plan_text: "this is no longer a plan".into(),
+            rig: "prompt".into(),
+            push: false,
+            verify: false,
+            samples: None,
+            settle_s: None,
+            rate_hz: 100.0,
+            restore_output: borelink_proto::SampleKind::Raw,
+            reference: None,
+            created_ms: 1,
+        };
+        let progress = SessionProgress {
+            state: "capturing".into(),
+            ..SessionProgress::default()
+        };
+        let id = store
+            .handle()
+            .new_calibration(session, progress)
+            .await
+            .unwrap();
+        tokio::task::spawn_blocking(move || store.close())
+            .await
+            .unwrap()
+            .unwrap();
+        id
+    };
+    let gw = borelink_gateway::start(&config).await.unwrap();
+    let v = wait_json(
+        gw.http_addr(),
+        &format!("/api/v1/calibrations/{id}"),
+        "the session failed",
+        |v| v["state"] == "failed",
+    )
+    .await;
+    assert_eq!(v["failure"]["kind"], "plan_refused", "{v}");
+    let msg = v["failure"]["message"].as_str().unwrap();
+    assert!(
+        msg.contains("cannot resume") && msg.contains("gone.toml"),
+        "{msg}"
+    );
+    gw.shutdown().await.unwrap();
+}

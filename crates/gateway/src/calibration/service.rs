@@ -254,10 +254,7 @@ impl Session {
     }
 
     fn finished(&self) -> bool {
-        matches!(
-            self.machine.state(),
-            State::Done | State::Failed | State::Cancelled
-        )
+        self.machine.state().is_finished()
     }
 
     /// Whether the session waits for the outcome of a started push.
@@ -889,14 +886,14 @@ impl Service {
                     verify_corrected: Vec::new(),
                 };
                 for st in stations {
-                    let list = match st.stage.as_str() {
-                        s if s == Stage::Calibrate.as_str() => &mut resume.calibrate,
-                        s if s == Stage::VerifyRaw.as_str() => &mut resume.verify_raw,
-                        s if s == Stage::VerifyCorrected.as_str() => &mut resume.verify_corrected,
-                        other => {
+                    let list = match Stage::from_name(&st.stage) {
+                        Some(Stage::Calibrate) => &mut resume.calibrate,
+                        Some(Stage::VerifyRaw) => &mut resume.verify_raw,
+                        Some(Stage::VerifyCorrected) => &mut resume.verify_corrected,
+                        None => {
                             return Err(fail(
                                 failure::CAPTURE_FAILED,
-                                format!("a stored station has an unknown stage {other:?}"),
+                                format!("a stored station has an unknown stage {:?}", st.stage),
                             ))
                         }
                     };

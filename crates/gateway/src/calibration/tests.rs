@@ -243,3 +243,69 @@ async fn the_tap_forwards_only_wanted_batches_and_counts_what_does_not_fit() {
     rx.set_wanted([]);
     assert!(!tx.wants(4, 1));
 }
+
+#[test]
+fn the_machines_names_are_the_api_contracts() {
+    use borelink_api::calibration::{failure, stage, state};
+    use borelink_capture::{FailureKind, SampleKind, Stage, State};
+    let s = Stage::Calibrate;
+    let states = [
+        (
+            State::AwaitingRig { stage: s, index: 0 },
+            state::AWAITING_RIG,
+        ),
+        (State::Capturing { stage: s, index: 0 }, state::CAPTURING),
+        (State::Pushing, state::PUSHING),
+        (
+            State::SwitchingOutput {
+                to: SampleKind::Corrected,
+            },
+            state::SWITCHING_OUTPUT,
+        ),
+        (State::Done, state::DONE),
+        (State::Failed, state::FAILED),
+        (State::Cancelled, state::CANCELLED),
+    ];
+    for (st, name) in states {
+        assert_eq!(st.as_str(), name);
+        assert_eq!(st.is_finished(), super::is_finished(name), "{name}");
+    }
+    let stages = [
+        (Stage::Calibrate, stage::CALIBRATE),
+        (Stage::VerifyRaw, stage::VERIFY_RAW),
+        (Stage::VerifyCorrected, stage::VERIFY_CORRECTED),
+    ];
+    for (st, name) in stages {
+        assert_eq!(st.as_str(), name);
+    }
+    let kinds = [
+        (FailureKind::CaptureFailed, failure::CAPTURE_FAILED),
+        (FailureKind::SolveRefused, failure::SOLVE_REFUSED),
+        (FailureKind::PushRejected, failure::PUSH_REJECTED),
+        (FailureKind::PushFailed, failure::PUSH_FAILED),
+        (FailureKind::VerifyFailed, failure::VERIFY_FAILED),
+    ];
+    for (k, name) in kinds {
+        assert_eq!(k.as_str(), name);
+    }
+}
+
+#[test]
+fn station_phases_have_the_api_names() {
+    use borelink_api::calibration::phase;
+    use borelink_capture::Phase;
+    assert_eq!(
+        super::phase_name(true, Phase::Collecting),
+        phase::AWAITING_RIG
+    );
+    assert_eq!(super::phase_name(false, Phase::Idle), phase::AWAITING_RIG);
+    assert_eq!(super::phase_name(false, Phase::Settling), phase::SETTLING);
+    assert_eq!(
+        super::phase_name(false, Phase::WaitingForStillness),
+        phase::WAITING_FOR_STILLNESS
+    );
+    assert_eq!(
+        super::phase_name(false, Phase::Collecting),
+        phase::COLLECTING
+    );
+}

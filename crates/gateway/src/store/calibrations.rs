@@ -704,4 +704,68 @@ mod tests {
             .unwrap()
             .unwrap();
     }
+
+    #[tokio::test]
+    async fn reference_is_the_latest_done_verified_session_of_another_sensor() {
+        let path = crate::store::tests::temp_db("calibration-reference");
+        let store = Store::open(&path, WriterConfig::default()).unwrap();
+        let h = store.handle();
+        let report = |label: &str| VerifyReport {
+            triad: Triad::Accel,
+            error_before: 0.1,
+            error_after: 0.001,
+            noise_floor: 0.001,
+            unit: "m/s^2".into(),
+            per_axis: Vec::new(),
+            stations: vec![VerifyStation {
+                label: label.into(),
+                truth: [0.0, 0.0, 9.8],
+                raw_mean: [0.0; 3],
+                corrected_mean: [0.0; 3],
+                corrected_std_error: [0.0; 3],
+            }],
+            params_version: 1,
+            agreement: None,
+        };
+        // Sensor 0: an older and a newer done+verified session, and a failed one.
+        for (label, state) in [("old", "done"), ("new", "done"), ("failed", "failed")] {
+            let mut s = session();
+            s.sensor = 0;
+            let progress = SessionProgress {
+                state: state.into(),
+                verify: Some(report(label)),
+                ..SessionProgress::default()
+            };
+            h.new_calibration(s, progress).await.unwrap();
+        }
+        h.send(StoreMsg::Samples {
+            batch: crate::store::tests::batch(3, 1, 1, 0, 2),
+            received_ms: 1,
+        })
+        .await
+        .unwrap();
+        h.flush().await.unwrap();
+        let r = store.reader().unwrap();
+        let (sensor, stations) = r
+            .calibration_reference(3, 1, Triad::Accel, "done")
+            .unwrap()
+            .unwrap();
+        assert_eq!((sensor, stations[0].label.as_str()), (0, "new"));
+        // Not its own sensor, not another triad.
+        assert_eq!(
+            r.calibration_reference(3, 0, Triad::Accel, "done").unwrap(),
+            None
+        );
+        assert_eq!(
+            r.calibration_reference(3, 1, Triad::Gyro, "done").unwrap(),
+            None
+        );
+        assert_eq!(r.last_sample_kind(3, 1).unwrap(), Some(SampleKind::Raw));
+        assert_eq!(r.last_sample_kind(3, 0).unwrap(), None);
+        drop(r);
+        tokio::task::spawn_blocking(move || store.close())
+            .await
+            .unwrap()
+            .unwrap();
+    }
 }
