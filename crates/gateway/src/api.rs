@@ -9,6 +9,8 @@
 //! - `GET  /api/v1/nodes/{id}`          one node
 //! - `POST /api/v1/nodes/{id}/params`   sign and push a parameter set -> 202 `{push_id, ...}`
 //! - `GET  /api/v1/pushes/{id}`         where a push stands
+//! - `POST /api/v1/nodes/{id}/output`   sign and send a `SetOutput` command -> 202 `CommandInfo`
+//! - `GET  /api/v1/commands/{id}`       where a command stands
 //! - `GET  /metrics`                    Prometheus text format
 //! - `/api/v1/calibrations...`          the calibration service ([`calibration`])
 
@@ -20,9 +22,11 @@ use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
-use borelink_api::{route, ErrorBody, NodeInfo, NodeList, PushInfo, RateCheck};
+use borelink_api::{
+    route, CommandInfo, ErrorBody, NodeInfo, NodeList, OutputRequest, PushInfo, RateCheck,
+};
 use borelink_keys::SigningKey;
-use borelink_proto::{NodeId, ParamSet, RejectReason};
+use borelink_proto::{NodeId, ParamSet, RejectReason, SampleKind, MAX_SENSORS_PER_NODE};
 use tokio::sync::mpsc;
 
 pub use borelink_api::{PushRequest, DEFAULT_REF_TEMP_C, PARAM_FILE_FORMAT};
@@ -32,6 +36,7 @@ pub mod push;
 
 pub use push::{PushFailure, Pusher};
 
+use crate::commands::{CommandError, CommandHandle};
 use crate::metrics::{self, RuntimeMetrics};
 use crate::store::{unix_ms, StoreError, StoreHandle, StoreReader};
 
@@ -48,6 +53,8 @@ pub struct ApiState {
     inner: Arc<Inner>,
     /// The calibration service (its routes answer 503 without one).
     calibration: Option<crate::calibration::CalibrationHandle>,
+    /// Node commands (`None`: this API state sends none; their endpoints answer 503).
+    commands: Option<CommandHandle>,
 }
 
 struct Inner {
@@ -78,6 +85,7 @@ impl ApiState {
                 expected_rate_hz,
             }),
             calibration: None,
+            commands: None,
         })
     }
 
@@ -90,6 +98,12 @@ impl ApiState {
     /// The signed-push path (shared with the calibration service).
     pub fn pusher(&self) -> Arc<Pusher> {
         self.inner.pusher.clone()
+    }
+
+    /// The same state with node commands sent through `commands`.
+    pub fn with_commands(mut self, commands: CommandHandle) -> ApiState {
+        self.commands = Some(commands);
+        self
     }
 
     /// Runs `f` with the read connection on the blocking pool.
@@ -179,6 +193,8 @@ pub fn router(state: ApiState) -> Router {
         .route(route::NODE, get(get_node))
         .route(route::NODE_PARAMS, post(post_params))
         .route(route::PUSH, get(get_push))
+        .route(route::NODE_OUTPUT, post(post_output))
+        .route(route::COMMAND, get(get_command))
         .route(route::METRICS, get(get_metrics))
         .route(
             route::CALIBRATIONS,
@@ -282,6 +298,59 @@ async fn post_params(
         Err(PushFailure::Refused(refused)) => Ok(refused.into_response()),
         Err(PushFailure::Api(e)) => Err(e),
     }
+}
+
+fn commands(st: &ApiState) -> Result<&CommandHandle, ApiError> {
+    st.commands.as_ref().ok_or_else(|| {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "this gateway sends no node commands",
+        )
+    })
+}
+
+async fn post_output(
+    State(st): State<ApiState>,
+    Path(id): Path<String>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    let node = parse_node_id(&id)?;
+    let req: OutputRequest = serde_json::from_slice(&body)
+        .map_err(|e| ApiError::bad_request(format!("bad request body: {e}")))?;
+    let kind = SampleKind::from_name(&req.kind).ok_or_else(|| {
+        ApiError::bad_request(format!(
+            "bad kind {:?}: expected \"raw\" or \"corrected\"",
+            req.kind
+        ))
+    })?;
+    if usize::from(req.sensor) >= MAX_SENSORS_PER_NODE {
+        return Err(ApiError::bad_request(format!(
+            "bad sensor {}: a node has at most {MAX_SENSORS_PER_NODE} sensors",
+            req.sensor
+        )));
+    }
+    let ticket = commands(&st)?
+        .set_output(node, req.sensor, kind)
+        .await
+        .map_err(|e| match e {
+            CommandError::UnknownNode(_) => ApiError::not_found(e.to_string()),
+            CommandError::UnknownSensor { .. } => ApiError::bad_request(e.to_string()),
+            CommandError::SeqExhausted(_) => ApiError::new(StatusCode::CONFLICT, e.to_string()),
+            CommandError::ShuttingDown => {
+                ApiError::new(StatusCode::SERVICE_UNAVAILABLE, e.to_string())
+            }
+            CommandError::Store(_) => ApiError::internal(e.to_string()),
+        })?;
+    Ok((StatusCode::ACCEPTED, Json(ticket.info())).into_response())
+}
+
+async fn get_command(
+    State(st): State<ApiState>,
+    Path(id): Path<String>,
+) -> Result<Json<CommandInfo>, ApiError> {
+    let unknown = || ApiError::not_found(format!("unknown command {id:?}"));
+    let n: u64 = id.parse().map_err(|_| unknown())?;
+    commands(&st)?.get(n).map(Json).ok_or_else(unknown)
 }
 
 #[cfg(test)]

@@ -412,19 +412,17 @@ fn check_estimate(r: &Value, k: f64) {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn tcp_rig_session_recovers_the_configured_m_and_b_and_pushes_it() {
+async fn tcp_rig_session_recovers_the_configured_m_and_b_pushes_and_verifies_it() {
     let (lab, gw) = lab("cal-full").await;
     let addr = gw.http_addr();
-    let (code, s) = post(
-        addr,
-        "/api/v1/calibrations",
-        &tcp_request(&lab, true, false),
-    )
-    .await;
+    let req = tcp_request(&lab, true, true);
+    let (code, s) = post(addr, "/api/v1/calibrations", &req).await;
     assert_eq!(code, 201, "{s}");
     let id = s["id"].as_i64().unwrap();
+    // Six plan stations, then the eight derived verification tilts raw and corrected.
+    assert_eq!(s["stations_total"], 22, "{s}");
     let done = wait_session(addr, id, "done", |v| v["state"] == "done").await;
-    assert_eq!(done["stations_done"], 6, "{done}");
+    assert_eq!(done["stations_done"], 22, "{done}");
     let (code, r) = get(addr, &format!("/api/v1/calibrations/{id}/result")).await;
     assert_eq!(code, 200, "{r}");
     assert_eq!(r["session"], id);
@@ -439,10 +437,28 @@ async fn tcp_rig_session_recovers_the_configured_m_and_b_and_pushes_it() {
         })
     })
     .await;
+    // Verified from the node's own corrected output under the pushed version.
+    let verify = &r["verify"];
+    assert_eq!(verify["params_version"].as_u64(), Some(version), "{verify}");
+    assert_eq!(verify["unit"], "m/s^2");
+    let (before, after, floor) = (
+        verify["error_before"].as_f64().unwrap(),
+        verify["error_after"].as_f64().unwrap(),
+        verify["noise_floor"].as_f64().unwrap(),
+    );
+    assert!(
+        after < before / 10.0,
+        "error before {before}, after {after}"
+    );
+    assert!(
+        after < 10.0 * floor + 1e-3,
+        "error after {after}, noise floor {floor}"
+    );
+    assert_eq!(verify["per_axis"].as_array().unwrap().len(), 3);
     // Stored with the session: the stations with their sample ranges.
     let reader = StoreReader::open(&lab.dir.join("data/gateway.db")).unwrap();
     let stations = reader.calibration_stations(id).unwrap();
-    assert_eq!(stations.len(), 6);
+    assert_eq!(stations.len(), 22);
     for st in &stations {
         let r = st.station.range;
         assert_eq!(
@@ -452,6 +468,16 @@ async fn tcp_rig_session_recovers_the_configured_m_and_b_and_pushes_it() {
         assert_eq!(st.station.station.n, 200);
         assert!(st.station.station.cov.is_some());
     }
+    // The node is asked back to its previous (raw) output.
+    let mut raw_again = false;
+    for _ in 0..100 {
+        if reader.last_sample_kind(1, 0).unwrap() == Some(borelink_proto::SampleKind::Raw) {
+            raw_again = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert!(raw_again, "the node still sends corrected output");
     drop(reader);
     gw.shutdown().await.unwrap();
     lab.stop().await;

@@ -40,6 +40,7 @@ use super::rig::{drive_tcp, Rig, TcpTimeouts};
 use super::samples::{capture_samples, params_version, TapReceiver};
 use super::{CalibrationHandle, Create, Refusal, Request, LOG_LINES};
 use crate::api::{PushFailure, Pusher};
+use crate::commands::{CommandHandle, CommandStatus};
 use crate::store::calibrations::{
     CalibrationWrite, NewSession, SessionProgress, SessionRow, StoredPush, StoredStation,
 };
@@ -107,6 +108,7 @@ struct Service {
     store: StoreHandle,
     reader: Arc<Mutex<StoreReader>>,
     pusher: Arc<Pusher>,
+    commands: CommandHandle,
     tap: TapReceiver,
     sessions: BTreeMap<i64, Session>,
     /// Ids of finished sessions still held, oldest first.
@@ -122,6 +124,7 @@ pub fn start(
     db: PathBuf,
     store: StoreHandle,
     pusher: Arc<Pusher>,
+    commands: CommandHandle,
     tap: TapReceiver,
     stop: watch::Receiver<bool>,
 ) -> Result<(CalibrationHandle, JoinHandle<()>), StoreError> {
@@ -134,6 +137,7 @@ pub fn start(
         store,
         reader,
         pusher,
+        commands,
         tap,
         sessions: BTreeMap::new(),
         finished: VecDeque::new(),
@@ -499,14 +503,12 @@ impl Service {
                 Event::SetOutput { kind } => {
                     log_line(
                         &mut s.progress,
-                        format!(
-                            "asking the node for {} output",
-                            crate::units::kind_name(kind)
-                        ),
+                        format!("asking the node for {} output", kind.as_str()),
                     );
                     let (tx, node, sensor) = (self.done_tx.clone(), s.new.node, s.new.sensor);
+                    let commands = self.commands.clone();
                     tokio::spawn(async move {
-                        let result = set_output(node, sensor, kind).await;
+                        let result = set_output(&commands, node, sensor, kind).await;
                         let _ = tx.send(Completion::Output { id, kind, result });
                     });
                 }
@@ -630,10 +632,7 @@ impl Service {
                     s.dirty = true;
                     log_line(
                         &mut s.progress,
-                        format!(
-                            "asking for {} output failed: {m}",
-                            crate::units::kind_name(kind)
-                        ),
+                        format!("asking for {} output failed: {m}", kind.as_str()),
                     );
                 }
             }
@@ -1008,8 +1007,22 @@ fn station_line(stage: Stage, index: usize, c: &CapturedStation) -> String {
     )
 }
 
-/// Asks node `node` to send `kind` output for `sensor` (the downlink command).
-async fn set_output(node: u16, sensor: u8, kind: SampleKind) -> Result<(), String> {
-    let _ = (node, sensor, kind);
-    Err("the gateway has no downlink output command yet".to_string())
+/// Asks node `node` to send `kind` output for `sensor` (the downlink command) and waits for
+/// its final state (the machine itself watches for samples of that kind).
+async fn set_output(
+    commands: &CommandHandle,
+    node: u16,
+    sensor: u8,
+    kind: SampleKind,
+) -> Result<(), String> {
+    let mut ticket = commands
+        .set_output(node, sensor, kind)
+        .await
+        .map_err(|e| e.to_string())?;
+    match ticket.outcome().await {
+        CommandStatus::Applied => Ok(()),
+        CommandStatus::Rejected(r) => Err(format!("node {node} rejected the command: {r}")),
+        CommandStatus::Failed => Err(format!("node {node} did not acknowledge the command")),
+        CommandStatus::Pending => Err("the command ended pending".to_string()),
+    }
 }

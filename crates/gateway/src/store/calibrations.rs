@@ -161,7 +161,7 @@ pub(super) fn insert_session(
         s.samples,
         s.settle_s,
         s.rate_hz,
-        crate::units::kind_name(s.restore_output),
+        s.restore_output.as_str(),
         opt_json(&s.reference)?,
         p.state,
         s.created_ms,
@@ -367,7 +367,7 @@ impl RawSession {
             .triad
             .parse()
             .map_err(|_| bad("triad", id, &self.triad))?;
-        let restore_output = crate::units::kind_from_name(&self.restore_output)
+        let restore_output = SampleKind::from_name(&self.restore_output)
             .ok_or_else(|| bad("restore_output", id, &self.restore_output))?;
         let failure = match (self.failure_kind, self.failure_message) {
             (Some(kind), message) => Some(CalibrationFailure {
@@ -545,7 +545,7 @@ impl StoreReader {
             )?
             .query_row(params![node, sensor], |r| r.get(0))
             .optional()?;
-        Ok(kind.and_then(|k| crate::units::kind_from_name(&k)))
+        Ok(kind.and_then(|k| SampleKind::from_name(&k)))
     }
 }
 

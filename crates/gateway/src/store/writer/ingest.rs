@@ -24,7 +24,7 @@ impl Writer {
         batch: &SampleBatch,
         received_ms: i64,
     ) -> Result<(), StoreError> {
-        let kind = crate::units::kind_name(batch.kind);
+        let kind = batch.kind.as_str();
         let n = batch.samples.0.len();
         let mut stored = 0u64;
         {
