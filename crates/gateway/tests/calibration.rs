@@ -45,6 +45,14 @@ async fn get(addr: SocketAddr, path: &str) -> (u16, Value) {
     )
 }
 
+/// Waits until node 1's samples at `rate_hz` are stored.
+async fn wait_node(addr: SocketAddr, rate_hz: u16) {
+    wait_json(addr, "/api/v1/nodes/1", "node 1 with samples", |v| {
+        v["samples_stored"].as_u64().is_some_and(|n| n > 0) && v["rate_hz"] == rate_hz
+    })
+    .await;
+}
+
 /// A gateway with the in-test node of `common` (node 1, sensor 0 raw at 20 Hz).
 async fn gateway_with_test_node(
     name: &str,
@@ -66,13 +74,7 @@ async fn gateway_with_test_node(
         0..100_000,
         rx,
     ));
-    wait_json(
-        gw.http_addr(),
-        "/api/v1/nodes/1",
-        "node 1 with samples",
-        |v| v["samples_stored"].as_u64().is_some_and(|n| n > 0) && v["rate_hz"] == 20,
-    )
-    .await;
+    wait_node(gw.http_addr(), 20).await;
     (gw, stop, node)
 }
 
@@ -306,13 +308,7 @@ async fn start_gateway(lab: &Lab) -> RunningGateway {
     let gw = borelink_gateway::start(&gateway_config_at(&lab.dir, lab.gw_link, lab.node_link))
         .await
         .unwrap();
-    wait_json(
-        gw.http_addr(),
-        "/api/v1/nodes/1",
-        "node 1 with samples",
-        |v| v["samples_stored"].as_u64().is_some_and(|n| n > 0) && v["rate_hz"] == 200,
-    )
-    .await;
+    wait_node(gw.http_addr(), 200).await;
     gw
 }
 
@@ -332,13 +328,7 @@ async fn lab(name: &str) -> (Lab, RunningGateway) {
     let node_task = tokio::spawn(node.run(async move {
         let _ = rx.await;
     }));
-    wait_json(
-        gw.http_addr(),
-        "/api/v1/nodes/1",
-        "node 1 with samples",
-        |v| v["samples_stored"].as_u64().is_some_and(|n| n > 0) && v["rate_hz"] == 200,
-    )
-    .await;
+    wait_node(gw.http_addr(), 200).await;
     let lab = Lab {
         dir,
         gw_link,

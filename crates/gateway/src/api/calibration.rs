@@ -46,6 +46,7 @@ impl From<Refusal> for ApiError {
                     details: errors,
                 },
             },
+            Refusal::Internal(m) => ApiError::internal(m),
             Refusal::Unavailable => ApiError::new(
                 StatusCode::SERVICE_UNAVAILABLE,
                 "the calibration service is not running",

@@ -42,6 +42,8 @@ pub enum Refusal {
         message: String,
         errors: Vec<String>,
     },
+    /// 500: the store failed.
+    Internal(String),
     /// 503: the service stopped.
     Unavailable,
 }

@@ -689,16 +689,8 @@ impl Service {
                 let _ = reply.send(self.sessions.values().map(Session::info).collect());
             }
             Request::Confirm { id, confirm, reply } => {
-                let answer = self.confirm(id, &confirm);
-                // The answer shows the state after the confirm's events.
-                self.after_input().await;
-                let answer = answer.and_then(|()| {
-                    self.sessions
-                        .get(&id)
-                        .map(Session::info)
-                        .ok_or(Refusal::NotFound)
-                });
-                let _ = reply.send(answer);
+                let done = self.confirm(id, &confirm);
+                let _ = reply.send(self.answer_after(id, done).await);
             }
             Request::Cancel { id, reply } => {
                 let answer = match self.sessions.get_mut(&id) {
@@ -713,14 +705,7 @@ impl Service {
                         Ok(())
                     }
                 };
-                self.after_input().await;
-                let answer = answer.and_then(|()| {
-                    self.sessions
-                        .get(&id)
-                        .map(Session::info)
-                        .ok_or(Refusal::NotFound)
-                });
-                let _ = reply.send(answer);
+                let _ = reply.send(self.answer_after(id, answer).await);
             }
             Request::Result { id, reply } => {
                 let answer = self
@@ -730,6 +715,21 @@ impl Service {
                 let _ = reply.send(answer);
             }
         }
+    }
+
+    /// The answer to an action on session `id`: its info after the action's events, or the
+    /// refusal.
+    async fn answer_after(
+        &mut self,
+        id: i64,
+        done: Result<(), Refusal>,
+    ) -> Result<CalibrationInfo, Refusal> {
+        self.after_input().await;
+        done?;
+        self.sessions
+            .get(&id)
+            .map(Session::info)
+            .ok_or(Refusal::NotFound)
     }
 
     fn confirm(&mut self, id: i64, c: &ConfirmRequest) -> Result<(), Refusal> {
@@ -795,7 +795,7 @@ impl Service {
             .store
             .new_calibration(session.clone(), progress.clone())
             .await
-            .map_err(|e| Refusal::Conflict(format!("cannot store the session: {e}")))?;
+            .map_err(|e| Refusal::Internal(format!("cannot store the session: {e}")))?;
         tracing::info!(
             id,
             node = session.node,
@@ -805,23 +805,33 @@ impl Service {
             rig = %rig,
             "calibration session created"
         );
-        self.sessions.insert(
-            id,
-            Session {
-                id,
-                new: session,
-                rig,
-                machine,
-                progress,
-                instruct_seq: 0,
-                dirty: true,
-            },
-        );
+        self.hold(id, session, rig, machine, progress);
         self.after_input().await;
         self.sessions
             .get(&id)
             .map(Session::info)
             .ok_or(Refusal::NotFound)
+    }
+
+    /// Runs a new or resumed session (its progress written at the next drain).
+    fn hold(
+        &mut self,
+        id: i64,
+        new: NewSession,
+        rig: Rig,
+        machine: Calibration,
+        progress: SessionProgress,
+    ) {
+        let session = Session {
+            id,
+            new,
+            rig,
+            machine,
+            progress,
+            instruct_seq: 0,
+            dirty: true,
+        };
+        self.sessions.insert(id, session);
     }
 
     /// Rebuilds every unfinished stored session.
@@ -942,18 +952,7 @@ impl Service {
                     "calibration session resumed"
                 );
                 log_line(&mut progress, "resumed after a gateway restart".to_string());
-                self.sessions.insert(
-                    id,
-                    Session {
-                        id,
-                        new: session,
-                        rig,
-                        machine,
-                        progress,
-                        instruct_seq: 0,
-                        dirty: true,
-                    },
-                );
+                self.hold(id, session, rig, machine, progress);
             }
             Err((kind, why)) => {
                 let message = format!("cannot resume after the gateway restart: {why}");

@@ -229,6 +229,26 @@ impl Writer {
         Ok(())
     }
 
+    /// Runs `f` in the open transaction and commits it before replying with its result; on
+    /// failure the transaction is rolled back and the error is the reply.
+    fn committed<T>(
+        &mut self,
+        reply: oneshot::Sender<Result<T, StoreError>>,
+        f: impl FnOnce(&mut Self) -> Result<T, StoreError>,
+    ) -> Result<(), StoreError> {
+        self.begin()?;
+        match f(self) {
+            Ok(v) => {
+                let _ = reply.send(self.commit().map(|()| v));
+            }
+            Err(e) => {
+                self.rollback();
+                let _ = reply.send(Err(e));
+            }
+        }
+        Ok(())
+    }
+
     fn handle(&mut self, msg: StoreMsg) -> Result<(), StoreError> {
         match msg {
             StoreMsg::Samples { batch, received_ms } => {
@@ -247,46 +267,19 @@ impl Writer {
                 }
             }
             StoreMsg::NewPush { set, at_ms, reply } => {
-                self.begin()?;
-                match self.insert_push(&set, at_ms) {
-                    Ok(id) => {
-                        let r = self.commit().map(|()| id);
-                        let _ = reply.send(r);
-                    }
-                    Err(e) => {
-                        self.rollback();
-                        let _ = reply.send(Err(e));
-                    }
-                }
+                self.committed(reply, |w| w.insert_push(&set, at_ms))?;
             }
             StoreMsg::NewCalibration {
                 session,
                 progress,
                 reply,
             } => {
-                self.begin()?;
-                match super::calibrations::insert_session(&self.conn, &session, &progress) {
-                    Ok(id) => {
-                        let r = self.commit().map(|()| id);
-                        let _ = reply.send(r);
-                    }
-                    Err(e) => {
-                        self.rollback();
-                        let _ = reply.send(Err(e));
-                    }
-                }
+                self.committed(reply, |w| {
+                    super::calibrations::insert_session(&w.conn, &session, &progress)
+                })?;
             }
             StoreMsg::CommandSeq { node, seq, reply } => {
-                self.begin()?;
-                match super::commands::record(&self.conn, node, seq) {
-                    Ok(()) => {
-                        let _ = reply.send(self.commit());
-                    }
-                    Err(e) => {
-                        self.rollback();
-                        let _ = reply.send(Err(e));
-                    }
-                }
+                self.committed(reply, |w| super::commands::record(&w.conn, node, seq))?;
             }
             other => {
                 self.begin()?;
