@@ -47,7 +47,13 @@ async fn get(addr: SocketAddr, path: &str) -> (u16, Value) {
 
 /// Waits until node 1's samples at `rate_hz` are stored.
 async fn wait_node(addr: SocketAddr, rate_hz: u16) {
-    wait_json(addr, "/api/v1/nodes/1", "node 1 with samples", |v| {
+    wait_node_id(addr, 1, rate_hz).await;
+}
+
+/// Waits until node `id`'s samples at `rate_hz` are stored.
+async fn wait_node_id(addr: SocketAddr, id: u16, rate_hz: u16) {
+    let path = format!("/api/v1/nodes/{id}");
+    wait_json(addr, &path, "node with samples", |v| {
         v["samples_stored"].as_u64().is_some_and(|n| n > 0) && v["rate_hz"] == rate_hz
     })
     .await;
@@ -231,7 +237,9 @@ fn free_udp_port() -> SocketAddr {
 }
 
 /// A gateway config on a fixed link address (so a restarted gateway is found again).
-fn gateway_config_at(dir: &Path, link: SocketAddr, node: SocketAddr) -> GatewayFileConfig {
+fn gateway_config_at(dir: &Path, link: SocketAddr, nodes: &[SocketAddr]) -> GatewayFileConfig {
+    let peers: Vec<String> = nodes.iter().map(|a| format!("\"{a}\"")).collect();
+    let peers = peers.join(", ");
     let key_path = dir.join("gateway.key");
     if !key_path.exists() {
         let key = borelink_keys::generate();
@@ -241,7 +249,7 @@ fn gateway_config_at(dir: &Path, link: SocketAddr, node: SocketAddr) -> GatewayF
     }
     let text = format!(
         "db = {db:?}\nhttp_bind = \"127.0.0.1:0\"\nsigning_key = {key:?}\n\
-         [link]\nkind = \"udp\"\nbind = \"{link}\"\npeers = [\"{node}\"]\n\
+         [link]\nkind = \"udp\"\nbind = \"{link}\"\npeers = [{peers}]\n\
          [protocol]\nbeacon_interval_s = 0.2\ne2e_ack_interval_s = 0.2\npush_retry_interval_s = 0.5\n\
          [store]\nbatch_interval_s = 0.05\n",
         db = dir.join("data/gateway.db").display().to_string(),
@@ -250,10 +258,10 @@ fn gateway_config_at(dir: &Path, link: SocketAddr, node: SocketAddr) -> GatewayF
     GatewayFileConfig::parse(&text, &dir.join("gateway.toml")).unwrap()
 }
 
-fn node_config(dir: &Path, link: SocketAddr, gateway: SocketAddr) -> NodeConfig {
+fn node_config(dir: &Path, id: u16, link: SocketAddr, gateway: SocketAddr) -> NodeConfig {
     let text = format!(
         r#"
-id = 1
+id = {id}
 data_dir = "{data}"
 gateway_public_key = "{key}"
 samples_per_frame = 10
@@ -276,7 +284,7 @@ seed = 5
 temperature = {{ kind = "constant", celsius = 25.0 }}
 accel = {{ m = {m:?}, b = {b:?}, mt = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], bt = [0.0, 0.0, 0.0], noise_density = 0.001, bias_walk = 0.0 }}
 "#,
-        data = dir.join("node-data").display(),
+        data = dir.join(format!("node-{id}-data")).display(),
         key = dir.join("gateway.pub").display(),
         m = M,
         b = B,
@@ -305,7 +313,7 @@ impl Lab {
 }
 
 async fn start_gateway(lab: &Lab) -> RunningGateway {
-    let gw = borelink_gateway::start(&gateway_config_at(&lab.dir, lab.gw_link, lab.node_link))
+    let gw = borelink_gateway::start(&gateway_config_at(&lab.dir, lab.gw_link, &[lab.node_link]))
         .await
         .unwrap();
     wait_node(gw.http_addr(), 200).await;
@@ -317,10 +325,10 @@ async fn lab(name: &str) -> (Lab, RunningGateway) {
     let dir = temp_dir(name);
     let (gw_link, node_link) = (free_udp_port(), free_udp_port());
     // The gateway writes its key (and the public key the node reads) first.
-    let gw = borelink_gateway::start(&gateway_config_at(&dir, gw_link, node_link))
+    let gw = borelink_gateway::start(&gateway_config_at(&dir, gw_link, &[node_link]))
         .await
         .unwrap();
-    let node = NodeRuntime::start(node_config(&dir, node_link, gw_link))
+    let node = NodeRuntime::start(node_config(&dir, 1, node_link, gw_link))
         .await
         .unwrap();
     let control = node.control_addr().unwrap();
@@ -347,6 +355,25 @@ fn fast_six_position() -> String {
     text.replace("window_s = 1.0", "window_s = 0.2")
 }
 
+/// The stored stations of session `id` once there are `n` (the writer commits within its
+/// batch interval; bounded wait).
+async fn stations_stored(
+    db: &Path,
+    id: i64,
+    n: usize,
+) -> Vec<borelink_gateway::store::calibrations::StoredStation> {
+    let reader = StoreReader::open(db).unwrap();
+    for _ in 0..100 {
+        let stations = reader.calibration_stations(id).unwrap();
+        if stations.len() >= n {
+            assert_eq!(stations.len(), n);
+            return stations;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!("session {id}: fewer than {n} stations stored");
+}
+
 /// Polls a session until `ok` (bounded).
 async fn wait_session(addr: SocketAddr, id: i64, what: &str, ok: impl Fn(&Value) -> bool) -> Value {
     let deadline = tokio::time::Instant::now() + Duration::from_secs(150);
@@ -369,9 +396,13 @@ async fn wait_session(addr: SocketAddr, id: i64, what: &str, ok: impl Fn(&Value)
 }
 
 fn tcp_request(lab: &Lab, push: bool, verify: bool) -> Value {
+    tcp_request_to(1, lab.control, push, verify)
+}
+
+fn tcp_request_to(node: u16, control: SocketAddr, push: bool, verify: bool) -> Value {
     json!({
-        "node": 1, "sensor": 0, "triad": "accel", "plan": fast_six_position(),
-        "plan_name": "six-position.toml", "rig": format!("tcp://{}", lab.control),
+        "node": node, "sensor": 0, "triad": "accel", "plan": fast_six_position(),
+        "plan_name": "six-position.toml", "rig": format!("tcp://{control}"),
         "push": push, "verify": verify, "samples": 200, "settle_s": 0.2,
     })
 }
@@ -446,9 +477,9 @@ async fn tcp_rig_session_recovers_the_configured_m_and_b_pushes_and_verifies_it(
     );
     assert_eq!(verify["per_axis"].as_array().unwrap().len(), 3);
     // Stored with the session: the stations with their sample ranges.
-    let reader = StoreReader::open(&lab.dir.join("data/gateway.db")).unwrap();
-    let stations = reader.calibration_stations(id).unwrap();
-    assert_eq!(stations.len(), 22);
+    let db = lab.dir.join("data/gateway.db");
+    let stations = stations_stored(&db, id, 22).await;
+    let reader = StoreReader::open(&db).unwrap();
     for st in &stations {
         let r = st.station.range;
         assert_eq!(
@@ -508,11 +539,7 @@ async fn a_gateway_restart_mid_session_resumes_it_without_capturing_again() {
             .any(|l| l["message"].as_str().unwrap().contains("resumed")),
         "{v}"
     );
-    let after = StoreReader::open(&db)
-        .unwrap()
-        .calibration_stations(id)
-        .unwrap();
-    assert_eq!(after.len(), 6);
+    let after = stations_stored(&db, id, 6).await;
     // The stations captured before the restart are the very same (same samples).
     for b in &before {
         let a = after
@@ -583,4 +610,64 @@ async fn a_session_that_cannot_be_resumed_is_failed_with_the_reason() {
         "{msg}"
     );
     gw.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sessions_of_two_nodes_run_at_once() {
+    let dir = temp_dir("cal-two-nodes");
+    let gw_link = free_udp_port();
+    let links = [free_udp_port(), free_udp_port()];
+    let gw = borelink_gateway::start(&gateway_config_at(&dir, gw_link, &links))
+        .await
+        .unwrap();
+    let addr = gw.http_addr();
+    let mut nodes = Vec::new();
+    for (i, link) in links.iter().enumerate() {
+        let id = i as u16 + 1;
+        let node = NodeRuntime::start(node_config(&dir, id, *link, gw_link))
+            .await
+            .unwrap();
+        let control = node.control_addr().unwrap();
+        let (stop, rx) = tokio::sync::oneshot::channel::<()>();
+        let task = tokio::spawn(node.run(async move {
+            let _ = rx.await;
+        }));
+        wait_node_id(addr, id, 200).await;
+        nodes.push((id, control, stop, task));
+    }
+    let mut ids = Vec::new();
+    for (node, control, ..) in &nodes {
+        let (code, s) = post(
+            addr,
+            "/api/v1/calibrations",
+            &tcp_request_to(*node, *control, false, false),
+        )
+        .await;
+        assert_eq!(code, 201, "{s}");
+        ids.push(s["id"].as_i64().unwrap());
+    }
+    // Both capture at the same time.
+    let (_, list) = get(addr, "/api/v1/calibrations").await;
+    let active = list["sessions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| s["state"] == "awaiting_rig" || s["state"] == "capturing")
+        .count();
+    assert_eq!(active, 2, "{list}");
+    for id in &ids {
+        wait_session(addr, *id, "done", |v| v["state"] == "done").await;
+        let (code, r) = get(addr, &format!("/api/v1/calibrations/{id}/result")).await;
+        assert_eq!(code, 200, "{r}");
+        check_estimate(&r, 4.0);
+    }
+    gw.shutdown().await.unwrap();
+    for (_, _, stop, task) in nodes {
+        let _ = stop.send(());
+        tokio::time::timeout(Duration::from_secs(10), task)
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap();
+    }
 }
