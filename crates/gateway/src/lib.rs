@@ -6,6 +6,7 @@
 
 pub mod accept;
 pub mod api;
+pub mod calibration;
 pub mod commands;
 pub mod config;
 pub mod metrics;

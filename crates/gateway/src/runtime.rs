@@ -17,6 +17,7 @@ use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
 
 use crate::api::{self, ApiState, PushCommand};
+use crate::calibration::{self, samples::SampleTap};
 use crate::commands::{CommandDriver, CommandHandle, CommandRequest};
 use crate::config::GatewayFileConfig;
 use crate::metrics::RuntimeMetrics;
@@ -161,6 +162,8 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
     )?
     .with_commands(commands.clone());
     let (stop, stop_rx) = watch::channel(false);
+    let (state, calibration_tap, calibration_task) =
+        start_calibration(&store, state, commands.clone(), stop_rx.clone())?;
     let mut http_stop = stop_rx.clone();
     let http = tokio::spawn(async move {
         axum::serve(listener, api::router(state))
@@ -177,6 +180,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         pushes: PushTable::default(),
         expected_rate_hz: config.expect.sample_rate_hz,
         warned_rate: std::collections::HashSet::new(),
+        calibration: calibration_tap,
         commands: CommandDriver::default(),
         command_rx,
     };
@@ -195,7 +199,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
     let task = tokio::spawn(run(
         driver,
         store,
-        http,
+        (http, calibration_task),
         push_rx,
         (stop.clone(), stop_rx),
         boot_epoch,
@@ -212,10 +216,31 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
 
 type HttpTask = JoinHandle<std::io::Result<()>>;
 
+/// Calibration service: the service task (resuming unfinished sessions), the driver's sample
+/// tap, and the API state with the service's handle.
+fn start_calibration(
+    store: &Store,
+    state: ApiState,
+    commands: CommandHandle,
+    stop_rx: watch::Receiver<bool>,
+) -> Result<(ApiState, SampleTap, JoinHandle<()>), GatewayError> {
+    let (tap, tap_rx) = calibration::samples::tap(calibration::samples::TAP_CAPACITY);
+    let (handle, task) = calibration::start(
+        calibration::ServiceConfig::default(),
+        store.path().to_path_buf(),
+        store.handle(),
+        state.pusher(),
+        commands,
+        tap_rx,
+        stop_rx,
+    )?;
+    Ok((state.with_calibration(handle), tap, task))
+}
+
 async fn run(
     mut driver: Driver,
     store: Store,
-    http: HttpTask,
+    (http, calibration): (HttpTask, JoinHandle<()>),
     push_rx: mpsc::Receiver<PushCommand>,
     (stop, stop_rx): (watch::Sender<bool>, watch::Receiver<bool>),
     boot_epoch: u32,
@@ -227,6 +252,10 @@ async fn run(
         Ok(r) => r.map_err(GatewayError::Http),
         Err(e) => Err(GatewayError::Task(e.to_string())),
     };
+    // The calibration service writes its last progress before the store is flushed.
+    let calibration_result = calibration
+        .await
+        .map_err(|e| GatewayError::Task(e.to_string()));
     let flushed = driver.store.flush().await;
     let summary = RunSummary {
         boot_epoch,
@@ -241,6 +270,7 @@ async fn run(
         .map_err(|e| GatewayError::Task(e.to_string()))?;
     loop_result?;
     http_result?;
+    calibration_result?;
     flushed?;
     closed?;
     tracing::info!(?summary, "gateway stopped; store flushed");
@@ -255,6 +285,8 @@ struct Driver {
     pushes: PushTable,
     expected_rate_hz: Option<u16>,
     warned_rate: std::collections::HashSet<u16>,
+    /// Delivered batches for the calibration service's sessions.
+    calibration: SampleTap,
     /// Node commands: started from `command_rx`, their updates sent to their tickets.
     commands: CommandDriver,
     command_rx: mpsc::Receiver<CommandRequest>,
@@ -337,6 +369,7 @@ impl Driver {
             let msg = match ev {
                 GatewayEvent::Delivered(batch) => {
                     self.check_rate(batch.origin, batch.rate_hz);
+                    self.calibration.offer(&batch);
                     StoreMsg::Samples {
                         batch,
                         received_ms: at_ms,

@@ -18,6 +18,7 @@ use borelink_proto::{NodeId, NodeStatus, ParamAck, ParamSet, SampleBatch, Triad}
 use rusqlite::Connection;
 use tokio::sync::{mpsc, oneshot};
 
+use super::calibrations::{CalibrationWrite, NewSession, SessionProgress};
 use super::{PushRecordState, StoreCounters, StoreError};
 
 mod ingest;
@@ -61,6 +62,14 @@ pub enum StoreMsg {
     },
     /// An acknowledgement a node sent (applied or rejected).
     Ack { ack: ParamAck, at_ms: i64 },
+    /// Calibration service: record a new session; replies with its id (committed first).
+    NewCalibration {
+        session: Box<NewSession>,
+        progress: Box<SessionProgress>,
+        reply: oneshot::Sender<Result<i64, StoreError>>,
+    },
+    /// Calibration service: a session's progress or a captured station.
+    Calibration(Box<CalibrationWrite>),
     /// The last command seq allocated for `node`; committed before the reply.
     CommandSeq {
         node: NodeId,
@@ -220,6 +229,26 @@ impl Writer {
         Ok(())
     }
 
+    /// Runs `f` in the open transaction and commits it before replying with its result; on
+    /// failure the transaction is rolled back and the error is the reply.
+    fn committed<T>(
+        &mut self,
+        reply: oneshot::Sender<Result<T, StoreError>>,
+        f: impl FnOnce(&mut Self) -> Result<T, StoreError>,
+    ) -> Result<(), StoreError> {
+        self.begin()?;
+        match f(self) {
+            Ok(v) => {
+                let _ = reply.send(self.commit().map(|()| v));
+            }
+            Err(e) => {
+                self.rollback();
+                let _ = reply.send(Err(e));
+            }
+        }
+        Ok(())
+    }
+
     fn handle(&mut self, msg: StoreMsg) -> Result<(), StoreError> {
         match msg {
             StoreMsg::Samples { batch, received_ms } => {
@@ -238,29 +267,19 @@ impl Writer {
                 }
             }
             StoreMsg::NewPush { set, at_ms, reply } => {
-                self.begin()?;
-                match self.insert_push(&set, at_ms) {
-                    Ok(id) => {
-                        let r = self.commit().map(|()| id);
-                        let _ = reply.send(r);
-                    }
-                    Err(e) => {
-                        self.rollback();
-                        let _ = reply.send(Err(e));
-                    }
-                }
+                self.committed(reply, |w| w.insert_push(&set, at_ms))?;
+            }
+            StoreMsg::NewCalibration {
+                session,
+                progress,
+                reply,
+            } => {
+                self.committed(reply, |w| {
+                    super::calibrations::insert_session(&w.conn, &session, &progress)
+                })?;
             }
             StoreMsg::CommandSeq { node, seq, reply } => {
-                self.begin()?;
-                match super::commands::record(&self.conn, node, seq) {
-                    Ok(()) => {
-                        let _ = reply.send(self.commit());
-                    }
-                    Err(e) => {
-                        self.rollback();
-                        let _ = reply.send(Err(e));
-                    }
-                }
+                self.committed(reply, |w| super::commands::record(&w.conn, node, seq))?;
             }
             other => {
                 self.begin()?;
@@ -305,9 +324,11 @@ impl Writer {
                 at_ms,
             } => self.update_push(push_id, &state, attempts, at_ms)?,
             StoreMsg::Ack { ack, at_ms } => self.insert_ack(&ack, at_ms)?,
+            StoreMsg::Calibration(w) => super::calibrations::write(&self.conn, &w)?,
             StoreMsg::Samples { .. }
             | StoreMsg::Flush { .. }
             | StoreMsg::NewPush { .. }
+            | StoreMsg::NewCalibration { .. }
             | StoreMsg::CommandSeq { .. }
             | StoreMsg::Close => {}
         }
