@@ -1,4 +1,4 @@
-//! The one HTTP client of the gateway API (`borelink push`, `status`, `demo`): typed calls
+//! The one HTTP client of the gateway API (`borelink push`, `status`, `calibrate`, `demo`): typed calls
 //! over `reqwest` with the contract's types (`borelink_api`), and typed errors that keep the
 //! HTTP status and the gateway's error body ([`ClientError`]). [`BlockingClient`] wraps it
 //! for the demo's synchronous supervisor loop.
@@ -6,7 +6,10 @@
 use std::time::Duration;
 
 use anyhow::Context;
-use borelink_api::{route, ErrorBody, NodeList, PushAccepted, PushInfo, PushRequest};
+use borelink_api::{
+    route, CalibrationInfo, CalibrationRequest, CalibrationResult, ConfirmRequest, ErrorBody,
+    NodeList, PushAccepted, PushInfo, PushRequest,
+};
 use borelink_proto::NodeId;
 use reqwest::StatusCode;
 use serde::de::DeserializeOwned;
@@ -34,6 +37,14 @@ pub enum ClientError {
 }
 
 impl ClientError {
+    /// The HTTP status of an error answer.
+    pub fn status(&self) -> Option<StatusCode> {
+        match self {
+            ClientError::Status { status, .. } => Some(*status),
+            _ => None,
+        }
+    }
+
     /// The gateway's reason name of a refusal by content (HTTP 422), if this is one.
     pub fn refusal_reason(&self) -> Option<&str> {
         match self {
@@ -150,21 +161,67 @@ impl Client {
         self.get(&route::push(id)).await
     }
 
+    /// `POST path` with a JSON body (`None`: no body).
+    async fn post<B: serde::Serialize, T: DeserializeOwned>(
+        &self,
+        path: &str,
+        body: Option<&B>,
+    ) -> Result<T, ClientError> {
+        let what = format!("POST {path}");
+        let mut req = self.http.post(format!("{}{path}", self.base));
+        if let Some(b) = body {
+            req = req.json(b);
+        }
+        let text = self.text(req, &what).await?;
+        decode(&what, &text)
+    }
+
     /// `POST /api/v1/nodes/{id}/params`: sign and push a set.
     pub async fn push_params(
         &self,
         node: NodeId,
         req: &PushRequest,
     ) -> Result<PushAccepted, ClientError> {
-        let path = route::node_params(node);
-        let what = format!("POST {path}");
-        let text = self
-            .text(
-                self.http.post(format!("{}{path}", self.base)).json(req),
-                &what,
-            )
-            .await?;
-        decode(&what, &text)
+        self.post(&route::node_params(node), Some(req)).await
+    }
+
+    /// `POST /api/v1/calibrations`: start a calibration session (a plan the check refuses
+    /// is a 422 with reason `plan_refused` and the check's errors in `details`).
+    pub async fn create_calibration(
+        &self,
+        req: &CalibrationRequest,
+    ) -> Result<CalibrationInfo, ClientError> {
+        self.post(route::CALIBRATIONS, Some(req)).await
+    }
+
+    /// `GET /api/v1/calibrations/{id}`.
+    pub async fn calibration(&self, id: i64) -> Result<CalibrationInfo, ClientError> {
+        self.get(&route::calibration(id)).await
+    }
+
+    /// `POST /api/v1/calibrations/{id}/confirm`: the prompt rig is set for this station.
+    pub async fn confirm_station(
+        &self,
+        id: i64,
+        req: &ConfirmRequest,
+    ) -> Result<CalibrationInfo, ClientError> {
+        self.post(&route::calibration_confirm(id), Some(req)).await
+    }
+
+    /// `POST /api/v1/calibrations/{id}/cancel`.
+    pub async fn cancel_calibration(&self, id: i64) -> Result<CalibrationInfo, ClientError> {
+        self.post::<(), _>(&route::calibration_cancel(id), None)
+            .await
+    }
+
+    /// `GET /api/v1/calibrations/{id}/result` (409 before the solve).
+    pub async fn calibration_result(&self, id: i64) -> Result<CalibrationResult, ClientError> {
+        self.get(&route::calibration_result(id)).await
+    }
+
+    /// The base URL (`http://host:port`).
+    pub fn base(&self) -> &str {
+        &self.base
     }
 
     /// `GET /metrics`: the Prometheus text.

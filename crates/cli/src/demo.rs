@@ -294,7 +294,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
         println!("  gateway API: http://{}", plan.gateway_http);
         return Ok(ExitCode::SUCCESS);
     }
-    procs::install_stop_handler()?;
+    crate::signal::install_stop_handler()?;
     if !args.json {
         eprintln!(
             "borelink demo: gateway + {} nodes in {} (API http://{})",
@@ -385,7 +385,7 @@ fn supervise(
         if api.nodes().is_ok() {
             break;
         }
-        if Instant::now() > api_deadline || procs::stop_requested() {
+        if Instant::now() > api_deadline || crate::signal::stop_requested() {
             bail!(
                 "the gateway API did not answer on {} within {:?}; log {}:\n{}",
                 plan.gateway_http,
@@ -409,7 +409,7 @@ fn supervise(
         .collect();
     let mut last_poll = Instant::now() - Duration::from_secs(10);
     while Instant::now() < end {
-        if procs::stop_requested() {
+        if crate::signal::stop_requested() {
             ended_by = "signal";
             break;
         }

@@ -3,6 +3,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod calibrate;
 mod client;
 mod demo;
 mod export;
@@ -11,6 +12,7 @@ mod keygen;
 mod logging;
 mod node;
 mod push;
+mod signal;
 mod sim;
 mod solve;
 mod status;
@@ -41,6 +43,9 @@ enum Command {
     Node(node::NodeArgs),
     /// Create an Ed25519 key pair for signing parameter sets.
     Keygen(keygen::KeygenArgs),
+    /// Calibrate one triad of one node through the gateway's calibration service: capture
+    /// the plan's stations, solve, and optionally push and verify.
+    Calibrate(calibrate::CalibrateArgs),
     /// Push a parameter-set file to one node's correction stage through a gateway.
     Push(push::PushArgs),
     /// Show the string as the gateway sees it, in depth order.
@@ -60,6 +65,7 @@ fn main() -> std::process::ExitCode {
         Command::Gateway(args) => gateway::run(args),
         Command::Node(args) => node::run(args),
         Command::Keygen(args) => keygen::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
         Command::Push(args) => push::run(args),
         Command::Status(args) => status::run(args),
         Command::Export(args) => export::run(args),

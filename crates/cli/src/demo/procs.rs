@@ -6,46 +6,14 @@
 //! demo never leaves orphans. Children run in their own process group (a terminal Ctrl-C
 //! reaches only the demo, which then reads the final figures before stopping them) and, on
 //! Linux, get SIGTERM from the kernel if the demo itself dies (`PR_SET_PDEATHSIG`).
-//!
-//! [`install_stop_handler`] turns SIGINT/SIGTERM into a flag the supervisor loop polls.
+//! The stop flag the supervisor polls is [`crate::signal`]'s.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_sig: libc::c_int) {
-    // Only an atomic store: async-signal-safe.
-    STOP.store(true, Ordering::SeqCst);
-}
-
-/// Makes SIGINT and SIGTERM set the stop flag instead of killing the demo.
-pub fn install_stop_handler() -> anyhow::Result<()> {
-    for sig in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: the handler only stores to an atomic; `sigaction` is given a zeroed,
-        // fully initialised struct.
-        let rc = unsafe {
-            let mut action: libc::sigaction = std::mem::zeroed();
-            action.sa_sigaction = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
-            libc::sigemptyset(&mut action.sa_mask);
-            libc::sigaction(sig, &action, std::ptr::null_mut())
-        };
-        if rc != 0 {
-            return Err(std::io::Error::last_os_error()).context("installing the signal handler");
-        }
-    }
-    Ok(())
-}
-
-/// True once SIGINT or SIGTERM arrived.
-pub fn stop_requested() -> bool {
-    STOP.load(Ordering::SeqCst)
-}
 
 /// One running daemon.
 pub struct Proc {
