@@ -243,7 +243,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         ("--reconnect-for", args.reconnect_for),
     ] {
         anyhow::ensure!(
-            v.is_finite() && v >= 0.0 && v <= 1e7,
+            (0.0..=1e7).contains(&v),
             "{name} must be a non-negative number of seconds"
         );
     }
@@ -292,8 +292,8 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         drop(display);
         match end {
             End::Finished { info, result } => {
-                let code = finished_code(&info, result.as_ref());
-                print_end(args.json, &info, result.as_ref())?;
+                let code = finished_code(&info, result.as_deref());
+                print_end(args.json, &info, result.as_deref())?;
                 Ok(ExitCode::from(code))
             }
             End::TimedOut(info) => {

@@ -269,18 +269,6 @@ impl BlockingClient {
         self.rt.block_on(self.client.nodes())
     }
 
-    pub fn push(&self, id: i64) -> Result<PushInfo, ClientError> {
-        self.rt.block_on(self.client.push(id))
-    }
-
-    pub fn push_params(
-        &self,
-        node: NodeId,
-        req: &PushRequest,
-    ) -> Result<PushAccepted, ClientError> {
-        self.rt.block_on(self.client.push_params(node, req))
-    }
-
     pub fn metrics(&self) -> Result<String, ClientError> {
         self.rt.block_on(self.client.metrics())
     }

@@ -2,30 +2,33 @@
 //!
 //! Generates a work directory (key pair, `gateway.toml`, `node-<i>.toml`, free loopback
 //! ports, a chain with radio range ±2, seeded sensor truths, mild link impairment), starts the
-//! gateway and N node agents as separate processes of this same binary, pushes each node its
-//! sensor's true accelerometer M and b through the gateway's HTTP API, checks the node's
-//! corrected output against the rig truth, and reports what the gateway stored and lost.
-//! SIGINT/SIGTERM or the end of `--duration` stop everything; see `docs/demo.md`.
+//! gateway and N node agents as separate processes of this same binary, calibrates every
+//! node's accelerometer and gyroscope through the gateway's calibration service (the rig
+//! moved through the node's control socket; solved, pushed and verified: no truth is ever
+//! pushed, see [`calibrate`]), and reports the error before and after per node and triad and
+//! what the gateway stored and lost. The run ends once every calibration has ended and
+//! `--duration` has passed, at `--timeout`, or on SIGINT/SIGTERM; see `docs/demo.md`.
 
+mod calibrate;
 mod config;
 mod procs;
 mod summary;
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Write};
-use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use borelink_api::NodeInfo;
 use borelink_proto::Triad;
-use serde_json::Value;
 
 use crate::client::BlockingClient;
 
-use config::{Impairment, NodePlan, Plan};
+use calibrate::TriadCalibration;
+use config::{Impairment, Plan};
 use procs::Children;
 use summary::{metric_by_label, NodeSummary, ProcessSummary, Summary};
 
@@ -40,9 +43,20 @@ pub struct DemoArgs {
     /// Number of node agents in the chain.
     #[arg(long, default_value_t = 5)]
     nodes: usize,
-    /// Seconds to run before stopping everything and reporting.
+    /// Run at least this many seconds: the demo stops and reports once every calibration
+    /// has ended and this has passed.
     #[arg(long, default_value_t = 30.0)]
     duration: f64,
+    /// Stop at this many seconds at the latest (unfinished calibrations are cancelled and
+    /// reported as problems); at least --duration.
+    #[arg(long, default_value_t = 165.0)]
+    timeout: f64,
+    /// Samples per calibration and verification station (overrides the plans' 1000).
+    #[arg(long, default_value_t = 100)]
+    samples: u32,
+    /// Settle time after each rig move, s (overrides the plans').
+    #[arg(long, default_value_t = 0.5)]
+    settle: f64,
     /// Print the report as one JSON object.
     #[arg(long)]
     json: bool,
@@ -66,7 +80,7 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 5.0)]
     jitter_ms: f64,
     /// Sample rate of every simulated sensor, Hz.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 200)]
     rate_hz: u32,
     /// Only write the work directory (needs --keep-dir) and print how to start it by hand.
     #[arg(long, requires = "keep_dir")]
@@ -157,103 +171,9 @@ fn write_world(dir: &Path, plan: &Plan) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Reads `read 0` from a node's control socket `samples` times and returns the mean
-/// corrected accel, its parameter version and the mean error against the truth, mg.
-fn corrected_error_mg(node: &NodePlan, samples: usize) -> anyhow::Result<(f64, u64)> {
-    let stream = TcpStream::connect_timeout(&node.control, HTTP_TIMEOUT)
-        .with_context(|| format!("node {} control socket {}", node.id, node.control))?;
-    stream.set_read_timeout(Some(HTTP_TIMEOUT))?;
-    let mut w = stream.try_clone()?;
-    let mut r = BufReader::new(stream);
-    let mut sum = [0.0; 3];
-    let mut version = 0;
-    let mut got = 0usize;
-    let mut last_t = f64::NAN;
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while got < samples && Instant::now() < deadline {
-        w.write_all(b"read 0\n")?;
-        let mut line = String::new();
-        r.read_line(&mut line)?;
-        let Some(json) = line.trim().strip_prefix("ok ") else {
-            std::thread::sleep(Duration::from_millis(100));
-            continue;
-        };
-        let v: Value = serde_json::from_str(json).context("control `read` reply")?;
-        let t = v["t"].as_f64().unwrap_or(f64::NAN);
-        if t == last_t {
-            std::thread::sleep(Duration::from_millis(30));
-            continue;
-        }
-        last_t = t;
-        let a = v["corrected"]["accel"]
-            .as_array()
-            .filter(|a| a.len() == 3)
-            .context("control `read` reply has no corrected.accel")?;
-        for (s, x) in sum.iter_mut().zip(a) {
-            *s += x.as_f64().unwrap_or(f64::NAN);
-        }
-        version = v["accel_params_version"].as_u64().unwrap_or(0);
-        got += 1;
-    }
-    if got == 0 {
-        bail!("node {}: no reading from its control socket", node.id);
-    }
-    let g = node.truth.gravity_vector();
-    let err: f64 = (0..3)
-        .map(|i| (sum[i] / got as f64 - g[i]).powi(2))
-        .sum::<f64>()
-        .sqrt();
-    Ok((err / (config::GRAVITY / 1000.0), version))
-}
-
 fn api_nodes(api: &BlockingClient) -> anyhow::Result<BTreeMap<u16, NodeInfo>> {
     let list = api.nodes()?;
     Ok(list.nodes.into_iter().map(|n| (n.id, n)).collect())
-}
-
-/// Per-node progress of the run.
-#[derive(Default)]
-struct Progress {
-    seen: bool,
-    push_id: Option<i64>,
-    push_state: Option<String>,
-    push_reason: Option<String>,
-    push_version: Option<u64>,
-    before_mg: Option<f64>,
-    after_mg: Option<f64>,
-    push_error_logged: bool,
-}
-
-impl Progress {
-    fn finished(&self) -> bool {
-        self.after_mg.is_some()
-            || matches!(
-                self.push_state.as_deref(),
-                Some("rejected") | Some("failed")
-            )
-    }
-}
-
-fn push_truth(api: &BlockingClient, node: &NodePlan, p: &mut Progress) -> anyhow::Result<()> {
-    let accepted = api.push_params(node.id, &Plan::push_body(node))?;
-    p.push_id = Some(accepted.push_id);
-    p.push_version = Some(accepted.version);
-    p.push_state = Some(accepted.state);
-    Ok(())
-}
-
-fn poll_push(api: &BlockingClient, node: &NodePlan, p: &mut Progress) -> anyhow::Result<()> {
-    let Some(id) = p.push_id else { return Ok(()) };
-    let push = api.push(id)?;
-    p.push_state = Some(push.state);
-    p.push_reason = push.reason;
-    if p.push_state.as_deref() == Some("applied") && p.after_mg.is_none() {
-        let (err, version) = corrected_error_mg(node, 10)?;
-        if Some(version) == p.push_version {
-            p.after_mg = Some(err);
-        }
-    }
-    Ok(())
 }
 
 pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
@@ -268,6 +188,12 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
     }
     if !(1..=1000).contains(&args.rate_hz) {
         bail!("--rate-hz must be in 1..=1000");
+    }
+    if !(args.timeout.is_finite() && args.timeout >= args.duration) {
+        bail!("--timeout must be at least --duration");
+    }
+    if !(args.settle.is_finite() && args.settle >= 0.0) {
+        bail!("--settle must be a non-negative number of seconds");
     }
     let impairment = Impairment {
         loss: args.loss,
@@ -359,7 +285,8 @@ fn supervise(
     kids: &mut Children,
 ) -> anyhow::Result<Summary> {
     let started = Instant::now();
-    let end = started + Duration::from_secs_f64(args.duration);
+    let min_end = started + Duration::from_secs_f64(args.duration);
+    let deadline = started + Duration::from_secs_f64(args.timeout);
     let dir = &work.path;
     let gw_log = dir.join("gateway.log");
     kids.spawn(
@@ -370,7 +297,7 @@ fn supervise(
         &gw_log,
     )?;
     let mut problems = Vec::new();
-    let mut ended_by = "duration";
+    let ended_by;
     let api = BlockingClient::new(&format!("http://{}", plan.gateway_http), HTTP_TIMEOUT)?;
     // Wait for the API.
     let api_deadline = Instant::now() + GATEWAY_START;
@@ -402,13 +329,31 @@ fn supervise(
         let log = dir.join(format!("{name}.log"));
         kids.spawn(&name, exe, &["node", "--config", &cfg], dir, &log)?;
     }
-    let mut progress: BTreeMap<u16, Progress> = plan
+    // One calibration thread per node (nodes in parallel, a node's triads in sequence).
+    let stop = Arc::new(AtomicBool::new(false));
+    let settings = calibrate::Settings {
+        samples: args.samples,
+        settle_s: args.settle,
+    };
+    let mut threads: Vec<_> = plan
         .nodes
         .iter()
-        .map(|n| (n.id, Progress::default()))
+        .map(|n| {
+            let api = format!("http://{}", plan.gateway_http);
+            // Sessions end a little before the demo's deadline, so they are cancelled in
+            // order rather than cut off.
+            let by = deadline
+                .checked_sub(Duration::from_secs(2))
+                .unwrap_or(deadline);
+            (
+                n.id,
+                Some(calibrate::spawn(api, n.clone(), settings, by, stop.clone())),
+            )
+        })
         .collect();
+    let mut seen: BTreeMap<u16, bool> = plan.nodes.iter().map(|n| (n.id, false)).collect();
     let mut last_poll = Instant::now() - Duration::from_secs(10);
-    while Instant::now() < end {
+    loop {
         if crate::signal::stop_requested() {
             ended_by = "signal";
             break;
@@ -422,20 +367,46 @@ fn supervise(
             ended_by = "child exited";
             break;
         }
+        let now = Instant::now();
+        let calibrated = threads
+            .iter()
+            .all(|(_, t)| t.as_ref().is_none_or(|t| t.is_finished()));
+        if calibrated && now >= min_end {
+            ended_by = "calibrated";
+            break;
+        }
+        if now >= deadline.max(min_end) {
+            ended_by = if calibrated { "duration" } else { "timeout" };
+            break;
+        }
         if last_poll.elapsed() >= Duration::from_millis(500) {
             last_poll = Instant::now();
             match api_nodes(&api) {
-                Ok(seen) => {
-                    for n in &plan.nodes {
-                        let p = progress.get_mut(&n.id).expect("every node has progress");
-                        p.seen |= seen.contains_key(&n.id);
-                        step_node(&api, n, p);
+                Ok(heard) => {
+                    for (id, s) in seen.iter_mut() {
+                        *s |= heard.contains_key(id);
                     }
                 }
                 Err(e) => tracing::warn!(error = %e, "gateway API"),
             }
         }
         std::thread::sleep(Duration::from_millis(100));
+    }
+    // Unfinished sessions are cancelled by their threads; gather every result.
+    stop.store(true, Ordering::SeqCst);
+    let mut calibrations: BTreeMap<u16, Vec<TriadCalibration>> = BTreeMap::new();
+    for (id, t) in threads.iter_mut() {
+        let list = match t.take().map(|t| t.join()) {
+            Some(Ok(list)) => list,
+            _ => vec![TriadCalibration {
+                node: *id,
+                triad: Triad::Accel.as_str().into(),
+                state: "not started".into(),
+                failure: Some("the calibration thread panicked".into()),
+                ..Default::default()
+            }],
+        };
+        calibrations.insert(*id, list);
     }
     // Final figures, with every child still running.
     let nodes = api_nodes(&api).context("final GET /api/v1/nodes")?;
@@ -458,11 +429,13 @@ fn supervise(
         ..Default::default()
     };
     for n in &plan.nodes {
-        let p = progress.remove(&n.id).unwrap_or_default();
+        let cals = calibrations.remove(&n.id).unwrap_or_default();
+        let accel = cals.iter().find(|c| c.triad == Triad::Accel.as_str());
+        let mg = |v: Option<f64>| v.map(|x| x / crate::calibrate::render::MG);
         let row = nodes.get(&n.id);
         let ns = NodeSummary {
             id: n.id,
-            seen: p.seen || row.is_some(),
+            seen: seen.get(&n.id).copied().unwrap_or(false) || row.is_some(),
             parent: row.and_then(|r| r.parent).map(u64::from),
             hops: row.and_then(|r| r.hops).map(u64::from),
             samples_stored: row.map_or(0, |r| r.samples_stored),
@@ -470,34 +443,35 @@ fn supervise(
             gaps: row.map_or(0, |r| r.gaps),
             duplicates: row.map_or(0, |r| r.duplicates),
             frames_dropped: row.and_then(|r| r.frames_dropped).map_or(0, u64::from),
-            push_id: p.push_id,
-            push_state: p.push_state.clone(),
-            push_reason: p.push_reason.clone(),
-            push_version: p.push_version,
+            push_id: accel.and_then(|c| c.push_id),
+            push_state: accel.and_then(|c| c.push_state.clone()),
+            push_reason: accel
+                .filter(|c| c.push_state.as_deref() != Some("applied"))
+                .and_then(|c| c.failure.clone()),
+            push_version: accel.and_then(|c| c.version),
             active_accel_version: row.and_then(|r| r.active_version(0, Triad::Accel)),
-            accel_error_before_mg: p.before_mg,
-            accel_error_after_mg: p.after_mg,
+            accel_error_before_mg: mg(accel.and_then(|c| c.error_before)),
+            accel_error_after_mg: mg(accel.and_then(|c| c.error_after)),
         };
         if !ns.seen {
             problems.push(format!("node {} was never heard by the gateway", n.id));
         }
-        match ns.push_state.as_deref() {
-            Some("applied") => s.pushes_applied += 1,
-            Some("rejected") | Some("failed") => {
-                s.pushes_failed += 1;
-                problems.push(format!(
-                    "push to node {} {}: {}",
-                    n.id,
-                    ns.push_state.as_deref().unwrap_or(""),
-                    ns.push_reason.as_deref().unwrap_or("no reason given")
-                ));
+        for c in &cals {
+            match c.push_state.as_deref() {
+                Some("applied") => s.pushes_applied += 1,
+                Some("rejected") | Some("failed") => s.pushes_failed += 1,
+                Some(_) => s.pushes_pending += 1,
+                None => {}
             }
-            Some(_) => {
-                s.pushes_pending += 1;
-                problems.push(format!("push to node {} still pending at the end", n.id));
+        }
+        for triad in [Triad::Accel, Triad::Gyro] {
+            match cals.iter().find(|c| c.triad == triad.as_str()) {
+                Some(c) => problems.extend(c.problem()),
+                None => problems.push(format!(
+                    "node {} {triad} calibration never started (an earlier one did not finish)",
+                    n.id
+                )),
             }
-            None if ns.seen => problems.push(format!("node {} got no push", n.id)),
-            None => {}
         }
         s.samples_stored += ns.samples_stored;
         s.samples_lost += ns.samples_lost;
@@ -508,34 +482,10 @@ fn supervise(
             s.max_accel_error_after_mg = Some(s.max_accel_error_after_mg.map_or(e, |m| m.max(e)));
         }
         s.nodes.push(ns);
+        s.calibration.extend(cals);
     }
     s.problems = problems;
     Ok(s)
-}
-
-/// Advances one node: measure before, push once seen, follow the push, measure after.
-fn step_node(api: &BlockingClient, n: &NodePlan, p: &mut Progress) {
-    if !p.seen || p.finished() {
-        return;
-    }
-    if p.push_id.is_none() {
-        if p.before_mg.is_none() {
-            match corrected_error_mg(n, 5) {
-                Ok((e, _)) => p.before_mg = Some(e),
-                Err(e) => tracing::debug!(node = n.id, error = %e, "reading before the push"),
-            }
-        }
-        if let Err(e) = push_truth(api, n, p) {
-            if !p.push_error_logged {
-                tracing::warn!(node = n.id, error = %e, "push not accepted yet; will retry");
-                p.push_error_logged = true;
-            }
-        }
-        return;
-    }
-    if let Err(e) = poll_push(api, n, p) {
-        tracing::warn!(node = n.id, error = %e, "following the push");
-    }
 }
 
 #[cfg(test)]
@@ -575,27 +525,5 @@ mod tests {
         assert!(p.exists());
         drop(tmp);
         assert!(!p.exists(), "temporary work dir removed");
-    }
-
-    #[test]
-    fn push_body_carries_the_truth() {
-        let plan = Plan::new(
-            1,
-            9,
-            None,
-            Impairment {
-                loss: 0.0,
-                delay_ms: 0.0,
-                jitter_ms: 0.0,
-            },
-            10,
-        )
-        .unwrap();
-        let n = &plan.nodes[0];
-        let b = serde_json::to_value(Plan::push_body(n)).unwrap();
-        assert_eq!(b["triad"], "accel");
-        assert_eq!(b["m"][1][1].as_f64(), Some(n.truth.m[1][1]));
-        assert_eq!(b["b_per_c"][2].as_f64(), Some(n.truth.bt[2]));
-        assert_eq!(b["ref_temp_c"].as_f64(), Some(n.truth.t0_c));
     }
 }

@@ -169,7 +169,7 @@ impl Display {
             }
             None => {
                 let due = st.phase == phase::COLLECTING
-                    && self.last_line.map_or(true, |t| t.elapsed() >= LINE_EVERY);
+                    && self.last_line.is_none_or(|t| t.elapsed() >= LINE_EVERY);
                 if changed || due {
                     self.last_line = Some(Instant::now());
                     self.say(&format!("{}: {}", station_name(st), phase_words(st)));

@@ -55,7 +55,7 @@ pub enum End {
     /// solved.
     Finished {
         info: CalibrationInfo,
-        result: Option<CalibrationResult>,
+        result: Option<Box<CalibrationResult>>,
     },
     /// `Follow::timeout` passed with the session still running.
     TimedOut(CalibrationInfo),
@@ -213,11 +213,11 @@ async fn result(
     link: &mut Reconnect,
     w: &mut dyn Watcher,
     opts: &Follow,
-) -> Result<Option<CalibrationResult>, ClientError> {
+) -> Result<Option<Box<CalibrationResult>>, ClientError> {
     let start = Instant::now();
     loop {
         match client.calibration_result(id).await {
-            Ok(r) => return Ok(Some(r)),
+            Ok(r) => return Ok(Some(Box::new(r))),
             Err(e) if e.status() == Some(StatusCode::CONFLICT) => return Ok(None),
             Err(e) => {
                 link.failed(e, w)?;
@@ -231,16 +231,4 @@ async fn result(
         }
         tokio::time::sleep(opts.poll).await;
     }
-}
-
-/// Creates a session and follows it (the demo's whole step for one triad).
-pub async fn run(
-    client: &Client,
-    req: &borelink_api::CalibrationRequest,
-    opts: &Follow,
-    w: &mut dyn Watcher,
-) -> Result<End, ClientError> {
-    let info = client.create_calibration(req).await?;
-    w.update(&info);
-    follow(client, info.id, opts, w).await
 }

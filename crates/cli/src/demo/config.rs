@@ -34,18 +34,6 @@ pub struct Truth {
     pub roll_deg: f64,
 }
 
-impl Truth {
-    /// Gravity in the sensor frame for the rig pose (seed paper Table I convention).
-    pub fn gravity_vector(&self) -> [f64; 3] {
-        let (p, r) = (self.pitch_deg.to_radians(), self.roll_deg.to_radians());
-        [
-            GRAVITY * p.sin(),
-            GRAVITY * r.sin() * p.cos(),
-            GRAVITY * p.cos() * r.cos(),
-        ]
-    }
-}
-
 /// One node of the plan.
 #[derive(Clone, Debug)]
 pub struct NodePlan {
@@ -265,17 +253,6 @@ impl Plan {
         let _ = writeln!(s, "mt = {}", mat(&t.mt));
         let _ = writeln!(s, "bt = {}", vec3(&t.bt));
         s
-    }
-
-    /// The request of the push that installs a node's truth (`POST /api/v1/nodes/{id}/params`).
-    pub fn push_body(node: &NodePlan) -> borelink_api::PushRequest {
-        let t = &node.truth;
-        borelink_api::PushRequest {
-            m_per_c: t.mt,
-            b_per_c: t.bt,
-            ref_temp_c: t.t0_c,
-            ..borelink_api::PushRequest::new(0, borelink_proto::Triad::Accel, t.m, t.b)
-        }
     }
 }
 

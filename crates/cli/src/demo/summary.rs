@@ -1,11 +1,15 @@
 //! The demo's final report: what the gateway saw (nodes, samples stored and lost by reason,
-//! frames dropped by reason), how every push ended, the corrected-output check against the
-//! rig truth, and how each child process ended. Printed as text or as one JSON object.
+//! frames dropped by reason), every node and triad's calibration (session, pushed version,
+//! verification error before and after against the noise floor), how every push ended, and
+//! how each child process ended. Printed as text or as one JSON object.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use serde::Serialize;
+
+use super::calibrate::TriadCalibration;
+use crate::calibrate::render::display_unit;
 
 /// One node in the report.
 #[derive(Debug, Clone, Default, Serialize)]
@@ -21,16 +25,16 @@ pub struct NodeSummary {
     /// Frames the node dropped (queue full, no route, retries exhausted, ...) from its last
     /// status; recovered end to end unless the samples show up in `samples_lost`.
     pub frames_dropped: u64,
-    /// Push of the node's true accelerometer M and b.
+    /// Push of the node's accelerometer calibration.
     pub push_id: Option<i64>,
     pub push_state: Option<String>,
     pub push_reason: Option<String>,
     pub push_version: Option<u64>,
     /// Accel parameter version the gateway lists as active at the node.
     pub active_accel_version: Option<u64>,
-    /// |corrected accel − true gravity| before the push, mg (from the node's control socket).
+    /// RMS error of the raw accelerometer output at the verification stations, mg.
     pub accel_error_before_mg: Option<f64>,
-    /// The same after the push was applied.
+    /// The same of the node's corrected output after the push.
     pub accel_error_after_mg: Option<f64>,
 }
 
@@ -57,19 +61,22 @@ pub struct Summary {
     pub frames_dropped_by_reason: BTreeMap<String, u64>,
     /// Sum of the nodes' `frames_dropped`.
     pub frames_dropped_at_nodes: u64,
+    /// Calibration pushes (accelerometer and gyroscope of every node) by final state.
     pub pushes_applied: usize,
     pub pushes_failed: usize,
     pub pushes_pending: usize,
-    /// Worst corrected-accel error over the nodes after their push, mg.
+    /// Worst verified corrected-accel error over the nodes after their push, mg.
     pub max_accel_error_after_mg: Option<f64>,
     pub duration_s: f64,
-    /// Why the run ended: `duration`, `signal` or `child exited`.
+    /// Why the run ended: `calibrated`, `duration`, `timeout`, `signal` or `child exited`.
     pub ended_by: String,
     pub problems: Vec<String>,
     pub work_dir: String,
     pub work_dir_kept: bool,
     pub link_impairment: String,
     pub nodes: Vec<NodeSummary>,
+    /// One entry per node and triad.
+    pub calibration: Vec<TriadCalibration>,
     pub processes: Vec<ProcessSummary>,
 }
 
@@ -96,6 +103,17 @@ pub fn metric_by_label(page: &str, name: &str, label: &str) -> BTreeMap<String, 
 fn opt(v: Option<f64>) -> String {
     v.map(|x| format!("{x:.2} mg"))
         .unwrap_or_else(|| "-".into())
+}
+
+/// `0.213 mg` / `0.0112 deg/s` (a verification figure in its display unit).
+fn figure(v: Option<f64>, unit: Option<&str>) -> String {
+    match (v, unit) {
+        (Some(x), Some(u)) => {
+            let (k, shown) = display_unit(u);
+            format!("{:.4} {shown}", x * k)
+        }
+        _ => "-".into(),
+    }
 }
 
 impl Summary {
@@ -145,10 +163,37 @@ impl Summary {
                 opt(n.accel_error_after_mg),
             );
         }
+        if !self.calibration.is_empty() {
+            let _ = writeln!(
+                s,
+                "\ncalibration (verified at other stations than the plan's: raw output before, the node's corrected output after)"
+            );
+            let _ = writeln!(
+                s,
+                " node triad session version  cond  {:>16} -> {:<16} {:>16}  state",
+                "error before", "after", "noise floor"
+            );
+            for c in &self.calibration {
+                let unit = c.unit.as_deref();
+                let _ = writeln!(
+                    s,
+                    " {:>4} {:<5} {:>7} {:>7} {:>5}  {:>16} -> {:<16} {:>16}  {}",
+                    c.node,
+                    c.triad,
+                    c.session.map_or("-".into(), |v| v.to_string()),
+                    c.version.map_or("-".into(), |v| format!("v{v}")),
+                    c.condition_number.map_or("-".into(), |v| format!("{v:.1}")),
+                    figure(c.error_before, unit),
+                    figure(c.error_after, unit),
+                    figure(c.noise_floor, unit),
+                    c.state
+                );
+            }
+        }
         if let Some(e) = self.max_accel_error_after_mg {
             let _ = writeln!(
                 s,
-                "\ncorrected accel error after push (worst node): {e:.2} mg (true M and b pushed; residual is sensor noise)"
+                "\ncorrected accel error after calibration (worst node): {e:.2} mg (parameters solved from captured stations; no truth pushed)"
             );
         }
         if self.samples_lost == 0 {
@@ -235,9 +280,23 @@ mod tests {
                 accel_error_after_mg: Some(0.5),
                 ..Default::default()
             }],
+            calibration: vec![TriadCalibration {
+                node: 1,
+                triad: "gyro".into(),
+                state: "done".into(),
+                session: Some(7),
+                version: Some(2),
+                error_before: Some(1.25),
+                error_after: Some(0.0112),
+                noise_floor: Some(0.0101),
+                unit: Some("deg/s".into()),
+                ..Default::default()
+            }],
             ..Default::default()
         };
         let t = s.text();
+        assert!(t.contains("1.2500 deg/s -> 0.0112 deg/s"), "{t}");
+        assert!(t.contains("0.0101 deg/s  done"), "{t}");
         assert!(t.contains("1 of 2 nodes seen"), "{t}");
         assert!(t.contains("problem: node 2 never seen"), "{t}");
         assert!(t.contains("50.00 mg -> 0.50 mg"), "{t}");

@@ -85,13 +85,19 @@ pub struct World {
 }
 
 impl World {
-    /// `borelink demo --setup-only` with `n` nodes and the given extra flags.
+    /// `borelink demo --setup-only` with `n` nodes and the given extra flags (10 Hz sensors
+    /// unless `--rate-hz` is among them).
     pub fn setup(tag: &str, n: usize, extra: &[&str]) -> World {
         let tmp = TempDir::new(tag);
         let dir = tmp.path.join("world");
         let ns = n.to_string();
         let dir_s = dir.to_str().unwrap().to_string();
         let mut args = vec!["demo", "--setup-only", "--keep-dir", &dir_s, "--nodes", &ns];
+        // The network tests keep the 10 Hz they were written for (the demo's default is the
+        // calibration's 200 Hz).
+        if !extra.contains(&"--rate-hz") {
+            args.extend_from_slice(&["--rate-hz", "10"]);
+        }
         args.extend_from_slice(extra);
         let out = run_cli(&args, &tmp.path, Duration::from_secs(30));
         assert!(
