@@ -15,7 +15,7 @@ use borelink_calib::{
 };
 
 mod csvin;
-mod report;
+pub(crate) mod report;
 
 #[derive(clap::Args)]
 pub struct SolveArgs {

@@ -7,7 +7,6 @@
 use std::io::Write;
 
 use borelink_api::{CalibrationInfo, CalibrationResult, PushSummary};
-use borelink_calib::SolveReport;
 use borelink_capture::VerifyReport;
 use serde_json::json;
 
@@ -97,8 +96,13 @@ pub fn text(
         info.id, info.node, info.sensor, info.triad, info.plan, info.rig, info.state
     )?;
     if let Some(r) = result {
-        writeln!(w)?;
-        solve_report_text(w, &r.report)?;
+        writeln!(
+            w,
+            "{} stations, {}",
+            r.report.stations.len(),
+            crate::solve::report::fit_line(&r.report)
+        )?;
+        crate::solve::report::report_text(w, &r.report)?;
         if let Some(p) = &r.push {
             writeln!(w)?;
             writeln!(w, "{}", push_line(p))?;
@@ -128,117 +132,4 @@ pub fn unsolved_json(info: &CalibrationInfo) -> serde_json::Value {
         "state": info.state,
         "failure": info.failure,
     })
-}
-
-fn opt_num(v: Option<f64>, prec: usize) -> String {
-    v.map(|x| format!("{x:.prec$}"))
-        .unwrap_or_else(|| "-".into())
-}
-
-fn write_matrix(
-    w: &mut impl Write,
-    name: &str,
-    m: &[[f64; 3]; 3],
-    s: &[[f64; 3]; 3],
-) -> std::io::Result<()> {
-    writeln!(
-        w,
-        "{name} (row-major; row = sensor axis, column = truth axis), ± 1σ:"
-    )?;
-    for (row, srow) in m.iter().zip(s) {
-        write!(w, "  ")?;
-        for (v, e) in row.iter().zip(srow) {
-            write!(w, " {v:>12.6} ± {e:<10.2e}")?;
-        }
-        writeln!(w)?;
-    }
-    Ok(())
-}
-
-fn write_vector(w: &mut impl Write, name: &str, b: &[f64; 3], s: &[f64; 3]) -> std::io::Result<()> {
-    writeln!(w, "{name}, ± 1σ:")?;
-    write!(w, "  ")?;
-    for (v, e) in b.iter().zip(s) {
-        write!(w, " {v:>12.6} ± {e:<10.2e}")?;
-    }
-    writeln!(w)
-}
-
-/// The solver's report as text.
-pub fn solve_report_text(w: &mut impl Write, r: &SolveReport) -> std::io::Result<()> {
-    writeln!(
-        w,
-        "{} stations, {} parameters, {} dof, {}",
-        r.stations.len(),
-        r.n_params,
-        r.dof,
-        if r.weighted {
-            "weighted by station covariances"
-        } else {
-            "equal weights (σ scaled by reduced chi-square)"
-        }
-    )?;
-    writeln!(w)?;
-    write_matrix(w, "M", &r.m, &r.m_std)?;
-    write_vector(w, "b", &r.b, &r.b_std)?;
-    if let (Some(mt), Some(bt), Some(mts), Some(bts)) =
-        (&r.m_per_c, &r.b_per_c, &r.m_per_c_std, &r.b_per_c_std)
-    {
-        writeln!(
-            w,
-            "temperature model, T0 = {} °C:",
-            opt_num(r.ref_temp_c, 2)
-        )?;
-        write_matrix(w, "Mt (per °C)", mt, mts)?;
-        write_vector(w, "bt (per °C)", bt, bts)?;
-    }
-    writeln!(w)?;
-    writeln!(
-        w,
-        "condition number (column-scaled weighted design): {}",
-        opt_num(r.condition_number, 1)
-    )?;
-    writeln!(
-        w,
-        "residual RMS (station means): {}",
-        opt_num(r.residual_rms, 6)
-    )?;
-    match &r.noise_estimate {
-        Some(s) => writeln!(
-            w,
-            "noise estimate per axis (x, y, z): {:.3e} {:.3e} {:.3e}",
-            s[0], s[1], s[2]
-        )?,
-        None => writeln!(w, "chi-square/dof: {}", opt_num(r.reduced_chi2, 3))?,
-    }
-    writeln!(w)?;
-    writeln!(
-        w,
-        "{:<16} {:>6} {:>10} {:>10} {:>10} {:>11} {:>11} {:>11} {:>6}",
-        "station", "n", "truth_x", "truth_y", "truth_z", "res_x", "res_y", "res_z", "stud."
-    )?;
-    for s in &r.stations {
-        writeln!(
-            w,
-            "{:<16} {:>6} {:>10.4} {:>10.4} {:>10.4} {:>11.3e} {:>11.3e} {:>11.3e} {:>6}{}",
-            s.station,
-            s.n,
-            s.truth[0],
-            s.truth[1],
-            s.truth[2],
-            s.residual[0],
-            s.residual[1],
-            s.residual[2],
-            opt_num(s.normalized, 2),
-            if s.outlier { "  OUTLIER" } else { "" }
-        )?;
-    }
-    if !r.warnings.is_empty() {
-        writeln!(w)?;
-        writeln!(w, "warnings:")?;
-        for m in &r.warnings {
-            writeln!(w, "  - {m}")?;
-        }
-    }
-    Ok(())
 }

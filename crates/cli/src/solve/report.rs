@@ -1,4 +1,5 @@
-//! Output of `borelink solve`: the readable report and the JSON object.
+//! Output of `borelink solve`: the readable report and the JSON object; the one text
+//! rendering of a `SolveReport` ([`report_text`]), which `borelink calibrate` prints too.
 
 use std::io::Write;
 use std::path::Path;
@@ -56,53 +57,61 @@ fn write_vector(w: &mut impl Write, name: &str, b: &[f64; 3], s: &[f64; 3]) -> s
     writeln!(w)
 }
 
-pub fn text(
-    w: &mut impl Write,
-    path: &Path,
-    input: &CsvStations,
-    sol: &Solution,
-    output: Option<&Path>,
-) -> std::io::Result<()> {
-    writeln!(w, "borelink solve: {}", path.display())?;
-    writeln!(
-        w,
-        "{} stations from {} rows, {} parameters, {} dof, {}",
-        sol.stations.len(),
-        input.rows,
-        sol.n_params,
-        sol.dof,
-        if sol.weighted {
+/// `P parameters, D dof, weighting` of a report (after its stations count).
+pub fn fit_line(r: &SolveReport) -> String {
+    format!(
+        "{} parameters, {} dof, {}",
+        r.n_params,
+        r.dof,
+        if r.weighted {
             "weighted by station covariances"
         } else {
             "equal weights (σ scaled by reduced chi-square)"
         }
-    )?;
+    )
+}
+
+fn opt_num(v: Option<f64>, prec: usize) -> String {
+    v.map(|x| format!("{x:.prec$}"))
+        .unwrap_or_else(|| "-".into())
+}
+
+/// The one text rendering of a [`SolveReport`] (`borelink solve` and `borelink calibrate`):
+/// `M`, `b` (and the temperature terms) ± 1σ, condition number, residual RMS, noise
+/// estimate or chi-square/dof, the station table and the warnings.
+pub fn report_text(w: &mut impl Write, r: &SolveReport) -> std::io::Result<()> {
     writeln!(w)?;
-    write_matrix(w, "M", &sol.params.m, &sol.std.m)?;
-    write_vector(w, "b", &sol.params.b, &sol.std.b)?;
-    if sol.temperature_fitted {
+    write_matrix(w, "M", &r.m, &r.m_std)?;
+    write_vector(w, "b", &r.b, &r.b_std)?;
+    if let (Some(mt), Some(bt), Some(mts), Some(bts)) =
+        (&r.m_per_c, &r.b_per_c, &r.m_per_c_std, &r.b_per_c_std)
+    {
         writeln!(
             w,
-            "temperature model, T0 = {:.2} °C:",
-            sol.params.ref_temp_c
+            "temperature model, T0 = {} °C:",
+            opt_num(r.ref_temp_c, 2)
         )?;
-        write_matrix(w, "Mt (per °C)", &sol.params.m_per_c, &sol.std.m_per_c)?;
-        write_vector(w, "bt (per °C)", &sol.params.b_per_c, &sol.std.b_per_c)?;
+        write_matrix(w, "Mt (per °C)", mt, mts)?;
+        write_vector(w, "bt (per °C)", bt, bts)?;
     }
     writeln!(w)?;
     writeln!(
         w,
-        "condition number (column-scaled weighted design): {:.1}",
-        sol.condition_number
+        "condition number (column-scaled weighted design): {}",
+        opt_num(r.condition_number, 1)
     )?;
-    writeln!(w, "residual RMS (station means): {:.6}", sol.residual_rms)?;
-    match &sol.noise_estimate {
+    writeln!(
+        w,
+        "residual RMS (station means): {}",
+        opt_num(r.residual_rms, 6)
+    )?;
+    match &r.noise_estimate {
         Some(s) => writeln!(
             w,
             "noise estimate per axis (x, y, z): {:.3e} {:.3e} {:.3e}",
             s[0], s[1], s[2]
         )?,
-        None => writeln!(w, "chi-square/dof: {:.3}", sol.reduced_chi2())?,
+        None => writeln!(w, "chi-square/dof: {}", opt_num(r.reduced_chi2, 3))?,
     }
     writeln!(w)?;
     writeln!(
@@ -110,11 +119,11 @@ pub fn text(
         "{:<16} {:>6} {:>10} {:>10} {:>10} {:>11} {:>11} {:>11} {:>6}",
         "station", "n", "truth_x", "truth_y", "truth_z", "res_x", "res_y", "res_z", "stud."
     )?;
-    for s in &sol.stations {
+    for s in &r.stations {
         writeln!(
             w,
             "{:<16} {:>6} {:>10.4} {:>10.4} {:>10.4} {:>11.3e} {:>11.3e} {:>11.3e} {:>6}{}",
-            s.label,
+            s.station,
             s.n,
             s.truth[0],
             s.truth[1],
@@ -122,20 +131,37 @@ pub fn text(
             s.residual[0],
             s.residual[1],
             s.residual[2],
-            s.normalized
-                .map(|v| format!("{v:.2}"))
-                .unwrap_or_else(|| "-".into()),
+            opt_num(s.normalized, 2),
             if s.outlier { "  OUTLIER" } else { "" }
         )?;
     }
-    let warns = solve_report(input, sol).warnings;
-    if !warns.is_empty() {
+    if !r.warnings.is_empty() {
         writeln!(w)?;
         writeln!(w, "warnings:")?;
-        for m in warns {
+        for m in &r.warnings {
             writeln!(w, "  - {m}")?;
         }
     }
+    Ok(())
+}
+
+pub fn text(
+    w: &mut impl Write,
+    path: &Path,
+    input: &CsvStations,
+    sol: &Solution,
+    output: Option<&Path>,
+) -> std::io::Result<()> {
+    let r = solve_report(input, sol);
+    writeln!(w, "borelink solve: {}", path.display())?;
+    writeln!(
+        w,
+        "{} stations from {} rows, {}",
+        r.stations.len(),
+        input.rows,
+        fit_line(&r)
+    )?;
+    report_text(w, &r)?;
     if let Some(o) = output {
         writeln!(w)?;
         writeln!(w, "parameter set written to {}", o.display())?;
