@@ -349,6 +349,72 @@ fn print_end(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use borelink_api::CalibrationFailure;
+
+    fn info(state: &str, failure: Option<&str>) -> CalibrationInfo {
+        CalibrationInfo {
+            id: 4,
+            node: 3,
+            sensor: 0,
+            triad: "accel".into(),
+            plan: "six-position.toml".into(),
+            rig: "prompt".into(),
+            push: true,
+            verify: true,
+            state: state.into(),
+            station: None,
+            stations_done: 6,
+            stations_total: 22,
+            warnings: Vec::new(),
+            log: Vec::new(),
+            failure: failure.map(|k| CalibrationFailure {
+                kind: k.into(),
+                message: "m".into(),
+            }),
+            push_info: None,
+            created_ms: 0,
+            updated_ms: 0,
+        }
+    }
+
+    #[test]
+    fn every_outcome_has_its_own_exit_code() {
+        assert_eq!(finished_code(&info(state::DONE, None), None), 0);
+        assert_eq!(
+            finished_code(&info(state::CANCELLED, None), None),
+            EXIT_CANCELLED
+        );
+        let kinds = [
+            (failure::PLAN_REFUSED, EXIT_PLAN_REFUSED),
+            (failure::CAPTURE_FAILED, EXIT_CAPTURE_FAILED),
+            (failure::SOLVE_REFUSED, EXIT_SOLVE_REFUSED),
+            (failure::PUSH_REJECTED, EXIT_REJECTED),
+            (failure::PUSH_FAILED, EXIT_FAILED),
+            (failure::VERIFY_FAILED, EXIT_VERIFY_FAILED),
+        ];
+        let mut codes: Vec<u8> = kinds.iter().map(|(_, c)| *c).collect();
+        for (kind, code) in kinds {
+            assert_eq!(
+                finished_code(&info(state::FAILED, Some(kind)), None),
+                code,
+                "{kind}"
+            );
+        }
+        // Distinct from each other and from the generic and push codes they do not share.
+        codes.extend([
+            EXIT_VERIFY_WORSE,
+            EXIT_CANCELLED,
+            1,
+            push::EXIT_TIMEOUT,
+            push::EXIT_UNREACHABLE,
+            push::EXIT_REFUSED,
+            push::EXIT_REFUSED_BY_CONTENT,
+        ]);
+        let n = codes.len();
+        codes.sort_unstable();
+        codes.dedup();
+        assert_eq!(codes.len(), n, "{codes:?}");
+    }
 
     #[test]
     fn rig_strings() {

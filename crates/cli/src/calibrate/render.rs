@@ -133,3 +133,59 @@ pub fn unsolved_json(info: &CalibrationInfo) -> serde_json::Value {
         "failure": info.failure,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use borelink_calib::Triad;
+    use borelink_capture::AxisError;
+
+    fn report(triad: Triad, unit: &str, before: f64, after: f64, floor: f64) -> VerifyReport {
+        VerifyReport {
+            triad,
+            error_before: before,
+            error_after: after,
+            noise_floor: floor,
+            unit: unit.into(),
+            per_axis: ["x", "y", "z"]
+                .map(|a| AxisError {
+                    axis: a.into(),
+                    error_before: before,
+                    error_after: after,
+                    noise_floor: floor,
+                })
+                .to_vec(),
+            stations: Vec::new(),
+            params_version: 3,
+            agreement: None,
+        }
+    }
+
+    fn shown(v: &VerifyReport) -> String {
+        let mut out = Vec::new();
+        verify_text(&mut out, v).unwrap();
+        String::from_utf8(out).unwrap()
+    }
+
+    #[test]
+    fn accelerometer_errors_are_shown_in_mg_and_gyro_in_deg_per_s() {
+        let t = shown(&report(
+            Triad::Accel,
+            "m/s^2",
+            50.0 * MG,
+            0.25 * MG,
+            0.2 * MG,
+        ));
+        assert!(t.contains("in mg"), "{t}");
+        assert!(t.contains("50.0000       0.2500       0.2000"), "{t}");
+        assert!(t.contains("version 3"), "{t}");
+        assert!(t.contains("1.25 × the noise floor"), "{t}");
+        assert!(!t.contains("WORSE"), "{t}");
+        let t = shown(&report(Triad::Gyro, "deg/s", 0.5, 0.75, 0.01));
+        assert!(
+            t.contains("in deg/s") && t.contains("0.5000       0.7500"),
+            "{t}"
+        );
+        assert!(t.contains("WORSE than before"), "{t}");
+    }
+}
