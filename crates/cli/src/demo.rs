@@ -47,8 +47,8 @@ pub struct DemoArgs {
     /// has ended and this has passed.
     #[arg(long, default_value_t = 30.0)]
     duration: f64,
-    /// Stop at this many seconds at the latest (unfinished calibrations are cancelled and
-    /// reported as problems); at least --duration.
+    /// Calibrations still unfinished after this many seconds are cancelled and reported as
+    /// problems (the run itself lasts at least --duration).
     #[arg(long, default_value_t = 165.0)]
     timeout: f64,
     /// Samples per calibration and verification station (overrides the plans' 1000).
@@ -189,8 +189,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
     if !(1..=1000).contains(&args.rate_hz) {
         bail!("--rate-hz must be in 1..=1000");
     }
-    if !(args.timeout.is_finite() && args.timeout >= args.duration) {
-        bail!("--timeout must be at least --duration");
+    if !(args.timeout.is_finite() && args.timeout > 2.0 && args.timeout <= 86_400.0) {
+        bail!("--timeout must be in (2, 86400] seconds");
     }
     if !(args.settle.is_finite() && args.settle >= 0.0) {
         bail!("--settle must be a non-negative number of seconds");

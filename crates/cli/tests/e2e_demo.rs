@@ -1,6 +1,7 @@
 //! End to end: `borelink demo` as a process (it starts a gateway and node agents as its own
-//! child processes on loopback) must see every node, apply every push, correct the sensors
-//! to the rig truth, and stop everything on SIGINT without leaving a process behind.
+//! child processes on loopback) must see every node, calibrate every node's accelerometer
+//! and gyroscope from captured stations (pushed and verified: the corrected error within
+//! twice the noise floor), and stop everything on SIGINT without leaving a process behind.
 
 mod common;
 
@@ -14,11 +15,13 @@ use serde_json::Value;
 #[test]
 fn demo_five_nodes_json_summary() {
     let tmp = TempDir::new("demo");
+    let started = Instant::now();
     let out = run_cli(
         &["demo", "--nodes", "5", "--duration", "20", "--json"],
         &tmp.path,
-        Duration::from_secs(90),
+        Duration::from_secs(200),
     );
+    let took = started.elapsed();
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -26,14 +29,18 @@ fn demo_five_nodes_json_summary() {
         "exit {:?}\nstdout: {stdout}\nstderr: {stderr}",
         out.status
     );
+    // Default settings: the whole loop in under three minutes.
+    assert!(took < Duration::from_secs(180), "demo took {took:?}");
     let v: Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
     assert_eq!(v["nodes_seen"], 5, "{v:#}");
-    assert_eq!(v["pushes_applied"], 5, "{v:#}");
+    assert_eq!(v["ended_by"], "calibrated", "{v:#}");
+    // An accelerometer and a gyroscope push per node.
+    assert_eq!(v["pushes_applied"], 10, "{v:#}");
     assert_eq!(v["pushes_failed"], 0, "{v:#}");
     assert_eq!(v["ok"], true, "{v:#}");
     assert!(v["samples_stored"].as_u64().unwrap() > 100, "{v:#}");
     assert!(v["samples_lost"].is_u64(), "{v:#}");
-    // The pushed truth makes the corrected output match the rig: sensor noise only.
+    // Solved from captured stations, the corrected output matches the rig: noise only.
     let worst = v["max_accel_error_after_mg"]
         .as_f64()
         .expect("error measured");
@@ -45,6 +52,30 @@ fn demo_five_nodes_json_summary() {
             "uncorrected sensor should be off by tens of mg: {n}"
         );
         assert_eq!(n["active_accel_version"], n["push_version"], "{n}");
+    }
+    // Every node and triad calibrated, better after, within twice the noise floor.
+    let cal = v["calibration"].as_array().expect("calibration list");
+    assert_eq!(cal.len(), 10, "{v:#}");
+    for node in 1..=5u64 {
+        for triad in ["accel", "gyro"] {
+            let c = cal
+                .iter()
+                .find(|c| c["node"] == node && c["triad"] == triad)
+                .unwrap_or_else(|| panic!("node {node} {triad} missing: {v:#}"));
+            assert_eq!(c["sensor"], 0, "{c}");
+            assert_eq!(c["state"], "done", "{c}");
+            assert!(c["session"].is_i64() && c["version"].is_u64(), "{c}");
+            assert!(c["condition_number"].as_f64().unwrap() < 5.0, "{c}");
+            let unit = if triad == "accel" { "m/s^2" } else { "deg/s" };
+            assert_eq!(c["unit"], unit, "{c}");
+            let f = |k: &str| c[k].as_f64().unwrap_or_else(|| panic!("{k}: {c}"));
+            let (before, after, floor) = (f("error_before"), f("error_after"), f("noise_floor"));
+            assert!(after < before, "{c}");
+            assert!(
+                after <= 2.0 * floor,
+                "error after not within twice the noise floor: {c}"
+            );
+        }
     }
     // Every child exited cleanly and the work dir is gone.
     let procs = v["processes"].as_array().unwrap();
@@ -143,6 +174,9 @@ fn demo_rejects_bad_arguments() {
     );
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--duration"));
+    let out = run_cli(&["demo", "--timeout=1"], &tmp.path, Duration::from_secs(20));
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--timeout"));
 }
 
 /// The pid of the process running in `cwd` whose command line has `arg`.
