@@ -76,7 +76,10 @@ struct Reconnect {
 impl Reconnect {
     /// A failed call: `Ok` to retry, `Err` to give up.
     fn failed(&mut self, e: ClientError, w: &mut dyn Watcher) -> Result<(), ClientError> {
-        if !matches!(e, ClientError::Unreachable { .. }) {
+        // Down, or up but its service not (yet) running: both pass with a restart.
+        let transient = matches!(e, ClientError::Unreachable { .. })
+            || e.status() == Some(StatusCode::SERVICE_UNAVAILABLE);
+        if !transient {
             return Err(e);
         }
         let since = *self.since.get_or_insert_with(|| {
