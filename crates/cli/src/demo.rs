@@ -223,7 +223,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<ExitCode> {
     crate::signal::install_stop_handler()?;
     if !args.json {
         eprintln!(
-            "borelink demo: gateway + {} nodes in {} (API http://{})",
+            "borelink demo: gateway + {} nodes in {} (API http://{}); calibrating every node's accelerometer, then its gyroscope (about two minutes)",
             plan.nodes.len(),
             work.path.display(),
             plan.gateway_http
@@ -347,7 +347,14 @@ fn supervise(
                 .unwrap_or(deadline);
             (
                 n.id,
-                Some(calibrate::spawn(api, n.clone(), settings, by, stop.clone())),
+                Some(calibrate::spawn(
+                    api,
+                    n.clone(),
+                    settings,
+                    by,
+                    stop.clone(),
+                    !args.json,
+                )),
             )
         })
         .collect();

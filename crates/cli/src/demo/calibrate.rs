@@ -22,6 +22,7 @@ use crate::calibrate::session::{self, End, Follow};
 use crate::client::{runtime, Client, ClientError};
 
 use super::config::NodePlan;
+use super::summary::figure;
 
 /// The shipped plans, embedded: (file name, text).
 pub const ACCEL_PLAN: (&str, &str) = (
@@ -98,6 +99,34 @@ impl TriadCalibration {
             self.noise_floor = Some(v.noise_floor);
             self.unit = Some(v.unit.clone());
         }
+    }
+
+    /// `node 3 accel: done (session 4, v1): error 52.3100 mg -> 0.2100 mg, noise floor 0.2000 mg`.
+    pub fn line(&self) -> String {
+        let mut s = format!(
+            "node {} {}: {} (session {}",
+            self.node,
+            self.triad,
+            self.state,
+            self.session.map_or("-".into(), |v| v.to_string())
+        );
+        if let Some(v) = self.version {
+            s.push_str(&format!(", v{v}"));
+        }
+        s.push(')');
+        let unit = self.unit.as_deref();
+        if self.error_after.is_some() {
+            s.push_str(&format!(
+                ": error {} -> {}, noise floor {}",
+                figure(self.error_before, unit),
+                figure(self.error_after, unit),
+                figure(self.noise_floor, unit)
+            ));
+        }
+        if let Some(f) = &self.failure {
+            s.push_str(&format!(": {f}"));
+        }
+        s
     }
 
     /// Why this calibration does not meet the demo's target, if it does not.
@@ -218,13 +247,15 @@ async fn one(
 }
 
 /// Starts the node's calibration thread: accel, then gyro (the gyro only after a done
-/// accel session). The thread ends by `deadline` or soon after `stop` is set.
+/// accel session). The thread ends by `deadline` or soon after `stop` is set; with `say`
+/// it prints a line on stderr as each session ends.
 pub fn spawn(
     api: String,
     node: NodePlan,
     settings: Settings,
     deadline: Instant,
     stop: Arc<AtomicBool>,
+    say: bool,
 ) -> JoinHandle<Vec<TriadCalibration>> {
     std::thread::spawn(move || {
         let failed = |why: String| {
@@ -246,6 +277,9 @@ pub fn spawn(
                 let r = one(&client, &node, triad, plan, settings, deadline, stop.clone()).await;
                 let go_on = r.state == state::DONE;
                 tracing::info!(node = node.id, triad = %triad, state = %r.state, "calibration ended");
+                if say {
+                    eprintln!("{}", r.line());
+                }
                 out.push(r);
                 if !go_on {
                     break;

@@ -106,7 +106,7 @@ fn opt(v: Option<f64>) -> String {
 }
 
 /// `0.213 mg` / `0.0112 deg/s` (a verification figure in its display unit).
-fn figure(v: Option<f64>, unit: Option<&str>) -> String {
+pub fn figure(v: Option<f64>, unit: Option<&str>) -> String {
     match (v, unit) {
         (Some(x), Some(u)) => {
             let (k, shown) = display_unit(u);
