@@ -1,6 +1,7 @@
 //! The gateway daemon: drives the sans-IO `borelink_net::Gateway` over a `borelink_link::Link`
 //! with the daemons' shared loop (`borelink_drive::Driver`: frames, timers, a transmitter
-//! task; events -> the store), serves the HTTP API, resumes the pushes a
+//! task; events -> the store), serves the HTTP API, sends node commands
+//! ([`crate::commands`]), resumes the pushes a
 //! previous run left pending ([`crate::pushes`]), and shuts down gracefully (stop the API,
 //! flush and close the store).
 
@@ -17,6 +18,7 @@ use tokio::task::JoinHandle;
 
 use crate::api::{self, ApiState, PushCommand};
 use crate::calibration::{self, samples::SampleTap};
+use crate::commands::{CommandDriver, CommandHandle, CommandRequest};
 use crate::config::GatewayFileConfig;
 use crate::metrics::RuntimeMetrics;
 use crate::pushes::{plan_resume, PushTable, Update};
@@ -61,6 +63,7 @@ pub struct RunningGateway {
     boot_epoch: u32,
     stop: watch::Sender<bool>,
     task: JoinHandle<Result<RunSummary, GatewayError>>,
+    commands: CommandHandle,
 }
 
 impl RunningGateway {
@@ -76,6 +79,11 @@ impl RunningGateway {
 
     pub fn boot_epoch(&self) -> u32 {
         self.boot_epoch
+    }
+
+    /// The handle on node commands (`SetOutput`).
+    pub fn commands(&self) -> CommandHandle {
+        self.commands.clone()
     }
 
     /// Stops everything, flushes the store and reports.
@@ -141,6 +149,9 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
 
     let metrics = Arc::new(RuntimeMetrics::default());
     let (push_tx, push_rx) = mpsc::channel(64);
+    // Node commands (issue 10): the handle the API and the calibration service hold.
+    let (command_tx, command_rx) = mpsc::channel(64);
+    let commands = CommandHandle::new(store.path(), store.handle(), key.clone(), command_tx)?;
     let state = ApiState::new(
         store.path(),
         store.handle(),
@@ -148,10 +159,11 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         push_tx,
         metrics.clone(),
         config.expect.sample_rate_hz,
-    )?;
+    )?
+    .with_commands(commands.clone());
     let (stop, stop_rx) = watch::channel(false);
     let (state, calibration_tap, calibration_task) =
-        start_calibration(&store, state, stop_rx.clone())?;
+        start_calibration(&store, state, commands.clone(), stop_rx.clone())?;
     let mut http_stop = stop_rx.clone();
     let http = tokio::spawn(async move {
         axum::serve(listener, api::router(state))
@@ -169,6 +181,8 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         expected_rate_hz: config.expect.sample_rate_hz,
         warned_rate: std::collections::HashSet::new(),
         calibration: calibration_tap,
+        commands: CommandDriver::default(),
+        command_rx,
     };
     for r in plan.resume {
         let now = driver.net.now();
@@ -196,6 +210,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         boot_epoch,
         stop,
         task,
+        commands,
     })
 }
 
@@ -206,6 +221,7 @@ type HttpTask = JoinHandle<std::io::Result<()>>;
 fn start_calibration(
     store: &Store,
     state: ApiState,
+    commands: CommandHandle,
     stop_rx: watch::Receiver<bool>,
 ) -> Result<(ApiState, SampleTap, JoinHandle<()>), GatewayError> {
     let (tap, tap_rx) = calibration::samples::tap(calibration::samples::TAP_CAPACITY);
@@ -214,6 +230,7 @@ fn start_calibration(
         store.path().to_path_buf(),
         store.handle(),
         state.pusher(),
+        commands,
         tap_rx,
         stop_rx,
     )?;
@@ -270,6 +287,9 @@ struct Driver {
     warned_rate: std::collections::HashSet<u16>,
     /// Delivered batches for the calibration service's sessions.
     calibration: SampleTap,
+    /// Node commands: started from `command_rx`, their updates sent to their tickets.
+    commands: CommandDriver,
+    command_rx: mpsc::Receiver<CommandRequest>,
 }
 
 impl Driver {
@@ -286,11 +306,13 @@ impl Driver {
                 break Err(e);
             }
             let push_expiry = sleep_until(self.pushes.next_deadline());
+            let command_rx = &mut self.command_rx;
             let owner = async {
                 tokio::select! {
                     biased;
                     () = stopped(&mut stop_rx) => Owner::Stop,
                     cmd = push_rx.recv() => Owner::Push(cmd),
+                    Some(req) = command_rx.recv() => Owner::Command(req),
                     () = push_expiry => Owner::PushExpiry,
                 }
             };
@@ -322,6 +344,10 @@ impl Driver {
                         let id = self.net.machine().push_params(now, cmd.set);
                         self.pushes.started(id, cmd.push_id);
                     }
+                }
+                Input::Owner(Owner::Command(req)) => {
+                    let now = self.net.now();
+                    self.commands.start(self.net.machine(), now, req);
                 }
                 Input::Owner(Owner::PushExpiry) => {
                     if let Err(e) = self.expire_resumed_pushes().await {
@@ -377,6 +403,10 @@ impl Driver {
                 }
                 GatewayEvent::FrameDropped { reason } => {
                     self.metrics.frame_dropped(reason);
+                    continue;
+                }
+                GatewayEvent::CommandUpdate { id, state } => {
+                    self.commands.update(id, &state);
                     continue;
                 }
                 GatewayEvent::PushUpdate { id, state } => match self.pushes.update(id, &state) {
@@ -459,6 +489,8 @@ impl Driver {
 enum Owner {
     Stop,
     Push(Option<PushCommand>),
+    /// A signed node command from the [`CommandHandle`].
+    Command(CommandRequest),
     PushExpiry,
 }
 

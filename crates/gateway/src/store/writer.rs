@@ -70,6 +70,12 @@ pub enum StoreMsg {
     },
     /// Calibration service: a session's progress or a captured station.
     Calibration(Box<CalibrationWrite>),
+    /// The last command seq allocated for `node`; committed before the reply.
+    CommandSeq {
+        node: NodeId,
+        seq: u64,
+        reply: oneshot::Sender<Result<(), StoreError>>,
+    },
     /// Commit everything received so far, then reply.
     Flush {
         reply: oneshot::Sender<Result<(), StoreError>>,
@@ -270,6 +276,18 @@ impl Writer {
                     }
                 }
             }
+            StoreMsg::CommandSeq { node, seq, reply } => {
+                self.begin()?;
+                match super::commands::record(&self.conn, node, seq) {
+                    Ok(()) => {
+                        let _ = reply.send(self.commit());
+                    }
+                    Err(e) => {
+                        self.rollback();
+                        let _ = reply.send(Err(e));
+                    }
+                }
+            }
             other => {
                 self.begin()?;
                 self.in_savepoint(|w| w.handle_record(other))?;
@@ -318,6 +336,7 @@ impl Writer {
             | StoreMsg::Flush { .. }
             | StoreMsg::NewPush { .. }
             | StoreMsg::NewCalibration { .. }
+            | StoreMsg::CommandSeq { .. }
             | StoreMsg::Close => {}
         }
         Ok(())
