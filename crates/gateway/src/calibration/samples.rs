@@ -1,7 +1,10 @@
 //! Delivered batches for the calibration service: the driver loop's cheap tap
 //! ([`SampleTap`]: is a session running for this (origin, sensor)? then hand the batch over
 //! a bounded channel, counting what does not fit) and the conversion of a batch to the
-//! capture's samples in physical units (the protocol's quantisation, `crate::units`).
+//! capture's samples in physical units (the protocol's quantisation, `crate::units`),
+//! each with the time it was measured on the service's clock (the node's batch timestamp
+//! and rate mapped through a [`MeasuredClock`], so samples a slow link delivers late are
+//! never taken for the new pose's).
 //!
 //! A batch the channel cannot take is dropped for calibration only (the store still gets
 //! it), counted and logged; the session's capture sees the missing sequence numbers as a
@@ -11,7 +14,7 @@ use std::collections::HashSet;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, RwLock};
 
-use borelink_capture::CaptureSample;
+use borelink_capture::{CaptureSample, Duration, Instant, MeasuredClock};
 use borelink_proto::{NodeId, SampleBatch, Triad};
 use tokio::sync::mpsc;
 
@@ -107,17 +110,40 @@ pub fn params_version(batch: &SampleBatch, triad: Triad) -> u64 {
     }
 }
 
-/// The batch's samples in physical units with their (boot epoch, seq); a sample whose seq
-/// would pass `u32::MAX` is not produced (the stream must restart to continue).
-pub fn capture_samples(batch: &SampleBatch) -> impl Iterator<Item = CaptureSample> + '_ {
+/// The node's time of sample `i` of `batch`: `timestamp_ms + i·1000/rate_hz` (a batch with
+/// `rate_hz = 0` stamps all its samples with the batch time); saturates, never wraps.
+pub fn sample_node_time(batch: &SampleBatch, i: u32) -> Duration {
+    let base = Duration::from_millis(batch.timestamp_ms);
+    if batch.rate_hz == 0 {
+        return base;
+    }
+    let offset_us = u64::from(i).saturating_mul(1_000_000) / u64::from(batch.rate_hz);
+    base.saturating_add(Duration::from_micros(offset_us))
+}
+
+/// The batch's samples in physical units with their (boot epoch, seq) and measurement time
+/// (`clock` fed the node time of each and `now`, the batch's arrival); a sample whose seq
+/// would pass `u32::MAX` is not produced (the stream must restart to continue). The clock
+/// sees the batch's last sample first: it was measured closest to the arrival, so it bounds
+/// the offset tightest for all of them.
+pub fn capture_samples<'a>(
+    batch: &'a SampleBatch,
+    clock: &'a mut MeasuredClock,
+    now: Instant,
+) -> impl Iterator<Item = CaptureSample> + 'a {
+    let last = batch.samples.0.len().checked_sub(1);
+    if let Some(last) = last.and_then(|l| u32::try_from(l).ok()) {
+        clock.observe(batch.boot_epoch, sample_node_time(batch, last), now);
+    }
     batch.samples.0.iter().enumerate().map_while(move |(i, q)| {
-        let seq = u32::try_from(i)
-            .ok()
-            .and_then(|i| batch.first_seq.checked_add(i))?;
+        let i = u32::try_from(i).ok()?;
+        let seq = batch.first_seq.checked_add(i)?;
         let p = crate::units::dequantise(q);
+        let measured_at = clock.observe(batch.boot_epoch, sample_node_time(batch, i), now);
         Some(CaptureSample {
             boot_epoch: batch.boot_epoch,
             seq,
+            measured_at,
             accel: p.accel,
             gyro: p.gyro,
             temp_c: p.temp_c,

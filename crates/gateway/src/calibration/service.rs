@@ -28,8 +28,8 @@ use borelink_api::{
 };
 use borelink_calib::{Plan, SolveOptions, TriadParams};
 use borelink_capture::{
-    Calibration, CalibrationError, CalibrationSpec, CapturedStation, Event, Instant, PushOutcome,
-    PushProgress, Resume, SampleKind, Solved, Stage, State, StreamSample,
+    Calibration, CalibrationError, CalibrationSpec, CapturedStation, Event, Instant, MeasuredClock,
+    PushOutcome, PushProgress, Resume, SampleKind, Solved, Stage, State, StreamSample,
 };
 use borelink_net::PushState;
 use borelink_proto::SampleBatch;
@@ -99,6 +99,8 @@ struct Session {
     instruct_seq: u64,
     /// The progress changed since it was last written.
     dirty: bool,
+    /// When the node's delivered samples were measured, on the service's clock.
+    clock: MeasuredClock,
 }
 
 /// The service task's state.
@@ -558,7 +560,7 @@ impl Service {
                 continue;
             }
             let version = params_version(batch, s.new.triad);
-            for sample in capture_samples(batch) {
+            for sample in capture_samples(batch, &mut s.clock, now) {
                 s.machine.handle_sample(
                     now,
                     &StreamSample {
@@ -830,6 +832,7 @@ impl Service {
             progress,
             instruct_seq: 0,
             dirty: true,
+            clock: MeasuredClock::new(),
         };
         self.sessions.insert(id, session);
     }

@@ -8,7 +8,9 @@ use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
 use tokio::net::TcpListener;
 
 use super::rig::{drive_tcp, Rig, TcpTimeouts};
-use super::samples::{capture_samples, params_version, tap};
+use borelink_capture::{Instant, MeasuredClock};
+
+use super::samples::{capture_samples, params_version, sample_node_time, tap};
 
 #[test]
 fn rig_strings_parse_once_and_print_as_given() {
@@ -211,7 +213,8 @@ fn batch(first_seq: u32, n: usize) -> SampleBatch {
 #[test]
 fn batches_become_physical_capture_samples() {
     let b = batch(10, 3);
-    let s: Vec<_> = capture_samples(&b).collect();
+    let mut clock = MeasuredClock::new();
+    let s: Vec<_> = capture_samples(&b, &mut clock, Instant::from_millis(5_000)).collect();
     assert_eq!(s.len(), 3);
     assert_eq!((s[0].boot_epoch, s[0].seq, s[2].seq), (3, 10, 12));
     assert!((s[0].accel[0] - 9.8065).abs() < 1e-9);
@@ -222,8 +225,43 @@ fn batches_become_physical_capture_samples() {
     assert_eq!(params_version(&b, Triad::Gyro), 2);
     // Never past u32::MAX.
     let b = batch(u32::MAX - 1, 5);
-    let seqs: Vec<u32> = capture_samples(&b).map(|s| s.seq).collect();
+    let seqs: Vec<u32> = capture_samples(&b, &mut clock, Instant::from_millis(5_000))
+        .map(|s| s.seq)
+        .collect();
     assert_eq!(seqs, vec![u32::MAX - 1, u32::MAX]);
+}
+
+#[test]
+fn samples_are_timed_by_the_node_clock_and_a_late_batch_is_not_taken_as_new() {
+    // 100 Hz batches of 3, node time 0 ms and 30 ms: the first arrives 50 ms after its last
+    // sample was measured (host 5 020 ms), the second is held back 2 s by the link.
+    let mut clock = MeasuredClock::new();
+    let first = batch(0, 3);
+    let at: Vec<_> = capture_samples(&first, &mut clock, Instant::from_millis(5_070))
+        .map(|s| s.measured_at)
+        .collect();
+    assert_eq!(
+        at,
+        [5_050, 5_060, 5_070].map(Instant::from_millis).to_vec(),
+        "spaced by the rate, the last no later than its arrival"
+    );
+    let mut late = batch(3, 3);
+    late.timestamp_ms = 30;
+    let at: Vec<_> = capture_samples(&late, &mut clock, Instant::from_millis(7_100))
+        .map(|s| s.measured_at)
+        .collect();
+    assert_eq!(
+        at,
+        [5_080, 5_090, 5_100].map(Instant::from_millis).to_vec(),
+        "measured 2 s before they arrived"
+    );
+    // A batch without a fixed rate stamps all its samples with the batch time; no overflow.
+    let mut b = batch(0, 2);
+    b.rate_hz = 0;
+    assert_eq!(sample_node_time(&b, 1), std::time::Duration::ZERO);
+    b.timestamp_ms = u64::MAX;
+    b.rate_hz = 1;
+    assert!(sample_node_time(&b, u32::MAX) >= std::time::Duration::from_millis(u64::MAX));
 }
 
 #[tokio::test]
