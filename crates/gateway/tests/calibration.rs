@@ -258,7 +258,65 @@ fn gateway_config_at(dir: &Path, link: SocketAddr, nodes: &[SocketAddr]) -> Gate
     GatewayFileConfig::parse(&text, &dir.join("gateway.toml")).unwrap()
 }
 
+/// A simulated sensor of the node under test: its configured error model (the truth the
+/// tests check against).
+#[derive(Clone, Copy, Debug)]
+struct SimSensor {
+    seed: u64,
+    m: [[f64; 3]; 3],
+    b: [f64; 3],
+    /// Per-°C slopes of `m` and `b` about `t0_c` = 25 °C (the simulator's default).
+    mt: [[f64; 3]; 3],
+    bt: [f64; 3],
+    noise_density: f64,
+}
+
+/// The good (industrial-grade) accelerometer: [`M`], [`B`].
+const GOOD: SimSensor = SimSensor {
+    seed: 5,
+    m: M,
+    b: B,
+    mt: [[0.0; 3]; 3],
+    bt: [0.0; 3],
+    noise_density: 0.001,
+};
+
+impl SimSensor {
+    /// Its `[[sensor]]` table (200 Hz, constant 25 °C unless the rig's `temp` forces it).
+    fn toml(&self) -> String {
+        format!(
+            "[[sensor]]\nkind = \"simulated\"\nrate_hz = 200\nseed = {seed}\n\
+             temperature = {{ kind = \"constant\", celsius = 25.0 }}\n\
+             accel = {{ m = {m:?}, b = {b:?}, mt = {mt:?}, bt = {bt:?}, \
+             noise_density = {nd:?}, bias_walk = 0.0 }}\n",
+            seed = self.seed,
+            m = self.m,
+            b = self.b,
+            mt = self.mt,
+            bt = self.bt,
+            nd = self.noise_density,
+        )
+    }
+
+    /// Its noise-free raw output at `truth` and 25 °C (the simulator's forward model).
+    fn raw(&self, truth: [f64; 3]) -> [f64; 3] {
+        [0, 1, 2].map(|i| (0..3).map(|j| self.m[i][j] * truth[j]).sum::<f64>() + self.b[i])
+    }
+}
+
 fn node_config(dir: &Path, id: u16, link: SocketAddr, gateway: SocketAddr) -> NodeConfig {
+    node_config_with(dir, id, link, gateway, &[GOOD])
+}
+
+/// A node config with `sensors` as sensor 0, 1, ...
+fn node_config_with(
+    dir: &Path,
+    id: u16,
+    link: SocketAddr,
+    gateway: SocketAddr,
+    sensors: &[SimSensor],
+) -> NodeConfig {
+    let sensors: String = sensors.iter().map(SimSensor::toml).collect();
     let text = format!(
         r#"
 id = {id}
@@ -277,17 +335,9 @@ peers = ["{gateway}"]
 beacon_interval_s = 0.5
 parent_timeout_s = 5
 
-[[sensor]]
-kind = "simulated"
-rate_hz = 200
-seed = 5
-temperature = {{ kind = "constant", celsius = 25.0 }}
-accel = {{ m = {m:?}, b = {b:?}, mt = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], bt = [0.0, 0.0, 0.0], noise_density = 0.001, bias_walk = 0.0 }}
-"#,
+{sensors}"#,
         data = dir.join(format!("node-{id}-data")).display(),
         key = dir.join("gateway.pub").display(),
-        m = M,
-        b = B,
     );
     NodeConfig::parse(&text).unwrap()
 }
@@ -322,13 +372,18 @@ async fn start_gateway(lab: &Lab) -> RunningGateway {
 
 /// A gateway and a real node (simulated accelerometer with [`M`], [`B`] at 200 Hz).
 async fn lab(name: &str) -> (Lab, RunningGateway) {
+    lab_with(name, &[GOOD]).await
+}
+
+/// A gateway and a real node 1 carrying `sensors` (all at 200 Hz).
+async fn lab_with(name: &str, sensors: &[SimSensor]) -> (Lab, RunningGateway) {
     let dir = temp_dir(name);
     let (gw_link, node_link) = (free_udp_port(), free_udp_port());
     // The gateway writes its key (and the public key the node reads) first.
     let gw = borelink_gateway::start(&gateway_config_at(&dir, gw_link, &[node_link]))
         .await
         .unwrap();
-    let node = NodeRuntime::start(node_config(&dir, 1, node_link, gw_link))
+    let node = NodeRuntime::start(node_config_with(&dir, 1, node_link, gw_link, sensors))
         .await
         .unwrap();
     let control = node.control_addr().unwrap();
@@ -400,23 +455,33 @@ fn tcp_request(lab: &Lab, push: bool, verify: bool) -> Value {
 }
 
 fn tcp_request_to(node: u16, control: SocketAddr, push: bool, verify: bool) -> Value {
+    tcp_request_for(node, 0, control, push, verify)
+}
+
+fn tcp_request_for(node: u16, sensor: u8, control: SocketAddr, push: bool, verify: bool) -> Value {
     json!({
-        "node": node, "sensor": 0, "triad": "accel", "plan": fast_six_position(),
+        "node": node, "sensor": sensor, "triad": "accel", "plan": fast_six_position(),
         "plan_name": "six-position.toml", "rig": format!("tcp://{control}"),
         "push": push, "verify": verify, "samples": 200, "settle_s": 0.2,
     })
 }
 
-/// The estimate against the configured truth, within `k` reported standard errors (plus the
-/// quantisation's and f32's floor).
+/// The estimate against the configured truth ([`GOOD`]), within `k` reported standard errors
+/// (plus the quantisation's and f32's floor).
 fn check_estimate(r: &Value, k: f64) {
+    check_estimate_of(r, k, &GOOD);
+}
+
+/// The estimate of `M0`, `b0` against sensor `s`'s configured `m`, `b`, within `k` reported
+/// standard errors (plus the quantisation's and f32's floor).
+fn check_estimate_of(r: &Value, k: f64, s: &SimSensor) {
     for i in 0..3 {
         let (b, sb) = (r["b"][i].as_f64().unwrap(), r["b_std"][i].as_f64().unwrap());
         assert!(sb > 0.0 && sb < 0.01, "b_std {sb}");
         assert!(
-            (b - B[i]).abs() <= k * sb + 1e-4,
+            (b - s.b[i]).abs() <= k * sb + 1e-4,
             "b[{i}] = {b} ± {sb}, truth {}",
-            B[i]
+            s.b[i]
         );
         for j in 0..3 {
             let (m, sm) = (
@@ -424,9 +489,9 @@ fn check_estimate(r: &Value, k: f64) {
                 r["m_std"][i][j].as_f64().unwrap(),
             );
             assert!(
-                (m - M[i][j]).abs() <= k * sm + 1e-5,
+                (m - s.m[i][j]).abs() <= k * sm + 1e-5,
                 "m[{i}][{j}] = {m} ± {sm}, truth {}",
-                M[i][j]
+                s.m[i][j]
             );
         }
     }
@@ -670,4 +735,257 @@ async fn sessions_of_two_nodes_run_at_once() {
             .unwrap()
             .unwrap();
     }
+}
+
+// ---- two sensors on one node ----
+
+/// The consumer-grade second sensor (the paper's MPU-9255 beside the VN-100): several times
+/// the scale, misalignment and bias errors of [`GOOD`] and three times its noise density.
+const CONSUMER: SimSensor = SimSensor {
+    seed: 11,
+    m: [
+        [0.962, 0.041, -0.029],
+        [-0.037, 1.048, 0.033],
+        [0.026, -0.044, 0.951],
+    ],
+    b: [-0.68, 0.83, -0.52],
+    mt: [[0.0; 3]; 3],
+    bt: [0.0; 3],
+    noise_density: 0.003,
+};
+
+/// The standard error of a corrected station mean of `s` expected from its configured noise:
+/// per-sample RMS `noise_density·√(rate/2)` (the simulator's definition) over √N, for the
+/// 200 samples at 200 Hz of [`tcp_request_for`] (the correction's gain is ≈ 1).
+fn expected_floor(s: &SimSensor) -> f64 {
+    s.noise_density * (200.0f64 / 2.0).sqrt() / 200.0f64.sqrt()
+}
+
+/// One command on the node's control socket: the JSON of its `ok <json>` reply.
+async fn control(addr: SocketAddr, line: &str) -> Value {
+    use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
+    let s = tokio::time::timeout(Duration::from_secs(5), tokio::net::TcpStream::connect(addr))
+        .await
+        .unwrap()
+        .unwrap();
+    let (rd, mut wr) = s.into_split();
+    wr.write_all(format!("{line}\n").as_bytes()).await.unwrap();
+    let mut reply = String::new();
+    tokio::time::timeout(
+        Duration::from_secs(5),
+        BufReader::new(rd).read_line(&mut reply),
+    )
+    .await
+    .unwrap()
+    .unwrap();
+    let json = reply
+        .trim()
+        .strip_prefix("ok ")
+        .unwrap_or_else(|| panic!("{line}: {reply}"));
+    serde_json::from_str(json).unwrap()
+}
+
+/// The latest raw accelerometer reading of `sensor` (the control socket's `read`).
+async fn raw_accel(addr: SocketAddr, sensor: usize) -> [f64; 3] {
+    let v = control(addr, &format!("read {sensor}")).await;
+    [0, 1, 2].map(|k| v["raw"]["accel"][k].as_f64().unwrap())
+}
+
+fn max_abs_diff(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max)
+}
+
+/// Waits (bounded) until the gateway has samples of node 1 `sensor`, so its session can be
+/// created.
+async fn wait_sensor_samples(db: &Path, sensor: u8) {
+    let reader = StoreReader::open(db).unwrap();
+    for _ in 0..100 {
+        if reader.last_sample_kind(1, sensor).unwrap().is_some() {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!("no samples of sensor {sensor} stored");
+}
+
+/// While session `id` (sensor 1) captures a calibration station, each sensor's raw output
+/// is where its own rig was put: sensor 1 at the session's current station, sensor 0 still
+/// at the last verification station of its own (earlier) session. The simulated node gives
+/// every sensor its own rig, moved by `pose <sensor> ...` lines naming it; on a real tool
+/// both sensors sit on one rig and share every pose. The test is honest about that: the
+/// second session drives sensor 1's rig through the very poses the first drove sensor 0's,
+/// and the agreement pairs stations by label and truth (the same poses, captured one session
+/// after the other, not simultaneously).
+async fn check_each_sensor_has_its_own_rig(
+    addr: SocketAddr,
+    lab: &Lab,
+    id: i64,
+    plan: &borelink_calib::Plan,
+) {
+    let stations = plan.expanded();
+    let last_verify = plan.verify_stations().last().unwrap().truth;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
+    loop {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "session {id} never seen collecting a calibration station"
+        );
+        let collecting = |v: &Value| {
+            (v["state"] == "capturing"
+                && v["station"]["stage"] == "calibrate"
+                && v["station"]["phase"] == "collecting")
+                .then(|| v["station"]["index"].as_u64().unwrap() as usize)
+        };
+        let (_, v) = get(addr, &format!("/api/v1/calibrations/{id}")).await;
+        let Some(index) = collecting(&v) else {
+            assert!(v["state"] != "done" && v["state"] != "failed", "{v}");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            continue;
+        };
+        let (s0, s1) = (
+            raw_accel(lab.control, 0).await,
+            raw_accel(lab.control, 1).await,
+        );
+        let (_, again) = get(addr, &format!("/api/v1/calibrations/{id}")).await;
+        if collecting(&again) != Some(index) {
+            continue; // the station moved on between the reads: try the next one
+        }
+        let truth = stations[index].truth;
+        // The check discriminates: sensor 0 at this station would read ≥ 1 m/s² elsewhere.
+        assert!(max_abs_diff(GOOD.raw(truth), GOOD.raw(last_verify)) > 1.0);
+        // Single samples: ≤ 6 per-sample σ (0.01 and 0.03 m/s²) plus quantisation.
+        assert!(
+            max_abs_diff(s1, CONSUMER.raw(truth)) < 0.2,
+            "sensor 1 at calibrate station {index} reads {s1:?}, expected {:?}",
+            CONSUMER.raw(truth)
+        );
+        assert!(
+            max_abs_diff(s0, GOOD.raw(last_verify)) < 0.07,
+            "sensor 0 moved: reads {s0:?}, expected {:?} (its last verification pose)",
+            GOOD.raw(last_verify)
+        );
+        return;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_sensors_of_one_node_each_recover_their_own_m_and_b_and_the_second_agrees_with_the_first(
+) {
+    let sensors = [GOOD, CONSUMER];
+    let (lab, gw) = lab_with("cal-two-imu", &sensors).await;
+    let addr = gw.http_addr();
+    let db = lab.dir.join("data/gateway.db");
+    let plan =
+        borelink_calib::Plan::from_toml_str(&fast_six_position(), "six-position.toml").unwrap();
+    let verify_truths: Vec<[f64; 3]> = plan.verify_stations().iter().map(|s| s.truth).collect();
+    let mut results = Vec::new();
+    for (sensor, truth) in sensors.iter().enumerate() {
+        wait_sensor_samples(&db, sensor as u8).await;
+        let req = tcp_request_for(1, sensor as u8, lab.control, true, true);
+        let (code, s) = post(addr, "/api/v1/calibrations", &req).await;
+        assert_eq!(code, 201, "{s}");
+        let id = s["id"].as_i64().unwrap();
+        assert_eq!(s["sensor"], sensor, "{s}");
+        // Every rig line of the session names its own sensor.
+        let lines = s["station"]["rig_lines"].as_array().unwrap();
+        assert!(!lines.is_empty(), "{s}");
+        for line in lines {
+            let words: Vec<&str> = line.as_str().unwrap().split_whitespace().collect();
+            assert_eq!(words[1], sensor.to_string(), "{line}");
+        }
+        if sensor == 1 {
+            check_each_sensor_has_its_own_rig(addr, &lab, id, &plan).await;
+        }
+        wait_session(addr, id, "done", |v| v["state"] == "done").await;
+        let (code, r) = get(addr, &format!("/api/v1/calibrations/{id}/result")).await;
+        assert_eq!(code, 200, "{r}");
+        assert_eq!(r["sensor"], sensor, "{r}");
+        check_estimate_of(&r, 4.0, truth);
+        assert_eq!(r["push"]["state"], "applied", "{r}");
+        let verify = &r["verify"];
+        assert_eq!(
+            verify["params_version"].as_u64(),
+            r["push"]["version"].as_u64()
+        );
+        let (before, after, floor) = (
+            verify["error_before"].as_f64().unwrap(),
+            verify["error_after"].as_f64().unwrap(),
+            verify["noise_floor"].as_f64().unwrap(),
+        );
+        let expected = expected_floor(truth);
+        assert!(
+            floor > expected / 2.0 && floor < expected * 2.0,
+            "sensor {sensor}: noise floor {floor}, expected from its noise {expected}"
+        );
+        assert!(
+            after < before / 10.0 && after < 10.0 * expected + 1e-3,
+            "sensor {sensor}: error before {before}, after {after}"
+        );
+        assert_eq!(
+            verify["stations"].as_array().unwrap().len(),
+            verify_truths.len()
+        );
+        results.push(r);
+    }
+    let (first, second) = (&results[0]["verify"], &results[1]["verify"]);
+    // The first sensor had nothing to agree with.
+    assert!(first.get("agreement").is_none(), "{first}");
+    // The second names the first and every verification station is matched.
+    let a = &second["agreement"];
+    assert_eq!(a["reference_sensor"], 0, "{second}");
+    assert_eq!(
+        a["stations"].as_u64(),
+        Some(verify_truths.len() as u64),
+        "{a}"
+    );
+    let rms = a["rms_difference"].as_f64().unwrap();
+    // The raw disagreement of the two sensors at the verification truths, from their
+    // configured error models.
+    let raw_disagreement = {
+        let d: Vec<f64> = verify_truths
+            .iter()
+            .flat_map(|t| {
+                let (r0, r1) = (GOOD.raw(*t), CONSUMER.raw(*t));
+                (0..3).map(move |k| r1[k] - r0[k])
+            })
+            .collect();
+        (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt()
+    };
+    assert!(raw_disagreement > 0.5, "{raw_disagreement}");
+    // Corrected, they agree to within a few times their noise floors combined (each
+    // difference carries both station means' noise and both estimates' errors).
+    let floors = expected_floor(&GOOD).hypot(expected_floor(&CONSUMER));
+    assert!(
+        rms < 5.0 * floors,
+        "agreement RMS {rms}, combined noise floors {floors}"
+    );
+    assert!(
+        rms < raw_disagreement / 50.0,
+        "agreement RMS {rms}, raw disagreement {raw_disagreement}"
+    );
+    // It is the RMS difference of the two reports' corrected means at the same stations.
+    let (s0, s1) = (
+        first["stations"].as_array().unwrap(),
+        second["stations"].as_array().unwrap(),
+    );
+    let mut sum = 0.0;
+    for (x, y) in s0.iter().zip(s1) {
+        assert_eq!(x["label"], y["label"]);
+        for k in 0..3 {
+            let d =
+                y["corrected_mean"][k].as_f64().unwrap() - x["corrected_mean"][k].as_f64().unwrap();
+            sum += d * d;
+        }
+    }
+    let recomputed = (sum / (3 * s0.len()) as f64).sqrt();
+    assert!((recomputed - rms).abs() < 1e-9, "{recomputed} vs {rms}");
+    eprintln!(
+        "two sensors: agreement RMS {rms:.3e} m/s^2 over {} stations; combined noise floors \
+         {floors:.3e}; raw disagreement {raw_disagreement:.3}; errors after {:.3e} / {:.3e}",
+        verify_truths.len(),
+        first["error_after"].as_f64().unwrap(),
+        second["error_after"].as_f64().unwrap(),
+    );
+    gw.shutdown().await.unwrap();
+    lab.stop().await;
 }
