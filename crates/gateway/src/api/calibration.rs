@@ -16,7 +16,7 @@ use axum::extract::{Path, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use borelink_api::calibration::{failure, state};
+use borelink_api::calibration::failure;
 use borelink_api::{
     CalibrationInfo, CalibrationList, CalibrationRequest, CalibrationResult, ConfirmRequest,
     ErrorBody,
@@ -109,14 +109,8 @@ async fn validate(st: &ApiState, req: CalibrationRequest) -> Result<Create, ApiE
         ));
     }
     let now = unix_ms();
-    let (row, kind, reference) = st
-        .read(move |r| {
-            Ok((
-                r.node(node, now)?,
-                r.last_sample_kind(node, sensor)?,
-                r.calibration_reference(node, sensor, triad, state::DONE)?,
-            ))
-        })
+    let (row, kind) = st
+        .read(move |r| Ok((r.node(node, now)?, r.last_sample_kind(node, sensor)?)))
         .await?;
     let Some(row) = row else {
         return Err(ApiError::not_found(format!(
@@ -145,7 +139,8 @@ async fn validate(st: &ApiState, req: CalibrationRequest) -> Result<Create, ApiE
             settle_s: req.settle_s,
             rate_hz: f64::from(rate_hz),
             restore_output,
-            reference,
+            // Looked up by the service, after the store's flush (`session_reference`).
+            reference: None,
             created_ms: now,
         },
         plan,

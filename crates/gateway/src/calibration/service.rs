@@ -30,6 +30,7 @@ use borelink_calib::{Plan, SolveOptions, TriadParams};
 use borelink_capture::{
     Calibration, CalibrationError, CalibrationSpec, CapturedStation, Event, Instant, MeasuredClock,
     PushOutcome, PushProgress, Resume, SampleKind, Solved, Stage, State, StreamSample,
+    VerifyStation,
 };
 use borelink_net::PushState;
 use borelink_proto::SampleBatch;
@@ -222,6 +223,27 @@ fn push_row_outcome(row: &borelink_api::PushInfo) -> Option<PushOutcome> {
         PushState::FAILED => Some(PushOutcome::Failed { reason }),
         _ => None,
     }
+}
+
+/// A new session's `reference` (the two-IMU agreement of its verification report): the
+/// corrected verification stations of the latest `done`, verified session of the same node
+/// and triad on another sensor, as the store has them **after a flush**. The service writes a
+/// session's final progress when it finishes, but the writer commits records only within its
+/// batch interval: read without the flush, a session created right after the other sensor's
+/// finished would find no reference (and its report no agreement).
+pub(crate) async fn session_reference(
+    store: &StoreHandle,
+    reader: &Arc<Mutex<StoreReader>>,
+    s: &NewSession,
+) -> Result<Option<(u8, Vec<VerifyStation>)>, StoreError> {
+    store.flush().await?;
+    let (reader, node, sensor, triad) = (reader.clone(), s.node, s.sensor, s.triad);
+    tokio::task::spawn_blocking(move || {
+        let reader = reader.lock().unwrap_or_else(|p| p.into_inner());
+        reader.calibration_reference(node, sensor, triad, state::DONE)
+    })
+    .await
+    .map_err(|e| StoreError::Thread(e.to_string()))?
 }
 
 /// The machine's spec for a stored or new session.
@@ -763,7 +785,11 @@ impl Service {
     }
 
     async fn create(&mut self, c: Create) -> Result<CalibrationInfo, Refusal> {
-        let Create { session, plan, rig } = c;
+        let Create {
+            mut session,
+            plan,
+            rig,
+        } = c;
         if let Some(other) = self
             .sessions
             .values()
@@ -774,6 +800,9 @@ impl Service {
                 session.node, session.sensor, other.id
             )));
         }
+        session.reference = session_reference(&self.store, &self.reader, &session)
+            .await
+            .map_err(|e| Refusal::Internal(format!("cannot read the reference session: {e}")))?;
         let machine = Calibration::new(spec(&session, plan), self.now()).map_err(|e| match e {
             CalibrationError::PlanRefused { errors } => Refusal::PlanRefused {
                 message: format!(

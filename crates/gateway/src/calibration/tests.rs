@@ -347,3 +347,99 @@ fn station_phases_have_the_api_names() {
         phase::COLLECTING
     );
 }
+
+/// A session created right after another sensor's finished gets that session as its
+/// reference, even while the writer has not committed the final progress yet (it commits
+/// records within its batch interval; here a minute, so only the flush can commit it).
+#[tokio::test]
+async fn the_reference_is_read_after_the_finished_sessions_progress_is_committed() {
+    use std::sync::{Arc, Mutex};
+
+    use borelink_capture::{VerifyReport, VerifyStation};
+
+    use super::service::session_reference;
+    use crate::store::calibrations::{CalibrationWrite, NewSession, SessionProgress};
+    use crate::store::{Store, StoreMsg, WriterConfig};
+
+    let path = crate::store::tests::temp_db("calibration-service-reference");
+    let config = WriterConfig {
+        batch_samples: 10_000,
+        batch_interval: Duration::from_secs(60),
+    };
+    let store = Store::open(&path, config).unwrap();
+    let h = store.handle();
+    let session = |sensor: u8| NewSession {
+        node: 3,
+        sensor,
+        triad: Triad::Accel,
+        plan_name: "six-position.toml".into(),
+        plan_text: "name = \"x\"".into(),
+        rig: "prompt".into(),
+        push: true,
+        verify: true,
+        samples: None,
+        settle_s: None,
+        rate_hz: 100.0,
+        restore_output: SampleKind::Raw,
+        reference: None,
+        created_ms: 1,
+    };
+    // Sensor 0's session, stored at creation (committed before the reply)...
+    let capturing = SessionProgress {
+        state: "capturing".into(),
+        ..SessionProgress::default()
+    };
+    let id = h.new_calibration(session(0), capturing).await.unwrap();
+    // ... then finished and verified: its progress written, not yet committed.
+    let station = VerifyStation {
+        label: "verify p30 r30".into(),
+        truth: [4.9, 4.2, 7.4],
+        raw_mean: [5.0, 4.0, 7.0],
+        corrected_mean: [4.9, 4.2, 7.4],
+        corrected_std_error: [1e-3; 3],
+    };
+    let done = SessionProgress {
+        state: "done".into(),
+        verify: Some(VerifyReport {
+            triad: Triad::Accel,
+            error_before: 0.3,
+            error_after: 1e-3,
+            noise_floor: 1e-3,
+            unit: "m/s^2".into(),
+            per_axis: Vec::new(),
+            stations: vec![station.clone()],
+            params_version: 1,
+            agreement: None,
+        }),
+        ..SessionProgress::default()
+    };
+    h.send(StoreMsg::Calibration(Box::new(
+        CalibrationWrite::Progress {
+            id,
+            progress: Box::new(done),
+        },
+    )))
+    .await
+    .unwrap();
+    let reader = Arc::new(Mutex::new(store.reader().unwrap()));
+    // Read as it was (without the flush) the store has no reference yet: the bug.
+    let unflushed = reader
+        .lock()
+        .unwrap()
+        .calibration_reference(3, 1, Triad::Accel, "done")
+        .unwrap();
+    assert_eq!(unflushed, None);
+    // The service's lookup flushes first and finds sensor 0's stations.
+    let got = session_reference(&h, &reader, &session(1)).await.unwrap();
+    assert_eq!(got, Some((0, vec![station])));
+    // Not its own sensor.
+    assert_eq!(
+        session_reference(&h, &reader, &session(0)).await.unwrap(),
+        None
+    );
+    drop(reader);
+    tokio::task::spawn_blocking(move || store.close())
+        .await
+        .unwrap()
+        .unwrap();
+}
