@@ -989,3 +989,145 @@ async fn two_sensors_of_one_node_each_recover_their_own_m_and_b_and_the_second_a
     gw.shutdown().await.unwrap();
     lab.stop().await;
 }
+
+// ---- temperature set points through a real node ----
+
+/// The good accelerometer with temperature terms: per °C a few 1e-4 of scale and
+/// cross-axis, and a few mm/s² of bias (about `t0_c` = 25 °C).
+const WARM: SimSensor = SimSensor {
+    mt: [
+        [2.0e-4, 3.0e-5, 0.0],
+        [-2.0e-5, -1.5e-4, 1.0e-5],
+        [0.0, 2.0e-5, 1.0e-4],
+    ],
+    bt: [4.0e-3, -3.0e-3, 5.0e-3],
+    ..GOOD
+};
+
+/// The shipped temperature plan with a short stillness window (0.2 s at 200 Hz).
+fn fast_temperature_plan() -> String {
+    let text = plan_file("recommended-accel-temp.toml");
+    assert!(text.contains("window_s = 1.0"));
+    text.replace("window_s = 1.0", "window_s = 0.2")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn temperature_set_points_through_a_real_node_give_the_temperature_terms_pushed_and_used() {
+    let (lab, gw) = lab_with("cal-temp", &[WARM]).await;
+    let addr = gw.http_addr();
+    let plan_text = fast_temperature_plan();
+    let plan =
+        borelink_calib::Plan::from_toml_str(&plan_text, "recommended-accel-temp.toml").unwrap();
+    let req = json!({
+        "node": 1, "sensor": 0, "triad": "accel", "plan": plan_text,
+        "plan_name": "recommended-accel-temp.toml", "rig": format!("tcp://{}", lab.control),
+        "push": true, "verify": true, "samples": 100, "settle_s": 0.2,
+    });
+    let (code, s) = post(addr, "/api/v1/calibrations", &req).await;
+    assert_eq!(code, 201, "{s}");
+    let id = s["id"].as_i64().unwrap();
+    // The first station sets the first temperature point through the rig's `temp` line.
+    assert_eq!(s["station"]["rig_lines"][0], "temp 0 0", "{s}");
+    assert_eq!(
+        s["stations_total"].as_u64(),
+        Some((plan.expanded().len() + 2 * plan.verify_stations().len()) as u64)
+    );
+    wait_session(addr, id, "done", |v| v["state"] == "done").await;
+    let (code, r) = get(addr, &format!("/api/v1/calibrations/{id}/result")).await;
+    assert_eq!(code, 200, "{r}");
+    assert_eq!(r["temperature_fitted"], true, "{r}");
+    assert_eq!(r["n_params"], 24, "{r}");
+    // M0, b0 are at the solver's reference temperature: the configured model there.
+    let t_ref = r["ref_temp_c"].as_f64().unwrap();
+    let dt = t_ref - 25.0;
+    let at_ref = SimSensor {
+        m: [0, 1, 2].map(|i| [0, 1, 2].map(|j| WARM.m[i][j] + dt * WARM.mt[i][j])),
+        b: [0, 1, 2].map(|i| WARM.b[i] + dt * WARM.bt[i]),
+        ..WARM
+    };
+    check_estimate_of(&r, 4.0, &at_ref);
+    for i in 0..3 {
+        let (bt, s) = (
+            r["b_per_c"][i].as_f64().unwrap(),
+            r["b_per_c_std"][i].as_f64().unwrap(),
+        );
+        assert!(s > 0.0 && s < 1e-3, "b_per_c_std {s}");
+        assert!(
+            (bt - WARM.bt[i]).abs() <= 4.0 * s + 1e-6,
+            "b_per_c[{i}] = {bt} ± {s}, truth {}",
+            WARM.bt[i]
+        );
+        for j in 0..3 {
+            let (mt, s) = (
+                r["m_per_c"][i][j].as_f64().unwrap(),
+                r["m_per_c_std"][i][j].as_f64().unwrap(),
+            );
+            assert!(
+                (mt - WARM.mt[i][j]).abs() <= 4.0 * s + 1e-7,
+                "m_per_c[{i}][{j}] = {mt} ± {s}, truth {}",
+                WARM.mt[i][j]
+            );
+        }
+    }
+    // The set the node applied (its own state file) carries the temperature terms.
+    assert_eq!(r["push"]["state"], "applied", "{r}");
+    let version = r["push"]["version"].as_u64().unwrap();
+    let state_file = lab.dir.join("node-1-data/node-state.json");
+    let state: Value =
+        serde_json::from_str(&std::fs::read_to_string(&state_file).unwrap()).unwrap();
+    let body = state["params"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| &p["set"]["body"])
+        .find(|b| b["sensor"] == 0 && b["triad"] == "accel" && b["version"] == version)
+        .unwrap_or_else(|| panic!("version {version} not in {state}"));
+    let close = |a: &Value, b: &Value| {
+        let (a, b) = (a.as_f64().unwrap(), b.as_f64().unwrap());
+        (a - b).abs() <= 1e-6 * b.abs().max(1e-3)
+    };
+    assert!(close(&body["ref_temp_c"], &r["ref_temp_c"]), "{body}");
+    for i in 0..3 {
+        assert!(close(&body["b_per_c"][i], &r["b_per_c"][i]), "{body}");
+        for j in 0..3 {
+            assert!(close(&body["m_per_c"][i][j], &r["m_per_c"][i][j]), "{body}");
+        }
+    }
+    // Verified at the temperature the rig left the sensor at (the last set point): the
+    // node's corrected output is right there only with the temperature terms applied.
+    let t_verify = *plan.temperatures_c.last().unwrap();
+    let temp = control(lab.control, "read 0").await["raw"]["temp_c"]
+        .as_f64()
+        .unwrap();
+    assert!((temp - t_verify).abs() < 1.0, "sensor at {temp} °C");
+    let verify = &r["verify"];
+    let (after, floor) = (
+        verify["error_after"].as_f64().unwrap(),
+        verify["noise_floor"].as_f64().unwrap(),
+    );
+    // What a correction without the temperature terms would leave there (from the
+    // configured model): (Mt·truth + bt)·(T − T0) at the verification truths.
+    let untempered = {
+        let d: Vec<f64> = plan
+            .verify_stations()
+            .iter()
+            .flat_map(|s| {
+                (0..3).map(move |i| {
+                    let mt: f64 = (0..3).map(|j| WARM.mt[i][j] * s.truth[j]).sum();
+                    (mt + WARM.bt[i]) * (t_verify - 25.0)
+                })
+            })
+            .collect();
+        (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt()
+    };
+    assert!(
+        after < 10.0 * floor + 1e-3 && after < untempered / 5.0,
+        "error after {after}, noise floor {floor}, without the temperature terms {untempered}"
+    );
+    eprintln!(
+        "temperature: ref {t_ref} °C, error after {after:.3e} at {temp:.1} °C, floor \
+         {floor:.3e}, without temperature terms {untempered:.3e}"
+    );
+    gw.shutdown().await.unwrap();
+    lab.stop().await;
+}
