@@ -557,7 +557,8 @@ async fn tcp_rig_session_recovers_the_configured_m_and_b_pushes_and_verifies_it(
     // The node is asked back to its previous (raw) output.
     let mut raw_again = false;
     for _ in 0..100 {
-        if reader.last_sample_kind(1, 0).unwrap() == Some(borelink_proto::SampleKind::Raw) {
+        if reader.sensor_stream(1, 0).unwrap().map(|s| s.1) == Some(borelink_proto::SampleKind::Raw)
+        {
             raw_again = true;
             break;
         }
@@ -800,7 +801,7 @@ fn max_abs_diff(a: [f64; 3], b: [f64; 3]) -> f64 {
 async fn wait_sensor_samples(db: &Path, sensor: u8) {
     let reader = StoreReader::open(db).unwrap();
     for _ in 0..100 {
-        if reader.last_sample_kind(1, sensor).unwrap().is_some() {
+        if reader.sensor_stream(1, sensor).unwrap().is_some() {
             return;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;

@@ -109,15 +109,16 @@ async fn validate(st: &ApiState, req: CalibrationRequest) -> Result<Create, ApiE
         ));
     }
     let now = unix_ms();
-    let (row, kind) = st
-        .read(move |r| Ok((r.node(node, now)?, r.last_sample_kind(node, sensor)?)))
+    let (row, stream) = st
+        .read(move |r| Ok((r.node(node, now)?, r.sensor_stream(node, sensor)?)))
         .await?;
-    let Some(row) = row else {
+    if row.is_none() {
         return Err(ApiError::not_found(format!(
             "unknown node {node}: never heard by this gateway"
         )));
-    };
-    let (Some(rate_hz), Some(restore_output)) = (row.rate_hz.filter(|r| *r > 0), kind) else {
+    }
+    // The session's own sensor's rate: a node's sensors may run at different rates.
+    let Some((rate_hz, restore_output)) = stream.filter(|(rate, _)| *rate > 0) else {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
             format!(

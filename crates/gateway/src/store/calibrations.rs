@@ -532,20 +532,27 @@ impl StoreReader {
         Ok(Some((other, report.stations)))
     }
 
-    /// The kind of the latest stored sample of (`node`, `sensor`), if any.
-    pub fn last_sample_kind(
+    /// The rate (Hz) and output kind of (`node`, `sensor`)'s stream as last delivered, if it
+    /// has delivered anything.
+    pub fn sensor_stream(
         &self,
         node: NodeId,
         sensor: u8,
-    ) -> Result<Option<SampleKind>, StoreError> {
-        let kind: Option<String> = self
+    ) -> Result<Option<(u16, SampleKind)>, StoreError> {
+        let row: Option<(i64, String)> = self
             .conn
             .prepare_cached(
-                "SELECT kind FROM samples WHERE origin = ?1 AND sensor = ?2 ORDER BY id DESC LIMIT 1",
+                "SELECT rate_hz, kind FROM sensor_streams WHERE origin = ?1 AND sensor = ?2",
             )?
-            .query_row(params![node, sensor], |r| r.get(0))
+            .query_row(params![node, sensor], |r| Ok((r.get(0)?, r.get(1)?)))
             .optional()?;
-        Ok(kind.and_then(|k| SampleKind::from_name(&k)))
+        let Some((rate, kind)) = row else {
+            return Ok(None);
+        };
+        let rate = u16::try_from(rate).map_err(|_| {
+            StoreError::Encode(format!("sensor stream {node}/{sensor}: bad rate_hz {rate}"))
+        })?;
+        Ok(SampleKind::from_name(&kind).map(|k| (rate, k)))
     }
 }
 
@@ -744,6 +751,16 @@ mod tests {
         })
         .await
         .unwrap();
+        // Sensor 2 of the same node at its own rate, corrected, delivered last.
+        let mut other = crate::store::tests::batch(3, 2, 1, 0, 2);
+        other.rate_hz = 20;
+        other.kind = SampleKind::Corrected;
+        h.send(StoreMsg::Samples {
+            batch: other,
+            received_ms: 2,
+        })
+        .await
+        .unwrap();
         h.flush().await.unwrap();
         let r = store.reader().unwrap();
         let (sensor, stations) = r
@@ -760,8 +777,13 @@ mod tests {
             r.calibration_reference(3, 1, Triad::Gyro, "done").unwrap(),
             None
         );
-        assert_eq!(r.last_sample_kind(3, 1).unwrap(), Some(SampleKind::Raw));
-        assert_eq!(r.last_sample_kind(3, 0).unwrap(), None);
+        // Each sensor's own stream, whatever the node's other sensors send.
+        assert_eq!(r.sensor_stream(3, 1).unwrap(), Some((100, SampleKind::Raw)));
+        assert_eq!(
+            r.sensor_stream(3, 2).unwrap(),
+            Some((20, SampleKind::Corrected))
+        );
+        assert_eq!(r.sensor_stream(3, 0).unwrap(), None);
         drop(r);
         tokio::task::spawn_blocking(move || store.close())
             .await

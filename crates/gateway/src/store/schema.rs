@@ -62,6 +62,16 @@ CREATE TABLE IF NOT EXISTS nodes (
     samples_stored INTEGER NOT NULL DEFAULT 0,
     duplicates INTEGER NOT NULL DEFAULT 0
 );
+-- Each sensor's stream as last delivered: its rate and output kind (a node's sensors may run
+-- at different rates; the calibration service needs the session's sensor's own).
+CREATE TABLE IF NOT EXISTS sensor_streams (
+    origin INTEGER NOT NULL,
+    sensor INTEGER NOT NULL,
+    rate_hz INTEGER NOT NULL,
+    kind TEXT NOT NULL CHECK (kind IN ('raw', 'corrected')),
+    last_seen_ms INTEGER NOT NULL,
+    PRIMARY KEY (origin, sensor)
+);
 CREATE TABLE IF NOT EXISTS status_snapshots (
     id INTEGER PRIMARY KEY,
     node INTEGER NOT NULL,

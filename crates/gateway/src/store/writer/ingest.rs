@@ -63,6 +63,13 @@ impl Writer {
                  samples_stored = samples_stored + excluded.samples_stored, duplicates = duplicates + excluded.duplicates",
             )?
             .execute(params![batch.origin, batch.boot_epoch, received_ms, batch.rate_hz, stored as i64, dup as i64])?;
+        self.conn
+            .prepare_cached(
+                "INSERT INTO sensor_streams (origin, sensor, rate_hz, kind, last_seen_ms) \
+                 VALUES (?1, ?2, ?3, ?4, ?5) ON CONFLICT (origin, sensor) DO UPDATE SET \
+                 rate_hz = excluded.rate_hz, kind = excluded.kind, last_seen_ms = excluded.last_seen_ms",
+            )?
+            .execute(params![batch.origin, batch.sensor, batch.rate_hz, kind, received_ms])?;
         self.in_tx += n;
         self.counters
             .samples_stored
