@@ -188,6 +188,21 @@ pub fn wait_until(limit: Duration, mut f: impl FnMut() -> bool) -> bool {
     f()
 }
 
+/// The whole machine's CPU ticks so far from `/proc/stat`: (busy, total) over every core
+/// (busy = total − idle − iowait). Differences over an interval give the machine's load.
+pub fn machine_ticks() -> Option<(u64, u64)> {
+    let s = std::fs::read_to_string("/proc/stat").ok()?;
+    let line = s.lines().find(|l| l.starts_with("cpu "))?;
+    let v: Vec<u64> = line
+        .split_whitespace()
+        .skip(1)
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    let total: u64 = v.iter().take(8).sum();
+    let idle = v.get(3)? + v.get(4).copied().unwrap_or(0);
+    Some((total - idle, total))
+}
+
 /// The 1-minute load average, for the record.
 pub fn loadavg() -> String {
     std::fs::read_to_string("/proc/loadavg")
