@@ -333,11 +333,11 @@ impl Recaptures {
         for l in &info.log {
             let is_recapture = l.message.contains(" re-captured (");
             let is_drop = l.message.contains("dropped for calibration");
-            if (is_recapture || is_drop) && self.seen.insert((info.id, l.at_ms, l.message.clone()))
-            {
-                if is_drop {
-                    self.dropped_notes += 1;
-                }
+            if !(is_recapture || is_drop) {
+                continue;
+            }
+            if self.seen.insert((info.id, l.at_ms, l.message.clone())) && is_drop {
+                self.dropped_notes += 1;
             }
         }
     }

@@ -23,6 +23,7 @@ pub use borelink_link::DEFAULT_PACK_BYTES;
 pub use machines::*;
 pub use procs::*;
 pub use sensor::*;
+#[allow(unused_imports)]
 pub use star::*;
 pub use stats::*;
 pub use udp::*;
