@@ -149,9 +149,8 @@ impl Node {
                 let off = (i * max) as u32;
                 let mut part = batch.clone();
                 part.first_seq = batch.first_seq.wrapping_add(off);
-                if batch.rate_hz > 0 {
-                    part.timestamp_ms += u64::from(off) * 1000 / u64::from(batch.rate_hz);
-                }
+                part.timestamp_ms =
+                    crate::stream::advance_timestamp(batch.timestamp_ms, off, batch.rate_hz);
                 part.samples.0 = chunk.to_vec();
                 evicted |= self.ring.submit(part, &mut evs);
             }

@@ -474,9 +474,11 @@ impl Ring {
                 let k = k as usize;
                 e.batch.samples.0.drain(..k);
                 e.batch.first_seq = ack.cumulative;
-                if e.batch.rate_hz > 0 {
-                    e.batch.timestamp_ms += (k as u64 * 1000) / u64::from(e.batch.rate_hz);
-                }
+                e.batch.timestamp_ms = crate::stream::advance_timestamp(
+                    e.batch.timestamp_ms,
+                    u32::try_from(k).unwrap_or(u32::MAX),
+                    e.batch.rate_hz,
+                );
                 released += k as u64;
             }
             keep.push_back(e);

@@ -65,7 +65,18 @@ pub struct StreamMeta {
 }
 
 fn batch_end(b: &SampleBatch) -> u32 {
-    b.first_seq.saturating_add(b.samples.0.len() as u32)
+    let n = u32::try_from(b.samples.0.len()).unwrap_or(u32::MAX);
+    b.first_seq.saturating_add(n)
+}
+
+/// The timestamp of sample `k` of a batch stamped `timestamp_ms` at `rate_hz` (the batch's
+/// time when the rate is 0); saturates at `u64::MAX`. The one rule for re-stamping a batch
+/// whose front was cut off (here, in the resend ring and when a node splits a batch).
+pub(crate) fn advance_timestamp(timestamp_ms: u64, k: u32, rate_hz: u16) -> u64 {
+    if rate_hz == 0 {
+        return timestamp_ms;
+    }
+    timestamp_ms.saturating_add(u64::from(k) * 1000 / u64::from(rate_hz))
 }
 
 /// The part `[from, to)` of `b` (clamped to the batch).
@@ -74,10 +85,10 @@ fn slice(b: &SampleBatch, from: u32, to: u32) -> SampleBatch {
     let hi = (to.saturating_sub(b.first_seq) as usize).min(b.samples.0.len());
     let mut out = b.clone();
     out.samples.0 = b.samples.0[lo.min(hi)..hi].to_vec();
-    out.first_seq = b.first_seq + lo as u32;
-    if b.rate_hz > 0 {
-        out.timestamp_ms = b.timestamp_ms + (lo as u64 * 1000) / u64::from(b.rate_hz);
-    }
+    let lo_u32 = u32::try_from(lo).unwrap_or(u32::MAX);
+    out.first_seq = b.first_seq.saturating_add(lo_u32);
+    // Wire values: saturate, never wrap (a timestamp near u64::MAX stays there).
+    out.timestamp_ms = advance_timestamp(b.timestamp_ms, lo_u32, b.rate_hz);
     out
 }
 

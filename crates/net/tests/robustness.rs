@@ -74,6 +74,21 @@ fn arb_message() -> impl Strategy<Value = Message> {
             })
         }),
         (any::<u16>(), any::<u64>()).prop_map(|(t, v)| Message::Params(harness::param_set(t, v))),
+        // Batches with every header field at any value (a few origins and seqs near the
+        // ends of their ranges, so batches overlap each other).
+        (
+            0u16..4,
+            prop_oneof![0u32..64, (u32::MAX - 64)..=u32::MAX],
+            0usize..20,
+            prop_oneof![any::<u64>(), Just(u64::MAX), Just(0u64)],
+            any::<u16>(),
+            any::<u32>(),
+        )
+            .prop_map(|(origin, first_seq, n, ts, rate, epoch)| {
+                let mut b = batch(origin, first_seq, n, ts, rate);
+                b.boot_epoch = epoch % 3;
+                Message::Samples(b)
+            }),
     ]
 }
 
@@ -272,4 +287,60 @@ fn overheard_frames_are_checked_by_header_only() {
     bad[2] ^= 0x40;
     n.handle_frame(Instant(3), &bad);
     assert_eq!(n.stats().dropped.corrupt, 2);
+}
+
+fn batch(
+    origin: u16,
+    first_seq: u32,
+    n: usize,
+    timestamp_ms: u64,
+    rate_hz: u16,
+) -> borelink_proto::SampleBatch {
+    borelink_proto::SampleBatch {
+        origin,
+        sensor: 0,
+        boot_epoch: 1,
+        first_seq,
+        timestamp_ms,
+        rate_hz,
+        kind: borelink_proto::SampleKind::Raw,
+        accel_params_version: u64::MAX,
+        gyro_params_version: u64::MAX,
+        retained_span: Some(u32::MAX),
+        samples: borelink_proto::Samples(
+            (0..n)
+                .map(|i| borelink_proto::QuantSample {
+                    accel: [i as i32, i32::MIN, i32::MAX],
+                    gyro: [0, 0, 0],
+                    temp: 0,
+                })
+                .collect(),
+        ),
+    }
+}
+
+/// Extreme field values in CRC-valid batches (a timestamp near `u64::MAX`, seqs near
+/// `u32::MAX`, overlapping what was delivered) are handled without a panic in any build
+/// (this test also runs in CI's debug pass, where overflow checks are on).
+#[test]
+fn extreme_batch_fields_overlapping_delivered_data_never_panic() {
+    let mut g = Gateway::new(GatewayConfig::default(), Instant::ZERO);
+    let mut now = Instant::ZERO;
+    let mut link_seq = 0u16;
+    let mut send = |g: &mut Gateway, b: borelink_proto::SampleBatch| {
+        now = now + std::time::Duration::from_millis(10);
+        link_seq = link_seq.wrapping_add(1);
+        g.handle_frame(now, &frame(5, Some(0), link_seq, Message::Samples(b)));
+        while g.poll_transmit(now).is_some() {}
+        while g.poll_event().is_some() {}
+    };
+    send(&mut g, batch(5, 0, 10, 0, 100));
+    // Overlaps seqs 5..10 that were delivered: the new part is sliced off at seq 10.
+    send(&mut g, batch(5, 5, 10, u64::MAX - 1, 1));
+    send(&mut g, batch(5, 12, 10, u64::MAX, u16::MAX));
+    // Seqs at the end of the space, overlapping each other.
+    send(&mut g, batch(5, u32::MAX - 4, 10, u64::MAX, 1));
+    send(&mut g, batch(5, u32::MAX - 8, 10, u64::MAX - 3, 7));
+    send(&mut g, batch(6, u32::MAX, 3, u64::MAX, 0));
+    assert!(g.poll_timeout().is_some());
 }
