@@ -17,6 +17,9 @@ extern crate alloc;
 pub mod allan;
 pub mod design;
 pub mod diagnostics;
+#[cfg(feature = "std")]
+#[doc(hidden)]
+pub mod fuzz_entry;
 pub mod linalg;
 pub mod model;
 mod outliers;

@@ -9,6 +9,8 @@
 #![forbid(unsafe_code)]
 
 pub mod config;
+#[doc(hidden)]
+pub mod fuzz_entry;
 pub mod rig;
 pub mod simulated;
 #[cfg(feature = "serial")]

@@ -34,6 +34,8 @@ mod config;
 mod congestion;
 mod drive;
 mod event;
+#[doc(hidden)]
+pub mod fuzz_entry;
 mod gateway;
 mod inspect;
 mod links;

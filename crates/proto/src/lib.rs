@@ -45,6 +45,8 @@ mod bits;
 mod bounded;
 pub mod cobs;
 pub mod frame;
+#[doc(hidden)]
+pub mod fuzz_entry;
 pub mod message;
 mod names;
 pub mod quant;

@@ -167,6 +167,24 @@ pub fn parse(bytes: &[u8], truth_scale: f64) -> anyhow::Result<CsvStations> {
     })
 }
 
+/// Fuzzing harness body (not a stable API; `docs/fuzzing.md`): the target `solve_csv` in
+/// `fuzz/` includes this file by `#[path]` and calls it, and the corpus replay test below runs
+/// every committed corpus file through it. Parses `data` as the station CSV and, when that
+/// succeeds, runs the solver with the default options and writes and re-reads the parameter
+/// file `solve --output` would write.
+#[allow(dead_code)]
+pub fn fuzz_entry(data: &[u8]) {
+    let Ok(input) = parse(data, 1.0) else { return };
+    let Ok(sol) = borelink_calib::solve(&input.stations, &borelink_calib::SolveOptions::default())
+    else {
+        return;
+    };
+    let file = borelink_calib::ParamFile::new(None, &sol.params, None);
+    if let Ok(text) = file.to_toml_string() {
+        borelink_calib::ParamFile::from_toml_str(&text).expect("a written parameter file reads");
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -229,5 +247,20 @@ mod tests {
         assert!(e.contains("line 3") && e.contains("line 2"), "{e}");
         let e = err(&format!("{HEAD},meas_x\n0,0,1,0,0,1,1\n"));
         assert!(e.contains("twice"), "{e}");
+    }
+
+    /// Every file of `fuzz/corpus/solve_csv` (seeds, kept fuzzer finds, crash reproducers)
+    /// through the fuzz target's body.
+    #[test]
+    fn fuzz_corpus_replays() {
+        let dir =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/solve_csv");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            fuzz_entry(&std::fs::read(&path).unwrap());
+            n += 1;
+        }
+        assert!(n > 0, "empty corpus {}", dir.display());
     }
 }
