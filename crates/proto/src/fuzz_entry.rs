@@ -58,9 +58,7 @@ pub fn frame_decoder(data: &[u8]) {
 fn check_roundtrip<E>(r: Result<crate::Frame, E>) {
     let Ok(frame) = r else { return };
     let bytes = encode_frame(&frame).expect("a decoded frame re-encodes");
-    let again = decode_datagram(&bytes)
-        .ok()
-        .expect("a re-encoded frame decodes");
+    let again = decode_datagram(&bytes).expect("a re-encoded frame decodes");
     let bytes2 = encode_frame(&again).expect("a decoded frame re-encodes");
     assert_eq!(bytes, bytes2, "encoding is not a fixed point");
 }
