@@ -40,7 +40,7 @@ use borelink_api::{CalibrationInfo, CalibrationRequest, CalibrationResult};
 use borelink_calib::Plan;
 use borelink_proto::Triad;
 
-use crate::client::{runtime, Client, ClientError, DEFAULT_GATEWAY, DEFAULT_TIMEOUT};
+use crate::client::{runtime, ClientError, GatewayAccess, DEFAULT_TIMEOUT};
 use crate::push::{self, EXIT_FAILED, EXIT_REJECTED, EXIT_TIMEOUT};
 use display::{Display, Mode};
 use session::{End, Follow};
@@ -65,9 +65,8 @@ running and `borelink calibrate --resume ID` re-attaches to it.";
 #[derive(clap::Args)]
 #[command(after_help = AFTER_HELP)]
 pub struct CalibrateArgs {
-    /// Gateway HTTP API base URL.
-    #[arg(long, default_value = DEFAULT_GATEWAY)]
-    gateway: String,
+    #[command(flatten)]
+    access: GatewayAccess,
     /// Target node id.
     #[arg(long, required_unless_present = "resume")]
     node: Option<u16>,
@@ -253,7 +252,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
         timeout: Duration::from_secs_f64(args.timeout),
         reconnect_for: Duration::from_secs_f64(args.reconnect_for),
     };
-    let client = Client::new(&args.gateway, DEFAULT_TIMEOUT)?;
+    let client = args.access.client(DEFAULT_TIMEOUT)?;
     crate::signal::install_stop_handler()?;
     let mode = if std::io::stderr().is_terminal() {
         Mode::Bars

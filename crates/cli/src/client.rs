@@ -3,6 +3,7 @@
 //! HTTP status and the gateway's error body ([`ClientError`]). [`BlockingClient`] wraps it
 //! for the demo's synchronous supervisor loop.
 
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Context;
@@ -16,6 +17,51 @@ use serde::de::DeserializeOwned;
 
 /// Default gateway API base URL.
 pub const DEFAULT_GATEWAY: &str = "http://127.0.0.1:7700";
+
+/// The environment variable a bearer token may come from (`--token-file` wins).
+pub const TOKEN_ENV: &str = "BORELINK_TOKEN";
+
+/// How a command reaches the gateway's API: its URL and, for a gateway with a token file,
+/// the caller's bearer token (flattened into every command that talks to a gateway).
+#[derive(clap::Args, Clone, Debug)]
+pub struct GatewayAccess {
+    /// Gateway HTTP API base URL.
+    #[arg(long, default_value = DEFAULT_GATEWAY)]
+    pub gateway: String,
+    /// File holding the API's bearer token (`name:token` or the bare token; the gateway's
+    /// `http_token_file` format). Default: the `BORELINK_TOKEN` environment variable.
+    #[arg(long, value_name = "FILE")]
+    pub token_file: Option<PathBuf>,
+}
+
+impl GatewayAccess {
+    /// A client of this gateway, each request bounded by `timeout`.
+    pub fn client(&self, timeout: Duration) -> anyhow::Result<Client> {
+        let token = match &self.token_file {
+            Some(p) => Some(read_token(p)?),
+            None => std::env::var(TOKEN_ENV)
+                .ok()
+                .filter(|t| !t.trim().is_empty()),
+        };
+        Client::with_token(&self.gateway, timeout, token.as_deref())
+    }
+}
+
+/// The token of a token file: its first line that is not blank or a `#` comment, after the
+/// `name:` when there is one.
+pub fn read_token(path: &Path) -> anyhow::Result<String> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading the token file {}", path.display()))?;
+    let line = text
+        .lines()
+        .map(str::trim)
+        .find(|l| !l.is_empty() && !l.starts_with('#'))
+        .with_context(|| format!("{}: no token in the file", path.display()))?;
+    Ok(line
+        .split_once(':')
+        .map_or(line, |(_, t)| t.trim())
+        .to_string())
+}
 
 /// Default time one request may take.
 pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(10);
@@ -107,13 +153,30 @@ pub struct Client {
 impl Client {
     /// A client of the API at `base` (`http://host:port`), each request bounded by `timeout`.
     pub fn new(base: &str, timeout: Duration) -> anyhow::Result<Client> {
+        Client::with_token(base, timeout, None)
+    }
+
+    /// [`Client::new`] sending `Authorization: Bearer <token>` with every request.
+    pub fn with_token(
+        base: &str,
+        timeout: Duration,
+        token: Option<&str>,
+    ) -> anyhow::Result<Client> {
         let base = base.trim_end_matches('/').to_string();
         anyhow::ensure!(
             base.starts_with("http://") || base.starts_with("https://"),
             "--gateway must be an http:// URL, got {base:?}"
         );
+        let mut headers = reqwest::header::HeaderMap::new();
+        if let Some(t) = token {
+            let mut v = reqwest::header::HeaderValue::from_str(&format!("Bearer {}", t.trim()))
+                .context("the token is not a valid header value")?;
+            v.set_sensitive(true);
+            headers.insert(reqwest::header::AUTHORIZATION, v);
+        }
         let http = reqwest::Client::builder()
             .timeout(timeout)
+            .default_headers(headers)
             .build()
             .context("building the HTTP client")?;
         Ok(Client { base, http })

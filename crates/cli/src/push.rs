@@ -21,7 +21,7 @@ use borelink_api::PushRequest;
 use borelink_calib::{ParamFile, ParamFileError, Triad as FileTriad, PARAM_FORMAT};
 use borelink_proto::Triad;
 
-use crate::client::{runtime, Client, ClientError, DEFAULT_GATEWAY, DEFAULT_TIMEOUT};
+use crate::client::{runtime, Client, ClientError, GatewayAccess, DEFAULT_TIMEOUT};
 
 pub const EXIT_REJECTED: u8 = 3;
 pub const EXIT_FAILED: u8 = 4;
@@ -32,9 +32,8 @@ pub const EXIT_REFUSED_BY_CONTENT: u8 = 8;
 
 #[derive(clap::Args)]
 pub struct PushArgs {
-    /// Gateway HTTP API base URL.
-    #[arg(long, default_value = DEFAULT_GATEWAY)]
-    gateway: String,
+    #[command(flatten)]
+    access: GatewayAccess,
     /// Target node id.
     #[arg(long)]
     node: u16,
@@ -140,7 +139,7 @@ pub fn run(args: PushArgs) -> anyhow::Result<ExitCode> {
         "--reconnect-for must be a non-negative number of seconds"
     );
     let body = request_body(&args)?;
-    let client = Client::new(&args.gateway, DEFAULT_TIMEOUT)?;
+    let client = args.access.client(DEFAULT_TIMEOUT)?;
     runtime()?.block_on(async move {
         let accepted = match client.push_params(args.node, &body).await {
             Ok(v) => v,
@@ -268,7 +267,10 @@ mod tests {
 
     fn args(file: PathBuf) -> PushArgs {
         PushArgs {
-            gateway: DEFAULT_GATEWAY.into(),
+            access: GatewayAccess {
+                gateway: crate::client::DEFAULT_GATEWAY.into(),
+                token_file: None,
+            },
             node: 3,
             sensor: 0,
             triad: Triad::Accel,

@@ -6,21 +6,20 @@ use std::process::ExitCode;
 
 use borelink_api::{ActiveParam, NodeList};
 
-use crate::client::{runtime, Client, DEFAULT_GATEWAY, DEFAULT_TIMEOUT};
+use crate::client::{runtime, GatewayAccess, DEFAULT_TIMEOUT};
 use crate::push::exit_for;
 
 #[derive(clap::Args)]
 pub struct StatusArgs {
-    /// Gateway HTTP API base URL.
-    #[arg(long, default_value = DEFAULT_GATEWAY)]
-    gateway: String,
+    #[command(flatten)]
+    access: GatewayAccess,
     /// Print the JSON object (`{"nodes": [...]}`) instead of a table.
     #[arg(long)]
     json: bool,
 }
 
 pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
-    let client = Client::new(&args.gateway, DEFAULT_TIMEOUT)?;
+    let client = args.access.client(DEFAULT_TIMEOUT)?;
     let answer = match runtime()?.block_on(client.nodes()) {
         Ok(v) => v,
         Err(e) => return exit_for(e),

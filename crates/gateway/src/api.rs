@@ -32,6 +32,7 @@ use tokio::sync::mpsc;
 pub use borelink_api::{PushRequest, DEFAULT_REF_TEMP_C, PARAM_FILE_FORMAT};
 
 pub mod calibration;
+pub mod guard;
 pub mod push;
 
 pub use push::{PushFailure, Pusher};
@@ -55,6 +56,8 @@ pub struct ApiState {
     calibration: Option<crate::calibration::CalibrationHandle>,
     /// Node commands (`None`: this API state sends none; their endpoints answer 503).
     commands: Option<CommandHandle>,
+    /// What the API lets in (tokens, `Host`, `Origin`, JSON bodies).
+    guard: guard::Guard,
 }
 
 struct Inner {
@@ -86,6 +89,7 @@ impl ApiState {
             }),
             calibration: None,
             commands: None,
+            guard: guard::Guard::open(),
         })
     }
 
@@ -98,6 +102,12 @@ impl ApiState {
     /// The signed-push path (shared with the calibration service).
     pub fn pusher(&self) -> Arc<Pusher> {
         self.inner.pusher.clone()
+    }
+
+    /// The same state with the admission rules `guard` (default: [`guard::Guard::open`]).
+    pub fn with_guard(mut self, guard: guard::Guard) -> ApiState {
+        self.guard = guard;
+        self
     }
 
     /// The same state with node commands sent through `commands`.
@@ -211,6 +221,10 @@ pub fn router(state: ApiState) -> Router {
                 "method not allowed on this endpoint",
             )
         })
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            guard::admit,
+        ))
         .with_state(state)
 }
 

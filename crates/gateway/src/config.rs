@@ -35,6 +35,10 @@ pub struct GatewayFileConfig {
     /// HTTP API listen address.
     #[serde(default = "default_http_bind")]
     pub http_bind: SocketAddr,
+    /// Bearer tokens of the HTTP API (`name:token` a line): with it, every mutating request
+    /// needs one; without it, the API must be bound to loopback (`docs/operations.md`).
+    #[serde(default)]
+    pub http_token_file: Option<PathBuf>,
     /// Ed25519 secret key file used to sign parameter sets (`borelink keygen`).
     pub signing_key: PathBuf,
     /// The medium toward the string.

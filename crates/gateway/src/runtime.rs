@@ -43,6 +43,9 @@ pub enum GatewayError {
     Http(std::io::Error),
     #[error("task failed: {0}")]
     Task(String),
+    /// The API's access settings cannot work (a token file, a bind beyond loopback).
+    #[error("HTTP API: {0}")]
+    Access(String),
 }
 
 /// What a run did, reported at shutdown.
@@ -108,6 +111,11 @@ impl RunningGateway {
 /// Opens the store, key, link and HTTP listener and starts the gateway. Must run inside a
 /// multi-threaded tokio runtime.
 pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, GatewayError> {
+    let guard = api::guard::Guard::new(config.http_bind, config.http_token_file.as_deref())
+        .map_err(GatewayError::Access)?;
+    if guard.requires_token() {
+        tracing::info!(bind = %config.http_bind, "HTTP API: mutating requests need a bearer token");
+    }
     let key = borelink_keys::read_signing_key(&config.signing_key)?;
     let store = {
         let (db, wc) = (config.db.clone(), config.writer_config());
@@ -160,7 +168,8 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         metrics.clone(),
         config.expect.sample_rate_hz,
     )?
-    .with_commands(commands.clone());
+    .with_commands(commands.clone())
+    .with_guard(guard);
     let (stop, stop_rx) = watch::channel(false);
     let (state, calibration_tap, calibration_task) =
         start_calibration(&store, state, commands.clone(), stop_rx.clone())?;

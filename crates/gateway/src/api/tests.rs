@@ -53,6 +53,10 @@ fn status(node: u16, hops: u8, sensors: &[u8]) -> NodeStatus {
 }
 
 async fn fixture(name: &str) -> Fixture {
+    fixture_with(name, guard::Guard::open()).await
+}
+
+async fn fixture_with(name: &str, guard: guard::Guard) -> Fixture {
     let path = crate::store::tests::temp_db(&format!("api-{name}"));
     let store = Store::open(&path, WriterConfig::default()).unwrap();
     let h = store.handle();
@@ -79,7 +83,9 @@ async fn fixture(name: &str) -> Fixture {
     let key = borelink_keys::generate();
     let (tx, rx) = mpsc::channel(8);
     let metrics = Arc::new(RuntimeMetrics::default());
-    let state = ApiState::new(&path, h, key.clone(), tx, metrics.clone(), Some(100)).unwrap();
+    let state = ApiState::new(&path, h, key.clone(), tx, metrics.clone(), Some(100))
+        .unwrap()
+        .with_guard(guard);
     Fixture {
         store: Some(store),
         router: router(state),
@@ -468,4 +474,184 @@ async fn errors_are_the_contract_error_body_and_refusals_carry_the_reason() {
         body,
         json!({"error": "condition number 1e9 above the node's limit 1000", "reason": "ill_conditioned"})
     );
+}
+
+/// A request with the given headers (and a JSON body with its Content-Length when given).
+async fn call_with(
+    router: &Router,
+    method: &str,
+    uri: &str,
+    headers: &[(&str, &str)],
+    body: Option<&str>,
+) -> (StatusCode, Value, Option<String>) {
+    let mut req = Request::builder().method(method).uri(uri);
+    for (k, v) in headers {
+        req = req.header(*k, *v);
+    }
+    if let Some(b) = body {
+        req = req.header("content-length", b.len().to_string());
+    }
+    let req = req
+        .body(
+            body.map(|b| Body::from(b.to_string()))
+                .unwrap_or_else(Body::empty),
+        )
+        .unwrap();
+    let resp = router.clone().oneshot(req).await.unwrap();
+    let status = resp.status();
+    let www = resp
+        .headers()
+        .get("www-authenticate")
+        .map(|v| v.to_str().unwrap().to_string());
+    let bytes = resp.into_body().collect().await.unwrap().to_bytes();
+    (
+        status,
+        json_of(&String::from_utf8(bytes.to_vec()).unwrap()),
+        www,
+    )
+}
+
+fn token_file(name: &str, text: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("borelink-guard-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("tokens");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+const TOKEN: &str = "s3cret-token-0123456789";
+
+#[tokio::test]
+async fn with_a_token_file_mutating_requests_need_a_valid_bearer_token() {
+    let file = token_file("auth", &format!("# operators\nalice:{TOKEN}\n"));
+    let bind: std::net::SocketAddr = "127.0.0.1:7700".parse().unwrap();
+    let g = guard::Guard::new(bind, Some(&file)).unwrap();
+    assert!(g.requires_token());
+    let f = fixture_with("auth", g).await;
+    let json = ("content-type", "application/json");
+    let (code, v, www) = call_with(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        &[json],
+        Some(IDENTITY_BODY),
+    )
+    .await;
+    assert_eq!(code, StatusCode::UNAUTHORIZED, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("bearer token"), "{v}");
+    assert_eq!(www.as_deref(), Some("Bearer"));
+    let wrong = "Bearer s3cret-token-0123456780";
+    let (code, _, _) = call_with(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        &[json, ("authorization", wrong)],
+        Some(IDENTITY_BODY),
+    )
+    .await;
+    assert_eq!(code, StatusCode::UNAUTHORIZED);
+    let good = format!("Bearer {TOKEN}");
+    let (code, v, _) = call_with(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        &[json, ("authorization", &good)],
+        Some(IDENTITY_BODY),
+    )
+    .await;
+    assert_eq!(code, StatusCode::ACCEPTED, "{v}");
+    // Reading needs no token.
+    let (code, _, _) = call_with(&f.router, "GET", "/api/v1/nodes", &[], None).await;
+    assert_eq!(code, StatusCode::OK);
+}
+
+#[tokio::test]
+async fn non_json_bodies_foreign_hosts_and_cross_origin_requests_are_refused_in_json() {
+    let bind: std::net::SocketAddr = "127.0.0.1:7700".parse().unwrap();
+    let f = fixture_with("origin", guard::Guard::new(bind, None).unwrap()).await;
+    // A form post (what a browser page can send without a preflight).
+    let (code, v, _) = call_with(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        &[("content-type", "text/plain")],
+        Some(IDENTITY_BODY),
+    )
+    .await;
+    assert_eq!(code, StatusCode::UNSUPPORTED_MEDIA_TYPE, "{v}");
+    // DNS rebinding: the right address under another name.
+    let (code, v, _) = call_with(
+        &f.router,
+        "GET",
+        "/api/v1/nodes",
+        &[("host", "evil.example:7700")],
+        None,
+    )
+    .await;
+    assert_eq!(code, StatusCode::MISDIRECTED_REQUEST, "{v}");
+    let (code, _, _) = call_with(
+        &f.router,
+        "GET",
+        "/api/v1/nodes",
+        &[("host", "localhost:7700")],
+        None,
+    )
+    .await;
+    assert_eq!(code, StatusCode::OK);
+    // Another origin, even with the right Host.
+    let (code, v, _) = call_with(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        &[
+            ("host", "127.0.0.1:7700"),
+            ("origin", "http://evil.example"),
+            ("content-type", "application/json"),
+        ],
+        Some(IDENTITY_BODY),
+    )
+    .await;
+    assert_eq!(code, StatusCode::FORBIDDEN, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("cross-origin"), "{v}");
+    // The same origin is fine.
+    let (code, v, _) = call_with(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        &[
+            ("host", "127.0.0.1:7700"),
+            ("origin", "http://127.0.0.1:7700"),
+            ("content-type", "application/json"),
+        ],
+        Some(IDENTITY_BODY),
+    )
+    .await;
+    assert_eq!(code, StatusCode::ACCEPTED, "{v}");
+    // A body over the limit: the framework's 413, in the JSON shape.
+    let big = format!("{{\"pad\":\"{}\"}}", "x".repeat(3 << 20));
+    let (code, v, _) = call_with(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        &[("content-type", "application/json")],
+        Some(&big),
+    )
+    .await;
+    assert_eq!(code, StatusCode::PAYLOAD_TOO_LARGE, "{v}");
+    assert!(v["error"].is_string(), "{v}");
+}
+
+#[test]
+fn an_api_beyond_loopback_needs_a_token_file_and_bad_token_files_are_named() {
+    let wide: std::net::SocketAddr = "0.0.0.0:7700".parse().unwrap();
+    let e = guard::Guard::new(wide, None).unwrap_err();
+    assert!(e.contains("http_token_file"), "{e}");
+    let short = token_file("short", "bob:abc\n");
+    let e = guard::Guard::new(wide, Some(&short)).unwrap_err();
+    assert!(e.contains("line 1") && e.contains("at least 16"), "{e}");
+    let empty = token_file("empty", "# nothing\n\n");
+    let e = guard::Guard::new(wide, Some(&empty)).unwrap_err();
+    assert!(e.contains("no token"), "{e}");
+    let ok = token_file("ok", &format!("{TOKEN}\n"));
+    assert!(guard::Guard::new(wide, Some(&ok)).unwrap().requires_token());
 }
