@@ -14,12 +14,12 @@ mod common;
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
-use std::os::fd::{FromRawFd, OwnedFd};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use common::pty::openpty;
 use common::{bin, get_json, run_cli, wait_all_seen, wait_for, Daemons, World};
 use serde_json::Value;
 
@@ -329,7 +329,18 @@ fn refused_plan_recaptured_station_and_prompt_rig_on_a_pty() {
         .map(|x| x.parse().unwrap())
         .collect();
     rig(ctl, &[format!("pose 0 {} {} 0", w[0] + 20.0, w[1] + 20.0)]);
-    std::thread::sleep(Duration::from_millis(200));
+    // The rig stays moved until the session has noticed (bounded), then goes back.
+    wait_for(
+        "the session noticing the motion",
+        Duration::from_secs(40),
+        &mut d,
+        || {
+            session(&world)?["log"]
+                .to_string()
+                .contains("moved")
+                .then_some(())
+        },
+    );
     rig(ctl, &[pose]);
     let (code, stdout, stderr) = bg.finish(Duration::from_secs(60));
     assert_eq!(code, Some(0), "stdout: {stdout}\nstderr: {stderr}");
@@ -351,25 +362,6 @@ fn refused_plan_recaptured_station_and_prompt_rig_on_a_pty() {
     // 3. The prompt rig through a pseudo-terminal: read each instruction, set the rig like
     // an operator, press Enter.
     prompt_rig_on_a_pty(&world, &mut d, &plan, ctl);
-}
-
-/// Opens a pty pair: (master, slave).
-fn openpty() -> (OwnedFd, OwnedFd) {
-    let (mut master, mut slave) = (-1, -1);
-    // SAFETY: openpty writes two new descriptors into the two ints; name, termios and
-    // winsize may be null.
-    let r = unsafe {
-        libc::openpty(
-            &mut master,
-            &mut slave,
-            std::ptr::null_mut(),
-            std::ptr::null(),
-            std::ptr::null(),
-        )
-    };
-    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
-    // SAFETY: both are fresh descriptors owned by nobody else.
-    unsafe { (OwnedFd::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) }
 }
 
 fn prompt_rig_on_a_pty(world: &World, d: &mut Daemons, plan: &Path, ctl: SocketAddr) {
@@ -475,7 +467,16 @@ fn a_gateway_restart_mid_session_resumes_it() {
         },
     );
     d.kill9("gateway");
-    std::thread::sleep(Duration::from_secs(2));
+    // Restart once the client has noticed the gateway gone (bounded), not after a guess.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !bg.stderr().contains("retrying") {
+        assert!(
+            Instant::now() < deadline,
+            "the client never noticed the gateway gone: {}",
+            bg.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
     d.start("gateway");
     let (code, stdout, stderr) = bg.finish(Duration::from_secs(80));
     assert_eq!(code, Some(0), "stdout: {stdout}\nstderr: {stderr}");

@@ -1,73 +1,15 @@
-//! End to end over a serial link: a gateway and one node agent joined by a pseudo-terminal
-//! pair made by `socat` (installed by `.ci/run`); samples arrive and a push is applied over
-//! the byte stream.
+//! End to end over a serial link: a gateway and one node agent on the two slave paths of a
+//! pseudo-terminal pair joined in-process (`common::pty::PtyLink`, no external tool); samples
+//! arrive and a push is applied over the byte stream.
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
+use common::pty::PtyLink;
 use common::{
     accel_version, node, push_wait, samples_stored, status, wait_all_seen, wait_for, Daemons, World,
 };
-
-/// `socat -d -d pty,raw,echo=0 pty,raw,echo=0`, killed on drop.
-struct Socat {
-    child: Child,
-    paths: [String; 2],
-}
-
-impl Socat {
-    fn start() -> Socat {
-        let mut child = match Command::new("socat")
-            .args(["-d", "-d", "pty,raw,echo=0", "pty,raw,echo=0"])
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-        {
-            Ok(c) => c,
-            Err(e) => panic!(
-                "socat is needed for the serial end-to-end test and could not be started ({e}); \
-                 .ci/run installs it (apt-get install socat)"
-            ),
-        };
-        let stderr = child.stderr.take().unwrap();
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                // "... N PTY is /dev/pts/7"
-                if let Some(i) = line.find("PTY is ") {
-                    let _ = tx.send(line[i + 7..].trim().to_string());
-                }
-            }
-        });
-        let deadline = Instant::now() + Duration::from_secs(10);
-        let mut paths = Vec::new();
-        while paths.len() < 2 {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match rx.recv_timeout(left) {
-                Ok(p) => paths.push(p),
-                Err(_) => {
-                    let _ = child.kill();
-                    panic!("socat did not report two ptys within 10 s");
-                }
-            }
-        }
-        Socat {
-            child,
-            paths: [paths[0].clone(), paths[1].clone()],
-        }
-    }
-}
-
-impl Drop for Socat {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
 
 fn serial_link(path: &str) -> toml::Value {
     let mut t = toml::Table::new();
@@ -79,13 +21,13 @@ fn serial_link(path: &str) -> toml::Value {
 
 #[test]
 fn gateway_and_node_over_a_pty_pair() {
-    let socat = Socat::start();
+    let ptys = PtyLink::new();
     let world = World::setup(
         "serial",
         1,
         &["--loss", "0", "--jitter-ms", "0", "--delay-ms", "0"],
     );
-    let [a, b] = socat.paths.clone();
+    let [a, b] = ptys.paths.clone();
     world.edit_config("gateway.toml", |t| {
         t.insert("link".into(), serial_link(&a));
     });

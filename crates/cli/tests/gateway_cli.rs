@@ -49,12 +49,30 @@ fn free_tcp() -> u16 {
         .port()
 }
 
-fn free_udp() -> u16 {
-    UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+/// The API URL a starting gateway reports on stderr ("HTTP API on http://ADDR, ..."),
+/// waited for (bounded); stderr goes on being drained so the daemon never blocks on it.
+fn api_url_from_stderr(child: &mut Child) -> String {
+    use std::io::BufRead;
+    let stderr = child.stderr.take().expect("piped stderr");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if let Some(rest) = line.split("HTTP API on ").nth(1) {
+                let url = rest.split(',').next().unwrap_or("").trim().to_string();
+                let _ = tx.send(url);
+            }
+        }
+    });
+    match rx.recv_timeout(Duration::from_secs(20)) {
+        Ok(url) => url,
+        Err(_) => {
+            let _ = child.kill();
+            panic!("the gateway did not report its API address within 20 s");
+        }
+    }
 }
 
 /// Kills the daemon if a test fails before stopping it.
@@ -72,12 +90,11 @@ impl Drop for Daemon {
 impl Daemon {
     fn terminate(mut self) -> std::process::ExitStatus {
         let mut c = self.0.take().unwrap();
-        // SAFETY-free: signal via the kill command, not libc.
-        let ok = Command::new("kill")
-            .args(["-TERM", &c.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(ok.success());
+        // No external `kill` tool: the signal is sent in-process.
+        let pid = i32::try_from(c.id()).expect("a pid fits in pid_t");
+        // SAFETY: plain syscall on our own unreaped child's pid.
+        let r = unsafe { libc::kill(pid, libc::SIGTERM) };
+        assert_eq!(r, 0, "kill: {}", std::io::Error::last_os_error());
         let deadline = Instant::now() + Duration::from_secs(20);
         loop {
             if let Some(st) = c.try_wait().unwrap() {
@@ -256,28 +273,29 @@ fn gateway_serves_status_and_push_exit_codes_then_stops_on_sigterm() {
         drop(h);
         store.close().unwrap();
     }
-    let http = free_tcp();
+    // The gateway binds port 0 for its API and link and says where on stderr; the listed
+    // peer is a socket held here, so no port is found free and then handed over.
+    let peer_sock = UdpSocket::bind("127.0.0.1:0").unwrap();
     let cfg = dir.join("gateway.toml");
     std::fs::write(
         &cfg,
         format!(
-            "db = {db:?}\nhttp_bind = \"127.0.0.1:{http}\"\nsigning_key = {key:?}\n[link]\nkind = \"udp\"\nbind = \"127.0.0.1:{udp}\"\npeers = [\"127.0.0.1:{peer}\"]\n[protocol]\npush_deadline_s = 2\npush_retry_interval_s = 0.5\nbeacon_interval_s = 0.5\n",
+            "db = {db:?}\nhttp_bind = \"127.0.0.1:0\"\nsigning_key = {key:?}\n[link]\nkind = \"udp\"\nbind = \"127.0.0.1:0\"\npeers = [\"{peer}\"]\n[protocol]\npush_deadline_s = 2\npush_retry_interval_s = 0.5\nbeacon_interval_s = 0.5\n",
             db = db.display().to_string(),
             key = keys.join("gateway.key").display().to_string(),
-            udp = free_udp(),
-            peer = free_udp(),
+            peer = peer_sock.local_addr().unwrap(),
         ),
     )
     .unwrap();
-    let child = Command::new(env!("CARGO_BIN_EXE_borelink"))
+    let mut child = Command::new(env!("CARGO_BIN_EXE_borelink"))
         .args(["gateway", "--config", cfg.to_str().unwrap()])
         .stdin(Stdio::null())
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    let url = api_url_from_stderr(&mut child);
     let daemon = Daemon(Some(child));
-    let url = format!("http://127.0.0.1:{http}");
     // Bounded wait for the API.
     let deadline = Instant::now() + Duration::from_secs(20);
     let table = loop {

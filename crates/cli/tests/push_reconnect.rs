@@ -59,12 +59,12 @@ fn respond(mut stream: TcpStream, body: &str) -> String {
     request_line.trim().to_string()
 }
 
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+/// A listener on a loopback port chosen by the kernel (bound once and kept: no window in
+/// which another process can take the port), and that port.
+fn listener() -> (TcpListener, u16) {
+    let l = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = l.local_addr().unwrap().port();
+    (l, port)
 }
 
 fn param_file(dir: &TempDir) -> std::path::PathBuf {
@@ -122,8 +122,7 @@ fn accept_then_vanish(listener: TcpListener) {
 fn push_wait_rides_out_a_gateway_restart() {
     let dir = TempDir::new("push-reconnect");
     let file = param_file(&dir);
-    let port = free_port();
-    let listener = TcpListener::bind(("127.0.0.1", port)).unwrap();
+    let (listener, port) = listener();
     let server = std::thread::spawn(move || {
         accept_then_vanish(listener);
         // Down for two seconds, then back on the same port with the push applied.
@@ -156,8 +155,7 @@ fn push_wait_rides_out_a_gateway_restart() {
 fn push_wait_gives_up_with_exit_6_when_the_gateway_stays_away() {
     let dir = TempDir::new("push-vanish");
     let file = param_file(&dir);
-    let port = free_port();
-    let listener = TcpListener::bind(("127.0.0.1", port)).unwrap();
+    let (listener, port) = listener();
     let server = std::thread::spawn(move || accept_then_vanish(listener));
     let args = push_args(port, "1", &file);
     let args: Vec<&str> = args.iter().map(String::as_str).collect();

@@ -110,14 +110,9 @@ async fn async_source_over_pty_pair() {
     use std::time::Duration;
     use tokio::io::AsyncWriteExt;
 
-    let (mut dev, host) = match tokio_serial::SerialStream::pair() {
-        Ok(p) => p,
-        Err(e) => {
-            println!("skipping: no pseudo-terminal pair available: {e}");
-            return;
-        }
-    };
+    let (mut dev, host) = tokio_serial::SerialStream::pair().expect("a pseudo-terminal pair");
     let mut src = VectornavSource::new(host);
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel::<()>();
     let writer = tokio::spawn(async move {
         for i in 0..20 {
             dev.write_all(format_vnimu(&msg(i)).as_bytes())
@@ -128,8 +123,8 @@ async fn async_source_over_pty_pair() {
             }
         }
         dev.flush().await.unwrap();
-        // Keep the device end open until the reader is done.
-        tokio::time::sleep(Duration::from_secs(5)).await;
+        // Keep the device end open until the reader is done (or gone).
+        let _ = done_rx.await;
     });
     let got = tokio::time::timeout(Duration::from_secs(5), async {
         let mut v = Vec::new();
@@ -145,7 +140,8 @@ async fn async_source_over_pty_pair() {
         assert!((s.gyro[1] - msg(i).gyro_deg_s[1]).abs() < 1e-4);
     }
     assert_eq!(src.stats().errors, 1);
-    writer.abort();
+    let _ = done_tx.send(());
+    writer.await.unwrap();
 }
 
 #[cfg(feature = "serial")]
@@ -165,48 +161,26 @@ async fn missing_port_is_an_open_error() {
 
 #[cfg(feature = "serial")]
 #[tokio::test]
-async fn open_a_pty_path_via_socat() {
+async fn open_a_pty_slave_path() {
     use borelink_imu::config::VectornavConfig;
     use borelink_imu::source::VectornavSource;
-    use std::io::Write;
     use std::time::Duration;
+    use tokio::io::AsyncWriteExt;
+    use tokio_serial::SerialPort;
 
-    if std::process::Command::new("socat")
-        .arg("-V")
-        .output()
-        .is_err()
-    {
-        println!("skipping: socat not on PATH");
-        return;
-    }
-    let dir = std::env::temp_dir().join(format!("borelink-imu-socat-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let (dev, host) = (dir.join("dev"), dir.join("host"));
-    let mut child = tokio::process::Command::new("socat")
-        .arg(format!("pty,raw,echo=0,link={}", dev.display()))
-        .arg(format!("pty,raw,echo=0,link={}", host.display()))
-        .kill_on_drop(true)
-        .spawn()
-        .expect("spawn socat");
-    tokio::time::timeout(Duration::from_secs(5), async {
-        while !(dev.exists() && host.exists()) {
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    })
-    .await
-    .expect("socat ptys within 5 s");
+    // The device writes on the master; the source opens the slave (kept open here) by path.
+    let (mut dev, slave) = tokio_serial::SerialStream::pair().expect("a pseudo-terminal pair");
     let cfg = VectornavConfig {
-        port: host.display().to_string(),
+        port: slave.name().expect("the slave's path"),
         baud: 115_200,
     };
     let mut src = VectornavSource::open(&cfg).unwrap();
-    let mut port = tokio_serial::new(dev.display().to_string(), 115_200)
-        .open()
-        .unwrap();
     for i in 0..10 {
-        port.write_all(format_vnimu(&msg(i)).as_bytes()).unwrap();
+        dev.write_all(format_vnimu(&msg(i)).as_bytes())
+            .await
+            .unwrap();
     }
-    port.flush().unwrap();
+    dev.flush().await.unwrap();
     for i in 0..10 {
         let s = tokio::time::timeout(Duration::from_secs(5), src.next_sample())
             .await
@@ -214,6 +188,5 @@ async fn open_a_pty_path_via_socat() {
             .unwrap();
         close(s.accel, msg(i).accel);
     }
-    child.kill().await.ok();
-    std::fs::remove_dir_all(&dir).ok();
+    drop(slave);
 }

@@ -81,10 +81,7 @@ async fn corrupted_copies_fail_the_crc() {
 
 #[tokio::test]
 async fn proto_frames_over_a_pty_pair() {
-    let Ok((x, y)) = tokio_serial::SerialStream::pair() else {
-        println!("skipping: no pseudo-terminal pair");
-        return;
-    };
+    let (x, y) = tokio_serial::SerialStream::pair().expect("a pseudo-terminal pair");
     let a = Link::from_stream(x, DEFAULT_MAX_FRAME, &Impairment::default()).unwrap();
     let mut b = Link::from_stream(y, DEFAULT_MAX_FRAME, &Impairment::default()).unwrap();
     let s = a.sender();

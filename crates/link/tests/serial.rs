@@ -1,7 +1,7 @@
 //! Serial (byte-stream) link integration tests: frames over a pseudo-terminal pair made by
 //! `tokio_serial::SerialStream::pair()`, oversize chunks and garbage between frames, the
-//! delimiter rule on send, and a real `Link::serial` open of two ptys joined by `socat`
-//! (skipped with a message when `socat` is not on PATH). Every wait is bounded.
+//! delimiter rule on send, and a real `Link::open` of a pty's slave path (talking to its
+//! master). Needs no external tool; nothing is skipped. Every wait is bounded.
 
 use std::time::Duration;
 
@@ -25,14 +25,9 @@ fn frames(seed: u64, n: usize) -> Vec<Vec<u8>> {
         .collect()
 }
 
-fn pair() -> Option<(tokio_serial::SerialStream, tokio_serial::SerialStream)> {
-    match tokio_serial::SerialStream::pair() {
-        Ok(p) => Some(p),
-        Err(e) => {
-            println!("skipping: no pseudo-terminal pair: {e}");
-            None
-        }
-    }
+/// A pty pair (master, slave); a failure to make one fails the test.
+fn pair() -> (tokio_serial::SerialStream, tokio_serial::SerialStream) {
+    tokio_serial::SerialStream::pair().expect("a pseudo-terminal pair")
 }
 
 async fn exchange(mut a: Link, mut b: Link, seed: u64) {
@@ -75,7 +70,7 @@ async fn exchange(mut a: Link, mut b: Link, seed: u64) {
 
 #[tokio::test]
 async fn frames_both_ways_over_pty_pair() {
-    let Some((x, y)) = pair() else { return };
+    let (x, y) = pair();
     let a = Link::from_stream(x, 1024, &Impairment::default()).unwrap();
     let b = Link::from_stream(y, 1024, &Impairment::default()).unwrap();
     exchange(a, b, 1).await;
@@ -83,7 +78,7 @@ async fn frames_both_ways_over_pty_pair() {
 
 #[tokio::test]
 async fn garbage_and_oversize_chunks_are_skipped() {
-    let Some((mut raw, y)) = pair() else { return };
+    let (mut raw, y) = pair();
     let mut link = Link::from_stream(y, 64, &Impairment::default()).unwrap();
     raw.write_all(&[7u8; 500]).await.unwrap(); // no delimiter, far over the bound
     raw.write_all(b"\0\0ok\0").await.unwrap();
@@ -191,40 +186,19 @@ fn opening_outside_a_runtime_is_an_error_not_a_panic() {
 }
 
 #[tokio::test]
-async fn serial_open_via_socat_ptys() {
-    let socat = std::process::Command::new("socat").arg("-V").output();
-    if socat.is_err() {
-        println!("skipping: socat not on PATH");
-        return;
-    }
-    let dir = std::env::temp_dir().join(format!("borelink-link-socat-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let (p1, p2) = (dir.join("a"), dir.join("b"));
-    let mut child = tokio::process::Command::new("socat")
-        .arg(format!("pty,raw,echo=0,link={}", p1.display()))
-        .arg(format!("pty,raw,echo=0,link={}", p2.display()))
-        .kill_on_drop(true)
-        .spawn()
-        .expect("spawn socat");
-    // Wait (bounded) for socat to create both links.
-    let ready = timeout(WAIT, async {
-        while !(p1.exists() && p2.exists()) {
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    })
-    .await;
-    assert!(ready.is_ok(), "socat did not create its ptys");
-    let cfg = |p: &std::path::Path| {
-        LinkConfig::Serial(SerialConfig {
-            path: p.display().to_string(),
-            baud: 57_600,
-            max_frame: 1024,
-            impairment: Impairment::default(),
-        })
-    };
-    let a = Link::open(&cfg(&p1)).await.unwrap();
-    let b = Link::open(&cfg(&p2)).await.unwrap();
+async fn serial_open_of_a_pty_slave_path() {
+    use tokio_serial::SerialPort;
+    // The master end as a link; the slave (kept open here) is opened again by path.
+    let (master, slave) = pair();
+    let path = slave.name().expect("the slave's path");
+    let cfg = LinkConfig::Serial(SerialConfig {
+        path,
+        baud: 57_600,
+        max_frame: 1024,
+        impairment: Impairment::default(),
+    });
+    let a = Link::open(&cfg).await.unwrap();
+    let b = Link::from_stream(master, 1024, &Impairment::default()).unwrap();
     exchange(a, b, 9).await;
-    child.kill().await.ok();
-    std::fs::remove_dir_all(&dir).ok();
+    drop(slave);
 }

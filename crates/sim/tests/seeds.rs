@@ -1,5 +1,6 @@
 //! Many seeds of a short lossy scenario with random faults: the accounting checker passes
-//! and every push ends applied or explicitly failed.
+//! and every push ends applied or explicitly failed; the faults really lose samples in some
+//! seeds (so the accounting of losses is exercised).
 
 mod common;
 
@@ -34,7 +35,12 @@ fn two_hundred_seeds_pass_the_checker() {
         crashes += r.faults.crashes;
         lost_any += u64::from(!r.samples_lost.is_empty());
     }
-    // The generator really injected faults.
+    // The generator really injected faults, and they really lost samples (which the
+    // checker then accounted for): runs that lost nothing would not test the accounting of
+    // losses. 31 of the 200 seeds lose samples today; at least 10 must.
     assert!(crashes > 50, "only {crashes} crashes over 200 seeds");
-    let _ = lost_any;
+    assert!(
+        lost_any >= 10,
+        "only {lost_any} of 200 seeds lost any sample (and had it accounted for)"
+    );
 }
