@@ -4,6 +4,10 @@
 //! optional: `station` (rows with the same label form one station, averaged, covariance
 //! estimated) and `temp_c`. Lines starting with `#` are comments. Every error names the
 //! line (1-based, as an editor counts) and, for a bad cell, the column.
+//!
+//! The file is streamed: each row goes straight into its station's Welford accumulator
+//! (`borelink_calib::StationBuilder`), so memory grows with the number of stations, not rows
+//! (a file without a `station` column has one station per row).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -23,10 +27,11 @@ pub struct CsvStations {
     pub notes: Vec<String>,
 }
 
-/// Read and group the CSV at `path`; truths are multiplied by `truth_scale`.
+/// Read and group the CSV at `path` (streamed); truths are multiplied by `truth_scale`.
 pub fn read(path: &Path, truth_scale: f64) -> anyhow::Result<CsvStations> {
-    let text = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    parse(&text, truth_scale).with_context(|| format!("{}", path.display()))
+    let file =
+        std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    parse(std::io::BufReader::new(file), truth_scale).with_context(|| format!("{}", path.display()))
 }
 
 fn parse_cell(
@@ -46,14 +51,14 @@ fn parse_cell(
     }
 }
 
-/// Parse CSV bytes.
-pub fn parse(bytes: &[u8], truth_scale: f64) -> anyhow::Result<CsvStations> {
+/// Parse CSV from a reader, one record at a time.
+pub fn parse(input: impl std::io::Read, truth_scale: f64) -> anyhow::Result<CsvStations> {
     let mut rdr = csv::ReaderBuilder::new()
         .has_headers(true)
         .comment(Some(b'#'))
         .trim(csv::Trim::All)
         .flexible(false)
-        .from_reader(bytes);
+        .from_reader(input);
     let headers = rdr
         .headers()
         .map_err(|e| anyhow::anyhow!("bad header: {e}"))?
@@ -90,9 +95,12 @@ pub fn parse(bytes: &[u8], truth_scale: f64) -> anyhow::Result<CsvStations> {
     let mut order: Vec<String> = Vec::new();
     let mut groups: HashMap<String, (StationBuilder, u64, [f64; 3])> = HashMap::new();
     let mut rows = 0usize;
-    for rec in rdr.records() {
-        let rec = match rec {
-            Ok(r) => r,
+    // One record buffer reused for every row.
+    let mut rec = csv::StringRecord::new();
+    loop {
+        match rdr.read_record(&mut rec) {
+            Ok(true) => {}
+            Ok(false) => break,
             Err(e) => {
                 let line = e.position().map(|p| p.line()).unwrap_or(0);
                 match e.kind() {
@@ -103,7 +111,7 @@ pub fn parse(bytes: &[u8], truth_scale: f64) -> anyhow::Result<CsvStations> {
                     _ => bail!("line {line}: {e}"),
                 }
             }
-        };
+        }
         let line = rec.position().map(|p| p.line()).unwrap_or(0);
         let mut vals = [0.0; 6];
         for (k, name) in REQUIRED.iter().enumerate() {
@@ -120,18 +128,22 @@ pub fn parse(bytes: &[u8], truth_scale: f64) -> anyhow::Result<CsvStations> {
             Some(i) => parse_cell(&rec, i, "temp_c", line)?,
             None => None,
         };
+        let row_label;
         let label = match station_col {
             Some(i) => {
                 let l = rec.get(i).unwrap_or("").trim();
                 if l.is_empty() {
                     bail!("line {line}, column 'station': empty station label");
                 }
-                l.to_string()
+                l
             }
-            None => format!("line {line}"),
+            None => {
+                row_label = format!("line {line}");
+                row_label.as_str()
+            }
         };
         rows += 1;
-        match groups.get_mut(&label) {
+        match groups.get_mut(label) {
             Some((b, first, t)) => {
                 if *t != truth {
                     bail!(
@@ -142,10 +154,10 @@ pub fn parse(bytes: &[u8], truth_scale: f64) -> anyhow::Result<CsvStations> {
                 b.push(meas, temp);
             }
             None => {
-                let mut b = StationBuilder::new(label.clone(), truth);
+                let mut b = StationBuilder::new(label, truth);
                 b.push(meas, temp);
-                groups.insert(label.clone(), (b, line, truth));
-                order.push(label);
+                groups.insert(label.to_string(), (b, line, truth));
+                order.push(label.to_string());
             }
         }
     }
