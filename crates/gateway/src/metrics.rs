@@ -1,11 +1,14 @@
 //! Runtime counters of the gateway process and their Prometheus text rendering
 //! (`GET /metrics`, text exposition format 0.0.4). Label values are the stable `as_str()`
-//! names of `borelink_net`'s reasons and push states; every known one is present from the start.
+//! names of `borelink_net`'s reasons and push states and of `borelink_link`'s drop reasons;
+//! every known one is present from the start.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Mutex;
+use std::sync::{Mutex, OnceLock};
+
+use borelink_link::{LinkDrop, LinkSender, LinkStats};
 
 use borelink_net::{DropReason, LossReason, PushState};
 
@@ -18,9 +21,21 @@ pub struct RuntimeMetrics {
     pub frames_transmitted: AtomicU64,
     pub link_errors: AtomicU64,
     dropped: Mutex<BTreeMap<&'static str, u64>>,
+    /// The link's counters are read from it at render time (set once the link is open).
+    link: OnceLock<LinkSender>,
 }
 
 impl RuntimeMetrics {
+    /// Reports the counters of `link` from now on (the first link attached stays).
+    pub fn attach_link(&self, link: LinkSender) {
+        let _ = self.link.set(link);
+    }
+
+    /// The attached link's counters (all zero before a link is attached).
+    pub fn link_stats(&self) -> LinkStats {
+        self.link.get().map(LinkSender::stats).unwrap_or_default()
+    }
+
     pub fn frame_dropped(&self, reason: DropReason) {
         let mut d = self.dropped.lock().unwrap_or_else(|p| p.into_inner());
         *d.entry(reason.as_str()).or_default() += 1;
@@ -147,6 +162,21 @@ pub fn render(
         "Send or receive errors of the link since start.",
     );
     let _ = writeln!(o, "borelink_link_errors_total {}", get(&rt.link_errors));
+    header(
+        &mut o,
+        "borelink_link_dropped_total",
+        "counter",
+        "Datagrams or stream chunks the link dropped before they became frames since start, by reason.",
+    );
+    let link = rt.link_stats();
+    for r in LinkDrop::ALL {
+        let _ = writeln!(
+            o,
+            "borelink_link_dropped_total{{reason=\"{}\"}} {}",
+            escape(r.as_str()),
+            link.dropped(r)
+        );
+    }
     header(
         &mut o,
         "borelink_store_write_errors_total",

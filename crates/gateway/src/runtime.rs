@@ -148,6 +148,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
     let http_addr = listener.local_addr().map_err(GatewayError::Http)?;
 
     let metrics = Arc::new(RuntimeMetrics::default());
+    metrics.attach_link(link.sender());
     let (push_tx, push_rx) = mpsc::channel(64);
     // Node commands (issue 10): the handle the API and the calibration service hold.
     let (command_tx, command_rx) = mpsc::channel(64);

@@ -18,7 +18,7 @@ pub mod split;
 
 pub use config::{Impairment, LinkConfig, SerialConfig, UdpConfig, DEFAULT_PACK_BYTES};
 pub use impair::{ImpairStats, Impairer, Plan};
-pub use link::{Link, LinkSender, LinkStats};
+pub use link::{Link, LinkDrop, LinkSender, LinkStats};
 pub use pack::{packable, split_datagram, Packer};
 pub use split::FrameSplitter;
 

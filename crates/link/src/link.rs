@@ -77,6 +77,44 @@ pub struct LinkStats {
     pub impairment: ImpairStats,
 }
 
+/// Why the link dropped what it received before it became a frame: one reason per
+/// `LinkStats::dropped_*` counter. `as_str()` is the stable name a metrics exporter labels
+/// its series with (the gateway's `borelink_link_dropped_total{reason}`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum LinkDrop {
+    /// A UDP datagram from a source not in `peers` ([`LinkStats::dropped_unlisted`]).
+    Unlisted,
+    /// A datagram or stream chunk over `max_frame` ([`LinkStats::dropped_oversize`]).
+    Oversize,
+    /// An empty datagram or a lone stream delimiter ([`LinkStats::dropped_empty`]).
+    Empty,
+}
+
+impl LinkDrop {
+    /// Every reason, in a fixed order.
+    pub const ALL: [LinkDrop; 3] = [LinkDrop::Unlisted, LinkDrop::Oversize, LinkDrop::Empty];
+
+    /// The reason's stable name.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            LinkDrop::Unlisted => "unlisted_source",
+            LinkDrop::Oversize => "oversize",
+            LinkDrop::Empty => "empty",
+        }
+    }
+}
+
+impl LinkStats {
+    /// The drop counter of one reason.
+    pub fn dropped(&self, reason: LinkDrop) -> u64 {
+        match reason {
+            LinkDrop::Unlisted => self.dropped_unlisted,
+            LinkDrop::Oversize => self.dropped_oversize,
+            LinkDrop::Empty => self.dropped_empty,
+        }
+    }
+}
+
 #[derive(Default)]
 pub(super) struct Counters {
     frames_sent: AtomicU64,
@@ -133,6 +171,15 @@ struct Shared {
 /// A clonable handle that sends on a link (for tasks other than the receiver's).
 #[derive(Clone)]
 pub struct LinkSender(Arc<Shared>);
+
+impl std::fmt::Debug for LinkSender {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LinkSender")
+            .field("max_frame", &self.0.max_frame)
+            .field("stream", &self.0.stream)
+            .finish_non_exhaustive()
+    }
+}
 
 impl LinkSender {
     /// Broadcast one frame on the medium (subject to the impairment).
