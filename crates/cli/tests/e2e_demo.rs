@@ -9,8 +9,32 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bin, run_cli, TempDir};
+use common::{bin, get_json, run_cli, TempDir};
 use serde_json::Value;
+
+/// Waits (bounded) until the gateway of a demo world kept in `keep` has heard `n` nodes, so
+/// its children are past start-up (running their loops, signal handlers installed).
+fn wait_nodes_heard(keep: &Path, n: usize, child: &mut std::process::Child) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        assert!(child.try_wait().unwrap().is_none(), "demo exited early");
+        let heard = std::fs::read_to_string(keep.join("gateway.toml"))
+            .ok()
+            .and_then(|t| t.parse::<toml::Table>().ok())
+            .and_then(|t| t.get("http_bind")?.as_str()?.parse().ok())
+            .and_then(|http| get_json(http, "/api/v1/nodes"))
+            .and_then(|v| Some(v["nodes"].as_array()?.len()))
+            .unwrap_or(0);
+        if heard >= n {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the demo's gateway heard {heard} of {n} nodes within 60 s"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
 
 #[test]
 fn demo_five_nodes_json_summary() {
@@ -111,14 +135,8 @@ fn demo_stops_cleanly_on_sigint() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // Wait until both nodes run (their logs exist), then give them a moment.
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while !keep.join("node-2.log").exists() {
-        assert!(Instant::now() < deadline, "demo did not start its nodes");
-        assert!(child.try_wait().unwrap().is_none(), "demo exited early");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    std::thread::sleep(Duration::from_secs(3));
+    // Wait (bounded) until the gateway has heard both nodes: every child is up.
+    wait_nodes_heard(&keep, 2, &mut child);
     // SAFETY: plain syscall on our unreaped child's pid.
     unsafe {
         libc::kill(child.id() as i32, libc::SIGINT);
@@ -234,7 +252,7 @@ fn demo_reports_a_child_that_dies_and_fails() {
         }
         std::thread::sleep(Duration::from_millis(100));
     };
-    std::thread::sleep(Duration::from_secs(2));
+    wait_nodes_heard(&keep, 2, &mut child);
     // SAFETY: plain syscall; the pid is the demo's node-2 child, found just now.
     unsafe {
         libc::kill(pid, libc::SIGKILL);
