@@ -504,11 +504,7 @@ async fn call_with(
         .get("www-authenticate")
         .map(|v| v.to_str().unwrap().to_string());
     let bytes = resp.into_body().collect().await.unwrap().to_bytes();
-    (
-        status,
-        json_of(&String::from_utf8(bytes.to_vec()).unwrap()),
-        www,
-    )
+    (status, json_of(std::str::from_utf8(&bytes).unwrap()), www)
 }
 
 fn token_file(name: &str, text: &str) -> std::path::PathBuf {
