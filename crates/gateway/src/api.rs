@@ -34,6 +34,7 @@ pub use borelink_api::{PushRequest, DEFAULT_REF_TEMP_C, PARAM_FILE_FORMAT};
 pub mod calibration;
 pub mod guard;
 pub mod push;
+pub mod serve;
 
 pub use push::{PushFailure, Pusher};
 

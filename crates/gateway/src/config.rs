@@ -39,6 +39,9 @@ pub struct GatewayFileConfig {
     /// needs one; without it, the API must be bound to loopback (`docs/operations.md`).
     #[serde(default)]
     pub http_token_file: Option<PathBuf>,
+    /// `[http]`: the API server's bounds.
+    #[serde(default)]
+    pub http: HttpConfig,
     /// Ed25519 secret key file used to sign parameter sets (`borelink keygen`).
     pub signing_key: PathBuf,
     /// The medium toward the string.
@@ -53,6 +56,35 @@ pub struct GatewayFileConfig {
 
 fn default_http_bind() -> SocketAddr {
     SocketAddr::from(([127, 0, 0, 1], 7700))
+}
+
+/// `[http]`: bounds of the API server (`crate::api::serve::ServeLimits`); every key optional.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HttpConfig {
+    /// Seconds a client may take to send a request's headers (default 10).
+    pub header_timeout_s: Option<f64>,
+    /// Seconds a client may take to send a request's body after its headers (default 30).
+    pub body_timeout_s: Option<f64>,
+    /// Connections open at once (default 256).
+    pub max_connections: Option<usize>,
+}
+
+impl HttpConfig {
+    /// The server's bounds (validated by the file's check: finite, positive, in range).
+    pub fn limits(&self) -> crate::api::serve::ServeLimits {
+        let d = crate::api::serve::ServeLimits::default();
+        crate::api::serve::ServeLimits {
+            header_timeout: self
+                .header_timeout_s
+                .map_or(d.header_timeout, Duration::from_secs_f64),
+            body_timeout: self
+                .body_timeout_s
+                .map_or(d.body_timeout, Duration::from_secs_f64),
+            max_connections: self.max_connections.unwrap_or(d.max_connections),
+            ..d
+        }
+    }
 }
 
 /// `[protocol]`: every key optional; absent keys keep `borelink_net::GatewayConfig`'s default.
@@ -153,6 +185,9 @@ impl GatewayFileConfig {
         }
         self.link.validate().map_err(|e| format!("link: {e}"))?;
         let p = &self.protocol;
+        check_seconds("http.header_timeout_s", self.http.header_timeout_s)?;
+        check_seconds("http.body_timeout_s", self.http.body_timeout_s)?;
+        nonzero("http.max_connections", self.http.max_connections)?;
         check_seconds("protocol.beacon_interval_s", p.beacon_interval_s)?;
         check_seconds("protocol.e2e_ack_interval_s", p.e2e_ack_interval_s)?;
         check_seconds("protocol.push_deadline_s", p.push_deadline_s)?;

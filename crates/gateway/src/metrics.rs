@@ -23,6 +23,8 @@ pub struct RuntimeMetrics {
     dropped: Mutex<BTreeMap<&'static str, u64>>,
     /// The link's counters are read from it at render time (set once the link is open).
     link: OnceLock<LinkSender>,
+    /// The HTTP server loop's counters (shared with `api::serve`).
+    pub http: std::sync::Arc<crate::api::serve::ServeCounters>,
 }
 
 impl RuntimeMetrics {
@@ -177,6 +179,28 @@ pub fn render(
             link.dropped(r)
         );
     }
+    header(
+        &mut o,
+        "borelink_http_connections_refused_total",
+        "counter",
+        "HTTP API connections closed at once because the connection limit was reached, since start.",
+    );
+    let _ = writeln!(
+        o,
+        "borelink_http_connections_refused_total {}",
+        get(&rt.http.refused_connections)
+    );
+    header(
+        &mut o,
+        "borelink_http_connection_errors_total",
+        "counter",
+        "HTTP API connections that ended in an error (header or body timeout, broken client), since start.",
+    );
+    let _ = writeln!(
+        o,
+        "borelink_http_connection_errors_total {}",
+        get(&rt.http.connection_errors)
+    );
     header(
         &mut o,
         "borelink_store_write_errors_total",

@@ -170,18 +170,17 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         config.expect.sample_rate_hz,
     )?
     .with_commands(commands.clone())
-    .with_guard(guard);
+    .with_guard(guard.bound_to(http_addr));
     let (stop, stop_rx) = watch::channel(false);
     let (state, calibration_tap, calibration_task) =
         start_calibration(&store, state, commands.clone(), stop_rx.clone())?;
-    let mut http_stop = stop_rx.clone();
-    let http = tokio::spawn(async move {
-        axum::serve(listener, api::router(state))
-            .with_graceful_shutdown(async move {
-                let _ = http_stop.wait_for(|s| *s).await;
-            })
-            .await
-    });
+    let http = tokio::spawn(api::serve::serve(
+        listener,
+        api::router(state),
+        config.http.limits(),
+        metrics.http.clone(),
+        stop_rx.clone(),
+    ));
     let net = Gateway::new(net_config, Instant::ZERO);
     let mut driver = Driver {
         net: borelink_drive::Driver::new(net, link),

@@ -84,12 +84,22 @@ impl Guard {
                  mutating request needs a bearer token (or bind 127.0.0.1)"
             ));
         }
-        let hosts = if bind.ip().is_unspecified() {
+        Ok(Guard {
+            tokens: Arc::new(tokens),
+            hosts: None,
+        }
+        .bound_to(bind))
+    }
+
+    /// The same rules with `Host` checked against `addr`, the address the listener really
+    /// has (a configured port 0 becomes the port the system chose).
+    pub fn bound_to(mut self, addr: SocketAddr) -> Guard {
+        self.hosts = if addr.ip().is_unspecified() {
             None
         } else {
-            let port = bind.port();
-            let mut h = vec![bind.to_string()];
-            if bind.ip().is_loopback() {
+            let port = addr.port();
+            let mut h = vec![addr.to_string()];
+            if addr.ip().is_loopback() {
                 h.extend([
                     format!("localhost:{port}"),
                     format!("127.0.0.1:{port}"),
@@ -98,10 +108,7 @@ impl Guard {
             }
             Some(Arc::new(h))
         };
-        Ok(Guard {
-            tokens: Arc::new(tokens),
-            hosts,
-        })
+        self
     }
 
     /// Whether mutating requests need a token.
