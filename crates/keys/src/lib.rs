@@ -58,6 +58,14 @@ pub enum KeyError {
     Exists { path: PathBuf },
     #[error("{path}: {reason}")]
     Malformed { path: PathBuf, reason: String },
+    /// A key file of the other kind (by its header line): a public key given where a signing
+    /// key is expected, or the other way round.
+    #[error("{path} is a {found}, not a {expected}")]
+    WrongKind {
+        path: PathBuf,
+        found: &'static str,
+        expected: &'static str,
+    },
     #[error("key text is malformed: {0}")]
     MalformedText(String),
     #[error("not a valid Ed25519 public key")]
@@ -168,6 +176,41 @@ fn key_line(text: &str) -> Result<&str, String> {
     Ok(first)
 }
 
+/// Header line of a secret key file (written by [`format_signing_key`]).
+const SIGNING_KEY_HEADER: &str = "# borelink ed25519 secret key";
+/// Header line of a public key file (written by [`format_verifying_key`]).
+const PUBLIC_KEY_HEADER: &str = "# borelink ed25519 public key";
+/// What a signing (secret) key file is called in errors.
+const SIGNING_KEY_KIND: &str = "signing key";
+/// What a public key file is called in errors.
+const PUBLIC_KEY_KIND: &str = "public key";
+
+/// The kind a key file's header comment declares (`None`: no borelink header, e.g. a key
+/// written by hand; its contents decide).
+fn declared_kind(text: &str) -> Option<&'static str> {
+    text.lines().map(str::trim).find_map(|l| {
+        if l.starts_with(SIGNING_KEY_HEADER) {
+            Some(SIGNING_KEY_KIND)
+        } else if l.starts_with(PUBLIC_KEY_HEADER) {
+            Some(PUBLIC_KEY_KIND)
+        } else {
+            None
+        }
+    })
+}
+
+/// Refuses `text` from `path` when its header declares another kind than `expected`.
+fn check_kind(path: &Path, text: &str, expected: &'static str) -> Result<(), KeyError> {
+    match declared_kind(text) {
+        Some(found) if found != expected => Err(KeyError::WrongKind {
+            path: path.to_path_buf(),
+            found,
+            expected,
+        }),
+        _ => Ok(()),
+    }
+}
+
 /// Parses the text of a secret key file.
 pub fn parse_signing_key(text: &str) -> Result<SigningKey, KeyError> {
     let seed = key_line(text)
@@ -187,7 +230,7 @@ pub fn parse_verifying_key(text: &str) -> Result<VerifyingKey, KeyError> {
 /// The text of a secret key file for `key`.
 pub fn format_signing_key(key: &SigningKey) -> String {
     format!(
-        "# borelink ed25519 secret key (seed), key id {}. Keep private.\n{}\n",
+        "{SIGNING_KEY_HEADER} (seed), key id {}. Keep private.\n{}\n",
         hex(&key_id(&key.verifying_key())),
         hex(key.as_bytes())
     )
@@ -196,7 +239,7 @@ pub fn format_signing_key(key: &SigningKey) -> String {
 /// The text of a public key file for `key`.
 pub fn format_verifying_key(key: &VerifyingKey) -> String {
     format!(
-        "# borelink ed25519 public key, key id {}\n{}\n",
+        "{PUBLIC_KEY_HEADER}, key id {}\n{}\n",
         hex(&key_id(key)),
         hex(key.as_bytes())
     )
@@ -238,15 +281,18 @@ fn with_path(path: &Path, err: KeyError) -> KeyError {
     }
 }
 
-/// Reads a secret key file.
+/// Reads a secret key file. A file whose header says it is a public key is refused as such
+/// ([`KeyError::WrongKind`]: "... is a public key, not a signing key").
 pub fn read_signing_key(path: &Path) -> Result<SigningKey, KeyError> {
     let text = read_key_text(path)?;
+    check_kind(path, &text, SIGNING_KEY_KIND)?;
     parse_signing_key(&text).map_err(|e| with_path(path, e))
 }
 
-/// Reads a public key file.
+/// Reads a public key file. A file whose header says it is a signing key is refused as such.
 pub fn read_verifying_key(path: &Path) -> Result<VerifyingKey, KeyError> {
     let text = read_key_text(path)?;
+    check_kind(path, &text, PUBLIC_KEY_KIND)?;
     parse_verifying_key(&text).map_err(|e| with_path(path, e))
 }
 

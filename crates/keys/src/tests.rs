@@ -211,6 +211,32 @@ fn malformed_key_files_give_errors() {
 }
 
 #[test]
+fn a_key_file_of_the_wrong_kind_is_named_as_such() {
+    let dir = tmpdir("wrong-kind");
+    let key = generate();
+    let sk_path = dir.join("gateway.key");
+    let pk_path = dir.join("gateway.pub");
+    write_signing_key(&sk_path, &key, false).unwrap();
+    write_verifying_key(&pk_path, &key.verifying_key(), false).unwrap();
+    let e = read_signing_key(&pk_path).unwrap_err();
+    assert!(matches!(e, KeyError::WrongKind { .. }), "{e:?}");
+    assert_eq!(
+        e.to_string(),
+        format!("{} is a public key, not a signing key", pk_path.display())
+    );
+    let e = read_verifying_key(&sk_path).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        format!("{} is a signing key, not a public key", sk_path.display())
+    );
+    // A bare key line (no header, e.g. written by hand) is read as asked.
+    let bare = dir.join("bare");
+    fs::write(&bare, format!("{}\n", hex(key.verifying_key().as_bytes()))).unwrap();
+    assert_eq!(read_verifying_key(&bare).unwrap(), key.verifying_key());
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn uppercase_hex_and_whitespace_accepted() {
     let key = fixed_key(4);
     let text = format!(

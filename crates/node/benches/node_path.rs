@@ -100,7 +100,7 @@ fn benches(c: &mut Criterion) {
 
     let dir = std::env::temp_dir().join(format!("borelink-node-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let mut store = ParamStore::open(&dir, 1).unwrap();
+    let mut store = ParamStore::open(&dir, 1, &key.verifying_key()).unwrap();
     let mut version = 1;
     c.bench_function("store_put_durable", |b| {
         b.iter(|| {

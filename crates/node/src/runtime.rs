@@ -133,7 +133,7 @@ impl NodeRuntime {
     pub async fn start(cfg: NodeConfig) -> Result<Self, NodeError> {
         cfg.validate()?;
         let gateway_key = borelink_keys::read_verifying_key(&cfg.gateway_public_key)?;
-        let mut store = ParamStore::open(&cfg.data_dir, cfg.id)?;
+        let mut store = ParamStore::open(&cfg.data_dir, cfg.id, &gateway_key)?;
         let boot_epoch = store.begin_boot()?;
         let mut stage = CorrectionStage::new(cfg.sensors.len());
         for set in store.all() {
@@ -143,7 +143,7 @@ impl NodeRuntime {
                 tracing::warn!(sensor = set.body.sensor, triad = ?set.body.triad, error = %e, "stored parameter set not applied");
             }
         }
-        tracing::info!(node = cfg.id, boot_epoch, store = %store.path().display(), active_sets = store.all().count(), "node starting");
+        tracing::info!(node = cfg.id, boot_epoch, store = %store.path().display(), active_sets = store.all().count(), refused_sets = store.refused().len(), "node starting");
         let link = Link::open(&cfg.link).await?;
         let net = Driver::new(
             borelink_net::Node::new(cfg.net_config()?, boot_epoch, Instant::ZERO),

@@ -13,12 +13,21 @@
 //! (sensor, triad)) makes [`ParamStore::open`] fail: the node refuses to start rather than
 //! silently losing its calibration and reusing a boot epoch (which would make the gateway
 //! mistake new samples for duplicates). The operator moves the file aside to start afresh.
+//!
+//! Every persisted set is also re-verified at open with the rule book's signature check
+//! (`borelink_params::verify`, against the configured gateway key): a set whose body was
+//! edited (and its digest recomputed to match), or that another key signed, is refused with
+//! a logged reason (`bad_signature`, `unknown_key`) and not loaded, so its triad starts with
+//! no set (the correction stage's identity) until the gateway pushes one again. The file as
+//! it was is kept beside the state as [`REFUSED_FILE`] (overwritten by the next refusal) so
+//! nothing is lost; the other sets, the boot epoch and the command seq load as usual.
 
 use std::collections::BTreeMap;
 use std::fs::{self, File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use borelink_params::{Refusal, VerifyingKey};
 use borelink_proto::{NodeId, ParamSet, Triad};
 use serde::{Deserialize, Serialize};
 
@@ -26,6 +35,8 @@ use serde::{Deserialize, Serialize};
 pub const STATE_FILE: &str = "node-state.json";
 /// File name of the temporary file a write goes through.
 pub const STATE_TMP_FILE: &str = "node-state.json.tmp";
+/// Copy of the state file as it was when a persisted set failed re-verification at open.
+pub const REFUSED_FILE: &str = "node-state.json.refused";
 /// Format version written in the file.
 pub const STORE_FORMAT: u32 = 1;
 /// Largest state file accepted (a full node holds at most 8 parameter sets).
@@ -69,6 +80,17 @@ struct StoredSet {
     set: ParamSet,
 }
 
+/// A persisted set that failed re-verification at open (not loaded).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RefusedSet {
+    /// Its sensor, triad and version as the file states them.
+    pub sensor: u8,
+    pub triad: Triad,
+    pub version: u64,
+    /// Why (its `reason()` is the wire name: `bad_signature`, `unknown_key`).
+    pub refusal: Refusal,
+}
+
 /// The on-disk state of one node, loaded at start and rewritten atomically on every change.
 #[derive(Debug)]
 pub struct ParamStore {
@@ -77,6 +99,7 @@ pub struct ParamStore {
     boot_epoch: u32,
     params: BTreeMap<(u8, Triad), ParamSet>,
     command_seq: Option<u64>,
+    refused: Vec<RefusedSet>,
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
@@ -88,9 +111,11 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
 
 impl ParamStore {
     /// Opens (creating the directory if needed) the store of node `node` in `dir` and loads
-    /// it; a missing file is an empty store with boot epoch 0. Does not change the epoch:
-    /// call [`ParamStore::begin_boot`] once per start.
-    pub fn open(dir: &Path, node: NodeId) -> Result<Self, StoreError> {
+    /// it; a missing file is an empty store with boot epoch 0. Every persisted set is
+    /// re-verified against `gateway_key`; one that fails is not loaded (module docs,
+    /// [`ParamStore::refused`]). Does not change the epoch: call [`ParamStore::begin_boot`]
+    /// once per start.
+    pub fn open(dir: &Path, node: NodeId, gateway_key: &VerifyingKey) -> Result<Self, StoreError> {
         fs::create_dir_all(dir).map_err(io_err(dir))?;
         let tmp = dir.join(STATE_TMP_FILE);
         if tmp.exists() {
@@ -104,6 +129,7 @@ impl ParamStore {
             boot_epoch: 0,
             params: BTreeMap::new(),
             command_seq: None,
+            refused: Vec::new(),
         };
         match fs::metadata(&path) {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(store),
@@ -146,14 +172,45 @@ impl ParamStore {
                 ));
             }
             let key = (body.sensor, body.triad);
-            if store.params.insert(key, stored.set).is_some() {
+            if store.params.contains_key(&key) {
                 return Err(corrupt(
                     &path,
-                    format!("params[{i}]: second set for sensor {} {:?}", key.0, key.1),
+                    format!("params[{i}]: second set for sensor {} {}", key.0, key.1),
                 ));
             }
+            if let Err(e) = borelink_params::verify(gateway_key, &stored.set) {
+                let refusal = Refusal::from(e);
+                tracing::warn!(
+                    path = %path.display(),
+                    index = i,
+                    sensor = body.sensor,
+                    triad = body.triad.as_str(),
+                    version = body.version,
+                    reason = refusal.reason().as_str(),
+                    error = %refusal,
+                    "persisted parameter set refused at start (not loaded: the triad starts with no set until the gateway pushes one)"
+                );
+                store.refused.push(RefusedSet {
+                    sensor: body.sensor,
+                    triad: body.triad,
+                    version: body.version,
+                    refusal,
+                });
+                continue;
+            }
+            store.params.insert(key, stored.set);
+        }
+        if !store.refused.is_empty() {
+            let keep = dir.join(REFUSED_FILE);
+            fs::write(&keep, &bytes).map_err(io_err(&keep))?;
+            tracing::warn!(path = %keep.display(), "state file as it was kept for inspection");
         }
         Ok(store)
+    }
+
+    /// The persisted sets refused at open (empty when every set verified).
+    pub fn refused(&self) -> &[RefusedSet] {
+        &self.refused
     }
 
     /// Increments the boot epoch and persists it; returns the new epoch. Called once per
@@ -272,17 +329,21 @@ mod tests {
     use super::*;
     use crate::testutil::{signed, test_key, TempDir};
 
+    fn vk() -> VerifyingKey {
+        test_key().verifying_key()
+    }
+
     #[test]
     fn empty_store_then_epochs_increment_across_opens() {
         let dir = TempDir::new("store-epoch");
-        let mut s = ParamStore::open(dir.path(), 3).unwrap();
+        let mut s = ParamStore::open(dir.path(), 3, &vk()).unwrap();
         assert_eq!(s.boot_epoch(), 0);
         assert_eq!(s.begin_boot().unwrap(), 1);
         drop(s);
-        let mut s = ParamStore::open(dir.path(), 3).unwrap();
+        let mut s = ParamStore::open(dir.path(), 3, &vk()).unwrap();
         assert_eq!(s.boot_epoch(), 1);
         assert_eq!(s.begin_boot().unwrap(), 2);
-        let s = ParamStore::open(dir.path(), 3).unwrap();
+        let s = ParamStore::open(dir.path(), 3, &vk()).unwrap();
         assert_eq!(s.boot_epoch(), 2);
     }
 
@@ -290,7 +351,7 @@ mod tests {
     fn sets_survive_reopen() {
         let dir = TempDir::new("store-sets");
         let key = test_key();
-        let mut s = ParamStore::open(dir.path(), 3).unwrap();
+        let mut s = ParamStore::open(dir.path(), 3, &vk()).unwrap();
         s.begin_boot().unwrap();
         let a = signed(&key, 3, 0, Triad::Accel, 4);
         let g = signed(&key, 3, 1, Triad::Gyro, 9);
@@ -298,7 +359,7 @@ mod tests {
         s.put(g.clone()).unwrap();
         let newer = signed(&key, 3, 0, Triad::Accel, 5);
         s.put(newer.clone()).unwrap();
-        let s = ParamStore::open(dir.path(), 3).unwrap();
+        let s = ParamStore::open(dir.path(), 3, &vk()).unwrap();
         assert_eq!(s.active(0, Triad::Accel), Some(&newer));
         assert_eq!(s.active(1, Triad::Gyro), Some(&g));
         assert_eq!(s.active(0, Triad::Gyro), None);
@@ -309,16 +370,18 @@ mod tests {
     #[test]
     fn command_seq_survives_reopen_and_old_files_read_as_none() {
         let dir = TempDir::new("store-command-seq");
-        let mut s = ParamStore::open(dir.path(), 3).unwrap();
+        let mut s = ParamStore::open(dir.path(), 3, &vk()).unwrap();
         s.begin_boot().unwrap();
         assert_eq!(s.command_seq(), None);
         s.put_command_seq(7).unwrap();
         s.put(signed(&test_key(), 3, 0, Triad::Accel, 1)).unwrap();
-        let mut s = ParamStore::open(dir.path(), 3).unwrap();
+        let mut s = ParamStore::open(dir.path(), 3, &vk()).unwrap();
         assert_eq!(s.command_seq(), Some(7));
         s.begin_boot().unwrap();
         assert_eq!(
-            ParamStore::open(dir.path(), 3).unwrap().command_seq(),
+            ParamStore::open(dir.path(), 3, &vk())
+                .unwrap()
+                .command_seq(),
             Some(7)
         );
         // A file from before commands existed.
@@ -328,7 +391,7 @@ mod tests {
             b"{\"format\": 1, \"node\": 3, \"boot_epoch\": 4, \"params\": []}",
         )
         .unwrap();
-        let s = ParamStore::open(old.path(), 3).unwrap();
+        let s = ParamStore::open(old.path(), 3, &vk()).unwrap();
         assert_eq!((s.boot_epoch(), s.command_seq()), (4, None));
     }
 
@@ -336,7 +399,7 @@ mod tests {
     fn crash_between_write_and_rename_leaves_old_state() {
         let dir = TempDir::new("store-crash");
         let key = test_key();
-        let mut s = ParamStore::open(dir.path(), 1).unwrap();
+        let mut s = ParamStore::open(dir.path(), 1, &vk()).unwrap();
         s.begin_boot().unwrap();
         let old = signed(&key, 1, 0, Triad::Accel, 1);
         s.put(old.clone()).unwrap();
@@ -347,7 +410,7 @@ mod tests {
             b"{\"format\": 1, \"node\": 1, \"boot_",
         )
         .unwrap();
-        let s = ParamStore::open(dir.path(), 1).unwrap();
+        let s = ParamStore::open(dir.path(), 1, &vk()).unwrap();
         assert_eq!(s.active(0, Triad::Accel), Some(&old));
         assert_eq!(s.boot_epoch(), 1);
         assert!(
@@ -360,7 +423,7 @@ mod tests {
     fn failed_write_changes_nothing() {
         let dir = TempDir::new("store-fail");
         let key = test_key();
-        let mut s = ParamStore::open(dir.path(), 1).unwrap();
+        let mut s = ParamStore::open(dir.path(), 1, &vk()).unwrap();
         let old = signed(&key, 1, 0, Triad::Accel, 1);
         s.put(old.clone()).unwrap();
         // Block the temporary file path with a directory: the write must fail.
@@ -371,15 +434,79 @@ mod tests {
         assert!(s.begin_boot().is_err());
         assert_eq!(s.boot_epoch(), 0);
         fs::remove_dir(dir.path().join(STATE_TMP_FILE)).unwrap();
-        let s = ParamStore::open(dir.path(), 1).unwrap();
+        let s = ParamStore::open(dir.path(), 1, &vk()).unwrap();
         assert_eq!(s.active(0, Triad::Accel), Some(&old));
+    }
+
+    #[test]
+    fn a_persisted_set_that_fails_its_signature_is_refused_and_the_rest_loads() {
+        let dir = TempDir::new("store-resign");
+        let key = test_key();
+        let mut s = ParamStore::open(dir.path(), 2, &vk()).unwrap();
+        s.begin_boot().unwrap();
+        s.put_command_seq(6).unwrap();
+        let accel = signed(&key, 2, 0, Triad::Accel, 3);
+        let gyro = signed(&key, 2, 0, Triad::Gyro, 4);
+        s.put(accel.clone()).unwrap();
+        s.put(gyro.clone()).unwrap();
+        drop(s);
+        // Edit the accel body (a bias) and recompute its digest so the digest check passes.
+        let path = dir.path().join(STATE_FILE);
+        let mut file: serde_json::Value =
+            serde_json::from_slice(&fs::read(&path).unwrap()).unwrap();
+        let entry = file["params"]
+            .as_array_mut()
+            .unwrap()
+            .iter_mut()
+            .find(|e| e["set"]["body"]["triad"] == "accel")
+            .unwrap();
+        let mut edited = accel.clone();
+        edited.body.b[0] += 0.5;
+        entry["set"] = serde_json::to_value(&edited).unwrap();
+        entry["digest"] = borelink_keys::hex(&borelink_keys::digest(&edited.body)).into();
+        let text = serde_json::to_string_pretty(&file).unwrap();
+        fs::write(&path, &text).unwrap();
+
+        let mut s = ParamStore::open(dir.path(), 2, &vk()).unwrap();
+        assert_eq!(
+            s.active(0, Triad::Accel),
+            None,
+            "the edited set is not loaded"
+        );
+        assert_eq!(s.active(0, Triad::Gyro), Some(&gyro));
+        assert_eq!((s.boot_epoch(), s.command_seq()), (1, Some(6)));
+        assert_eq!(s.refused().len(), 1);
+        let r = &s.refused()[0];
+        assert_eq!((r.sensor, r.triad, r.version), (0, Triad::Accel, 3));
+        assert_eq!(r.refusal.reason().as_str(), "bad_signature");
+        // The file as it was is kept.
+        assert_eq!(
+            fs::read_to_string(dir.path().join(REFUSED_FILE)).unwrap(),
+            text
+        );
+        // The next write drops it from the state; a new push of the triad is accepted.
+        s.begin_boot().unwrap();
+        s.put(signed(&key, 2, 0, Triad::Accel, 1)).unwrap();
+        let s = ParamStore::open(dir.path(), 2, &vk()).unwrap();
+        assert!(s.refused().is_empty());
+        assert_eq!(s.active(0, Triad::Accel).unwrap().body.version, 1);
+
+        // Another gateway key: every set refused as unknown_key, none loaded, no panic.
+        let other = borelink_keys::SigningKey::from_bytes(&[9; 32]).verifying_key();
+        let s = ParamStore::open(dir.path(), 2, &other).unwrap();
+        assert_eq!(s.all().count(), 0);
+        assert!(s
+            .refused()
+            .iter()
+            .all(|r| r.refusal.reason().as_str() == "unknown_key"));
+        assert_eq!(s.refused().len(), 2);
     }
 
     #[test]
     fn corrupt_files_refuse_to_open() {
         let dir = TempDir::new("store-corrupt");
         let key = test_key();
-        let mut s = ParamStore::open(dir.path(), 2).unwrap();
+        let mut s = ParamStore::open(dir.path(), 2, &vk()).unwrap();
         s.put(signed(&key, 2, 0, Triad::Accel, 1)).unwrap();
         let good = fs::read_to_string(dir.path().join(STATE_FILE)).unwrap();
         let cases = [
@@ -398,16 +525,16 @@ mod tests {
         for (name, text) in cases {
             assert_ne!(text, good, "{name}: case did not change the file");
             fs::write(dir.path().join(STATE_FILE), &text).unwrap();
-            let err = ParamStore::open(dir.path(), 2).unwrap_err();
+            let err = ParamStore::open(dir.path(), 2, &vk()).unwrap_err();
             assert!(matches!(err, StoreError::Corrupt { .. }), "{name}: {err}");
             assert!(err.to_string().contains(STATE_FILE), "{name}: {err}");
         }
         // Another node's state.
         fs::write(dir.path().join(STATE_FILE), &good).unwrap();
         assert!(matches!(
-            ParamStore::open(dir.path(), 5),
+            ParamStore::open(dir.path(), 5, &vk()),
             Err(StoreError::Corrupt { .. })
         ));
-        assert!(ParamStore::open(dir.path(), 2).is_ok());
+        assert!(ParamStore::open(dir.path(), 2, &vk()).is_ok());
     }
 }
