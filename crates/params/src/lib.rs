@@ -35,7 +35,7 @@ pub use digest::{
     VerifyingKey, DIGEST_LEN, KEY_ID_LEN,
 };
 pub use rules::{
-    check_target, check_values, max_bias, triad_params, NodeLimits, Refusal, Validator, Verdict,
-    DEFAULT_MAX_CONDITION_NUMBER, MAX_SINGULAR_VALUE, MIN_SINGULAR_VALUE, TEMP_SPAN_MAX_C,
-    TEMP_SPAN_MIN_C,
+    check_target, check_values, check_version, max_bias, triad_params, NodeLimits, Refusal,
+    Validator, Verdict, DEFAULT_MAX_CONDITION_NUMBER, MAX_SINGULAR_VALUE, MAX_VERSION,
+    MIN_SINGULAR_VALUE, TEMP_SPAN_MAX_C, TEMP_SPAN_MIN_C,
 };

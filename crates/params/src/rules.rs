@@ -5,7 +5,8 @@
 //! 1. key id is the gateway key's (`unknown_key`), the signature verifies (`bad_signature`);
 //! 2. [`check_target`]: the set targets this node (`wrong_target`) and a sensor it has
 //!    (`unknown_sensor`);
-//! 3. version: an exact re-delivery of the active set (same version, same digest) is
+//! 3. version: at most [`MAX_VERSION`] ([`check_version`], `version_out_of_range`); an exact
+//!    re-delivery of the active set (same version, same digest) is
 //!    [`Verdict::AlreadyActive`]; otherwise the version must be strictly greater than the
 //!    active one (`stale_version`);
 //! 4. [`check_values`]: every value finite (`non_finite`), `M0` invertible (`singular`), its
@@ -14,11 +15,13 @@
 //!
 //! A command ([`Validator::check_command`]) passes the same rules 1 and 2 (key, signature
 //! over the command's own canonical bytes, target, the sensor it names) and then its
-//! sequence number must be strictly greater than the last one the node accepted
-//! (`stale_version`: a replay, or an old command). It carries no values to check.
+//! sequence number must be at most [`MAX_VERSION`] (`version_out_of_range`) and strictly
+//! greater than the last one the node accepted (`stale_version`: a replay, or an old
+//! command). It carries no values to check.
 //!
-//! The gateway runs 2 (sensor count when the node reported one) and 4 with the node's
-//! reported [`NodeLimits`] before it signs anything; the version rule is its own.
+//! The gateway runs 2 (sensor count when the node reported one), [`check_version`] and 4 with
+//! the node's reported [`NodeLimits`] before it signs anything; which version comes next is
+//! its own (the highest it knows + 1).
 //!
 //! # Plausibility
 //!
@@ -47,6 +50,11 @@ use borelink_proto::{
 };
 
 use crate::digest::{digest, verify, verify_command, VerifyError, VerifyingKey, KEY_ID_LEN};
+
+/// Largest version of a parameter set (and seq of a command) any party accepts: SQLite's
+/// largest signed 64-bit integer, so every version a node applies can be stored by the
+/// gateway as it is (no wrap to a negative number), and `version + 1` never overflows a `u64`.
+pub const MAX_VERSION: u64 = i64::MAX as u64;
 
 /// Default limit on the 2-norm condition number of a pushed `M0` (a node's
 /// `max_condition_number` when its config names none; what the gateway assumes for a node it
@@ -145,6 +153,12 @@ pub enum Refusal {
         /// The active set's version.
         active: u64,
     },
+    /// The version (or command seq) is above [`MAX_VERSION`].
+    #[error("version {version} is above the largest accepted version {max}", max = MAX_VERSION)]
+    VersionOutOfRange {
+        /// The body's version (or seq).
+        version: u64,
+    },
     /// A value is NaN or infinite.
     #[error("non-finite {what}")]
     NonFinite {
@@ -200,6 +214,7 @@ impl Refusal {
             Refusal::WrongTarget { .. } => RejectReason::WrongTarget,
             Refusal::UnknownSensor { .. } => RejectReason::UnknownSensor,
             Refusal::StaleVersion { .. } => RejectReason::StaleVersion,
+            Refusal::VersionOutOfRange { .. } => RejectReason::VersionOutOfRange,
             Refusal::NonFinite { .. } => RejectReason::NonFinite,
             Refusal::Singular { .. } => RejectReason::Singular,
             Refusal::IllConditioned { .. } => RejectReason::IllConditioned,
@@ -259,6 +274,14 @@ pub fn check_target(
                 count,
             });
         }
+    }
+    Ok(())
+}
+
+/// Part of rule 3: `version` (a set's version, a command's seq) is at most [`MAX_VERSION`].
+pub fn check_version(version: u64) -> Result<(), Refusal> {
+    if version > MAX_VERSION {
+        return Err(Refusal::VersionOutOfRange { version });
     }
     Ok(())
 }
@@ -332,6 +355,7 @@ impl Validator<'_> {
         verify(self.gateway_key, set)?;
         let body = &set.body;
         check_target(body, self.node, Some(self.sensor_count))?;
+        check_version(body.version)?;
         if let Some(active) = active {
             let v = active.body.version;
             if body.version == v && digest(body) == digest(&active.body) {
@@ -376,6 +400,7 @@ impl Validator<'_> {
                 }
             }
         }
+        check_version(body.seq)?;
         if let Some(last) = last_seq {
             if body.seq <= last {
                 return Err(Refusal::StaleVersion {

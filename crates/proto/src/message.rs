@@ -233,6 +233,9 @@ pub enum RejectReason {
     /// Finite and well conditioned, but not a MEMS triad's calibration: the singular values
     /// of `M(T)` or `|b(T)|` out of the plausible range (`borelink-params` rules).
     Implausible,
+    /// The version (or a command's seq) is above `borelink_params::MAX_VERSION`, the largest
+    /// any store can keep (SQLite's signed 64-bit integer); appended in issue 11.
+    VersionOutOfRange,
 }
 
 /// What the node did with a parameter set.

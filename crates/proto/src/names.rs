@@ -58,7 +58,7 @@ impl FromStr for Triad {
 
 impl RejectReason {
     /// Every reason, in declaration (wire) order.
-    pub const ALL: [RejectReason; 11] = [
+    pub const ALL: [RejectReason; 12] = [
         RejectReason::BadSignature,
         RejectReason::UnknownKey,
         RejectReason::StaleVersion,
@@ -70,6 +70,7 @@ impl RejectReason {
         RejectReason::StorageFailed,
         RejectReason::Malformed,
         RejectReason::Implausible,
+        RejectReason::VersionOutOfRange,
     ];
 
     /// The reason's stable snake_case name (`"ill_conditioned"`).
@@ -86,6 +87,7 @@ impl RejectReason {
             RejectReason::StorageFailed => "storage_failed",
             RejectReason::Malformed => "malformed",
             RejectReason::Implausible => "implausible",
+            RejectReason::VersionOutOfRange => "version_out_of_range",
         }
     }
 
@@ -179,6 +181,10 @@ mod tests {
             }
         }
         assert_eq!(RejectReason::IllConditioned.as_str(), "ill_conditioned");
+        assert_eq!(
+            RejectReason::VersionOutOfRange.as_str(),
+            "version_out_of_range"
+        );
     }
 
     #[test]

@@ -112,6 +112,10 @@ fn enum_variant_indices_are_append_only() {
         [10]
     );
     assert_eq!(
+        postcard::to_allocvec(&RejectReason::VersionOutOfRange).unwrap(),
+        [11]
+    );
+    assert_eq!(
         postcard::to_allocvec(&ParamOutcome::Rejected(RejectReason::UnknownKey)).unwrap(),
         [1, 1]
     );

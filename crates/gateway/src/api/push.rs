@@ -8,7 +8,7 @@ use std::sync::{Arc, Mutex};
 use axum::http::StatusCode;
 use borelink_api::{PushAccepted, PushRequest, PARAM_FILE_FORMAT};
 use borelink_keys::SigningKey;
-use borelink_proto::{NodeId, ParamBody, MAX_SENSORS_PER_NODE};
+use borelink_proto::{NodeId, ParamBody, RejectReason, MAX_SENSORS_PER_NODE};
 use tokio::sync::mpsc;
 
 use super::{blocking_read, ApiError, PushCommand};
@@ -79,6 +79,40 @@ fn vec3(name: &str, v: &[f64; 3]) -> Result<[f32; 3], ApiError> {
         out[i] = finite_f32(&format!("{name}[{i}]"), v[i])?;
     }
     Ok(out)
+}
+
+/// The version of the next set for (target, sensor, triad): the highest known + 1, within
+/// [`borelink_params::MAX_VERSION`]. An explicit `requested` version must equal it.
+pub(super) fn next_version(
+    target: NodeId,
+    sensor: u8,
+    triad: &str,
+    max_known: u64,
+    requested: Option<u64>,
+) -> Result<u64, PushFailure> {
+    let next = max_known
+        .checked_add(1)
+        .filter(|&n| borelink_params::check_version(n).is_ok());
+    let Some(next) = next else {
+        return Err(ApiError::refused(
+            RejectReason::VersionOutOfRange,
+            format!(
+                "version space exhausted for node {target} sensor {sensor} {triad}: the highest known version {max_known} is the largest accepted ({})",
+                borelink_params::MAX_VERSION
+            ),
+        )
+        .into());
+    };
+    match requested {
+        Some(v) if v != next => Err(ApiError::new(
+            StatusCode::CONFLICT,
+            format!(
+                "version {v} is not the next version for node {target} sensor {sensor} {triad}: expected {next} (the highest known is {max_known}); omit \"version\" to get it assigned"
+            ),
+        )
+        .into()),
+        _ => Ok(next),
+    }
 }
 
 impl Pusher {
@@ -155,19 +189,7 @@ impl Pusher {
                 .into());
             }
         }
-        let version = match req.version {
-            Some(v) if v <= max_known => {
-                return Err(ApiError::new(
-                    StatusCode::CONFLICT,
-                    format!("version {v} is not above the highest known version {max_known} for node {target} sensor {sensor} {triad_name}"),
-                )
-                .into())
-            }
-            Some(v) => v,
-            None => max_known
-                .checked_add(1)
-                .ok_or_else(|| ApiError::new(StatusCode::CONFLICT, "version space exhausted"))?,
-        };
+        let version = next_version(target, sensor, triad_name, max_known, req.version)?;
         let body = ParamBody {
             target,
             sensor,

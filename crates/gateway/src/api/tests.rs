@@ -227,14 +227,57 @@ async fn push_is_signed_versioned_recorded_and_handed_to_the_runtime() {
         .unwrap()
         .contains("unsupported format"));
 
-    // An explicit version must exceed every known one.
-    let stale = IDENTITY_BODY.replace("\"sensor\":0", "\"sensor\":0,\"version\":2");
-    let (code, body, _) = call(&f.router, "POST", "/api/v1/nodes/1/params", Some(&stale)).await;
-    assert_eq!(code, StatusCode::CONFLICT, "{body}");
-    let ahead = IDENTITY_BODY.replace("\"sensor\":0", "\"sensor\":0,\"version\":10");
-    let (code, body, _) = call(&f.router, "POST", "/api/v1/nodes/1/params", Some(&ahead)).await;
-    assert_eq!(code, StatusCode::ACCEPTED);
-    assert_eq!(json_of(&body)["version"], 10);
+    // An explicit version must be the next one (3): below, above or far above is refused
+    // with the expected version named, nothing is stored, and the next push still works.
+    while f.pushes.try_recv().is_ok() {}
+    for v in ["2", "10", "18446744073709551615", "9223372036854775808"] {
+        let explicit =
+            IDENTITY_BODY.replace("\"sensor\":0", &format!("\"sensor\":0,\"version\":{v}"));
+        let (code, body, _) =
+            call(&f.router, "POST", "/api/v1/nodes/1/params", Some(&explicit)).await;
+        assert_eq!(code, StatusCode::CONFLICT, "{v}: {body}");
+        let msg = json_of(&body)["error"].as_str().unwrap().to_string();
+        assert!(msg.contains("expected 3"), "{v}: {msg}");
+        assert!(f.pushes.try_recv().is_err(), "{v}: nothing handed on");
+    }
+    let next = IDENTITY_BODY.replace("\"sensor\":0", "\"sensor\":0,\"version\":3");
+    let (code, body, _) = call(&f.router, "POST", "/api/v1/nodes/1/params", Some(&next)).await;
+    assert_eq!(code, StatusCode::ACCEPTED, "{body}");
+    assert_eq!(json_of(&body)["version"], 3);
+    let (code, body, _) = call(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        Some(IDENTITY_BODY),
+    )
+    .await;
+    assert_eq!(code, StatusCode::ACCEPTED, "{body}");
+    assert_eq!(json_of(&body)["version"], 4);
+}
+
+#[test]
+fn the_next_version_is_the_highest_known_plus_one_within_the_bound() {
+    use super::push::next_version;
+    use borelink_params::MAX_VERSION;
+    assert_eq!(next_version(1, 0, "accel", 0, None).unwrap(), 1);
+    assert_eq!(next_version(1, 0, "accel", 7, Some(8)).unwrap(), 8);
+    assert!(next_version(1, 0, "accel", 7, Some(9)).is_err());
+    assert_eq!(
+        next_version(1, 0, "accel", MAX_VERSION - 1, None).unwrap(),
+        MAX_VERSION
+    );
+    // Nothing follows the bound (nor a value above it, as a legacy database may hold).
+    for known in [MAX_VERSION, u64::MAX] {
+        let Err(super::push::PushFailure::Api(e)) = next_version(1, 0, "accel", known, None) else {
+            panic!("{known}: expected a refusal");
+        };
+        assert_eq!(e.status(), StatusCode::UNPROCESSABLE_ENTITY);
+        assert!(
+            e.message().contains("version space exhausted"),
+            "{}",
+            e.message()
+        );
+    }
 }
 
 #[tokio::test]

@@ -9,7 +9,7 @@ use super::{StoreError, StoreReader};
 
 /// Records `seq` as the last allocated for `node` (writer side); never lowers it.
 pub(super) fn record(conn: &Connection, node: NodeId, seq: u64) -> Result<(), StoreError> {
-    let seq = i64::try_from(seq).map_err(|_| StoreError::Encode(format!("seq {seq} > i64")))?;
+    let seq = super::sql_int("command seq", seq)?;
     conn.prepare_cached(
         "INSERT INTO command_seqs (node, seq) VALUES (?1, ?2) \
          ON CONFLICT (node) DO UPDATE SET seq = MAX(seq, excluded.seq)",

@@ -46,6 +46,8 @@ pub enum StoreError {
     NotAGatewayDb { path: PathBuf },
     #[error("database {path}: could not enable WAL journal mode")]
     NoWal { path: PathBuf },
+    #[error("{what} {value} does not fit SQLite's signed 64-bit integer (largest {max})", max = i64::MAX)]
+    OutOfRange { what: &'static str, value: u64 },
     #[error("parameter set version {version} already exists")]
     VersionExists { version: u64 },
     #[error("encoding a record: {0}")]
@@ -56,6 +58,12 @@ pub enum StoreError {
     Closed,
     #[error("writing export: {0}")]
     Io(#[from] std::io::Error),
+}
+
+/// `value` as SQLite's integer, or [`StoreError::OutOfRange`] naming `what` (a wire `u64`
+/// above `i64::MAX` is refused, never stored negative).
+pub(crate) fn sql_int(what: &'static str, value: u64) -> Result<i64, StoreError> {
+    i64::try_from(value).map_err(|_| StoreError::OutOfRange { what, value })
 }
 
 /// Running counters of the writer (since this process started; the per-node totals that

@@ -129,7 +129,7 @@ impl StoreReader {
                 ActiveParam {
                     sensor: r.get(1)?,
                     triad: r.get(2)?,
-                    version: r.get::<_, i64>(3)? as u64,
+                    version: r.get::<_, u64>(3)?,
                     since_ms: r.get(4)?,
                     source: r.get(5)?,
                 },
@@ -199,7 +199,7 @@ impl StoreReader {
                     node: r.get(1)?,
                     sensor: r.get(2)?,
                     triad: r.get(3)?,
-                    version: r.get::<_, i64>(4)? as u64,
+                    version: r.get::<_, u64>(4)?,
                     state: r.get(5)?,
                     reason: r.get(6)?,
                     attempts: r.get(7)?,

@@ -489,6 +489,73 @@ fn pushes_acks_and_parameter_history() {
 }
 
 #[test]
+fn versions_up_to_the_bound_round_trip_and_above_it_are_refused() {
+    use borelink_params::MAX_VERSION;
+    let path = temp_db("big-versions");
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let h = store.handle();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .build()
+        .unwrap();
+    let big = MAX_VERSION - 1;
+    let id = rt.block_on(h.new_push(param_set(1, big))).unwrap();
+    let ack = |version| ParamAck {
+        node: 1,
+        sensor: 0,
+        triad: Triad::Accel,
+        version,
+        digest: [0; 16],
+        outcome: ParamOutcome::Applied,
+    };
+    h.blocking_send(StoreMsg::Ack {
+        ack: ack(big),
+        at_ms: 5,
+    })
+    .unwrap();
+    // From outside (a node's ack): above the bound, refused by the writer, never stored.
+    h.blocking_send(StoreMsg::Ack {
+        ack: ack(u64::MAX),
+        at_ms: 6,
+    })
+    .unwrap();
+    h.blocking_flush().unwrap();
+    let r = store.reader().unwrap();
+    assert_eq!(r.push(id).unwrap().unwrap().version, big);
+    assert_eq!(r.max_param_version(1, 0, "accel").unwrap(), big);
+    match rt.block_on(h.new_push(param_set(1, MAX_VERSION + 1))) {
+        Err(StoreError::OutOfRange { what, value }) => {
+            assert_eq!((what, value), ("parameter set version", MAX_VERSION + 1))
+        }
+        other => panic!("expected OutOfRange, got {other:?}"),
+    }
+    let conn = Connection::open(&path).unwrap();
+    let negative: i64 = conn
+        .query_row(
+            "SELECT (SELECT COUNT(*) FROM param_sets WHERE version < 0) + \
+             (SELECT COUNT(*) FROM param_acks WHERE version < 0) + \
+             (SELECT COUNT(*) FROM param_activations WHERE version < 0)",
+            [],
+            |r| r.get(0),
+        )
+        .unwrap();
+    assert_eq!(negative, 0);
+    let acks: i64 = conn
+        .query_row("SELECT COUNT(*) FROM param_acks", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(acks, 1);
+    let active: u64 = conn
+        .query_row(
+            "SELECT version FROM active_params WHERE node = 1",
+            [],
+            |r| r.get(0),
+        )
+        .unwrap();
+    assert_eq!(active, big);
+    drop(h);
+    store.close().unwrap();
+}
+
+#[test]
 fn restart_bumps_boot_epoch_and_keeps_pending_pushes_resumable() {
     let path = temp_db("restart");
     let rt = tokio::runtime::Builder::new_current_thread()

@@ -84,6 +84,27 @@ fn target_and_sensor() {
 }
 
 #[test]
+fn versions_above_the_bound_are_refused() {
+    // The bound itself applies; one above it is refused with or without an active set, and
+    // even against an active set at the bound (nothing can follow MAX_VERSION).
+    let at = with(|b| b.version = MAX_VERSION);
+    assert_eq!(check(&at, None), Ok(Verdict::Apply));
+    for v in [MAX_VERSION + 1, u64::MAX] {
+        let over = with(|b| b.version = v);
+        assert_eq!(check(&over, None), Err(RejectReason::VersionOutOfRange));
+        assert_eq!(
+            check(&over, Some(&at)),
+            Err(RejectReason::VersionOutOfRange)
+        );
+    }
+    assert_eq!(
+        check_version(u64::MAX).unwrap_err().reason().as_str(),
+        "version_out_of_range"
+    );
+    assert_eq!(MAX_VERSION, i64::MAX as u64);
+}
+
+#[test]
 fn versions_and_idempotent_redelivery() {
     let active = signed(2, 0, Triad::Accel, 5);
     assert_eq!(
@@ -269,6 +290,9 @@ fn command_rules_in_order() {
     // Replayed or older: stale.
     assert_eq!(check_cmd(&ok, Some(5)), Err(RejectReason::StaleVersion));
     assert_eq!(check_cmd(&ok, Some(9)), Err(RejectReason::StaleVersion));
+    // A seq above the bound.
+    let huge = sign_command(&test_key(), command(2, u64::MAX, 1, Corrected));
+    assert_eq!(check_cmd(&huge, None), Err(RejectReason::VersionOutOfRange));
     // Another key.
     let other = SigningKey::from_bytes(&[7; 32]);
     let foreign = sign_command(&other, command(2, 5, 1, Corrected));

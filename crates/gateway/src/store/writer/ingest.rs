@@ -11,7 +11,7 @@ use rusqlite::params;
 
 use super::nodes::UPSERT_NODE_SEEN;
 use super::Writer;
-use crate::store::StoreError;
+use crate::store::{sql_int, StoreError};
 
 const INSERT_SAMPLE: &str = "INSERT OR IGNORE INTO samples (origin, sensor, boot_epoch, seq, \
     node_time_ms, gateway_time_ms, kind, ax, ay, az, gx, gy, gz, temp_c, \
@@ -27,13 +27,20 @@ impl Writer {
         let kind = batch.kind.as_str();
         let n = batch.samples.0.len();
         let mut stored = 0u64;
+        let accel_version = sql_int("accel parameter version", batch.accel_params_version)?;
+        let gyro_version = sql_int("gyro parameter version", batch.gyro_params_version)?;
+        let timestamp = sql_int("sample timestamp", batch.timestamp_ms)?;
         {
             let mut stmt = self.conn.prepare_cached(INSERT_SAMPLE)?;
             for (i, q) in batch.samples.0.iter().enumerate() {
                 let p = crate::units::dequantise(q);
                 let seq = u64::from(batch.first_seq) + i as u64;
-                let t =
-                    batch.timestamp_ms as i64 + crate::units::sample_offset_ms(i, batch.rate_hz);
+                let t = timestamp
+                    .checked_add(crate::units::sample_offset_ms(i, batch.rate_hz))
+                    .ok_or(StoreError::OutOfRange {
+                        what: "sample timestamp",
+                        value: batch.timestamp_ms,
+                    })?;
                 stored += stmt.execute(params![
                     batch.origin,
                     batch.sensor,
@@ -49,8 +56,8 @@ impl Writer {
                     p.gyro[1],
                     p.gyro[2],
                     p.temp_c,
-                    batch.accel_params_version as i64,
-                    batch.gyro_params_version as i64,
+                    accel_version,
+                    gyro_version,
                 ])? as u64;
             }
         }

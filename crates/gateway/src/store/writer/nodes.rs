@@ -8,7 +8,7 @@ use borelink_proto::{NodeId, NodeStatus, Triad};
 use rusqlite::{params, Connection};
 
 use super::Writer;
-use crate::store::StoreError;
+use crate::store::{sql_int, StoreError};
 
 pub(super) const UPSERT_NODE_SEEN: &str =
     "INSERT INTO nodes (id, boot_epoch, first_seen_ms, last_seen_ms) \
@@ -25,7 +25,7 @@ pub(super) fn load_active(conn: &Connection) -> Result<ActiveMap, StoreError> {
             r.get::<_, i64>(0)?,
             r.get::<_, i64>(1)?,
             r.get::<_, String>(2)?,
-            r.get::<_, i64>(3)?,
+            r.get::<_, u64>(3)?,
         ))
     })?;
     for row in rows {
@@ -34,7 +34,7 @@ pub(super) fn load_active(conn: &Connection) -> Result<ActiveMap, StoreError> {
             tracing::warn!(node, sensor, triad = %triad, "active_params row with an unknown triad ignored");
             continue;
         };
-        active.insert((node as NodeId, sensor as u8, triad), version as u64);
+        active.insert((node as NodeId, sensor as u8, triad), version);
     }
     Ok(active)
 }
@@ -108,18 +108,19 @@ impl Writer {
             None if version == 0 => return Ok(()),
             _ => {}
         }
+        let sql_version = sql_int("active parameter version", version)?;
         self.conn
             .prepare_cached(
                 "INSERT INTO active_params (node, sensor, triad, version, since_ms, source) VALUES (?1, ?2, ?3, ?4, ?5, ?6) \
                  ON CONFLICT (node, sensor, triad) DO UPDATE SET version = excluded.version, \
                  since_ms = excluded.since_ms, source = excluded.source",
             )?
-            .execute(params![node, sensor, triad.as_str(), version as i64, at_ms, source])?;
+            .execute(params![node, sensor, triad.as_str(), sql_version, at_ms, source])?;
         self.conn
             .prepare_cached(
                 "INSERT INTO param_activations (node, sensor, triad, version, since_ms, source) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
             )?
-            .execute(params![node, sensor, triad.as_str(), version as i64, at_ms, source])?;
+            .execute(params![node, sensor, triad.as_str(), sql_version, at_ms, source])?;
         self.active.insert(key, version);
         match epoch {
             Some(e) => self.active_epoch.insert(key, e),

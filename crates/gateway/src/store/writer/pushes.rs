@@ -6,7 +6,7 @@ use borelink_proto::{ParamAck, ParamOutcome, ParamSet};
 use rusqlite::{params, OptionalExtension};
 
 use super::Writer;
-use crate::store::{PushRecordState, StoreError};
+use crate::store::{sql_int, PushRecordState, StoreError};
 use borelink_net::PushState;
 
 impl Writer {
@@ -21,10 +21,11 @@ impl Writer {
         sig.extend_from_slice(&set.signature.0);
         sig.extend_from_slice(&set.signature.1);
         let digest = borelink_keys::digest(b);
+        let version = sql_int("parameter set version", b.version)?;
         let existing: Option<i64> = self
             .conn
             .prepare_cached("SELECT id FROM param_sets WHERE target = ?1 AND sensor = ?2 AND triad = ?3 AND version = ?4")?
-            .query_row(params![b.target, b.sensor, triad, b.version as i64], |r| r.get(0))
+            .query_row(params![b.target, b.sensor, triad, version], |r| r.get(0))
             .optional()?;
         if existing.is_some() {
             return Err(StoreError::VersionExists { version: b.version });
@@ -38,7 +39,7 @@ impl Writer {
                 b.target,
                 b.sensor,
                 triad,
-                b.version as i64,
+                version,
                 params_json,
                 borelink_keys::hex(&b.key_id),
                 sig,
@@ -51,7 +52,7 @@ impl Writer {
                 "INSERT INTO pushes (param_set_id, target, sensor, triad, version, state, attempts, created_ms, updated_ms) \
                  VALUES (?1, ?2, ?3, ?4, ?5, 'pending', 0, ?6, ?6)",
             )?
-            .execute(params![set_id, b.target, b.sensor, triad, b.version as i64, at_ms])?;
+            .execute(params![set_id, b.target, b.sensor, triad, version, at_ms])?;
         Ok(self.conn.last_insert_rowid())
     }
 
@@ -76,6 +77,7 @@ impl Writer {
 
     pub(super) fn insert_ack(&mut self, ack: &ParamAck, at_ms: i64) -> Result<(), StoreError> {
         let triad = ack.triad.as_str();
+        let version = sql_int("acknowledged version", ack.version)?;
         let (outcome, reason) = match ack.outcome {
             ParamOutcome::Applied => (PushState::APPLIED, None),
             ParamOutcome::Rejected(r) => (PushState::REJECTED, Some(r.as_str())),
@@ -85,7 +87,7 @@ impl Writer {
                 "INSERT INTO param_acks (node, sensor, triad, version, digest, outcome, reason, received_ms) \
                  VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
             )?
-            .execute(params![ack.node, ack.sensor, triad, ack.version as i64, ack.digest.to_vec(), outcome, reason, at_ms])?;
+            .execute(params![ack.node, ack.sensor, triad, version, ack.digest.to_vec(), outcome, reason, at_ms])?;
         if ack.outcome == ParamOutcome::Applied {
             let epoch = self.node_epoch.get(&ack.node).copied();
             self.activate(
