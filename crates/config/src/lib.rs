@@ -106,6 +106,30 @@ pub mod check {
         }
     }
 
+    /// A duration in seconds: finite, in `[min, max]` (`min > 0`: a timer below it cannot
+    /// work).
+    pub fn seconds_between(key: &str, v: f64, min: f64, max: f64) -> Result<Duration, Invalid> {
+        if v.is_finite() && v >= min && v > 0.0 && v <= max {
+            Ok(Duration::from_secs_f64(v))
+        } else {
+            Err(Invalid::new(
+                key,
+                format!("must be a number of seconds in [{min}, {max}], got {v}"),
+            ))
+        }
+    }
+
+    /// A size that must be at least `min` when given (`None`: the default applies).
+    pub fn at_least(key: &str, v: Option<usize>, min: usize, unit: &str) -> Result<(), Invalid> {
+        match v {
+            Some(x) if x < min => Err(Invalid::new(
+                key,
+                format!("must be at least {min} {unit}, got {x}"),
+            )),
+            _ => Ok(()),
+        }
+    }
+
     /// A probability: in `[0, 1]` (NaN is not).
     pub fn probability(key: &str, v: f64) -> Result<(), Invalid> {
         if (0.0..=1.0).contains(&v) {
@@ -183,6 +207,20 @@ mod tests {
             assert_eq!(e.key, "p.t");
             assert!(e.to_string().starts_with("p.t must be"), "{e}");
         }
+        assert!(check::seconds_between("t", 0.01, 0.01, 10.0).is_ok());
+        for bad in [1e-12, 0.0099, 0.0, 10.5, f64::NAN] {
+            let e = check::seconds_between("p.b", bad, 0.01, 10.0).unwrap_err();
+            assert_eq!(e.key, "p.b");
+            assert!(e.to_string().contains("[0.01, 10]"), "{e}");
+        }
+        assert!(check::at_least("q", None, 768, "bytes").is_ok());
+        assert!(check::at_least("q", Some(768), 768, "bytes").is_ok());
+        assert_eq!(
+            check::at_least("q", Some(1), 768, "bytes")
+                .unwrap_err()
+                .to_string(),
+            "q must be at least 768 bytes, got 1"
+        );
         assert!(check::probability("p", 1.0).is_ok() && check::probability("p", 0.0).is_ok());
         assert!(
             check::probability("p", 1.01).is_err() && check::probability("p", f64::NAN).is_err()

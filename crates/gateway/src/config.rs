@@ -11,7 +11,7 @@ use borelink_link::LinkConfig;
 use borelink_net::GatewayConfig;
 use serde::Deserialize;
 
-use crate::store::WriterConfig;
+use crate::store::{IntegrityCheck, WriterConfig};
 
 /// Default HTTP API address.
 pub const DEFAULT_HTTP_BIND: &str = "127.0.0.1:7700";
@@ -81,6 +81,10 @@ pub struct StoreConfig {
     /// Commit at the latest this many seconds after a transaction began.
     #[serde(default = "default_batch_interval_s")]
     pub batch_interval_s: f64,
+    /// The check run on the database at start: `"quick"` (`PRAGMA quick_check`, default) or
+    /// `"full"` (`PRAGMA integrity_check`).
+    #[serde(default)]
+    pub integrity_check: IntegrityCheck,
 }
 
 impl Default for StoreConfig {
@@ -88,6 +92,7 @@ impl Default for StoreConfig {
         StoreConfig {
             batch_samples: default_batch_samples(),
             batch_interval_s: default_batch_interval_s(),
+            integrity_check: IntegrityCheck::default(),
         }
     }
 }
@@ -108,6 +113,18 @@ fn check_seconds(name: &str, v: Option<f64>) -> Result<(), String> {
         Some(x) => borelink_config::check::seconds(name, x, MAX_SECONDS)
             .map(drop)
             .map_err(|e| e.to_string()),
+        None => Ok(()),
+    }
+}
+
+/// A protocol timer: at least [`borelink_net::MIN_TIMER_S`] (the bound the node checks too).
+fn check_timer(name: &str, v: Option<f64>) -> Result<(), String> {
+    match v {
+        Some(x) => {
+            borelink_config::check::seconds_between(name, x, borelink_net::MIN_TIMER_S, MAX_SECONDS)
+                .map(drop)
+                .map_err(|e| e.to_string())
+        }
         None => Ok(()),
     }
 }
@@ -149,10 +166,17 @@ impl GatewayFileConfig {
         }
         self.link.validate().map_err(|e| format!("link: {e}"))?;
         let p = &self.protocol;
-        check_seconds("protocol.beacon_interval_s", p.beacon_interval_s)?;
-        check_seconds("protocol.e2e_ack_interval_s", p.e2e_ack_interval_s)?;
-        check_seconds("protocol.push_deadline_s", p.push_deadline_s)?;
-        check_seconds("protocol.push_retry_interval_s", p.push_retry_interval_s)?;
+        check_timer("protocol.beacon_interval_s", p.beacon_interval_s)?;
+        check_timer("protocol.e2e_ack_interval_s", p.e2e_ack_interval_s)?;
+        check_timer("protocol.push_deadline_s", p.push_deadline_s)?;
+        check_timer("protocol.push_retry_interval_s", p.push_retry_interval_s)?;
+        borelink_config::check::at_least(
+            "protocol.downlink_queue_bytes",
+            p.downlink_queue_bytes,
+            borelink_net::MIN_QUEUE_BYTES,
+            "bytes (one large frame)",
+        )
+        .map_err(|e| e.to_string())?;
         check_seconds("store.batch_interval_s", Some(self.store.batch_interval_s))?;
         nonzero("protocol.link_bit_rate_bps", p.link_bit_rate_bps)?;
         let sizes = [
@@ -235,6 +259,7 @@ impl GatewayFileConfig {
         WriterConfig {
             batch_samples: self.store.batch_samples,
             batch_interval: Duration::from_secs_f64(self.store.batch_interval_s),
+            integrity_check: self.store.integrity_check,
         }
     }
 }
@@ -280,6 +305,11 @@ mod tests {
             c.writer_config().batch_samples,
             WriterConfig::default().batch_samples
         );
+        assert_eq!(c.writer_config().integrity_check, IntegrityCheck::Quick);
+        let full = format!("{text}[store]\nintegrity_check = \"full\"\n[protocol]\ndownlink_queue_bytes = 768\nbeacon_interval_s = 0.01\n");
+        let c = GatewayFileConfig::parse(&full, Path::new("m.toml")).unwrap();
+        assert_eq!(c.writer_config().integrity_check, IntegrityCheck::Full);
+        assert_eq!(IntegrityCheck::Full.as_str(), "full");
     }
 
     #[test]
@@ -313,6 +343,23 @@ mod tests {
             (
                 format!("{base}[expect]\nsample_rate_hz = 0\n"),
                 "sample_rate_hz",
+            ),
+            // Bounds shared with the node (borelink_net::MIN_TIMER_S, MIN_QUEUE_BYTES).
+            (
+                format!("{base}[protocol]\nbeacon_interval_s = 1e-12\n"),
+                "protocol.beacon_interval_s must be a number of seconds in [0.01, ",
+            ),
+            (
+                format!("{base}[protocol]\npush_retry_interval_s = 0.001\n"),
+                "protocol.push_retry_interval_s",
+            ),
+            (
+                format!("{base}[protocol]\ndownlink_queue_bytes = 1\n"),
+                "protocol.downlink_queue_bytes must be at least 768 bytes",
+            ),
+            (
+                format!("{base}[store]\nintegrity_check = \"fast\"\n"),
+                "integrity_check",
             ),
         ];
         for (text, want) in cases {

@@ -3,6 +3,23 @@
 use crate::Duration;
 use borelink_proto::NodeId;
 
+/// A large realistic frame (bytes): the DRR quantum and the link timers are sized for it. A
+/// full batch of `MAX_SAMPLES_PER_BATCH` still samples (about 2.3 B each) plus its header fits;
+/// the codec's worst case (`borelink_proto::MAX_FRAME_LEN`) is far larger but never seen from
+/// real sensors.
+pub const LARGE_FRAME_BYTES: usize = 768;
+
+/// Smallest queue bound (`uplink_queue_bytes`, `downlink_queue_bytes`) a node or gateway
+/// config accepts: one [`LARGE_FRAME_BYTES`] frame. A smaller queue cannot hold the frames the
+/// machines build, so nothing would ever be sent. The one bound both configs check.
+pub const MIN_QUEUE_BYTES: usize = LARGE_FRAME_BYTES;
+
+/// Shortest protocol timer (beacon, status, ack and retry intervals, timeouts, deadlines) a
+/// node or gateway config accepts, in seconds: 10 ms. Shorter ones cannot work on any medium
+/// (a beacon every picosecond is a timer storm that starves everything else). The one bound
+/// both configs check.
+pub const MIN_TIMER_S: f64 = 0.01;
+
 /// Configuration of a string node's protocol machine.
 #[derive(Clone, Debug)]
 pub struct NodeConfig {

@@ -49,7 +49,7 @@ mod stream;
 mod time;
 mod wire;
 
-pub use config::{GatewayConfig, NodeConfig};
+pub use config::{GatewayConfig, NodeConfig, LARGE_FRAME_BYTES, MIN_QUEUE_BYTES, MIN_TIMER_S};
 pub use drive::{pump, Host, Machine};
 pub use event::{
     AckOutcome, CommandId, CommandState, DownlinkState, DropReason, GatewayEvent, LossReason,

@@ -494,12 +494,10 @@ impl Node {
     }
 }
 
-/// A large realistic frame: the DRR quantum and the link timers are sized for it.
-/// A full batch of [`MAX_SAMPLES_PER_BATCH`] still samples (about 2.3 B each) plus its
-/// header fits; the codec's worst case ([`MAX_FRAME_LEN`]) is far larger but never seen
-/// from real sensors.
+/// A large realistic frame ([`crate::config::LARGE_FRAME_BYTES`]): the DRR quantum and the
+/// link timers are sized for it.
 pub(crate) fn max_frame_bytes() -> usize {
-    768.min(MAX_FRAME_LEN)
+    crate::config::LARGE_FRAME_BYTES.min(MAX_FRAME_LEN)
 }
 
 /// Size on the medium of a unicast frame from `me` carrying the message encoded as `body`

@@ -140,8 +140,27 @@ pub struct NodeConfig {
     pub sensors: Vec<NodeSensorConfig>,
 }
 
+/// A timer of the node: at least [`borelink_net::MIN_TIMER_S`] (the bound the gateway checks
+/// too), at most a day.
 fn secs(key: &str, v: f64) -> Result<Duration, ConfigError> {
-    Ok(borelink_config::check::seconds(key, v, 86_400.0)?)
+    Ok(borelink_config::check::seconds_between(
+        key,
+        v,
+        borelink_net::MIN_TIMER_S,
+        86_400.0,
+    )?)
+}
+
+/// A queue bound: at least [`borelink_net::MIN_QUEUE_BYTES`] (the bound the gateway checks
+/// too).
+fn queue_bytes(key: &str, v: usize) -> Result<usize, ConfigError> {
+    borelink_config::check::at_least(
+        key,
+        Some(v),
+        borelink_net::MIN_QUEUE_BYTES,
+        "bytes (one large frame)",
+    )?;
+    Ok(v)
 }
 
 impl NodeConfig {
@@ -243,16 +262,10 @@ impl NodeConfig {
             c.ring_capacity_samples = v;
         }
         if let Some(v) = p.uplink_queue_bytes {
-            if v < 256 {
-                return Err(invalid("protocol.uplink_queue_bytes", "must be >= 256"));
-            }
-            c.uplink_queue_bytes = v;
+            c.uplink_queue_bytes = queue_bytes("protocol.uplink_queue_bytes", v)?;
         }
         if let Some(v) = p.downlink_queue_bytes {
-            if v < 256 {
-                return Err(invalid("protocol.downlink_queue_bytes", "must be >= 256"));
-            }
-            c.downlink_queue_bytes = v;
+            c.downlink_queue_bytes = queue_bytes("protocol.downlink_queue_bytes", v)?;
         }
         if let Some(v) = p.max_link_retries {
             c.max_link_retries = v;
@@ -433,6 +446,30 @@ port = "/dev/ttyUSB0"
         assert_eq!(NodeConfig::parse(&ok).unwrap().max_condition_number, 1e12);
         let e = err(&GOOD.replace("beacon_interval_s = 2", "beacon_interval_s = 0"));
         assert!(e.contains("protocol.beacon_interval_s"), "{e}");
+        // Bounds shared with the gateway (borelink_net): a timer below MIN_TIMER_S, a queue
+        // below one large frame.
+        let e = err(&GOOD.replace("beacon_interval_s = 2", "beacon_interval_s = 1e-12"));
+        assert!(e.contains("protocol.beacon_interval_s"), "{e}");
+        assert!(e.contains("[0.01, "), "{e}");
+        for key in ["downlink_queue_bytes", "uplink_queue_bytes"] {
+            let e = err(&GOOD.replace(
+                "max_link_retries = 3",
+                &format!("max_link_retries = 3\n{key} = 1"),
+            ));
+            assert!(e.contains(&format!("protocol.{key}")), "{e}");
+            assert!(
+                e.contains(&borelink_net::MIN_QUEUE_BYTES.to_string()),
+                "{e}"
+            );
+            let ok = GOOD.replace(
+                "max_link_retries = 3",
+                &format!(
+                    "max_link_retries = 3\n{key} = {}",
+                    borelink_net::MIN_QUEUE_BYTES
+                ),
+            );
+            NodeConfig::parse(&ok).unwrap().net_config().unwrap();
+        }
         let e = err(&GOOD.replace(
             "max_link_retries = 3",
             "max_link_retries = 3\nroute_capacity = 0",

@@ -365,6 +365,7 @@ async fn the_reference_is_read_after_the_finished_sessions_progress_is_committed
     let config = WriterConfig {
         batch_samples: 10_000,
         batch_interval: Duration::from_secs(60),
+        ..WriterConfig::default()
     };
     let store = Store::open(&path, config).unwrap();
     let h = store.handle();

@@ -44,6 +44,16 @@ pub enum StoreError {
     },
     #[error("{path} is not a borelink gateway database (no schema)")]
     NotAGatewayDb { path: PathBuf },
+    #[error(
+        "database {path} failed PRAGMA {check}: {output} (refusing to start; recover with \
+         `sqlite3 {path} .recover`, or restore from a backup: docs/operations.md, \"Backup\")",
+        check = check.pragma()
+    )]
+    Integrity {
+        path: PathBuf,
+        check: IntegrityCheck,
+        output: String,
+    },
     #[error("database {path}: could not enable WAL journal mode")]
     NoWal { path: PathBuf },
     #[error("{what} {value} does not fit SQLite's signed 64-bit integer (largest {max})", max = i64::MAX)]
@@ -58,6 +68,55 @@ pub enum StoreError {
     Closed,
     #[error("writing export: {0}")]
     Io(#[from] std::io::Error),
+}
+
+/// Which SQLite check the gateway runs on its database at start (`[store] integrity_check`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum IntegrityCheck {
+    /// `PRAGMA quick_check`: every page readable and well formed (O(N), no index
+    /// cross-checks). The default.
+    #[default]
+    Quick,
+    /// `PRAGMA integrity_check`: also every index against its table (slower on a big file).
+    Full,
+}
+
+impl IntegrityCheck {
+    /// Most lines of the check's output quoted in the error.
+    const MAX_LINES: usize = 10;
+
+    /// `"quick"` or `"full"` (the config value).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            IntegrityCheck::Quick => "quick",
+            IntegrityCheck::Full => "full",
+        }
+    }
+
+    /// The pragma it runs.
+    pub const fn pragma(self) -> &'static str {
+        match self {
+            IntegrityCheck::Quick => "quick_check",
+            IntegrityCheck::Full => "integrity_check",
+        }
+    }
+
+    /// Runs the check on `conn`: `Ok(())` when SQLite answers `ok`, else its output (at most
+    /// [`Self::MAX_LINES`] lines, or the error that stopped it, e.g. "database disk image is
+    /// malformed").
+    fn run(self, conn: &Connection) -> Result<(), String> {
+        let sql = format!("PRAGMA {}({})", self.pragma(), Self::MAX_LINES);
+        let lines = conn.prepare(&sql).and_then(|mut stmt| {
+            stmt.query_map([], |r| r.get::<_, String>(0))?
+                .collect::<Result<Vec<_>, _>>()
+        });
+        match lines {
+            Ok(lines) if lines.len() == 1 && lines[0] == "ok" => Ok(()),
+            Ok(lines) => Err(lines.join("; ")),
+            Err(e) => Err(e.to_string()),
+        }
+    }
 }
 
 /// `value` as SQLite's integer, or [`StoreError::OutOfRange`] naming `what` (a wire `u64`
@@ -157,6 +216,15 @@ impl Store {
             source,
         };
         let conn = Connection::open(path).map_err(open_err)?;
+        // Before anything writes: a file whose pages are damaged is refused, not extended.
+        config
+            .integrity_check
+            .run(&conn)
+            .map_err(|output| StoreError::Integrity {
+                path: path.to_path_buf(),
+                check: config.integrity_check,
+                output,
+            })?;
         schema::configure_writer(&conn).map_err(|e| match e {
             rusqlite::Error::InvalidQuery => StoreError::NoWal {
                 path: path.to_path_buf(),

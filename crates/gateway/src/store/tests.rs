@@ -145,12 +145,83 @@ fn stores_physical_units_and_timestamps() {
     store.close().unwrap();
 }
 
+/// Overwrites the middle third of `path`'s pages (page 1, the header and schema root, stays
+/// intact) with garbage, after folding the WAL into the main file.
+fn corrupt_middle_pages(path: &std::path::Path) {
+    let conn = Connection::open(path).unwrap();
+    conn.query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |_| Ok(()))
+        .unwrap();
+    let mode: String = conn
+        .query_row("PRAGMA journal_mode=DELETE", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(mode, "delete");
+    drop(conn);
+    let mut bytes = std::fs::read(path).unwrap();
+    let page = match u16::from_be_bytes([bytes[16], bytes[17]]) {
+        1 => 65_536,
+        n => usize::from(n),
+    };
+    let pages = bytes.len() / page;
+    assert!(pages >= 6, "only {pages} pages");
+    for p in pages / 3..2 * pages / 3 {
+        for (i, b) in bytes[p * page..(p + 1) * page].iter_mut().enumerate() {
+            *b = (i as u8).wrapping_mul(37) ^ 0xa5;
+        }
+    }
+    std::fs::write(path, bytes).unwrap();
+}
+
+#[test]
+fn a_database_with_garbage_pages_is_refused_at_open_naming_the_file_and_the_check() {
+    use crate::store::IntegrityCheck;
+    let path = temp_db("corrupt");
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let h = store.handle();
+    for i in 0..20 {
+        send_samples(&h, batch(1, 0, 1, i * 200, 200));
+    }
+    drop(h);
+    store.close().unwrap();
+    // A healthy file passes both checks.
+    for check in [IntegrityCheck::Quick, IntegrityCheck::Full] {
+        let config = WriterConfig {
+            integrity_check: check,
+            ..WriterConfig::default()
+        };
+        Store::open(&path, config).unwrap().close().unwrap();
+    }
+    corrupt_middle_pages(&path);
+    for check in [IntegrityCheck::Quick, IntegrityCheck::Full] {
+        let config = WriterConfig {
+            integrity_check: check,
+            ..WriterConfig::default()
+        };
+        let e = match Store::open(&path, config) {
+            Err(e) => e,
+            Ok(_) => panic!("{check:?}: a corrupt database was opened"),
+        };
+        let StoreError::Integrity { output, .. } = &e else {
+            panic!("{check:?}: expected an integrity error, got {e}");
+        };
+        assert!(!output.is_empty() && output != "ok", "{output}");
+        let text = e.to_string();
+        assert!(text.contains(&path.display().to_string()), "{text}");
+        assert!(
+            text.contains(&format!("PRAGMA {}", check.pragma())),
+            "{text}"
+        );
+        assert!(text.contains(output.as_str()), "{text}");
+        assert!(text.contains(".recover"), "{text}");
+    }
+}
+
 #[test]
 fn batches_commit_by_count_and_by_time() {
     let path = temp_db("batching");
     let config = WriterConfig {
         batch_samples: 20,
         batch_interval: Duration::from_millis(600),
+        ..WriterConfig::default()
     };
     let store = Store::open(&path, config).unwrap();
     let h = store.handle();

@@ -92,6 +92,8 @@ pub struct WriterConfig {
     pub batch_samples: usize,
     /// Commit an open transaction at the latest this long after it began.
     pub batch_interval: Duration,
+    /// The check [`Store::open`](super::Store::open) runs before using the file.
+    pub integrity_check: super::IntegrityCheck,
 }
 
 impl Default for WriterConfig {
@@ -99,6 +101,7 @@ impl Default for WriterConfig {
         WriterConfig {
             batch_samples: 10_000,
             batch_interval: Duration::from_millis(200),
+            integrity_check: super::IntegrityCheck::default(),
         }
     }
 }
