@@ -131,7 +131,8 @@ pub struct PushRequest {
     pub sensor: u8,
     /// `accel` or `gyro` (kept as text so the gateway names a bad value in its own words).
     pub triad: String,
-    /// Explicit version (must exceed every version known); default: highest known + 1.
+    /// Explicit version: must equal the next one, highest known + 1 (409 otherwise), at most
+    /// `borelink_params::MAX_VERSION`; default: that next version.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub version: Option<u64>,
     pub m: [[f64; 3]; 3],

@@ -44,7 +44,8 @@ pub struct PushArgs {
     /// Which triad the set corrects: `accel` or `gyro`.
     #[arg(long)]
     triad: Triad,
-    /// Explicit version (default: the gateway picks highest known + 1).
+    /// Explicit version: must be the next one, highest known + 1 (default: the gateway picks
+    /// it; another value is refused with the expected version named).
     #[arg(long)]
     version: Option<u64>,
     /// Follow the push until applied, rejected or failed.
