@@ -275,8 +275,20 @@ pub fn us(s: f64) -> u64 {
     (s * 1e6).round() as u64
 }
 
+/// Largest time (or distance) a scenario may state, in its own unit (s, ms or m): 1e9 keeps
+/// every sum of them far inside the virtual clock's `u64` microseconds (a `latency_ms = 1e20`
+/// would wrap it).
+pub const MAX_TIME_VALUE: f64 = 1e9;
+
 fn check_time(what: &str, v: f64) -> Result<(), ScenarioError> {
-    borelink_config::check::non_negative(what, v).map_err(|e| ScenarioError::Invalid(e.to_string()))
+    borelink_config::check::non_negative(what, v)
+        .map_err(|e| ScenarioError::Invalid(e.to_string()))?;
+    if v > MAX_TIME_VALUE {
+        return invalid(format!(
+            "{what} must be at most {MAX_TIME_VALUE:e}, got {v:e}"
+        ));
+    }
+    Ok(())
 }
 
 fn check_prob(what: &str, v: f64) -> Result<(), ScenarioError> {
@@ -561,6 +573,22 @@ node = 15
         assert_eq!(s.fault.len(), 2);
         assert_eq!(s.fault[1].kind, FaultKind::Insert);
         assert_eq!(s.push_targets(&s.push[0]).unwrap(), Targets::List(vec![15]));
+    }
+
+    #[test]
+    fn times_that_would_wrap_the_virtual_clock_are_refused() {
+        for (from, to) in [
+            ("latency_ms = 5", "latency_ms = 1e20"),
+            ("duration_s = 3600", "duration_s = 1e300"),
+            ("at_s = 600", "at_s = 2e9"),
+        ] {
+            let bad = EXAMPLE.replace(from, to);
+            let err = Scenario::from_toml(&bad).unwrap_err().to_string();
+            assert!(err.contains("at most"), "{to}: {err}");
+        }
+        assert!(
+            Scenario::from_toml(&EXAMPLE.replace("latency_ms = 5", "latency_ms = 1e9")).is_ok()
+        );
     }
 
     #[test]
