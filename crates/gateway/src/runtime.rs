@@ -43,6 +43,9 @@ pub enum GatewayError {
     Http(std::io::Error),
     #[error("task failed: {0}")]
     Task(String),
+    /// The API's access settings cannot work (a token file, a bind beyond loopback).
+    #[error("HTTP API: {0}")]
+    Access(String),
 }
 
 /// What a run did, reported at shutdown.
@@ -108,6 +111,11 @@ impl RunningGateway {
 /// Opens the store, key, link and HTTP listener and starts the gateway. Must run inside a
 /// multi-threaded tokio runtime.
 pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, GatewayError> {
+    let guard = api::guard::Guard::new(config.http_bind, config.http_token_file.as_deref())
+        .map_err(GatewayError::Access)?;
+    if guard.requires_token() {
+        tracing::info!(bind = %config.http_bind, "HTTP API: mutating requests need a bearer token");
+    }
     let key = borelink_keys::read_signing_key(&config.signing_key)?;
     let store = {
         let (db, wc) = (config.db.clone(), config.writer_config());
@@ -148,6 +156,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
     let http_addr = listener.local_addr().map_err(GatewayError::Http)?;
 
     let metrics = Arc::new(RuntimeMetrics::default());
+    metrics.attach_link(link.sender());
     let (push_tx, push_rx) = mpsc::channel(64);
     // Node commands (issue 10): the handle the API and the calibration service hold.
     let (command_tx, command_rx) = mpsc::channel(64);
@@ -160,18 +169,18 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         metrics.clone(),
         config.expect.sample_rate_hz,
     )?
-    .with_commands(commands.clone());
+    .with_commands(commands.clone())
+    .with_guard(guard.bound_to(http_addr));
     let (stop, stop_rx) = watch::channel(false);
     let (state, calibration_tap, calibration_task) =
         start_calibration(&store, state, commands.clone(), stop_rx.clone())?;
-    let mut http_stop = stop_rx.clone();
-    let http = tokio::spawn(async move {
-        axum::serve(listener, api::router(state))
-            .with_graceful_shutdown(async move {
-                let _ = http_stop.wait_for(|s| *s).await;
-            })
-            .await
-    });
+    let http = tokio::spawn(api::serve::serve(
+        listener,
+        api::router(state),
+        config.http.limits(),
+        metrics.http.clone(),
+        stop_rx.clone(),
+    ));
     let net = Gateway::new(net_config, Instant::ZERO);
     let mut driver = Driver {
         net: borelink_drive::Driver::new(net, link),
