@@ -30,6 +30,9 @@ pub mod route {
     /// `POST` [`super::PushRequest`]: sign and push a parameter set (202
     /// [`super::PushAccepted`]).
     pub const NODE_PARAMS: &str = "/api/v1/nodes/{id}/params";
+    /// `POST` [`super::RollbackRequest`]: re-sign an earlier set of (node, sensor, triad) as
+    /// the next version and push it (202 [`super::PushAccepted`] with `rollback_of`).
+    pub const NODE_PARAMS_ROLLBACK: &str = "/api/v1/nodes/{id}/params/rollback";
     /// `GET`: where a push stands ([`super::PushInfo`]).
     pub const PUSH: &str = "/api/v1/pushes/{id}";
     /// `GET`: Prometheus text format (not JSON).
@@ -55,6 +58,11 @@ pub mod route {
     /// [`NODE_PARAMS`] for `id`.
     pub fn node_params(id: NodeId) -> String {
         format!("{NODES}/{id}/params")
+    }
+
+    /// [`NODE_PARAMS_ROLLBACK`] for `id`.
+    pub fn node_params_rollback(id: NodeId) -> String {
+        format!("{NODES}/{id}/params/rollback")
     }
 
     /// [`PUSH`] for `id`.
@@ -176,7 +184,26 @@ impl PushRequest {
     }
 }
 
-/// 202 answer to a [`PushRequest`]: the push is stored and pending.
+/// Who a push was made by when the API runs without tokens (`pushed_by`).
+pub const ANONYMOUS: &str = "anonymous";
+
+/// Prefix of `pushed_by` for a push the calibration service made: `calibration:<session id>`.
+pub const CALIBRATION_PUSHER_PREFIX: &str = "calibration:";
+
+/// Body of `POST /api/v1/nodes/{id}/params/rollback`: push again the set the gateway signed
+/// as `to_version` for (node, `sensor`, `triad`), re-signed as the next version. Unknown keys
+/// are refused.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RollbackRequest {
+    pub sensor: u8,
+    /// `accel` or `gyro`.
+    pub triad: String,
+    /// The earlier version whose values are pushed again.
+    pub to_version: u64,
+}
+
+/// 202 answer to a [`PushRequest`] or a [`RollbackRequest`]: the push is stored and pending.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct PushAccepted {
     pub push_id: i64,
@@ -188,6 +215,14 @@ pub struct PushAccepted {
     pub key_id: String,
     /// Always `pending` in this answer.
     pub state: String,
+    /// Who made the push: the bearer token's name, [`ANONYMOUS`] when the API runs without
+    /// tokens, `calibration:<session id>` for the calibration service (absent from an older
+    /// gateway's answer).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pushed_by: Option<String>,
+    /// The earlier version this push re-signed (a rollback); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rollback_of: Option<u64>,
 }
 
 /// `GET /api/v1/pushes/{id}`: a push as stored.
@@ -206,6 +241,13 @@ pub struct PushInfo {
     pub created_ms: i64,
     pub updated_ms: i64,
     pub finished_ms: Option<i64>,
+    /// Who made the push (see [`PushAccepted::pushed_by`]); `null` for a push recorded by a
+    /// gateway older than schema version 2, which did not record it.
+    #[serde(default)]
+    pub pushed_by: Option<String>,
+    /// The earlier version this push re-signed, `null` for an ordinary push.
+    #[serde(default)]
+    pub rollback_of: Option<u64>,
 }
 
 /// One parameter version active at a node.

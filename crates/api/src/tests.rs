@@ -90,11 +90,24 @@ fn push_accepted_and_push_info_keep_their_keys() {
         version: 4,
         key_id: "0011223344556677".into(),
         state: "pending".into(),
+        pushed_by: None,
+        rollback_of: None,
     };
     round_trip(
         &accepted,
         json!({"push_id": 7, "node": 3, "sensor": 0, "triad": "gyro", "version": 4,
                "key_id": "0011223344556677", "state": "pending"}),
+    );
+    let rollback = PushAccepted {
+        pushed_by: Some("alice".into()),
+        rollback_of: Some(2),
+        ..accepted
+    };
+    round_trip(
+        &rollback,
+        json!({"push_id": 7, "node": 3, "sensor": 0, "triad": "gyro", "version": 4,
+               "key_id": "0011223344556677", "state": "pending",
+               "pushed_by": "alice", "rollback_of": 2}),
     );
     let info = PushInfo {
         id: 7,
@@ -108,13 +121,24 @@ fn push_accepted_and_push_info_keep_their_keys() {
         created_ms: 10,
         updated_ms: 20,
         finished_ms: Some(20),
+        pushed_by: Some("anonymous".into()),
+        rollback_of: None,
     };
     round_trip(
         &info,
         json!({"id": 7, "node": 3, "sensor": 0, "triad": "accel", "version": 4,
                "state": "rejected", "reason": "ill_conditioned", "attempts": 2,
-               "created_ms": 10, "updated_ms": 20, "finished_ms": 20}),
+               "created_ms": 10, "updated_ms": 20, "finished_ms": 20,
+               "pushed_by": "anonymous", "rollback_of": null}),
     );
+    // An older gateway's answer (no pushed_by, rollback_of) still reads.
+    let old: PushInfo = serde_json::from_value(
+        json!({"id": 7, "node": 3, "sensor": 0, "triad": "accel", "version": 4,
+               "state": "pending", "reason": null, "attempts": 0,
+               "created_ms": 10, "updated_ms": 20, "finished_ms": null}),
+    )
+    .unwrap();
+    assert_eq!((old.pushed_by, old.rollback_of), (None, None));
 }
 
 #[test]
@@ -219,4 +243,22 @@ fn output_request_and_command_info_keep_their_keys() {
     );
     assert_eq!(route::node_output(4), "/api/v1/nodes/4/output");
     assert_eq!(route::command(3), "/api/v1/commands/3");
+}
+
+#[test]
+fn rollback_request_has_sensor_triad_and_to_version_and_refuses_other_keys() {
+    let req = RollbackRequest {
+        sensor: 1,
+        triad: "gyro".into(),
+        to_version: 3,
+    };
+    round_trip(&req, json!({"sensor": 1, "triad": "gyro", "to_version": 3}));
+    assert!(serde_json::from_value::<RollbackRequest>(
+        json!({"sensor": 1, "triad": "gyro", "to_version": 3, "version": 9})
+    )
+    .is_err());
+    assert_eq!(
+        route::node_params_rollback(4),
+        "/api/v1/nodes/4/params/rollback"
+    );
 }

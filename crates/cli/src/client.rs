@@ -9,7 +9,7 @@ use std::time::Duration;
 use anyhow::Context;
 use borelink_api::{
     route, CalibrationInfo, CalibrationRequest, CalibrationResult, ConfirmRequest, ErrorBody,
-    NodeList, PushAccepted, PushInfo, PushRequest,
+    NodeList, PushAccepted, PushInfo, PushRequest, RollbackRequest,
 };
 use borelink_proto::NodeId;
 use reqwest::StatusCode;
@@ -246,6 +246,17 @@ impl Client {
         req: &PushRequest,
     ) -> Result<PushAccepted, ClientError> {
         self.post(&route::node_params(node), Some(req)).await
+    }
+
+    /// `POST /api/v1/nodes/{id}/params/rollback`: re-sign an earlier version as the next one
+    /// and push it.
+    pub async fn rollback_params(
+        &self,
+        node: NodeId,
+        req: &RollbackRequest,
+    ) -> Result<PushAccepted, ClientError> {
+        self.post(&route::node_params_rollback(node), Some(req))
+            .await
     }
 
     /// `POST /api/v1/calibrations`: start a calibration session (a plan the check refuses

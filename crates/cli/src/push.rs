@@ -2,13 +2,16 @@
 //! node through a gateway's HTTP API ([`crate::client`]), and with `--wait` follow the push
 //! until the node acknowledges it or it fails. The file's format is checked here (errors
 //! name the file); its values are the gateway's to judge: it refuses, before signing, a set
-//! the node would refuse by content (HTTP 422 with the node's reason name).
+//! the node would refuse by content (HTTP 422 with the node's reason name). With
+//! `--rollback-to VERSION` instead of a file, the gateway re-signs the set it signed as that
+//! version (of the same node, sensor and triad) as the next version and pushes it.
 //!
 //! Exit codes: 0 applied (or, without `--wait`, accepted by the gateway); 1 other errors
 //! (bad file or arguments); 3 rejected by the node; 4 failed (deadline passed without an
 //! acknowledgement); 5 still pending when `--timeout` ran out; 6 gateway unreachable (while
 //! waiting: unreachable for longer than `--reconnect-for`, e.g. not restarted);
-//! 7 the gateway refused the request (unknown node, bad values, stale version);
+//! 7 the gateway refused the request (unknown node, bad values, stale version, a rollback to a
+//! version it never signed for that triad);
 //! 8 the gateway refused the set by content, as the node would (HTTP 422; the reason is
 //! printed, e.g. `ill_conditioned`).
 
@@ -17,7 +20,7 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use borelink_api::PushRequest;
+use borelink_api::{PushAccepted, PushRequest, RollbackRequest};
 use borelink_calib::{ParamFile, ParamFileError, Triad as FileTriad, PARAM_FORMAT};
 use borelink_proto::Triad;
 
@@ -45,8 +48,12 @@ pub struct PushArgs {
     triad: Triad,
     /// Explicit version: must be the next one, highest known + 1 (default: the gateway picks
     /// it; another value is refused with the expected version named).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "rollback_to")]
     version: Option<u64>,
+    /// Push again the set the gateway signed as VERSION for this node, sensor and triad,
+    /// re-signed as the next version (instead of FILE.toml).
+    #[arg(long, value_name = "VERSION", conflicts_with = "file")]
+    rollback_to: Option<u64>,
     /// Follow the push until applied, rejected or failed.
     #[arg(long)]
     wait: bool,
@@ -58,7 +65,8 @@ pub struct PushArgs {
     #[arg(long, default_value_t = 60.0)]
     reconnect_for: f64,
     /// Parameter-set file (`format = "borelink-params/1"`, from `borelink solve --output`).
-    file: PathBuf,
+    #[arg(required_unless_present = "rollback_to", value_name = "FILE.toml")]
+    file: Option<PathBuf>,
 }
 
 /// The exit code of a client error; `None` for the other errors (exit 1).
@@ -95,9 +103,9 @@ pub fn exit_for(e: ClientError) -> anyhow::Result<ExitCode> {
 
 /// Reads the file and checks its format (not its values: the gateway judges those); the
 /// request for `POST /api/v1/nodes/{id}/params`.
-fn request_body(args: &PushArgs) -> anyhow::Result<PushRequest> {
-    let path = args.file.display();
-    let text = std::fs::read_to_string(&args.file).with_context(|| format!("reading {path}"))?;
+fn request_body(args: &PushArgs, file: &std::path::Path) -> anyhow::Result<PushRequest> {
+    let path = file.display();
+    let text = std::fs::read_to_string(file).with_context(|| format!("reading {path}"))?;
     let file = ParamFile::from_toml_str(&text).with_context(|| format!("{path}"))?;
     if file.format != PARAM_FORMAT {
         let e = ParamFileError::Format {
@@ -139,18 +147,33 @@ pub fn run(args: PushArgs) -> anyhow::Result<ExitCode> {
         args.reconnect_for.is_finite() && args.reconnect_for >= 0.0,
         "--reconnect-for must be a non-negative number of seconds"
     );
-    let body = request_body(&args)?;
+    /// What is sent: a file's set, or a rollback to an earlier version.
+    enum Send {
+        Set(Box<PushRequest>),
+        Rollback(RollbackRequest),
+    }
+    let send = match (&args.file, args.rollback_to) {
+        (Some(file), None) => Send::Set(Box::new(request_body(&args, file)?)),
+        (None, Some(to_version)) => Send::Rollback(RollbackRequest {
+            sensor: args.sensor,
+            triad: args.triad.as_str().to_string(),
+            to_version,
+        }),
+        // clap refuses both and neither.
+        _ => anyhow::bail!("give either FILE.toml or --rollback-to VERSION"),
+    };
     let client = args.access.client(DEFAULT_TIMEOUT)?;
     runtime()?.block_on(async move {
-        let accepted = match client.push_params(args.node, &body).await {
+        let answer = match &send {
+            Send::Set(body) => client.push_params(args.node, body).await,
+            Send::Rollback(body) => client.rollback_params(args.node, body).await,
+        };
+        let accepted = match answer {
             Ok(v) => v,
             Err(e) => return exit_for(e),
         };
         let id = accepted.push_id;
-        println!(
-            "push {id}: node {} sensor {} {} version {} accepted by the gateway",
-            args.node, args.sensor, args.triad, accepted.version
-        );
+        println!("{}", accepted_line(&accepted));
         if !args.wait {
             return Ok(ExitCode::SUCCESS);
         }
@@ -160,6 +183,23 @@ pub fn run(args: PushArgs) -> anyhow::Result<ExitCode> {
         };
         wait(&client, id, patience).await
     })
+}
+
+/// The line printed when the gateway accepted a push: what, and who made it.
+fn accepted_line(a: &PushAccepted) -> String {
+    let rollback = a
+        .rollback_of
+        .map(|v| format!(" (rollback to version {v})"))
+        .unwrap_or_default();
+    let by = a
+        .pushed_by
+        .as_deref()
+        .map(|b| format!(", pushed by {b}"))
+        .unwrap_or_default();
+    format!(
+        "push {}: node {} sensor {} {} version {}{rollback} accepted by the gateway{by}",
+        a.push_id, a.node, a.sensor, a.triad, a.version
+    )
 }
 
 /// How long `--wait` keeps going.
@@ -276,10 +316,11 @@ mod tests {
             sensor: 0,
             triad: Triad::Accel,
             version: Some(4),
+            rollback_to: None,
             wait: false,
             timeout: 600.0,
             reconnect_for: 60.0,
-            file,
+            file: Some(file),
         }
     }
 
@@ -299,27 +340,92 @@ mod tests {
             "format = \"borelink-params/1\"\ntriad = \"accel\"\n\
              m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1e-6]]\nb = [0.0, 0.0, 0.0]\n",
         );
-        let req = request_body(&args(ill)).unwrap();
+        let req = request_body(&args(ill.clone()), &ill).unwrap();
         assert_eq!(req.m[2][2], 1e-6);
         assert_eq!(
             (req.sensor, req.triad(), req.version),
             (0, Some(Triad::Accel), Some(4))
         );
         let wrong = file("wrong.toml", "format = \"borelink-params/9\"\nm = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.0, 0.0, 0.0]\n");
-        let e = format!("{:#}", request_body(&args(wrong)).unwrap_err());
+        let e = format!(
+            "{:#}",
+            request_body(&args(wrong.clone()), &wrong).unwrap_err()
+        );
         assert!(
             e.contains("wrong.toml") && e.contains("borelink-params/9"),
             "{e}"
         );
         let gyro = file("gyro.toml", "format = \"borelink-params/1\"\ntriad = \"gyro\"\nm = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.0, 0.0, 0.0]\n");
-        let e = request_body(&args(gyro)).unwrap_err().to_string();
+        let e = request_body(&args(gyro.clone()), &gyro)
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("gyro parameter set") && e.contains("--triad accel"),
             "{e}"
         );
         let nan = file("nan.toml", "format = \"borelink-params/1\"\nm = [[nan, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\nb = [0.0, 0.0, 0.0]\n");
-        let e = request_body(&args(nan)).unwrap_err().to_string();
+        let e = request_body(&args(nan.clone()), &nan)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("nan.toml") && e.contains("finite"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+#[cfg(test)]
+mod arg_tests {
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        push: super::PushArgs,
+    }
+
+    fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
+        let base = ["push", "--node", "3", "--sensor", "0", "--triad", "accel"];
+        Cli::try_parse_from(base.iter().chain(args))
+    }
+
+    #[test]
+    fn a_file_or_rollback_to_but_not_both_nor_neither() {
+        let c = parse(&["p.toml"]).unwrap();
+        assert_eq!(c.push.file.as_deref(), Some(std::path::Path::new("p.toml")));
+        let c = parse(&["--rollback-to", "2", "--wait"]).unwrap();
+        assert_eq!((c.push.rollback_to, c.push.file), (Some(2), None));
+        for bad in [
+            &["p.toml", "--rollback-to", "2"][..],
+            &[][..],
+            &["--rollback-to", "2", "--version", "3"][..],
+            &["--rollback-to", "two"][..],
+        ] {
+            assert!(parse(bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn the_accepted_line_says_who_and_what_was_rolled_back() {
+        let mut a = borelink_api::PushAccepted {
+            push_id: 9,
+            node: 3,
+            sensor: 0,
+            triad: borelink_proto::Triad::Accel,
+            version: 5,
+            key_id: "00".into(),
+            state: "pending".into(),
+            pushed_by: Some("alice".into()),
+            rollback_of: Some(2),
+        };
+        let l = super::accepted_line(&a);
+        assert_eq!(
+            l,
+            "push 9: node 3 sensor 0 accel version 5 (rollback to version 2) accepted by the gateway, pushed by alice"
+        );
+        a.rollback_of = None;
+        a.pushed_by = None;
+        assert_eq!(
+            super::accepted_line(&a),
+            "push 9: node 3 sensor 0 accel version 5 accepted by the gateway"
+        );
     }
 }

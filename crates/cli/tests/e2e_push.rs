@@ -2,7 +2,8 @@
 //! solved by `borelink solve` is pushed with `borelink push --wait` to a node three hops down
 //! and acknowledged; `borelink status --json` shows the new version; a bad file and an
 //! unknown node fail with clear messages; a set the node would refuse by content is refused
-//! by the gateway before signing (exit 8, the reason named).
+//! by the gateway before signing (exit 8, the reason named); `push --rollback-to 1` re-signs
+//! version 1 as version 3 and the node applies it.
 
 mod common;
 
@@ -137,4 +138,58 @@ fn push_acknowledged_and_errors_are_clear() {
     // Nothing crashed along the way, and the version is still 2.
     d.assert_running();
     assert_eq!(accel_version(&node(&status(&world), 3).unwrap()), Some(2));
+
+    // Rollback: version 1 (the solver's set) re-signed as version 3, pushed and applied,
+    // recorded as pushed by `anonymous` (this gateway runs without tokens).
+    let url = world.gateway_url();
+    let rollback = |to: &str, extra: &[&str]| {
+        let mut args = vec![
+            "push",
+            "--gateway",
+            &url,
+            "--node",
+            "3",
+            "--sensor",
+            "0",
+            "--triad",
+            "accel",
+            "--rollback-to",
+            to,
+            "--wait",
+            "--timeout",
+            "45",
+        ];
+        args.extend_from_slice(extra);
+        run_cli(&args, &world.dir, Duration::from_secs(60))
+    };
+    let out = rollback("1", &[]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "rollback: exit {:?}\n{stdout}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("version 3 (rollback to version 1)")
+            && stdout.contains("pushed by anonymous"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("applied"), "{stdout}");
+    assert_eq!(accel_version(&node(&status(&world), 3).unwrap()), Some(3));
+    // A version never signed for this triad: refused by the gateway, exit 7.
+    let out = rollback("9", &[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(7), "{err}");
+    assert!(err.contains("no version 9"), "{err}");
+    // A file and --rollback-to together: a usage error.
+    let out = rollback("1", &[params.to_str().unwrap()]);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    d.assert_running();
+    assert_eq!(accel_version(&node(&status(&world), 3).unwrap()), Some(3));
 }

@@ -8,6 +8,7 @@
 //! - `GET  /api/v1/nodes`               the string in depth order
 //! - `GET  /api/v1/nodes/{id}`          one node
 //! - `POST /api/v1/nodes/{id}/params`   sign and push a parameter set -> 202 `{push_id, ...}`
+//! - `POST /api/v1/nodes/{id}/params/rollback`  re-sign an earlier version as the next -> 202
 //! - `GET  /api/v1/pushes/{id}`         where a push stands
 //! - `POST /api/v1/nodes/{id}/output`   sign and send a `SetOutput` command -> 202 `CommandInfo`
 //! - `GET  /api/v1/commands/{id}`       where a command stands
@@ -17,13 +18,14 @@
 use std::sync::{Arc, Mutex};
 
 use axum::body::Bytes;
-use axum::extract::{Path, State};
+use axum::extract::{Extension, Path, State};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use borelink_api::{
     route, CommandInfo, ErrorBody, NodeInfo, NodeList, OutputRequest, PushInfo, RateCheck,
+    RollbackRequest,
 };
 use borelink_keys::SigningKey;
 use borelink_proto::{NodeId, ParamSet, RejectReason, SampleKind, MAX_SENSORS_PER_NODE};
@@ -203,6 +205,7 @@ pub fn router(state: ApiState) -> Router {
         .route(route::NODES, get(list_nodes))
         .route(route::NODE, get(get_node))
         .route(route::NODE_PARAMS, post(post_params))
+        .route(route::NODE_PARAMS_ROLLBACK, post(post_rollback))
         .route(route::PUSH, get(get_push))
         .route(route::NODE_OUTPUT, post(post_output))
         .route(route::COMMAND, get(get_command))
@@ -300,19 +303,49 @@ async fn get_metrics(State(st): State<ApiState>) -> Result<Response, ApiError> {
         .into_response())
 }
 
+/// Who made a request: the token's name (the guard put it there), or
+/// [`borelink_api::ANONYMOUS`] when the API runs without tokens.
+fn caller_name(caller: Option<Extension<guard::Caller>>) -> String {
+    caller.map_or_else(|| borelink_api::ANONYMOUS.to_string(), |Extension(c)| c.0)
+}
+
+/// The answer to a push attempt.
+fn push_answer(r: Result<borelink_api::PushAccepted, PushFailure>) -> Result<Response, ApiError> {
+    match r {
+        Ok(answer) => Ok((StatusCode::ACCEPTED, Json(answer)).into_response()),
+        Err(PushFailure::Refused(refused)) => Ok(refused.into_response()),
+        Err(PushFailure::Api(e)) => Err(e),
+    }
+}
+
 async fn post_params(
     State(st): State<ApiState>,
     Path(id): Path<String>,
+    caller: Option<Extension<guard::Caller>>,
     body: Bytes,
 ) -> Result<Response, ApiError> {
     let target = parse_node_id(&id)?;
     let req: PushRequest = serde_json::from_slice(&body)
         .map_err(|e| ApiError::bad_request(format!("bad request body: {e}")))?;
-    match st.inner.pusher.push(target, &req).await {
-        Ok(answer) => Ok((StatusCode::ACCEPTED, Json(answer)).into_response()),
-        Err(PushFailure::Refused(refused)) => Ok(refused.into_response()),
-        Err(PushFailure::Api(e)) => Err(e),
-    }
+    let origin = crate::store::PushOrigin::by(caller_name(caller));
+    push_answer(st.inner.pusher.push(target, &req, origin).await)
+}
+
+async fn post_rollback(
+    State(st): State<ApiState>,
+    Path(id): Path<String>,
+    caller: Option<Extension<guard::Caller>>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    let target = parse_node_id(&id)?;
+    let req: RollbackRequest = serde_json::from_slice(&body)
+        .map_err(|e| ApiError::bad_request(format!("bad request body: {e}")))?;
+    push_answer(
+        st.inner
+            .pusher
+            .rollback(target, &req, caller_name(caller))
+            .await,
+    )
 }
 
 fn commands(st: &ApiState) -> Result<&CommandHandle, ApiError> {

@@ -1,19 +1,21 @@
 //! The one signed-push path, shared by `POST /api/v1/nodes/{id}/params` and the calibration
 //! service's push step: check the request, allocate the version, refuse by content what the
 //! target node would refuse (`crate::accept`), sign, store the set and its pending push, and
-//! hand it to the runtime. Nothing is signed or stored when any check fails.
+//! hand it to the runtime. Nothing is signed or stored when any check fails. A rollback
+//! ([`Pusher::rollback`]) takes the values of a set signed earlier and goes the same path.
+//! Every push is recorded with who made it ([`PushOrigin`]).
 
 use std::sync::{Arc, Mutex};
 
 use axum::http::StatusCode;
-use borelink_api::{PushAccepted, PushRequest, PARAM_FILE_FORMAT};
+use borelink_api::{PushAccepted, PushRequest, RollbackRequest, PARAM_FILE_FORMAT};
 use borelink_keys::SigningKey;
 use borelink_proto::{NodeId, ParamBody, RejectReason, MAX_SENSORS_PER_NODE};
 use tokio::sync::mpsc;
 
 use super::{blocking_read, ApiError, PushCommand};
 use crate::accept::Refused;
-use crate::store::{unix_ms, StoreError, StoreHandle, StoreReader};
+use crate::store::{unix_ms, PushOrigin, StoreError, StoreHandle, StoreReader};
 
 /// Why a push was not started.
 #[derive(Debug)]
@@ -131,11 +133,64 @@ impl Pusher {
         }
     }
 
-    /// Checks, versions, signs, stores and starts the push of `req` to `target`.
+    /// Re-signs the set this gateway signed as `req.to_version` for (`target`, sensor,
+    /// triad) as the next version and pushes it like [`Pusher::push`] (same checks against
+    /// the node's limits), recorded as made by `by` and a rollback of that version. A version
+    /// it never signed for that very (node, sensor, triad) is a 404.
+    pub async fn rollback(
+        &self,
+        target: NodeId,
+        req: &RollbackRequest,
+        by: String,
+    ) -> Result<PushAccepted, PushFailure> {
+        let triad: borelink_proto::Triad = req.triad.parse().map_err(|_| {
+            ApiError::bad_request(format!(
+                "bad triad {:?}: expected \"accel\" or \"gyro\"",
+                req.triad
+            ))
+        })?;
+        let (sensor, to) = (req.sensor, req.to_version);
+        let stored = blocking_read(&self.reader, move |r| {
+            r.signed_set(target, sensor, triad, to)
+        })
+        .await?;
+        let set = match stored {
+            None => {
+                return Err(ApiError::not_found(format!(
+                    "node {target} sensor {sensor} {triad} has no version {to} signed by this gateway"
+                ))
+                .into())
+            }
+            Some(Err(damaged)) => {
+                return Err(ApiError::internal(format!(
+                    "the stored version {to} of node {target} sensor {sensor} {triad} cannot be read: {damaged}"
+                ))
+                .into())
+            }
+            Some(Ok(set)) => set,
+        };
+        let b = &set.body;
+        let m64 = |m: &[[f32; 3]; 3]| m.map(|row| row.map(f64::from));
+        let push = PushRequest {
+            m_per_c: m64(&b.m_per_c),
+            b_per_c: b.b_per_c.map(f64::from),
+            ref_temp_c: f64::from(b.ref_temp_c),
+            ..PushRequest::new(sensor, triad, m64(&b.m), b.b.map(f64::from))
+        };
+        let origin = PushOrigin {
+            pushed_by: by,
+            rollback_of: Some(to),
+        };
+        self.push(target, &push, origin).await
+    }
+
+    /// Checks, versions, signs, stores and starts the push of `req` to `target`, recorded as
+    /// made by `origin`.
     pub async fn push(
         &self,
         target: NodeId,
         req: &PushRequest,
+        origin: PushOrigin,
     ) -> Result<PushAccepted, PushFailure> {
         if let Some(f) = req.format.as_deref().filter(|f| *f != PARAM_FILE_FORMAT) {
             return Err(ApiError::bad_request(format!(
@@ -211,7 +266,7 @@ impl Pusher {
         let set = borelink_keys::sign(&self.key, body);
         let push_id = self
             .store
-            .new_push(set.clone())
+            .new_push(set.clone(), origin.clone())
             .await
             .map_err(|e| match e {
                 StoreError::VersionExists { .. } => {
@@ -237,6 +292,8 @@ impl Pusher {
             sensor,
             triad = triad_name,
             version,
+            pushed_by = %origin.pushed_by,
+            rollback_of = origin.rollback_of,
             "parameter push started"
         );
         Ok(PushAccepted {
@@ -247,6 +304,8 @@ impl Pusher {
             version,
             key_id: borelink_keys::hex(&borelink_keys::key_id(&self.key.verifying_key())),
             state: "pending".into(),
+            pushed_by: Some(origin.pushed_by),
+            rollback_of: origin.rollback_of,
         })
     }
 }

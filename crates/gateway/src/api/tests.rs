@@ -694,3 +694,174 @@ fn an_api_beyond_loopback_needs_a_token_file_and_bad_token_files_are_named() {
     let ok = token_file("ok", &format!("{TOKEN}\n"));
     assert!(guard::Guard::new(wide, Some(&ok)).unwrap().requires_token());
 }
+
+/// Issue 11: every push records the token's name, and a rollback re-signs an earlier set of
+/// that very (node, sensor, triad) as the next version.
+#[tokio::test]
+async fn pushes_record_the_token_name_and_a_rollback_re_signs_an_earlier_set_as_the_next_version() {
+    let file = token_file("rollback", &format!("alice:{TOKEN}\nbob:{TOKEN}-bob\n"));
+    let bind: std::net::SocketAddr = "127.0.0.1:7700".parse().unwrap();
+    let mut f = fixture_with("rollback", guard::Guard::new(bind, Some(&file)).unwrap()).await;
+    let json = ("content-type", "application/json");
+    let alice = format!("Bearer {TOKEN}");
+    let bob = format!("Bearer {TOKEN}-bob");
+    // v1 by alice (the identity body), v2 by bob (other values).
+    let (code, v, _) = call_with(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        &[json, ("authorization", &alice)],
+        Some(IDENTITY_BODY),
+    )
+    .await;
+    assert_eq!(code, StatusCode::ACCEPTED, "{v}");
+    assert_eq!(
+        (v["version"].as_u64(), v["pushed_by"].as_str()),
+        (Some(1), Some("alice"))
+    );
+    let v1 = f.pushes.try_recv().unwrap().set;
+    let other = IDENTITY_BODY
+        .replace("1.01", "1.02")
+        .replace("0.1,", "0.3,");
+    let (code, v, _) = call_with(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        &[json, ("authorization", &bob)],
+        Some(&other),
+    )
+    .await;
+    assert_eq!(code, StatusCode::ACCEPTED, "{v}");
+    let v2_id = v["push_id"].as_i64().unwrap();
+    let v2 = f.pushes.try_recv().unwrap().set;
+    assert_eq!((v2.body.version, v2.body.m[0][0]), (2, 1.02f32));
+    let (_, p, _) = call_with(
+        &f.router,
+        "GET",
+        &format!("/api/v1/pushes/{v2_id}"),
+        &[],
+        None,
+    )
+    .await;
+    assert_eq!(p["pushed_by"], "bob", "{p}");
+    assert_eq!(p["rollback_of"], Value::Null, "{p}");
+
+    // Without a token: 401, nothing signed.
+    let body = r#"{"sensor":0,"triad":"accel","to_version":1}"#;
+    let url = "/api/v1/nodes/1/params/rollback";
+    let (code, v, www) = call_with(&f.router, "POST", url, &[json], Some(body)).await;
+    assert_eq!(code, StatusCode::UNAUTHORIZED, "{v}");
+    assert_eq!(www.as_deref(), Some("Bearer"));
+    assert!(f.pushes.try_recv().is_err());
+
+    // Rollback to v1 by bob: v3 with v1's values, a new signature that verifies.
+    let (code, v, _) = call_with(
+        &f.router,
+        "POST",
+        url,
+        &[json, ("authorization", &bob)],
+        Some(body),
+    )
+    .await;
+    assert_eq!(code, StatusCode::ACCEPTED, "{v}");
+    assert_eq!(v["version"], 3, "{v}");
+    assert_eq!(
+        (v["pushed_by"].as_str(), v["rollback_of"].as_u64()),
+        (Some("bob"), Some(1))
+    );
+    let id = v["push_id"].as_i64().unwrap();
+    let cmd = f
+        .pushes
+        .try_recv()
+        .expect("the rollback is handed to the runtime");
+    assert_eq!(cmd.push_id, id);
+    let v3 = cmd.set;
+    assert_eq!(v3.body.version, 3);
+    assert_eq!((v3.body.m, v3.body.b), (v1.body.m, v1.body.b));
+    assert_eq!(
+        (v3.body.m_per_c, v3.body.b_per_c),
+        (v1.body.m_per_c, v1.body.b_per_c)
+    );
+    assert_eq!(v3.body.ref_temp_c, v1.body.ref_temp_c);
+    assert_ne!(
+        v3.signature, v1.signature,
+        "re-signed, not the old signature"
+    );
+    borelink_keys::verify(&f.key.verifying_key(), &v3).expect("the new signature verifies");
+    let (_, p, _) = call_with(&f.router, "GET", &format!("/api/v1/pushes/{id}"), &[], None).await;
+    assert_eq!(
+        (p["version"].as_u64(), p["state"].as_str()),
+        (Some(3), Some("pending"))
+    );
+    assert_eq!(
+        (p["pushed_by"].as_str(), p["rollback_of"].as_u64()),
+        (Some("bob"), Some(1)),
+        "{p}"
+    );
+
+    // Unknown version, a version of the other triad, of another node, of another sensor: 404
+    // in the JSON error shape, nothing signed.
+    let gyro = IDENTITY_BODY.replace("accel", "gyro");
+    let (code, _, _) = call_with(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        &[json, ("authorization", &alice)],
+        Some(&gyro),
+    )
+    .await;
+    assert_eq!(code, StatusCode::ACCEPTED);
+    let _ = f.pushes.try_recv().unwrap();
+    for (node, body) in [
+        (1, r#"{"sensor":0,"triad":"accel","to_version":9}"#),
+        (1, r#"{"sensor":0,"triad":"gyro","to_version":2}"#),
+        (2, r#"{"sensor":0,"triad":"accel","to_version":1}"#),
+        (1, r#"{"sensor":1,"triad":"accel","to_version":1}"#),
+    ] {
+        let url = format!("/api/v1/nodes/{node}/params/rollback");
+        let (code, v, _) = call_with(
+            &f.router,
+            "POST",
+            &url,
+            &[json, ("authorization", &alice)],
+            Some(body),
+        )
+        .await;
+        assert_eq!(code, StatusCode::NOT_FOUND, "{body}: {v}");
+        assert!(v["error"].as_str().unwrap().contains("no version"), "{v}");
+        assert!(f.pushes.try_recv().is_err(), "{body}");
+    }
+    // A bad body is a 400, a bad triad too.
+    for body in [
+        r#"{"sensor":0,"triad":"accel"}"#,
+        r#"{"sensor":0,"triad":"mag","to_version":1}"#,
+        r#"{"sensor":0,"triad":"accel","to_version":1,"m":[]}"#,
+    ] {
+        let (code, v, _) = call_with(
+            &f.router,
+            "POST",
+            "/api/v1/nodes/1/params/rollback",
+            &[json, ("authorization", &alice)],
+            Some(body),
+        )
+        .await;
+        assert_eq!(code, StatusCode::BAD_REQUEST, "{body}: {v}");
+    }
+}
+
+#[tokio::test]
+async fn without_tokens_a_push_is_recorded_as_anonymous() {
+    let mut f = fixture("anonymous").await;
+    let (code, body, _) = call(
+        &f.router,
+        "POST",
+        "/api/v1/nodes/1/params",
+        Some(IDENTITY_BODY),
+    )
+    .await;
+    assert_eq!(code, StatusCode::ACCEPTED, "{body}");
+    let id = json_of(&body)["push_id"].as_i64().unwrap();
+    let _ = f.pushes.try_recv().unwrap();
+    let (_, body, _) = call(&f.router, "GET", &format!("/api/v1/pushes/{id}"), None).await;
+    assert_eq!(json_of(&body)["pushed_by"], borelink_api::ANONYMOUS);
+}

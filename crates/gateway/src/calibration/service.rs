@@ -520,7 +520,11 @@ impl Service {
                     let (pusher, tx, node) =
                         (self.pusher.clone(), self.done_tx.clone(), s.new.node);
                     tokio::spawn(async move {
-                        let result = pusher.push(node, &req).await;
+                        let origin = crate::store::PushOrigin::by(format!(
+                            "{}{id}",
+                            borelink_api::CALIBRATION_PUSHER_PREFIX
+                        ));
+                        let result = pusher.push(node, &req, origin).await;
                         let _ = tx.send(Completion::PushStarted { id, result });
                     });
                 }

@@ -175,6 +175,26 @@ impl PushRecordState {
     }
 }
 
+/// Who made a push and why, recorded with it in `pushes` (`pushed_by`, `rollback_of`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct PushOrigin {
+    /// The bearer token's name, `anonymous` without tokens, `calibration:<session id>` for
+    /// the calibration service.
+    pub pushed_by: String,
+    /// The earlier version a rollback re-signed.
+    pub rollback_of: Option<u64>,
+}
+
+impl PushOrigin {
+    /// An ordinary push by `who`.
+    pub fn by(who: impl Into<String>) -> PushOrigin {
+        PushOrigin {
+            pushed_by: who.into(),
+            rollback_of: None,
+        }
+    }
+}
+
 /// Unix time in milliseconds (the gateway's wall clock).
 pub fn unix_ms() -> i64 {
     std::time::SystemTime::now()
@@ -342,12 +362,13 @@ impl StoreHandle {
         rx.await.map_err(|_| StoreError::Closed)?
     }
 
-    /// Records a signed parameter set and a pending push of it (committed before this
-    /// returns); the push id.
-    pub async fn new_push(&self, set: ParamSet) -> Result<i64, StoreError> {
+    /// Records a signed parameter set and a pending push of it made by `origin` (committed
+    /// before this returns); the push id.
+    pub async fn new_push(&self, set: ParamSet, origin: PushOrigin) -> Result<i64, StoreError> {
         let (tx, rx) = oneshot::channel();
         self.send(StoreMsg::NewPush {
             set,
+            origin,
             at_ms: unix_ms(),
             reply: tx,
         })

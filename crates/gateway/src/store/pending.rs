@@ -4,6 +4,7 @@
 //! set the node would have received before the restart.
 
 use borelink_proto::{ParamBody, ParamSet, Signature, Triad};
+use rusqlite::OptionalExtension;
 use serde::Deserialize;
 
 use super::{StoreError, StoreReader};
@@ -92,6 +93,42 @@ fn rebuild(s: &StoredSet) -> Result<ParamSet, String> {
 }
 
 impl StoreReader {
+    /// The set this gateway signed as `version` for (`target`, `sensor`, `triad`), rebuilt
+    /// and checked against its digest (`Err`: a damaged row, why); `None` if it signed none.
+    pub fn signed_set(
+        &self,
+        target: u16,
+        sensor: u8,
+        triad: Triad,
+        version: u64,
+    ) -> Result<Option<Result<ParamSet, String>>, StoreError> {
+        let Ok(version) = i64::try_from(version) else {
+            return Ok(None);
+        };
+        let mut stmt = self.conn.prepare_cached(
+            "SELECT target, sensor, triad, version, params_json, key_id, signature, digest \
+             FROM param_sets WHERE target = ?1 AND sensor = ?2 AND triad = ?3 AND version = ?4",
+        )?;
+        let set = stmt
+            .query_row(
+                rusqlite::params![target, sensor, triad.as_str(), version],
+                |r| {
+                    Ok(StoredSet {
+                        target: r.get(0)?,
+                        sensor: r.get(1)?,
+                        triad: r.get(2)?,
+                        version: r.get(3)?,
+                        params_json: r.get(4)?,
+                        key_id: r.get(5)?,
+                        signature: r.get(6)?,
+                        digest: r.get(7)?,
+                    })
+                },
+            )
+            .optional()?;
+        Ok(set.map(|s| rebuild(&s)))
+    }
+
     /// Every push still `pending`, oldest first, with its signed set rebuilt.
     pub fn pending_pushes_with_sets(&self) -> Result<Vec<PendingPush>, StoreError> {
         let mut stmt = self.conn.prepare_cached(

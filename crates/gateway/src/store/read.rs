@@ -190,8 +190,8 @@ impl StoreReader {
         let row = self
             .conn
             .prepare_cached(
-                "SELECT id, target, sensor, triad, version, state, reason, attempts, created_ms, updated_ms, finished_ms \
-                 FROM pushes WHERE id = ?1",
+                "SELECT id, target, sensor, triad, version, state, reason, attempts, created_ms, updated_ms, finished_ms, \
+                 pushed_by, rollback_of FROM pushes WHERE id = ?1",
             )?
             .query_row([id], |r| {
                 Ok(PushRow {
@@ -206,6 +206,8 @@ impl StoreReader {
                     created_ms: r.get(8)?,
                     updated_ms: r.get(9)?,
                     finished_ms: r.get(10)?,
+                    pushed_by: r.get(11)?,
+                    rollback_of: r.get::<_, Option<u64>>(12)?,
                 })
             })
             .optional()?;

@@ -8,7 +8,9 @@
 //! - `status_snapshots`: every status report as received.
 //! - `losses`: samples declared lost for good, by reason (the gaps).
 //! - `param_sets`: every parameter set the gateway signed, with its signature.
-//! - `pushes`: one row per push of a parameter set and where it stands.
+//! - `pushes`: one row per push of a parameter set and where it stands, who made it
+//!   (`pushed_by`) and, for a rollback, the earlier version it re-signed (`rollback_of`);
+//!   both columns are schema version 2, added to an older database by [`migrate`].
 //! - `param_acks`: every acknowledgement a node sent.
 //! - `active_params` / `param_activations`: the version active per (node, sensor, triad) now,
 //!   and the history of which version became active when.
@@ -26,8 +28,9 @@
 
 use rusqlite::Connection;
 
-/// Schema version stored in `PRAGMA user_version`.
-pub const SCHEMA_VERSION: i64 = 1;
+/// Schema version stored in `PRAGMA user_version`. 2: `pushes.pushed_by`,
+/// `pushes.rollback_of` (issue 11).
+pub const SCHEMA_VERSION: i64 = 2;
 
 const SCHEMA: &str = r#"
 CREATE TABLE IF NOT EXISTS samples (
@@ -123,7 +126,9 @@ CREATE TABLE IF NOT EXISTS pushes (
     attempts INTEGER NOT NULL DEFAULT 0,
     created_ms INTEGER NOT NULL,
     updated_ms INTEGER NOT NULL,
-    finished_ms INTEGER
+    finished_ms INTEGER,
+    pushed_by TEXT,
+    rollback_of INTEGER
 );
 CREATE TABLE IF NOT EXISTS param_acks (
     id INTEGER PRIMARY KEY,
@@ -243,14 +248,51 @@ pub fn configure_reader(conn: &Connection) -> rusqlite::Result<()> {
     conn.busy_timeout(std::time::Duration::from_secs(5))
 }
 
-/// Creates the tables if missing. Returns the schema version found (0 for a new database).
+/// Columns added after schema version 1, per table: (table, column, SQL type). A database of
+/// an older version gains them (`ALTER TABLE ... ADD COLUMN`, `NULL` in existing rows).
+const ADDED_COLUMNS: &[(&str, &str, &str)] = &[
+    ("pushes", "pushed_by", "TEXT"),
+    ("pushes", "rollback_of", "INTEGER"),
+];
+
+/// Creates the tables if missing and brings an older database to [`SCHEMA_VERSION`] (in one
+/// transaction). Returns the schema version found (0 for a new database); a newer one is
+/// left untouched (the caller refuses it).
 pub fn migrate(conn: &Connection) -> rusqlite::Result<i64> {
     let found: i64 = conn.query_row("PRAGMA user_version", [], |r| r.get(0))?;
-    conn.execute_batch(SCHEMA)?;
-    if found != SCHEMA_VERSION {
-        conn.execute_batch(&format!("PRAGMA user_version = {SCHEMA_VERSION}"))?;
+    if found > SCHEMA_VERSION {
+        return Ok(found);
+    }
+    conn.execute_batch("BEGIN IMMEDIATE")?;
+    let r = (|| {
+        conn.execute_batch(SCHEMA)?;
+        for (table, column, ty) in ADDED_COLUMNS {
+            if !has_column(conn, table, column)? {
+                conn.execute_batch(&format!("ALTER TABLE {table} ADD COLUMN {column} {ty}"))?;
+            }
+        }
+        if found != SCHEMA_VERSION {
+            conn.execute_batch(&format!("PRAGMA user_version = {SCHEMA_VERSION}"))?;
+        }
+        Ok(())
+    })();
+    match r {
+        Ok(()) => conn.execute_batch("COMMIT")?,
+        Err(e) => {
+            let _ = conn.execute_batch("ROLLBACK");
+            return Err(e);
+        }
     }
     Ok(found)
+}
+
+/// Whether `table` has `column`.
+fn has_column(conn: &Connection, table: &str, column: &str) -> rusqlite::Result<bool> {
+    let mut stmt = conn.prepare(&format!("PRAGMA table_info({table})"))?;
+    let names = stmt
+        .query_map([], |r| r.get::<_, String>(1))?
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(names.iter().any(|n| n == column))
 }
 
 /// Increments and returns the gateway's boot epoch (1 on a new database).

@@ -472,7 +472,9 @@ fn pushes_acks_and_parameter_history() {
     let rt = tokio::runtime::Builder::new_current_thread()
         .build()
         .unwrap();
-    let id = rt.block_on(h.new_push(param_set(1, 1))).unwrap();
+    let id = rt
+        .block_on(h.new_push(param_set(1, 1), PushOrigin::by("test")))
+        .unwrap();
     let r = store.reader().unwrap();
     // The push is committed before new_push returns.
     let p = r.push(id).unwrap().unwrap();
@@ -481,7 +483,7 @@ fn pushes_acks_and_parameter_history() {
     assert_eq!(r.max_param_version(1, 0, "gyro").unwrap(), 0);
     // The same version again is refused.
     assert!(matches!(
-        rt.block_on(h.new_push(param_set(1, 1))),
+        rt.block_on(h.new_push(param_set(1, 1), PushOrigin::by("test"))),
         Err(StoreError::VersionExists { version: 1 })
     ));
 
@@ -517,7 +519,9 @@ fn pushes_acks_and_parameter_history() {
     })
     .unwrap();
     // Version 2 is pushed and rejected.
-    let id2 = rt.block_on(h.new_push(param_set(1, 2))).unwrap();
+    let id2 = rt
+        .block_on(h.new_push(param_set(1, 2), PushOrigin::by("test")))
+        .unwrap();
     let rej = PushRecordState::Rejected(RejectReason::IllConditioned);
     h.blocking_send(StoreMsg::PushUpdate {
         push_id: id2,
@@ -569,7 +573,9 @@ fn versions_up_to_the_bound_round_trip_and_above_it_are_refused() {
         .build()
         .unwrap();
     let big = MAX_VERSION - 1;
-    let id = rt.block_on(h.new_push(param_set(1, big))).unwrap();
+    let id = rt
+        .block_on(h.new_push(param_set(1, big), PushOrigin::by("test")))
+        .unwrap();
     let ack = |version| ParamAck {
         node: 1,
         sensor: 0,
@@ -593,7 +599,7 @@ fn versions_up_to_the_bound_round_trip_and_above_it_are_refused() {
     let r = store.reader().unwrap();
     assert_eq!(r.push(id).unwrap().unwrap().version, big);
     assert_eq!(r.max_param_version(1, 0, "accel").unwrap(), big);
-    match rt.block_on(h.new_push(param_set(1, MAX_VERSION + 1))) {
+    match rt.block_on(h.new_push(param_set(1, MAX_VERSION + 1), PushOrigin::by("test"))) {
         Err(StoreError::OutOfRange { what, value }) => {
             assert_eq!((what, value), ("parameter set version", MAX_VERSION + 1))
         }
@@ -641,8 +647,12 @@ fn restart_bumps_boot_epoch_and_keeps_pending_pushes_resumable() {
         let store = Store::open(&path, WriterConfig::default()).unwrap();
         assert_eq!(store.boot_epoch(), 1);
         let h = store.handle();
-        let id = rt.block_on(h.new_push(set.clone())).unwrap();
-        let done = rt.block_on(h.new_push(param_set(5, 1))).unwrap();
+        let id = rt
+            .block_on(h.new_push(set.clone(), PushOrigin::by("test")))
+            .unwrap();
+        let done = rt
+            .block_on(h.new_push(param_set(5, 1), PushOrigin::by("test")))
+            .unwrap();
         h.blocking_send(StoreMsg::PushUpdate {
             push_id: id,
             state: PushRecordState::Pending,
@@ -706,7 +716,11 @@ fn a_damaged_stored_set_is_reported_not_resent() {
         .unwrap();
     let store = Store::open(&path, WriterConfig::default()).unwrap();
     let id = rt
-        .block_on(store.handle().new_push(param_set(4, 1)))
+        .block_on(
+            store
+                .handle()
+                .new_push(param_set(4, 1), PushOrigin::by("test")),
+        )
         .unwrap();
     store.close().unwrap();
     let conn = Connection::open(&path).unwrap();
@@ -829,4 +843,77 @@ fn the_latest_reported_limit_is_kept_per_node() {
     assert_eq!(limit(3), default);
     assert_eq!(limit(4), default);
     assert_eq!(limit(9), default, "never heard");
+}
+
+/// Schema version 2 (issue 11): a database of version 1, whose `pushes` has no `pushed_by`
+/// nor `rollback_of`, gains both at open; its old pushes read as `null`, new ones record who.
+#[test]
+fn a_version_1_database_gains_pushed_by_and_rollback_of() {
+    let path = temp_db("schema-v1");
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .build()
+        .unwrap();
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let old = rt
+        .block_on(
+            store
+                .handle()
+                .new_push(param_set(1, 1), PushOrigin::by("x")),
+        )
+        .unwrap();
+    store.close().unwrap();
+    // Make it what a version-1 gateway left.
+    let conn = Connection::open(&path).unwrap();
+    conn.execute_batch(
+        "ALTER TABLE pushes DROP COLUMN pushed_by; ALTER TABLE pushes DROP COLUMN rollback_of; \
+         PRAGMA user_version = 1;",
+    )
+    .unwrap();
+    drop(conn);
+    let store = Store::open(&path, WriterConfig::default()).unwrap();
+    let version: i64 = Connection::open(&path)
+        .unwrap()
+        .query_row("PRAGMA user_version", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(version, schema::SCHEMA_VERSION);
+    let origin = PushOrigin {
+        pushed_by: "alice".into(),
+        rollback_of: Some(1),
+    };
+    let new = rt
+        .block_on(store.handle().new_push(param_set(1, 2), origin))
+        .unwrap();
+    let r = store.reader().unwrap();
+    let p = r.push(old).unwrap().unwrap();
+    assert_eq!((p.pushed_by, p.rollback_of), (None, None));
+    let p = r.push(new).unwrap().unwrap();
+    assert_eq!(
+        (p.pushed_by.as_deref(), p.rollback_of),
+        (Some("alice"), Some(1))
+    );
+    // The stored set of version 1 is still read back for a rollback; no version 3 exists.
+    let set = r
+        .signed_set(1, 0, Triad::Accel, 1)
+        .unwrap()
+        .unwrap()
+        .unwrap();
+    assert_eq!(set, param_set(1, 1));
+    assert!(r.signed_set(1, 0, Triad::Accel, 3).unwrap().is_none());
+    assert!(r.signed_set(1, 0, Triad::Gyro, 1).unwrap().is_none());
+    drop(r);
+    store.close().unwrap();
+    // A newer database than this gateway's is refused and left as it is.
+    Connection::open(&path)
+        .unwrap()
+        .execute_batch("PRAGMA user_version = 99")
+        .unwrap();
+    assert!(matches!(
+        Store::open(&path, WriterConfig::default()),
+        Err(StoreError::SchemaTooNew { found: 99, .. })
+    ));
+    let version: i64 = Connection::open(&path)
+        .unwrap()
+        .query_row("PRAGMA user_version", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(version, 99, "not overwritten by the refused open");
 }

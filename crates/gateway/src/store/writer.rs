@@ -50,6 +50,7 @@ pub enum StoreMsg {
     /// Record a signed parameter set and a pending push of it; replies with the push id.
     NewPush {
         set: ParamSet,
+        origin: super::PushOrigin,
         at_ms: i64,
         reply: oneshot::Sender<Result<i64, StoreError>>,
     },
@@ -269,8 +270,13 @@ impl Writer {
                     self.rollback();
                 }
             }
-            StoreMsg::NewPush { set, at_ms, reply } => {
-                self.committed(reply, |w| w.insert_push(&set, at_ms))?;
+            StoreMsg::NewPush {
+                set,
+                origin,
+                at_ms,
+                reply,
+            } => {
+                self.committed(reply, |w| w.insert_push(&set, &origin, at_ms))?;
             }
             StoreMsg::NewCalibration {
                 session,

@@ -6,11 +6,16 @@ use borelink_proto::{ParamAck, ParamOutcome, ParamSet};
 use rusqlite::{params, OptionalExtension};
 
 use super::Writer;
-use crate::store::{sql_int, PushRecordState, StoreError};
+use crate::store::{sql_int, PushOrigin, PushRecordState, StoreError};
 use borelink_net::PushState;
 
 impl Writer {
-    pub(super) fn insert_push(&mut self, set: &ParamSet, at_ms: i64) -> Result<i64, StoreError> {
+    pub(super) fn insert_push(
+        &mut self,
+        set: &ParamSet,
+        origin: &PushOrigin,
+        at_ms: i64,
+    ) -> Result<i64, StoreError> {
         let b = &set.body;
         let triad = b.triad.as_str();
         let params_json = serde_json::json!({
@@ -22,6 +27,10 @@ impl Writer {
         sig.extend_from_slice(&set.signature.1);
         let digest = borelink_keys::digest(b);
         let version = sql_int("parameter set version", b.version)?;
+        let rollback_of = origin
+            .rollback_of
+            .map(|v| sql_int("rolled back version", v))
+            .transpose()?;
         let existing: Option<i64> = self
             .conn
             .prepare_cached("SELECT id FROM param_sets WHERE target = ?1 AND sensor = ?2 AND triad = ?3 AND version = ?4")?
@@ -49,10 +58,19 @@ impl Writer {
         let set_id = self.conn.last_insert_rowid();
         self.conn
             .prepare_cached(
-                "INSERT INTO pushes (param_set_id, target, sensor, triad, version, state, attempts, created_ms, updated_ms) \
-                 VALUES (?1, ?2, ?3, ?4, ?5, 'pending', 0, ?6, ?6)",
+                "INSERT INTO pushes (param_set_id, target, sensor, triad, version, state, attempts, created_ms, updated_ms, pushed_by, rollback_of) \
+                 VALUES (?1, ?2, ?3, ?4, ?5, 'pending', 0, ?6, ?6, ?7, ?8)",
             )?
-            .execute(params![set_id, b.target, b.sensor, triad, version, at_ms])?;
+            .execute(params![
+                set_id,
+                b.target,
+                b.sensor,
+                triad,
+                version,
+                at_ms,
+                origin.pushed_by,
+                rollback_of
+            ])?;
         Ok(self.conn.last_insert_rowid())
     }
 
