@@ -29,6 +29,9 @@ pub enum DropReason {
     Duplicate,
     /// Too large to encode as one frame.
     Oversize,
+    /// A `ParamAck` naming a pending push whose digest is not the signed set's: refused,
+    /// the push stays pending.
+    AckMismatch,
 }
 
 /// Samples declared lost for good: `count` samples from `first_seq` of one sensor stream
@@ -125,13 +128,14 @@ impl LossReason {
 
 impl DropReason {
     /// Every reason, in declaration order.
-    pub const ALL: [DropReason; 6] = [
+    pub const ALL: [DropReason; 7] = [
         DropReason::QueueFull,
         DropReason::NoRoute,
         DropReason::RetriesExhausted,
         DropReason::Corrupt,
         DropReason::Duplicate,
         DropReason::Oversize,
+        DropReason::AckMismatch,
     ];
 
     /// The reason's stable snake_case name (`"queue_full"`).
@@ -143,6 +147,7 @@ impl DropReason {
             DropReason::Corrupt => "corrupt",
             DropReason::Duplicate => "duplicate",
             DropReason::Oversize => "oversize",
+            DropReason::AckMismatch => "ack_mismatch",
         }
     }
 }

@@ -165,15 +165,25 @@ impl Gateway {
                     self.drop_counted(DropReason::Duplicate);
                 }
             }
-            Message::ParamAck(a) => {
-                if let Some((id, state)) = self.pushes.on_ack(&a) {
+            Message::ParamAck(a) => match self.pushes.on_ack(&a) {
+                Ok(Some((id, state))) => {
                     tracing::info!(push = id.0, node = a.node, outcome = ?a.outcome, "push acknowledged");
                     self.stats.pushes_acknowledged += 1;
                     self.push_event(GatewayEvent::PushUpdate { id, state });
                 }
-            }
+                Ok(None) => {}
+                Err(id) => {
+                    tracing::warn!(
+                        push = id.0,
+                        node = a.node,
+                        version = a.version,
+                        "parameter ack refused: its digest is not the signed set's"
+                    );
+                    self.drop_counted(DropReason::AckMismatch);
+                }
+            },
             Message::CommandAck(a) => {
-                if let Some((id, state)) = self.commands.on_ack(&a) {
+                if let Ok(Some((id, state))) = self.commands.on_ack(&a) {
                     tracing::info!(
                         command = id.0,
                         node = a.node,

@@ -19,8 +19,14 @@ pub trait Downlink: Clone + core::fmt::Debug {
     fn id(n: u64) -> Self::Id;
     fn target(&self) -> NodeId;
     fn message(&self) -> Message;
-    /// Does `ack` answer this delivery?
+    /// Does `ack` answer this delivery (names the same target and item)?
     fn answered_by(&self, ack: &Self::Ack) -> bool;
+    /// Does `ack`, which answers this delivery, also say it is about exactly this item
+    /// (a parameter ack's digest is that of the signed body)? An answer that does not is
+    /// refused: the delivery stays pending.
+    fn confirmed_by(&self, _ack: &Self::Ack) -> bool {
+        true
+    }
 }
 
 impl Downlink for ParamSet {
@@ -40,6 +46,9 @@ impl Downlink for ParamSet {
             && self.body.sensor == ack.sensor
             && self.body.triad == ack.triad
             && self.body.version == ack.version
+    }
+    fn confirmed_by(&self, ack: &ParamAck) -> bool {
+        borelink_params::digest(&self.body) == ack.digest
     }
 }
 
@@ -172,15 +181,28 @@ impl<T: Downlink> Pushes<T> {
         }
     }
 
-    /// An answer arrived: the matching pending delivery (newest first) is acknowledged.
-    pub fn on_ack(&mut self, ack: &T::Ack) -> Option<(T::Id, DownlinkState<T::Ack>)> {
-        let (id, p) = self
+    /// An answer arrived: the matching pending delivery (newest first) is acknowledged,
+    /// `Ok(None)` if none matches. `Err(id)`: the answer names pending delivery `id` but
+    /// contradicts it ([`Downlink::confirmed_by`]: a parameter ack whose digest is not the
+    /// signed body's); it is refused and `id` stays pending.
+    #[allow(clippy::type_complexity)]
+    pub fn on_ack(
+        &mut self,
+        ack: &T::Ack,
+    ) -> Result<Option<(T::Id, DownlinkState<T::Ack>)>, T::Id> {
+        let Some((id, p)) = self
             .pushes
             .iter_mut()
             .rev()
-            .find(|(_, p)| p.state.is_pending() && p.item.answered_by(ack))?;
+            .find(|(_, p)| p.state.is_pending() && p.item.answered_by(ack))
+        else {
+            return Ok(None);
+        };
+        if !p.item.confirmed_by(ack) {
+            return Err(*id);
+        }
         p.state = DownlinkState::Acknowledged(ack.clone());
-        Some((*id, p.state.clone()))
+        Ok(Some((*id, p.state.clone())))
     }
 
     /// Deadlines passed: those deliveries fail.
@@ -237,7 +259,7 @@ mod tests {
             sensor: 0,
             triad: Triad::Gyro,
             version,
-            digest: [0; 16],
+            digest: borelink_params::digest(&set(node, version).body),
             outcome: ParamOutcome::Applied,
         }
     }
@@ -258,15 +280,33 @@ mod tests {
         p.sent(a, t);
         assert_eq!(p.get(a).unwrap().next_attempt, t + s * 20);
         // Wrong version does not match; the right one does.
-        assert!(p.on_ack(&ack(4, 2)).is_none());
-        let (id, st) = p.on_ack(&ack(4, 1)).unwrap();
+        assert_eq!(p.on_ack(&ack(4, 2)), Ok(None));
+        let (id, st) = p.on_ack(&ack(4, 1)).unwrap().unwrap();
         assert_eq!(id, a);
         assert!(matches!(st, PushState::Acknowledged(_)));
-        assert!(p.on_ack(&ack(4, 1)).is_none(), "duplicate ack ignored");
+        assert_eq!(p.on_ack(&ack(4, 1)), Ok(None), "duplicate ack ignored");
         // b fails at its deadline with its attempt count.
         let failed = p.expire(Instant::ZERO + s * 100);
         assert_eq!(failed, vec![(b, PushState::Failed { attempts: 1 })]);
         assert_eq!(p.next_timeout(), None);
+    }
+
+    /// Attack (a) of issue 11: an ack naming the pushed (node, sensor, triad, version) but
+    /// carrying another body's digest (the node applied something else, or the ack is
+    /// forged) is refused and the push stays pending; the right digest then acknowledges.
+    #[test]
+    fn a_param_ack_whose_digest_is_not_the_signed_sets_is_refused() {
+        let s = Duration::from_secs(1);
+        let mut p = Pushes::<ParamSet>::new(8, s);
+        let a = p.start(Instant::ZERO, set(4, 1), s * 100).unwrap();
+        p.sent(a, Instant::ZERO);
+        let mut forged = ack(4, 1);
+        forged.digest[0] ^= 1;
+        assert_eq!(p.on_ack(&forged), Err(a));
+        assert_eq!(p.state(a), Some(PushState::Pending { attempts: 1 }));
+        assert_eq!(forged.outcome, ParamOutcome::Applied);
+        let (id, st) = p.on_ack(&ack(4, 1)).unwrap().unwrap();
+        assert_eq!((id, st.as_str()), (a, "applied"));
     }
 
     #[test]
@@ -276,7 +316,7 @@ mod tests {
         let a = p.start(Instant::ZERO, set(4, 1), s * 100).unwrap();
         let _b = p.start(Instant::ZERO, set(5, 1), s * 100).unwrap();
         assert!(p.start(Instant::ZERO, set(6, 1), s * 100).is_err());
-        p.on_ack(&ack(4, 1)).unwrap();
+        p.on_ack(&ack(4, 1)).unwrap().unwrap();
         let c = p.start(Instant::ZERO, set(6, 1), s * 100).unwrap();
         assert!(p.state(a).is_none() && p.state(c).is_some());
     }
@@ -311,9 +351,9 @@ mod tests {
             seq,
             outcome: CommandOutcome::Applied,
         };
-        assert!(p.on_ack(&ack(3, 6)).is_none());
-        assert!(p.on_ack(&ack(4, 7)).is_none());
-        let (id, st) = p.on_ack(&ack(3, 7)).unwrap();
+        assert_eq!(p.on_ack(&ack(3, 6)), Ok(None));
+        assert_eq!(p.on_ack(&ack(4, 7)), Ok(None));
+        let (id, st) = p.on_ack(&ack(3, 7)).unwrap().unwrap();
         assert_eq!(id, a);
         assert_eq!(st.as_str(), "applied");
         let b = p.start(Instant::ZERO, cmd(3, 8), s * 10).unwrap();

@@ -12,6 +12,7 @@ pub struct DropCounts {
     pub corrupt: u64,
     pub duplicate: u64,
     pub oversize: u64,
+    pub ack_mismatch: u64,
 }
 
 impl DropCounts {
@@ -23,6 +24,7 @@ impl DropCounts {
             DropReason::Corrupt => &mut self.corrupt,
             DropReason::Duplicate => &mut self.duplicate,
             DropReason::Oversize => &mut self.oversize,
+            DropReason::AckMismatch => &mut self.ack_mismatch,
         };
         *c += 1;
     }
@@ -34,6 +36,7 @@ impl DropCounts {
             + self.corrupt
             + self.duplicate
             + self.oversize
+            + self.ack_mismatch
     }
 }
 

@@ -193,3 +193,66 @@ fn a_batch_stating_what_its_origin_still_holds_closes_older_gaps() {
     let s = g.stream(5, 0).unwrap();
     assert_eq!((s.next_expected, s.buffered, s.lost), (25, 20, 15));
 }
+
+/// Attack (a) of issue 11: a `ParamAck` for a pending push, claiming `Applied`, with a digest
+/// that is not the signed set's (forged, or the node applied another body) is refused and
+/// counted `ack_mismatch`; the push stays pending; the genuine ack then acknowledges it.
+#[test]
+fn a_param_ack_with_another_digest_is_refused_and_the_push_stays_pending() {
+    use borelink_net::{DropReason, PushState};
+    use borelink_proto::{ParamAck, ParamOutcome};
+    let mut g = Gateway::new(GatewayConfig::default(), Instant::ZERO);
+    let t = Instant(1_000);
+    // Node 5 is heard (a route exists), then a set is pushed to it.
+    g.handle_frame(t, &up(5, 10, batch(5, 1, 0, 1)));
+    let set = harness::param_set(5, 3);
+    let id = g.push_params(t, set.clone());
+    assert!(drain(&mut g, t)
+        .iter()
+        .any(|f| matches!(&f.message, Message::Params(p) if *p == set)));
+    let ack = |digest| {
+        encode_frame(&Frame {
+            version: PROTOCOL_VERSION,
+            sender: 5,
+            receiver: Some(0),
+            link_seq: 11,
+            message: Message::ParamAck(ParamAck {
+                node: 5,
+                sensor: set.body.sensor,
+                triad: set.body.triad,
+                version: set.body.version,
+                digest,
+                outcome: ParamOutcome::Applied,
+            }),
+        })
+        .unwrap()
+    };
+    while g.poll_event().is_some() {}
+    let genuine = borelink_params::digest(&set.body);
+    let mut other = genuine;
+    other[15] ^= 0x80;
+    g.handle_frame(Instant(2_000), &ack(other));
+    assert_eq!(g.push_state(id), Some(PushState::Pending { attempts: 1 }));
+    assert_eq!(g.stats().dropped.ack_mismatch, 1);
+    let evs: Vec<_> = std::iter::from_fn(|| g.poll_event()).collect();
+    assert!(evs.contains(&GatewayEvent::FrameDropped {
+        reason: DropReason::AckMismatch
+    }));
+    assert!(!evs.iter().any(|e| matches!(
+        e,
+        GatewayEvent::PushUpdate {
+            state: PushState::Acknowledged(_),
+            ..
+        }
+    )));
+    // Another link seq (the first was a new frame on the link, not a duplicate).
+    let mut bytes = decode_datagram(&ack(genuine)).unwrap();
+    bytes.link_seq = 12;
+    g.handle_frame(Instant(3_000), &encode_frame(&bytes).unwrap());
+    assert_eq!(
+        g.push_state(id).map(|s| s.as_str()),
+        Some("applied"),
+        "{:?}",
+        g.push_state(id)
+    );
+}

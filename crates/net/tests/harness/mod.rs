@@ -262,7 +262,7 @@ impl World {
                             sensor: set.body.sensor,
                             triad: set.body.triad,
                             version: set.body.version,
-                            digest: [0; 16],
+                            digest: borelink_params::digest(&set.body),
                             outcome: ParamOutcome::Applied,
                         },
                     );
