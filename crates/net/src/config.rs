@@ -1,7 +1,26 @@
 //! Tunables of the protocol machines. Every bound has a name and a default.
 
 use crate::Duration;
+use borelink_auth::{MasterKey, NodeKeys};
 use borelink_proto::NodeId;
+
+/// A node's frame authentication (`[auth] key`): its keys and, during a key changeover,
+/// the other generation's keys, also accepted (docs/security.md, "Rotation").
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct NodeAuth {
+    /// The keys it sends with (and accepts).
+    pub keys: NodeKeys,
+    /// Keys of the other generation, accepted too during a changeover.
+    pub also_accept: Option<NodeKeys>,
+}
+
+/// The gateway's frame authentication (`[auth] master_key`): the master key every key
+/// derives from and, during a changeover, the other generation's master, also accepted.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GatewayAuth {
+    pub master: MasterKey,
+    pub also_accept: Option<MasterKey>,
+}
 
 /// A large realistic frame (bytes): the DRR quantum and the link timers are sized for it. A
 /// full batch of `MAX_SAMPLES_PER_BATCH` still samples (about 2.3 B each) plus its header fits;
@@ -52,6 +71,9 @@ pub struct NodeConfig {
     /// The uplink queue also never holds more than this much air time at the link bit
     /// rate (keeps relay queueing delay well below the end-to-end resend timer).
     pub max_queue_delay: Duration,
+    /// Frame authentication; `None`: off (frames carry a CRC-32C, byte for byte the
+    /// unauthenticated protocol).
+    pub auth: Option<NodeAuth>,
 }
 
 impl NodeConfig {
@@ -71,6 +93,7 @@ impl NodeConfig {
             neighbor_capacity: 32,
             route_capacity: 256,
             max_queue_delay: Duration::from_secs(3),
+            auth: None,
         }
     }
 
@@ -109,6 +132,8 @@ pub struct GatewayConfig {
     pub stream_capacity: usize,
     /// Bound on the pushes tracked (finished ones are forgotten oldest first).
     pub push_capacity: usize,
+    /// Frame authentication; `None`: off.
+    pub auth: Option<GatewayAuth>,
 }
 
 impl Default for GatewayConfig {
@@ -128,6 +153,7 @@ impl Default for GatewayConfig {
             route_capacity: 256,
             stream_capacity: 256 * borelink_proto::MAX_SENSORS_PER_NODE,
             push_capacity: 1024,
+            auth: None,
         }
     }
 }

@@ -32,6 +32,17 @@ pub enum DropReason {
     /// A `ParamAck` naming a pending push whose digest is not the signed set's: refused,
     /// the push stays pending.
     AckMismatch,
+    /// `[auth]`: a frame whose trailer is a CRC-32C, not a tag (an unauthenticated station).
+    MissingTag,
+    /// `[auth]`: a frame whose link tag does not verify (a stranger, a wrong string key, a
+    /// corrupted frame).
+    BadLinkTag,
+    /// `[auth]`: an authentic frame seen already, too old for the window, or from an older
+    /// boot epoch of its sender.
+    Replay,
+    /// `[auth]`: a frame from a sender whose boot epoch is not known yet (none of its
+    /// beacons heard).
+    UnknownSender,
 }
 
 /// Samples declared lost for good: `count` samples from `first_seq` of one sensor stream
@@ -128,7 +139,7 @@ impl LossReason {
 
 impl DropReason {
     /// Every reason, in declaration order.
-    pub const ALL: [DropReason; 7] = [
+    pub const ALL: [DropReason; 11] = [
         DropReason::QueueFull,
         DropReason::NoRoute,
         DropReason::RetriesExhausted,
@@ -136,6 +147,10 @@ impl DropReason {
         DropReason::Duplicate,
         DropReason::Oversize,
         DropReason::AckMismatch,
+        DropReason::MissingTag,
+        DropReason::BadLinkTag,
+        DropReason::Replay,
+        DropReason::UnknownSender,
     ];
 
     /// The reason's stable snake_case name (`"queue_full"`).
@@ -148,6 +163,10 @@ impl DropReason {
             DropReason::Duplicate => "duplicate",
             DropReason::Oversize => "oversize",
             DropReason::AckMismatch => "ack_mismatch",
+            DropReason::MissingTag => "missing_tag",
+            DropReason::BadLinkTag => "bad_link_tag",
+            DropReason::Replay => "replay",
+            DropReason::UnknownSender => "unknown_sender",
         }
     }
 }

@@ -4,6 +4,7 @@
 //! from upward traffic, and downlink deliveries (parameter pushes and node commands) with
 //! retries until acknowledged or failed ([`crate::push`], one tracker for both kinds).
 
+use crate::linkauth::{LinkAuth, LinkKeys};
 use crate::links::{LinkTiming, Links, RouteTable};
 use crate::node::{encode_queued, jitter, max_frame_bytes};
 use crate::push::{Downlink, Pushes};
@@ -49,12 +50,26 @@ pub struct Gateway {
     next_ack_check: Option<Instant>,
     events: VecDeque<GatewayEvent>,
     stats: GatewayStats,
+    /// `[auth]`: the link layer's seal and open (`None`: frames as without auth).
+    link_auth: Option<LinkAuth>,
 }
 
 impl Gateway {
     pub fn new(config: GatewayConfig, now: Instant) -> Self {
         let timing = LinkTiming::from_bit_rate(config.link_bit_rate_bps, max_frame_bytes());
+        let link_auth = config.auth.as_ref().map(|a| {
+            LinkAuth::new(
+                GATEWAY_ID,
+                config.boot_epoch,
+                LinkKeys {
+                    send: a.master.link_key(),
+                    also_accept: a.also_accept.as_ref().map(|m| m.link_key()),
+                },
+                config.neighbor_capacity.saturating_mul(2),
+            )
+        });
         Gateway {
+            link_auth,
             links: Links::new(
                 GATEWAY_ID,
                 config.boot_epoch,
@@ -84,6 +99,20 @@ impl Gateway {
     }
 
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
+        let opened;
+        let bytes = match self.link_auth.as_mut().map(|a| a.open(bytes)) {
+            None => bytes,
+            Some(Ok(b)) => {
+                opened = b;
+                &opened[..]
+            }
+            Some(Err(refused)) => {
+                if let Some(reason) = refused.reason() {
+                    self.drop_counted(reason);
+                }
+                return;
+            }
+        };
         // Overheard unicast between nodes: the header (sender alive) is all we use.
         let header = match wire::decode_header(bytes) {
             Ok(h) => h,
@@ -536,7 +565,10 @@ impl Gateway {
     }
 
     pub fn poll_transmit(&mut self, now: Instant) -> Option<Transmit> {
-        let bytes = self.next_frame(now)?;
+        let mut bytes = self.next_frame(now)?;
+        if let Some(a) = self.link_auth.as_mut() {
+            bytes = a.seal(&bytes)?;
+        }
         self.stats.frames_sent += 1;
         self.stats.bytes_sent += bytes.len() as u64;
         Some(Transmit { bytes })

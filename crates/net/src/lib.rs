@@ -18,7 +18,9 @@
 //! The simulator and both daemons (through `borelink-drive`) drive the machines with it.
 //!
 //! Public API (everything else is crate-private): the machines [`Node`] and [`Gateway`] with
-//! their configs ([`NodeConfig`], [`GatewayConfig`]), the events they emit ([`NodeEvent`],
+//! their configs ([`NodeConfig`], [`GatewayConfig`], with frame authentication in
+//! [`NodeAuth`] and [`GatewayAuth`]: `None` is off and the wire bytes are those of the
+//! unauthenticated protocol), the events they emit ([`NodeEvent`],
 //! [`GatewayEvent`], [`LostSamples`], [`PushId`], [`PushState`], [`CommandId`],
 //! [`CommandState`], both states a [`DownlinkState`]) and the reasons in them
 //! ([`DropReason`], [`LossReason`], each with a stable `as_str()` name), their read-only views
@@ -36,6 +38,7 @@ mod drive;
 mod event;
 mod gateway;
 mod inspect;
+mod linkauth;
 mod links;
 mod node;
 mod origin;
@@ -49,7 +52,10 @@ mod stream;
 mod time;
 mod wire;
 
-pub use config::{GatewayConfig, NodeConfig, LARGE_FRAME_BYTES, MIN_QUEUE_BYTES, MIN_TIMER_S};
+pub use config::{
+    GatewayAuth, GatewayConfig, NodeAuth, NodeConfig, LARGE_FRAME_BYTES, MIN_QUEUE_BYTES,
+    MIN_TIMER_S,
+};
 pub use drive::{pump, Host, Machine};
 pub use event::{
     AckOutcome, CommandId, CommandState, DownlinkState, DropReason, GatewayEvent, LossReason,

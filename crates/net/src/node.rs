@@ -4,6 +4,7 @@
 //! it does as an origin (own batches, the resend ring, parameter sets and commands for it) in
 //! [`crate::origin`], parent selection and repair in [`crate::routing`].
 
+use crate::linkauth::{LinkAuth, LinkKeys};
 use crate::links::{LinkTiming, Links, RouteTable, INFINITE_RANK};
 use crate::origin::{CommandMemo, ParamMemo};
 use crate::queue::{Class, Dest, Queued, Queues};
@@ -49,6 +50,8 @@ pub struct Node {
     pub(crate) commands: VecDeque<CommandMemo>,
     pub(crate) events: VecDeque<NodeEvent>,
     pub(crate) stats: NodeStats,
+    /// `[auth]`: the link layer's seal and open (`None`: frames as without auth).
+    pub(crate) link_auth: Option<LinkAuth>,
 }
 
 impl Node {
@@ -57,7 +60,19 @@ impl Node {
     pub fn new(config: NodeConfig, boot_epoch: u32, now: Instant) -> Self {
         let timing = LinkTiming::from_bit_rate(config.link_bit_rate_bps, max_frame_bytes());
         let max_batch = config.max_batch_samples.clamp(1, MAX_SAMPLES_PER_BATCH);
+        let link_auth = config.auth.as_ref().map(|a| {
+            LinkAuth::new(
+                config.id,
+                boot_epoch,
+                LinkKeys {
+                    send: a.keys.link.clone(),
+                    also_accept: a.also_accept.as_ref().map(|k| k.link.clone()),
+                },
+                config.neighbor_capacity.saturating_mul(2),
+            )
+        });
         Node {
+            link_auth,
             links: Links::new(config.id, boot_epoch, timing, config.neighbor_capacity),
             up: Queues::new(
                 config.effective_uplink_bytes(max_frame_bytes()),
@@ -104,6 +119,20 @@ impl Node {
 
     /// A frame heard on the medium (datagram form, framing included).
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
+        let opened;
+        let bytes = match self.link_auth.as_mut().map(|a| a.open(bytes)) {
+            None => bytes,
+            Some(Ok(b)) => {
+                opened = b;
+                &opened[..]
+            }
+            Some(Err(refused)) => {
+                if let Some(reason) = refused.reason() {
+                    self.drop_counted(reason);
+                }
+                return;
+            }
+        };
         let me = self.config.id;
         // A unicast frame for another node only tells us its sender is alive: check the
         // header alone and never parse the message (most receptions are overheard).
@@ -367,7 +396,10 @@ impl Node {
 
     /// The next frame to transmit, if any; call whenever the transmitter is free.
     pub fn poll_transmit(&mut self, now: Instant) -> Option<Transmit> {
-        let bytes = self.next_frame(now)?;
+        let mut bytes = self.next_frame(now)?;
+        if let Some(a) = self.link_auth.as_mut() {
+            bytes = a.seal(&bytes)?;
+        }
         self.stats.frames_sent += 1;
         self.stats.bytes_sent += bytes.len() as u64;
         Some(Transmit { bytes })

@@ -13,6 +13,10 @@ pub struct DropCounts {
     pub duplicate: u64,
     pub oversize: u64,
     pub ack_mismatch: u64,
+    pub missing_tag: u64,
+    pub bad_link_tag: u64,
+    pub replay: u64,
+    pub unknown_sender: u64,
 }
 
 impl DropCounts {
@@ -25,6 +29,10 @@ impl DropCounts {
             DropReason::Duplicate => &mut self.duplicate,
             DropReason::Oversize => &mut self.oversize,
             DropReason::AckMismatch => &mut self.ack_mismatch,
+            DropReason::MissingTag => &mut self.missing_tag,
+            DropReason::BadLinkTag => &mut self.bad_link_tag,
+            DropReason::Replay => &mut self.replay,
+            DropReason::UnknownSender => &mut self.unknown_sender,
         };
         *c += 1;
     }
@@ -37,6 +45,10 @@ impl DropCounts {
             + self.duplicate
             + self.oversize
             + self.ack_mismatch
+            + self.missing_tag
+            + self.bad_link_tag
+            + self.replay
+            + self.unknown_sender
     }
 }
 

@@ -117,7 +117,7 @@ fn parse_header(body: &[u8]) -> Option<FrameHeader> {
 }
 
 /// [`parse_header`] and the header's length in bytes (where the message starts).
-fn parse_header_len(body: &[u8]) -> Option<(FrameHeader, usize)> {
+pub(crate) fn parse_header_len(body: &[u8]) -> Option<(FrameHeader, usize)> {
     let varint = varint_u16;
     let version = *body.first()?;
     let mut at = 1;

@@ -80,6 +80,11 @@ pub struct World {
     air_seq: u64,
     /// Bytes put on the medium per sender.
     pub bytes_sent: BTreeMap<NodeId, u64>,
+    /// `[auth]` on: the master key the gateway holds (nodes get their derived keys).
+    pub auth: Option<borelink_auth::MasterKey>,
+    /// Every transmission `(sender, bytes)`, when `record` is set (replay tests).
+    pub recorded: Vec<(NodeId, Vec<u8>)>,
+    pub record: bool,
 }
 
 impl World {
@@ -104,7 +109,26 @@ impl World {
             air: BinaryHeap::new(),
             air_seq: 0,
             bytes_sent: BTreeMap::new(),
+            auth: None,
+            recorded: Vec::new(),
+            record: false,
         }
+    }
+
+    /// The same world with frame authentication on: the gateway holds `master`, every node
+    /// added later its derived keys (call before adding nodes).
+    #[allow(dead_code)]
+    pub fn with_auth(mut self, master: borelink_auth::MasterKey) -> Self {
+        let config = GatewayConfig {
+            auth: Some(borelink_net::GatewayAuth {
+                master: master.clone(),
+                also_accept: None,
+            }),
+            ..self.gateway.config().clone()
+        };
+        self.gateway = Gateway::new(config, self.now);
+        self.auth = Some(master);
+        self
     }
 
     pub fn node_config(&self, id: NodeId) -> NodeConfig {
@@ -114,6 +138,10 @@ impl World {
             // their number: unbounded merging would make byte-fair queues look unfair in
             // samples. Real sensors' noise keeps bytes and samples proportional.
             max_batch_samples: 64,
+            auth: self.auth.as_ref().map(|m| borelink_net::NodeAuth {
+                keys: m.node_keys(id),
+                also_accept: None,
+            }),
             ..NodeConfig::new(id)
         }
     }
@@ -303,6 +331,9 @@ impl World {
         let dur = Duration::from_micros((bits * 1_000_000).div_ceil(u64::from(self.bps)));
         let end = self.now + dur;
         *self.bytes_sent.entry(from).or_default() += bytes.len() as u64;
+        if self.record {
+            self.recorded.push((from, bytes.clone()));
+        }
         for to in self.neighbours(from) {
             if self.loss > 0.0 && self.rng.next_f64() < self.loss {
                 continue;
