@@ -43,6 +43,9 @@ pub enum DropReason {
     /// `[auth]`: a frame from a sender whose boot epoch is not known yet (none of its
     /// beacons heard).
     UnknownSender,
+    /// `[auth]`: a message whose end-to-end tag does not verify under its claimed origin's
+    /// key (uplink, at the gateway) or the node's own key (downlink, at its target).
+    BadE2eTag,
 }
 
 /// Samples declared lost for good: `count` samples from `first_seq` of one sensor stream
@@ -139,7 +142,7 @@ impl LossReason {
 
 impl DropReason {
     /// Every reason, in declaration order.
-    pub const ALL: [DropReason; 11] = [
+    pub const ALL: [DropReason; 12] = [
         DropReason::QueueFull,
         DropReason::NoRoute,
         DropReason::RetriesExhausted,
@@ -151,6 +154,7 @@ impl DropReason {
         DropReason::BadLinkTag,
         DropReason::Replay,
         DropReason::UnknownSender,
+        DropReason::BadE2eTag,
     ];
 
     /// The reason's stable snake_case name (`"queue_full"`).
@@ -167,6 +171,7 @@ impl DropReason {
             DropReason::BadLinkTag => "bad_link_tag",
             DropReason::Replay => "replay",
             DropReason::UnknownSender => "unknown_sender",
+            DropReason::BadE2eTag => "bad_e2e_tag",
         }
     }
 }

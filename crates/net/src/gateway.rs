@@ -16,6 +16,7 @@ use crate::{
     CommandId, CommandState, DownlinkState, DropReason, Duration, GatewayConfig, GatewayEvent,
     Instant, LostSamples, PushId, PushState, Transmit,
 };
+use borelink_auth::{DOWN, E2E_TAG_LEN, UP};
 use borelink_proto::{
     Beacon, Message, NodeId, NodeStatus, ParamSet, SampleBatch, SignedCommand, GATEWAY_ID,
     MAX_SAMPLES_PER_BATCH,
@@ -100,10 +101,12 @@ impl Gateway {
 
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
         let opened;
+        let mut e2e = None;
         let bytes = match self.link_auth.as_mut().map(|a| a.open(bytes)) {
             None => bytes,
-            Some(Ok(b)) => {
-                opened = b;
+            Some(Ok(o)) => {
+                opened = o.datagram;
+                e2e = o.e2e;
                 &opened[..]
             }
             Some(Err(refused)) => {
@@ -131,7 +134,12 @@ impl Gateway {
             }
             return;
         }
-        let frame = match wire::decode(bytes) {
+        let decoded = if self.config.auth.is_some() {
+            wire::decode_with_body(bytes)
+        } else {
+            wire::decode(bytes).map(|f| (f, Vec::new()))
+        };
+        let (frame, body) = match decoded {
             Ok(f) => f,
             Err(_) => {
                 self.drop_counted(DropReason::Corrupt);
@@ -157,10 +165,44 @@ impl Gateway {
                     self.stats.dropped.add(DropReason::Duplicate);
                     return;
                 }
+                if !self.e2e_authentic(&msg, &body, e2e) {
+                    self.drop_counted(DropReason::BadE2eTag);
+                    return;
+                }
                 self.dispatch(now, frame.sender, msg);
             }
             _ => {}
         }
+    }
+
+    /// `[auth]`: does the message's end-to-end tag verify under the key of the origin it
+    /// claims (or, during a changeover, the other master's)? Always `true` without auth.
+    fn e2e_authentic(&self, msg: &Message, body: &[u8], tag: Option<[u8; E2E_TAG_LEN]>) -> bool {
+        let Some(auth) = &self.config.auth else {
+            return true;
+        };
+        let Some(origin) = crate::relay::upward_origin(msg) else {
+            return false;
+        };
+        let tag = tag.unwrap_or_default();
+        auth.master.e2e_key(origin).verify(UP, body, &tag)
+            || auth
+                .also_accept
+                .as_ref()
+                .is_some_and(|m| m.e2e_key(origin).verify(UP, body, &tag))
+    }
+
+    /// `msg` for node `target`, encoded once with (under `[auth]`) the gateway's end-to-end
+    /// tag under `target`'s key, and the size of a frame carrying it.
+    fn downlink_queued(&self, target: NodeId, msg: &Message) -> Option<(Vec<u8>, usize)> {
+        let (mut body, size) = encode_queued(GATEWAY_ID, msg)?;
+        let Some(auth) = &self.config.auth else {
+            return Some((body, size));
+        };
+        let tag = auth.master.e2e_key(target).tag(DOWN, &body);
+        body.extend_from_slice(&tag);
+        let size = crate::node::frame_size(GATEWAY_ID, &body)?;
+        Some((body, size))
     }
 
     fn dispatch(&mut self, now: Instant, from: NodeId, msg: Message) {
@@ -414,7 +456,7 @@ impl Gateway {
             };
             let ack = s.ack();
             let msg = Message::EndToEndAck(ack);
-            let Some((body, size)) = encode_queued(GATEWAY_ID, &msg) else {
+            let Some((body, size)) = self.downlink_queued(key.0, &msg) else {
                 continue;
             };
             if self.ack_tokens < size as f64 {
@@ -542,7 +584,7 @@ impl Gateway {
                 tracker(self).defer(id, now);
                 continue;
             }
-            let Some((body, size)) = encode_queued(GATEWAY_ID, &msg) else {
+            let Some((body, size)) = self.downlink_queued(target, &msg) else {
                 self.drop_counted(DropReason::Oversize);
                 tracker(self).defer(id, now);
                 continue;

@@ -32,6 +32,8 @@
 //! (hop-by-hop ARQ sender and receiver, link timing, the frame codec). Not a stable API.
 
 mod arq;
+#[cfg(test)]
+mod authtests;
 mod config;
 mod congestion;
 mod drive;

@@ -20,7 +20,7 @@
 
 use crate::wire;
 use crate::DropReason;
-use borelink_auth::{Freshness, LinkKey, ReplayWindow, LINK_TAG_LEN};
+use borelink_auth::{Freshness, LinkKey, ReplayWindow, E2E_TAG_LEN, LINK_TAG_LEN};
 use borelink_proto::{
     cobs, Frame, Message, NodeId, CRC32C, FRAME_DELIMITER, MAX_FRAME_LEN, MAX_PAYLOAD_LEN,
     PROTOCOL_VERSION,
@@ -46,6 +46,24 @@ const CRC_LEN: usize = 4;
 pub struct LinkKeys {
     pub send: LinkKey,
     pub also_accept: Option<LinkKey>,
+}
+
+/// Does a message of this postcard variant index carry an end-to-end tag (with `[auth]`:
+/// `Samples`, `Status`, `Params`, `ParamAck`, `EndToEndAck`, `Command`, `CommandAck`; not
+/// `Beacon` or `LinkAck`, which never leave their hop)?
+pub fn carries_e2e(variant: u8) -> bool {
+    matches!(variant, 1..=5 | 7 | 8)
+}
+
+/// A frame that passed the link check.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Opened {
+    /// The frame in its unauthenticated form (valid CRC-32C, the message's postcard bytes
+    /// without the end-to-end tag): what the handlers decode.
+    pub datagram: Vec<u8>,
+    /// The message's end-to-end tag (the 8 bytes after its postcard bytes), for the kinds
+    /// that carry one ([`carries_e2e`]).
+    pub e2e: Option<[u8; E2E_TAG_LEN]>,
 }
 
 /// Why a received frame was refused by the link check.
@@ -149,7 +167,7 @@ impl LinkAuth {
 
     /// Open one received datagram: on success, the frame in its unauthenticated form (valid
     /// CRC-32C, same postcard bytes) for the machine's handlers.
-    pub fn open(&mut self, datagram: &[u8]) -> Result<Vec<u8>, Refused> {
+    pub fn open(&mut self, datagram: &[u8]) -> Result<Opened, Refused> {
         let payload =
             cobs_payload(datagram, MAX_FRAME_LEN + BEACON_COUNTER_LEN).ok_or(Refused::Corrupt)?;
         let n = payload.len();
@@ -185,13 +203,14 @@ impl LinkAuth {
         }
         let (body, trailer) = payload.split_at(body_len);
         let (counter_bytes, tag) = trailer.split_at(counter_len);
-        let restored = restore(body);
+        let variant = payload[hlen];
+        let restored_beacon = if beacon { Some(restore(body)) } else { None };
         let known = self.senders.get(&header.sender);
         let (epoch, counter) = if beacon {
             let Ok(Frame {
                 message: Message::Beacon(b),
                 ..
-            }) = borelink_proto::decode_datagram(&restored)
+            }) = borelink_proto::decode_datagram(restored_beacon.as_deref().unwrap_or_default())
             else {
                 return Err(missing_or(Refused::Corrupt));
             };
@@ -214,6 +233,20 @@ impl LinkAuth {
         if !authentic {
             return Err(missing_or(Refused::BadTag));
         }
+        let (datagram, e2e) = match restored_beacon {
+            Some(d) => (d, None),
+            None if carries_e2e(variant) => {
+                let Some(msg_len) = body.len().checked_sub(E2E_TAG_LEN).filter(|&l| l > hlen)
+                else {
+                    return Err(Refused::Corrupt);
+                };
+                let (msg, tag) = body.split_at(msg_len);
+                let mut t = [0u8; E2E_TAG_LEN];
+                t.copy_from_slice(tag);
+                (restore(msg), Some(t))
+            }
+            None => (restore(body), None),
+        };
         // Authentic: now freshness, then (only then) the sender's state moves.
         let fresh = match known {
             None => true,
@@ -257,7 +290,7 @@ impl LinkAuth {
                 );
             }
         }
-        Ok(restored)
+        Ok(Opened { datagram, e2e })
     }
 }
 
@@ -343,7 +376,7 @@ mod tests {
             cobs_payload(&sealed, 9000).unwrap().len(),
             cobs_payload(&plain, 9000).unwrap().len() + 6
         );
-        assert_eq!(b.open(&sealed), Ok(plain));
+        assert_eq!(b.open(&sealed).map(|o| o.datagram), Ok(plain));
         let data = unicast(1, 2, 40);
         let sealed = a.seal(&data).unwrap();
         assert_eq!(
@@ -357,7 +390,10 @@ mod tests {
             b.open(&bad),
             Err(Refused::BadTag | Refused::Corrupt)
         ));
-        assert_eq!(b.open(&sealed), Ok(data));
+        assert_eq!(
+            b.open(&sealed).map(|o| (o.datagram, o.e2e)),
+            Ok((data, None))
+        );
         assert_eq!(
             b.open(&sealed),
             Err(Refused::Replay),

@@ -13,6 +13,7 @@ use crate::ring::Ring;
 use crate::stats::NodeStats;
 use crate::wire;
 use crate::{DropReason, Duration, Instant, NodeConfig, NodeEvent, Transmit};
+use borelink_auth::{DOWN, E2E_TAG_LEN, UP};
 use borelink_proto::{Beacon, Message, NodeId, NodeStatus, MAX_FRAME_LEN, MAX_SAMPLES_PER_BATCH};
 use std::collections::VecDeque;
 
@@ -120,10 +121,12 @@ impl Node {
     /// A frame heard on the medium (datagram form, framing included).
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
         let opened;
+        let mut e2e = None;
         let bytes = match self.link_auth.as_mut().map(|a| a.open(bytes)) {
             None => bytes,
-            Some(Ok(b)) => {
-                opened = b;
+            Some(Ok(o)) => {
+                opened = o.datagram;
+                e2e = o.e2e;
                 &opened[..]
             }
             Some(Err(refused)) => {
@@ -150,6 +153,11 @@ impl Node {
                 if !self.links.on_unicast(now, header.sender, header.link_seq) {
                     self.stats.dropped.add(DropReason::Duplicate);
                     return;
+                }
+                let mut body = body;
+                // `[auth]`: the origin's end-to-end tag travels on with the message.
+                if let Some(t) = e2e {
+                    body.extend_from_slice(&t);
                 }
                 self.relay_up(now, header.sender, origin, Class::Samples, None, body);
                 return;
@@ -193,7 +201,7 @@ impl Node {
                     self.stats.dropped.add(DropReason::Duplicate);
                     return;
                 }
-                self.dispatch(now, frame.sender, msg, body);
+                self.dispatch(now, frame.sender, msg, body, e2e);
             }
             _ => {}
         }
@@ -215,8 +223,40 @@ impl Node {
     }
 
     /// Act on a message addressed to this node; `body` is its encoding (relayed as is).
-    fn dispatch(&mut self, now: Instant, from: NodeId, msg: Message, body: Vec<u8>) {
+    fn dispatch(
+        &mut self,
+        now: Instant,
+        from: NodeId,
+        msg: Message,
+        mut body: Vec<u8>,
+        e2e: Option<[u8; E2E_TAG_LEN]>,
+    ) {
         let me = self.config.id;
+        if let Some(auth) = &self.config.auth {
+            let for_me = match &msg {
+                Message::Params(s) => s.body.target == me,
+                Message::Command(c) => c.body.target == me,
+                Message::EndToEndAck(a) => a.origin == me,
+                _ => false,
+            };
+            if for_me {
+                // Sent by the gateway to this node: its tag must verify under this node's
+                // own key (or, during a changeover, the other generation's).
+                let tag = e2e.unwrap_or_default();
+                let ok = auth.keys.e2e.verify(DOWN, &body, &tag)
+                    || auth
+                        .also_accept
+                        .as_ref()
+                        .is_some_and(|k| k.e2e.verify(DOWN, &body, &tag));
+                if !ok {
+                    self.drop_counted(DropReason::BadE2eTag);
+                    return;
+                }
+            } else if let Some(t) = e2e {
+                // Relayed: the tag travels on with the message.
+                body.extend_from_slice(&t);
+            }
+        }
         match msg {
             Message::Samples(_)
             | Message::Status(_)
@@ -262,12 +302,23 @@ impl Node {
 
     /// Queue `msg`; drops (this frame or evicted ones) are counted.
     pub(crate) fn enqueue(&mut self, msg: Message, origin: NodeId, dest: Dest, reroutes: u8) {
-        let Ok(body) = wire::encode_message(&msg) else {
+        let Ok(mut body) = wire::encode_message(&msg) else {
             self.drop_counted(DropReason::Oversize);
             return;
         };
+        if origin == self.config.id {
+            self.tag_own(&mut body);
+        }
         let class = Class::of(&msg);
         self.enqueue_body(Some(msg), class, body, origin, dest, reroutes);
+    }
+
+    /// `[auth]`: append this node's end-to-end tag to the bytes of a message it originates.
+    pub(crate) fn tag_own(&self, body: &mut Vec<u8>) {
+        if let Some(auth) = &self.config.auth {
+            let tag = auth.keys.e2e.tag(UP, body);
+            body.extend_from_slice(&tag);
+        }
     }
 
     /// Queue a message of `class` whose encoding `body` is already known (a frame being

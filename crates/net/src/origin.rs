@@ -109,7 +109,14 @@ impl Node {
         let (sensor, first_seq, n) = (batch.sensor, batch.first_seq, batch.samples.0.len());
         let msg = Message::Samples(batch);
         let me = self.config.id;
-        let Some((body, size)) = encode_queued(me, &msg) else {
+        let Some((body, size)) = encode_queued(me, &msg).and_then(|(mut body, size)| {
+            if self.config.auth.is_none() {
+                return Some((body, size));
+            }
+            self.tag_own(&mut body);
+            let size = crate::node::frame_size(me, &body)?;
+            Some((body, size))
+        }) else {
             self.drop_counted(DropReason::Oversize);
             return false;
         };

@@ -17,6 +17,7 @@ pub struct DropCounts {
     pub bad_link_tag: u64,
     pub replay: u64,
     pub unknown_sender: u64,
+    pub bad_e2e_tag: u64,
 }
 
 impl DropCounts {
@@ -33,6 +34,7 @@ impl DropCounts {
             DropReason::BadLinkTag => &mut self.bad_link_tag,
             DropReason::Replay => &mut self.replay,
             DropReason::UnknownSender => &mut self.unknown_sender,
+            DropReason::BadE2eTag => &mut self.bad_e2e_tag,
         };
         *c += 1;
     }
@@ -49,6 +51,7 @@ impl DropCounts {
             + self.bad_link_tag
             + self.replay
             + self.unknown_sender
+            + self.bad_e2e_tag
     }
 }
 

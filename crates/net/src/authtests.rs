@@ -1,0 +1,286 @@
+//! Attacks (a)–(d) of issue 11 by an insider: a station holding the string's link key (a
+//! captured node, id 9) but not the victim's end-to-end key. Its frames pass the link
+//! check (they are sealed here with the real link key) and must fail end to end, change
+//! nothing, and be counted `bad_e2e_tag`. Beside each forgery, the genuine message (tagged
+//! with the right key) is accepted: the tests cannot pass by refusing everything.
+
+use crate::linkauth::{LinkAuth, LinkKeys};
+use crate::{
+    DropReason, Gateway, GatewayAuth, GatewayConfig, GatewayEvent, Instant, Node, NodeAuth,
+    NodeConfig, PushState,
+};
+use borelink_auth::{MasterKey, DOWN, UP};
+use borelink_proto::{
+    Beacon, EndToEndAck, Message, NodeId, ParamAck, ParamBody, ParamOutcome, ParamSet, QuantSample,
+    SampleBatch, SampleKind, Samples, Signature, Triad, GATEWAY_ID,
+};
+
+const INSIDER: NodeId = 9;
+
+fn master() -> MasterKey {
+    MasterKey::from_bytes([42; 32])
+}
+
+/// A station sealing with the real link key under `id`: its first frame out is its beacon.
+struct Station {
+    link: LinkAuth,
+    id: NodeId,
+    seq: u16,
+}
+
+impl Station {
+    fn new(id: NodeId) -> Self {
+        let keys = LinkKeys {
+            send: master().link_key(),
+            also_accept: None,
+        };
+        Station {
+            link: LinkAuth::new(id, 1, keys, 8),
+            id,
+            seq: 100,
+        }
+    }
+
+    fn beacon(&mut self) -> Vec<u8> {
+        let b = Beacon {
+            rank: 16,
+            hops: 1,
+            parent: Some(GATEWAY_ID),
+            seq: 1,
+            boot_epoch: 1,
+        };
+        let plain = crate::wire::encode(&crate::wire::frame(self.id, None, 0, Message::Beacon(b)));
+        self.link.seal(&plain.unwrap()).unwrap()
+    }
+
+    /// `msg` unicast to `to`, its end-to-end tag being `e2e` over the message's bytes.
+    fn send(&mut self, to: NodeId, msg: &Message, e2e: impl Fn(&[u8]) -> [u8; 8]) -> Vec<u8> {
+        let mut body = crate::wire::encode_message(msg).unwrap();
+        let tag = e2e(&body);
+        body.extend_from_slice(&tag);
+        self.seq = self.seq.wrapping_add(1);
+        let plain = crate::wire::encode_with_body(self.id, Some(to), self.seq, &body).unwrap();
+        self.link.seal(&plain).unwrap()
+    }
+}
+
+fn up_tag(node: NodeId) -> impl Fn(&[u8]) -> [u8; 8] {
+    move |b| master().e2e_key(node).tag(UP, b)
+}
+
+fn down_tag(node: NodeId) -> impl Fn(&[u8]) -> [u8; 8] {
+    move |b| master().e2e_key(node).tag(DOWN, b)
+}
+
+fn gateway() -> Gateway {
+    let config = GatewayConfig {
+        auth: Some(GatewayAuth {
+            master: master(),
+            also_accept: None,
+        }),
+        ..GatewayConfig::default()
+    };
+    Gateway::new(config, Instant::ZERO)
+}
+
+fn batch(origin: NodeId, epoch: u32, first_seq: u32, temp: i32) -> Message {
+    Message::Samples(SampleBatch {
+        origin,
+        sensor: 0,
+        boot_epoch: epoch,
+        first_seq,
+        timestamp_ms: 0,
+        rate_hz: 100,
+        kind: SampleKind::Raw,
+        accel_params_version: 0,
+        gyro_params_version: 0,
+        retained_span: None,
+        samples: Samples(vec![
+            QuantSample {
+                temp,
+                ..QuantSample::default()
+            };
+            10
+        ]),
+    })
+}
+
+fn delivered(g: &mut Gateway) -> Vec<SampleBatch> {
+    std::iter::from_fn(|| g.poll_event())
+        .filter_map(|e| match e {
+            GatewayEvent::Delivered(b) => Some(b),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Attacks (b) and (c): the insider sends, under node 1's id, a batch with
+/// `boot_epoch = u32::MAX` and invented samples at node 1's next seqs, tagged under its own
+/// key (or untagged). Both are refused end to end; node 1's real batches at those seqs
+/// are then stored (not taken for duplicates, not behind an epoch that ended).
+#[test]
+fn an_insider_cannot_store_batches_under_another_nodes_id() {
+    let mut g = gateway();
+    let mut insider = Station::new(INSIDER);
+    let mut node1 = Station::new(1);
+    let t = Instant(1_000);
+    g.handle_frame(t, &insider.beacon());
+    g.handle_frame(t, &node1.beacon());
+    g.handle_frame(t, &node1.send(0, &batch(1, 1, 0, 7), up_tag(1)));
+    assert_eq!(delivered(&mut g).len(), 1);
+    // (b) a higher epoch under node 1's id; (c) invented samples at its next seqs.
+    g.handle_frame(
+        t,
+        &insider.send(0, &batch(1, u32::MAX, 0, 0), up_tag(INSIDER)),
+    );
+    g.handle_frame(t, &insider.send(0, &batch(1, 1, 10, 666), up_tag(INSIDER)));
+    g.handle_frame(t, &insider.send(0, &batch(1, 1, 20, 666), |_| [0; 8]));
+    assert_eq!(g.stats().dropped.bad_e2e_tag, 3);
+    assert!(delivered(&mut g).is_empty());
+    assert_eq!(g.stream(1, 0).unwrap().boot_epoch, 1);
+    // The real batches at those seqs are stored, with their own samples.
+    g.handle_frame(t, &node1.send(0, &batch(1, 1, 10, 8), up_tag(1)));
+    g.handle_frame(t, &node1.send(0, &batch(1, 1, 20, 9), up_tag(1)));
+    let got = delivered(&mut g);
+    assert_eq!(
+        got.iter().map(|b| b.first_seq).collect::<Vec<_>>(),
+        vec![10, 20]
+    );
+    assert!(got.iter().all(|b| b.samples.0[0].temp != 666));
+    assert_eq!(g.stats().duplicate_samples, 0);
+    // The insider's own data, under its own key, is accepted: it is a member of the string.
+    g.handle_frame(
+        t,
+        &insider.send(0, &batch(INSIDER, 1, 0, 1), up_tag(INSIDER)),
+    );
+    assert_eq!(delivered(&mut g).len(), 1);
+}
+
+fn set(target: NodeId, version: u64) -> ParamSet {
+    ParamSet {
+        body: ParamBody {
+            target,
+            sensor: 0,
+            triad: Triad::Accel,
+            version,
+            m: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            b: [0.0; 3],
+            m_per_c: [[0.0; 3]; 3],
+            b_per_c: [0.0; 3],
+            ref_temp_c: 20.0,
+            key_id: [0; 8],
+        },
+        signature: Signature([0; 32], [0; 32]),
+    }
+}
+
+/// Attack (a) by an insider who overheard the push (so knows its digest): a `ParamAck`
+/// claiming `Applied` under node 1's id, tagged with the insider's key, is refused; the push
+/// stays pending; node 1's own ack (here: rejected) is the one recorded.
+#[test]
+fn an_insider_cannot_acknowledge_a_push_for_another_node() {
+    let mut g = gateway();
+    let mut insider = Station::new(INSIDER);
+    let mut node1 = Station::new(1);
+    let t = Instant(1_000);
+    g.handle_frame(t, &insider.beacon());
+    g.handle_frame(t, &node1.beacon());
+    g.handle_frame(t, &node1.send(0, &batch(1, 1, 0, 0), up_tag(1)));
+    let s = set(1, 4);
+    let id = g.push_params(t, s.clone());
+    let ack = |outcome| {
+        Message::ParamAck(ParamAck {
+            node: 1,
+            sensor: 0,
+            triad: Triad::Accel,
+            version: 4,
+            digest: borelink_params::digest(&s.body),
+            outcome,
+        })
+    };
+    g.handle_frame(
+        t,
+        &insider.send(0, &ack(ParamOutcome::Applied), up_tag(INSIDER)),
+    );
+    assert_eq!(g.stats().dropped.bad_e2e_tag, 1);
+    assert!(g.push_state(id).is_some_and(|s| s.is_pending()));
+    let rejected = ParamOutcome::Rejected(borelink_proto::RejectReason::IllConditioned);
+    g.handle_frame(t, &node1.send(0, &ack(rejected), up_tag(1)));
+    assert_eq!(
+        g.push_state(id).map(|s| s.as_str()),
+        Some(PushState::REJECTED)
+    );
+}
+
+/// A node joined under a gateway with the real keys, holding unacknowledged samples.
+fn node_with_unacked_samples() -> (Node, Station) {
+    let config = NodeConfig {
+        auth: Some(NodeAuth {
+            keys: master().node_keys(1),
+            also_accept: None,
+        }),
+        ..NodeConfig::new(1)
+    };
+    let mut n = Node::new(config, 1, Instant::ZERO);
+    let mut gw = gateway();
+    let t = Instant(1_000);
+    let beacon = gw.poll_transmit(t).unwrap();
+    n.handle_frame(t, &beacon.bytes);
+    assert_eq!(n.parent(), Some(GATEWAY_ID));
+    if let Message::Samples(b) = batch(1, 1, 0, 0) {
+        n.submit_samples(t, b);
+    }
+    while n.poll_transmit(t).is_some() {}
+    assert_eq!(n.unacked_samples(), 10);
+    let mut insider = Station::new(INSIDER);
+    n.handle_frame(t, &insider.beacon());
+    (n, insider)
+}
+
+/// Attack (d): an `EndToEndAck` for node 1's samples, sent by the insider (under its own
+/// key, or untagged), does not release them; the gateway's (under node 1's key, DOWN)
+/// does. Direction is bound: node 1's own UP tag replayed as a downlink tag fails too.
+#[test]
+fn an_insider_cannot_make_a_node_drop_unacknowledged_samples() {
+    let (mut n, mut insider) = node_with_unacked_samples();
+    let t = Instant(2_000);
+    let ack = Message::EndToEndAck(EndToEndAck {
+        origin: 1,
+        sensor: 0,
+        boot_epoch: 1,
+        cumulative: 10,
+        sack: vec![],
+    });
+    n.handle_frame(t, &insider.send(1, &ack, down_tag(INSIDER)));
+    n.handle_frame(t, &insider.send(1, &ack, up_tag(1)));
+    n.handle_frame(t, &insider.send(1, &ack, |_| [0; 8]));
+    assert_eq!(n.stats().dropped.bad_e2e_tag, 3);
+    assert_eq!(n.unacked_samples(), 10);
+    let events: Vec<_> = std::iter::from_fn(|| n.poll_event()).collect();
+    assert!(events.contains(&crate::NodeEvent::FrameDropped {
+        reason: DropReason::BadE2eTag
+    }));
+    // The genuine ack (any station may relay it: the tag is what counts).
+    n.handle_frame(t, &insider.send(1, &ack, down_tag(1)));
+    assert_eq!(n.unacked_samples(), 0);
+}
+
+/// Downlink parameter sets follow the same rule: a set for node 1 that the insider tags
+/// never reaches the owner (it would be refused by its signature anyway; the tag stops it
+/// first); the gateway-tagged one does.
+#[test]
+fn a_node_takes_only_gateway_tagged_downlink() {
+    let (mut n, mut insider) = node_with_unacked_samples();
+    let t = Instant(2_000);
+    let msg = Message::Params(set(1, 2));
+    n.handle_frame(t, &insider.send(1, &msg, down_tag(INSIDER)));
+    let got = |n: &mut Node| {
+        std::iter::from_fn(|| n.poll_event())
+            .filter(|e| matches!(e, crate::NodeEvent::ParamsReceived(_)))
+            .count()
+    };
+    assert_eq!(got(&mut n), 0);
+    assert_eq!(n.stats().dropped.bad_e2e_tag, 1);
+    n.handle_frame(t, &insider.send(1, &msg, down_tag(1)));
+    assert_eq!(got(&mut n), 1);
+}
