@@ -284,3 +284,50 @@ fn a_node_takes_only_gateway_tagged_downlink() {
     n.handle_frame(t, &insider.send(1, &msg, down_tag(1)));
     assert_eq!(got(&mut n), 1);
 }
+
+/// A relay holding the string key resends an authentic status of node 1's current epoch
+/// after a newer one: refused as stale (counted `duplicate`); the newer report stands.
+#[test]
+fn a_replayed_older_status_is_refused() {
+    use borelink_proto::NodeStatus;
+    let mut g = gateway();
+    let mut insider = Station::new(INSIDER);
+    let mut node1 = Station::new(1);
+    let t = Instant(1_000);
+    g.handle_frame(t, &insider.beacon());
+    g.handle_frame(t, &node1.beacon());
+    let status = |uptime_s| {
+        Message::Status(NodeStatus {
+            node: 1,
+            boot_epoch: 1,
+            uptime_s,
+            parent: Some(0),
+            rank: 16,
+            hops: 1,
+            parent_link_quality: 200,
+            queue_bytes: 0,
+            frames_dropped: 0,
+            sensors: vec![],
+            max_condition_number: 1e4,
+        })
+    };
+    let statuses = |g: &mut Gateway| {
+        std::iter::from_fn(|| g.poll_event())
+            .filter_map(|e| match e {
+                GatewayEvent::Status(s) => Some(s.uptime_s),
+                _ => None,
+            })
+            .collect::<Vec<_>>()
+    };
+    g.handle_frame(t, &node1.send(0, &status(10), up_tag(1)));
+    g.handle_frame(t, &node1.send(0, &status(20), up_tag(1)));
+    assert_eq!(statuses(&mut g), vec![10, 20]);
+    let dups = g.stats().dropped.duplicate;
+    // The insider relays the authentic uptime-10 report again (tag and all).
+    g.handle_frame(t, &insider.send(0, &status(10), up_tag(1)));
+    assert_eq!(statuses(&mut g), Vec::<u32>::new());
+    assert_eq!(g.stats().dropped.duplicate, dups + 1);
+    g.handle_frame(t, &insider.send(0, &status(20), up_tag(1)));
+    g.handle_frame(t, &node1.send(0, &status(30), up_tag(1)));
+    assert_eq!(statuses(&mut g), vec![20, 30], "equal uptime is not older");
+}

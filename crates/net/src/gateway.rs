@@ -31,6 +31,9 @@ struct OriginInfo {
     last_heard: Instant,
     /// Latest `next_seq` per sensor from the origin's status (closes an epoch precisely).
     next_seq: BTreeMap<u8, u32>,
+    /// `[auth]`: `uptime_s` of the last status accepted in this epoch (an older one is a
+    /// replay, refused).
+    last_uptime_s: Option<u32>,
 }
 
 /// The gateway's protocol machine. See the crate docs for the driving contract.
@@ -228,7 +231,7 @@ impl Gateway {
                 }
             }
             Message::Status(s) => {
-                if self.origin_epoch(now, s.node, s.boot_epoch) {
+                if self.origin_epoch(now, s.node, s.boot_epoch) && self.status_is_newest(&s) {
                     self.on_status(s.clone());
                     self.push_event(GatewayEvent::Status(s));
                 } else {
@@ -270,6 +273,24 @@ impl Gateway {
         }
     }
 
+    /// `[auth]`: is `s` (of the origin's current epoch) not older than the last status
+    /// accepted (by `uptime_s`, which only grows within an epoch)? Records it if so. A relay
+    /// holding the string key could otherwise resend an authentic old report. Always `true`
+    /// without auth (unchanged behaviour).
+    fn status_is_newest(&mut self, s: &NodeStatus) -> bool {
+        if self.config.auth.is_none() {
+            return true;
+        }
+        let Some(o) = self.origins.get_mut(&s.node) else {
+            return true;
+        };
+        if o.last_uptime_s.is_some_and(|u| s.uptime_s < u) {
+            return false;
+        }
+        o.last_uptime_s = Some(s.uptime_s);
+        true
+    }
+
     /// Track the origin's boot epoch; `false` if `epoch` is older than the one known.
     fn origin_epoch(&mut self, now: Instant, origin: NodeId, epoch: u32) -> bool {
         let known = self.origins.get(&origin).map(|o| o.boot_epoch);
@@ -295,6 +316,7 @@ impl Gateway {
                         boot_epoch: epoch,
                         last_heard: now,
                         next_seq: BTreeMap::new(),
+                        last_uptime_s: None,
                     },
                 );
             }
