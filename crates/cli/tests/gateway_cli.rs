@@ -193,6 +193,80 @@ fn keygen_writes_a_pair_and_refuses_to_overwrite() {
 }
 
 #[test]
+fn keygen_writes_an_auth_master_and_derives_node_keys_from_it() {
+    let dir = temp_dir("keygen-auth");
+    let keys = dir.join("keys");
+    let out = borelink(&["keygen", "--auth-master", "--out", keys.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let master_path = keys.join("auth-master.key");
+    let master = borelink_keys::read_auth_master(&master_path).unwrap();
+    assert!(String::from_utf8_lossy(&out.stdout).contains(&borelink_keys::hex(&master.id())));
+    let again = borelink(&["keygen", "--auth-master", "--out", keys.to_str().unwrap()]);
+    assert_eq!(again.status.code(), Some(1));
+    assert!(
+        stderr(&again).contains("already exists"),
+        "{}",
+        stderr(&again)
+    );
+    assert_eq!(
+        borelink_keys::read_auth_master(&master_path).unwrap(),
+        master
+    );
+    let node3 = dir.join("node-3.key");
+    let out = borelink(&[
+        "keygen",
+        "--node-key",
+        "3",
+        "--master",
+        master_path.to_str().unwrap(),
+        "--out",
+        node3.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        borelink_keys::read_node_keys(&node3).unwrap(),
+        master.node_keys(3)
+    );
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        for p in [&master_path, &node3] {
+            assert_eq!(
+                std::fs::metadata(p).unwrap().permissions().mode() & 0o777,
+                0o600
+            );
+        }
+    }
+    // A node key given as the master is refused by name; --node-key needs --master.
+    let out = borelink(&[
+        "keygen",
+        "--node-key",
+        "4",
+        "--master",
+        node3.to_str().unwrap(),
+        "--out",
+        dir.join("node-4.key").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        stderr(&out).contains("is a frame-auth node key, not a frame-auth master key"),
+        "{}",
+        stderr(&out)
+    );
+    assert_eq!(
+        borelink(&["keygen", "--node-key", "4", "--out", "x"])
+            .status
+            .code(),
+        Some(2)
+    );
+    // Today's pair still works beside them.
+    assert!(borelink(&["keygen", "--out", keys.to_str().unwrap()])
+        .status
+        .success());
+    assert!(borelink_keys::read_signing_key(&keys.join("gateway.key")).is_ok());
+}
+
+#[test]
 fn gateway_config_errors_are_clear() {
     let dir = temp_dir("badconfig");
     let cfg = dir.join("gw.toml");

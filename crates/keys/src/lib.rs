@@ -17,6 +17,16 @@
 //! The writers put a comment line first naming the kind of key and its key id, e.g.
 //! `# borelink ed25519 public key, key id 1a2b3c4d5e6f7081`.
 //!
+//! # Frame-authentication key files (`borelink-auth` keys)
+//!
+//! Same rules (comments, one key line, a header naming the kind, mode `0600`):
+//!
+//! - master key file (`auth-master.key`, the gateway's `[auth] master_key`): header
+//!   `# borelink auth master key, key id …`, key line: 64 hex digits.
+//! - node key file (a node's `[auth] key`): header `# borelink auth node key, node N, …`,
+//!   key line: `N <link key, 64 hex> <end-to-end key, 64 hex>` (space separated), derived
+//!   from the master by [`borelink_auth::MasterKey::node_keys`].
+//!
 //! # What a signature covers
 //!
 //! The canonical encoding of the [`ParamBody`] ([`canonical_bytes`], which is
@@ -184,6 +194,14 @@ const PUBLIC_KEY_HEADER: &str = "# borelink ed25519 public key";
 const SIGNING_KEY_KIND: &str = "signing key";
 /// What a public key file is called in errors.
 const PUBLIC_KEY_KIND: &str = "public key";
+/// Header line of an auth master key file.
+const AUTH_MASTER_HEADER: &str = "# borelink auth master key";
+/// Header line of an auth node key file.
+const AUTH_NODE_HEADER: &str = "# borelink auth node key";
+/// What an auth master key file is called in errors.
+const AUTH_MASTER_KIND: &str = "frame-auth master key";
+/// What an auth node key file is called in errors.
+const AUTH_NODE_KIND: &str = "frame-auth node key";
 
 /// The kind a key file's header comment declares (`None`: no borelink header, e.g. a key
 /// written by hand; its contents decide).
@@ -193,6 +211,10 @@ fn declared_kind(text: &str) -> Option<&'static str> {
             Some(SIGNING_KEY_KIND)
         } else if l.starts_with(PUBLIC_KEY_HEADER) {
             Some(PUBLIC_KEY_KIND)
+        } else if l.starts_with(AUTH_MASTER_HEADER) {
+            Some(AUTH_MASTER_KIND)
+        } else if l.starts_with(AUTH_NODE_HEADER) {
+            Some(AUTH_NODE_KIND)
         } else {
             None
         }
@@ -348,6 +370,101 @@ pub fn write_verifying_key(
     overwrite: bool,
 ) -> Result<(), KeyError> {
     write_file(path, &format_verifying_key(key), false, overwrite)
+}
+
+/// A fresh auth master key from the operating system's random source.
+pub fn generate_auth_master() -> borelink_auth::MasterKey {
+    let mut bytes = [0u8; 32];
+    rand::RngCore::fill_bytes(&mut rand::rngs::OsRng, &mut bytes);
+    let key = borelink_auth::MasterKey::from_bytes(bytes);
+    zeroize::Zeroize::zeroize(&mut bytes);
+    key
+}
+
+/// The text of an auth master key file.
+pub fn format_auth_master(key: &borelink_auth::MasterKey) -> String {
+    format!(
+        "{AUTH_MASTER_HEADER}, key id {}. Keep private: every frame key derives from it.\n{}\n",
+        hex(&key.id()),
+        hex(key.expose_bytes())
+    )
+}
+
+/// The text of node `keys.node`'s auth key file.
+pub fn format_node_keys(keys: &borelink_auth::NodeKeys) -> String {
+    format!(
+        "{AUTH_NODE_HEADER}, node {}, link key id {}, end-to-end key id {}. Keep private.\n{} {} {}\n",
+        keys.node,
+        hex(&keys.link.id()),
+        hex(&keys.e2e.id()),
+        keys.node,
+        hex(keys.link.expose_bytes()),
+        hex(keys.e2e.expose_bytes())
+    )
+}
+
+/// Parses the text of an auth master key file.
+pub fn parse_auth_master(text: &str) -> Result<borelink_auth::MasterKey, KeyError> {
+    let bytes = key_line(text)
+        .and_then(unhex32)
+        .map_err(KeyError::MalformedText)?;
+    Ok(borelink_auth::MasterKey::from_bytes(bytes))
+}
+
+/// Parses the text of an auth node key file.
+pub fn parse_node_keys(text: &str) -> Result<borelink_auth::NodeKeys, KeyError> {
+    let line = key_line(text).map_err(KeyError::MalformedText)?;
+    let fields: Vec<&str> = line.split_whitespace().collect();
+    let [node, link, e2e] = fields[..] else {
+        return Err(KeyError::MalformedText(format!(
+            "expected `NODE LINK_KEY E2E_KEY` (3 fields), found {}",
+            fields.len()
+        )));
+    };
+    let node: u16 = node
+        .parse()
+        .map_err(|_| KeyError::MalformedText(format!("node id {node:?} is not 0..=65535")))?;
+    let link = unhex32(link).map_err(|e| KeyError::MalformedText(format!("link key: {e}")))?;
+    let e2e = unhex32(e2e).map_err(|e| KeyError::MalformedText(format!("end-to-end key: {e}")))?;
+    Ok(borelink_auth::NodeKeys {
+        node,
+        link: borelink_auth::LinkKey::from_bytes(link),
+        e2e: borelink_auth::E2eKey::from_bytes(e2e),
+    })
+}
+
+/// Reads an auth master key file; a file of another kind is refused by name.
+pub fn read_auth_master(path: &Path) -> Result<borelink_auth::MasterKey, KeyError> {
+    let text = read_key_text(path)?;
+    check_kind(path, &text, AUTH_MASTER_KIND)?;
+    parse_auth_master(&text).map_err(|e| with_path(path, e))
+}
+
+/// Reads an auth node key file; a file of another kind is refused by name.
+pub fn read_node_keys(path: &Path) -> Result<borelink_auth::NodeKeys, KeyError> {
+    let text = read_key_text(path)?;
+    check_kind(path, &text, AUTH_NODE_KIND)?;
+    parse_node_keys(&text).map_err(|e| with_path(path, e))
+}
+
+/// Writes an auth master key file (mode 0600 on Unix); refuses to replace one unless
+/// `overwrite`.
+pub fn write_auth_master(
+    path: &Path,
+    key: &borelink_auth::MasterKey,
+    overwrite: bool,
+) -> Result<(), KeyError> {
+    write_file(path, &format_auth_master(key), true, overwrite)
+}
+
+/// Writes an auth node key file (mode 0600 on Unix); refuses to replace one unless
+/// `overwrite`.
+pub fn write_node_keys(
+    path: &Path,
+    keys: &borelink_auth::NodeKeys,
+    overwrite: bool,
+) -> Result<(), KeyError> {
+    write_file(path, &format_node_keys(keys), true, overwrite)
 }
 
 #[cfg(test)]

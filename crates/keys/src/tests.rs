@@ -281,3 +281,75 @@ fn sign_command_verifies_with_the_no_std_check_and_never_as_a_parameter_set() {
         Err(KeyError::BadSignature)
     ));
 }
+
+#[test]
+fn auth_key_files_round_trip_and_wrong_kinds_are_named() {
+    let dir = tmpdir("auth-keys");
+    let master = generate_auth_master();
+    assert_ne!(generate_auth_master(), master);
+    let m_path = dir.join("auth-master.key");
+    write_auth_master(&m_path, &master, false).unwrap();
+    assert!(matches!(
+        write_auth_master(&m_path, &master, false),
+        Err(KeyError::Exists { .. })
+    ));
+    assert_eq!(read_auth_master(&m_path).unwrap(), master);
+    let text = fs::read_to_string(&m_path).unwrap();
+    assert!(text.contains(&hex(&master.id())));
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = fs::metadata(&m_path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600);
+    }
+    let n_path = dir.join("node-7.key");
+    write_node_keys(&n_path, &master.node_keys(7), false).unwrap();
+    let nk = read_node_keys(&n_path).unwrap();
+    assert_eq!(nk, master.node_keys(7));
+    // Wrong kinds, named.
+    let e = read_auth_master(&n_path).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        format!(
+            "{} is a frame-auth node key, not a frame-auth master key",
+            n_path.display()
+        )
+    );
+    let e = read_node_keys(&m_path).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("is a frame-auth master key, not a frame-auth node key"),
+        "{e}"
+    );
+    let sk = dir.join("gateway.key");
+    write_signing_key(&sk, &generate(), false).unwrap();
+    let e = read_auth_master(&sk).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("is a signing key, not a frame-auth master key"),
+        "{e}"
+    );
+    let e = read_signing_key(&m_path).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("is a frame-auth master key, not a signing key"),
+        "{e}"
+    );
+    // Malformed node key lines are named.
+    let bad = dir.join("bad");
+    fs::write(&bad, "7 00\n").unwrap();
+    assert!(read_node_keys(&bad)
+        .unwrap_err()
+        .to_string()
+        .contains("3 fields"));
+    fs::write(
+        &bad,
+        format!("70000 {} {}\n", "0".repeat(64), "0".repeat(64)),
+    )
+    .unwrap();
+    assert!(read_node_keys(&bad)
+        .unwrap_err()
+        .to_string()
+        .contains("node id"));
+    fs::remove_dir_all(&dir).unwrap();
+}
