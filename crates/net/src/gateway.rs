@@ -4,6 +4,7 @@
 //! from upward traffic, and downlink deliveries (parameter pushes and node commands) with
 //! retries until acknowledged or failed ([`crate::push`], one tracker for both kinds).
 
+use crate::linkauth::{LinkAuth, LinkKeys};
 use crate::links::{LinkTiming, Links, RouteTable};
 use crate::node::{encode_queued, jitter, max_frame_bytes};
 use crate::push::{Downlink, Pushes};
@@ -15,6 +16,7 @@ use crate::{
     CommandId, CommandState, DownlinkState, DropReason, Duration, GatewayConfig, GatewayEvent,
     Instant, LostSamples, PushId, PushState, Transmit,
 };
+use borelink_auth::{DOWN, E2E_TAG_LEN, UP};
 use borelink_proto::{
     Beacon, Message, NodeId, NodeStatus, ParamSet, SampleBatch, SignedCommand, GATEWAY_ID,
     MAX_SAMPLES_PER_BATCH,
@@ -29,6 +31,9 @@ struct OriginInfo {
     last_heard: Instant,
     /// Latest `next_seq` per sensor from the origin's status (closes an epoch precisely).
     next_seq: BTreeMap<u8, u32>,
+    /// `[auth]`: `uptime_s` of the last status accepted in this epoch (an older one is a
+    /// replay, refused).
+    last_uptime_s: Option<u32>,
 }
 
 /// The gateway's protocol machine. See the crate docs for the driving contract.
@@ -49,12 +54,26 @@ pub struct Gateway {
     next_ack_check: Option<Instant>,
     events: VecDeque<GatewayEvent>,
     stats: GatewayStats,
+    /// `[auth]`: the link layer's seal and open (`None`: frames as without auth).
+    link_auth: Option<LinkAuth>,
 }
 
 impl Gateway {
     pub fn new(config: GatewayConfig, now: Instant) -> Self {
         let timing = LinkTiming::from_bit_rate(config.link_bit_rate_bps, max_frame_bytes());
+        let link_auth = config.auth.as_ref().map(|a| {
+            LinkAuth::new(
+                GATEWAY_ID,
+                config.boot_epoch,
+                LinkKeys {
+                    send: a.master.link_key(),
+                    also_accept: a.also_accept.as_ref().map(|m| m.link_key()),
+                },
+                config.neighbor_capacity.saturating_mul(2),
+            )
+        });
         Gateway {
+            link_auth,
             links: Links::new(
                 GATEWAY_ID,
                 config.boot_epoch,
@@ -84,6 +103,22 @@ impl Gateway {
     }
 
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
+        let opened;
+        let mut e2e = None;
+        let bytes = match self.link_auth.as_mut().map(|a| a.open(bytes)) {
+            None => bytes,
+            Some(Ok(o)) => {
+                opened = o.datagram;
+                e2e = o.e2e;
+                &opened[..]
+            }
+            Some(Err(refused)) => {
+                if let Some(reason) = refused.reason() {
+                    self.drop_counted(reason);
+                }
+                return;
+            }
+        };
         // Overheard unicast between nodes: the header (sender alive) is all we use.
         let header = match wire::decode_header(bytes) {
             Ok(h) => h,
@@ -102,7 +137,12 @@ impl Gateway {
             }
             return;
         }
-        let frame = match wire::decode(bytes) {
+        let decoded = if self.config.auth.is_some() {
+            wire::decode_with_body(bytes)
+        } else {
+            wire::decode(bytes).map(|f| (f, Vec::new()))
+        };
+        let (frame, body) = match decoded {
             Ok(f) => f,
             Err(_) => {
                 self.drop_counted(DropReason::Corrupt);
@@ -128,10 +168,44 @@ impl Gateway {
                     self.stats.dropped.add(DropReason::Duplicate);
                     return;
                 }
+                if !self.e2e_authentic(&msg, &body, e2e) {
+                    self.drop_counted(DropReason::BadE2eTag);
+                    return;
+                }
                 self.dispatch(now, frame.sender, msg);
             }
             _ => {}
         }
+    }
+
+    /// `[auth]`: does the message's end-to-end tag verify under the key of the origin it
+    /// claims (or, during a changeover, the other master's)? Always `true` without auth.
+    fn e2e_authentic(&self, msg: &Message, body: &[u8], tag: Option<[u8; E2E_TAG_LEN]>) -> bool {
+        let Some(auth) = &self.config.auth else {
+            return true;
+        };
+        let Some(origin) = crate::relay::upward_origin(msg) else {
+            return false;
+        };
+        let tag = tag.unwrap_or_default();
+        auth.master.e2e_key(origin).verify(UP, body, &tag)
+            || auth
+                .also_accept
+                .as_ref()
+                .is_some_and(|m| m.e2e_key(origin).verify(UP, body, &tag))
+    }
+
+    /// `msg` for node `target`, encoded once with (under `[auth]`) the gateway's end-to-end
+    /// tag under `target`'s key, and the size of a frame carrying it.
+    fn downlink_queued(&self, target: NodeId, msg: &Message) -> Option<(Vec<u8>, usize)> {
+        let (mut body, size) = encode_queued(GATEWAY_ID, msg)?;
+        let Some(auth) = &self.config.auth else {
+            return Some((body, size));
+        };
+        let tag = auth.master.e2e_key(target).tag(DOWN, &body);
+        body.extend_from_slice(&tag);
+        let size = crate::node::frame_size(GATEWAY_ID, &body)?;
+        Some((body, size))
     }
 
     fn dispatch(&mut self, now: Instant, from: NodeId, msg: Message) {
@@ -157,7 +231,7 @@ impl Gateway {
                 }
             }
             Message::Status(s) => {
-                if self.origin_epoch(now, s.node, s.boot_epoch) {
+                if self.origin_epoch(now, s.node, s.boot_epoch) && self.status_is_newest(&s) {
                     self.on_status(s.clone());
                     self.push_event(GatewayEvent::Status(s));
                 } else {
@@ -165,15 +239,25 @@ impl Gateway {
                     self.drop_counted(DropReason::Duplicate);
                 }
             }
-            Message::ParamAck(a) => {
-                if let Some((id, state)) = self.pushes.on_ack(&a) {
+            Message::ParamAck(a) => match self.pushes.on_ack(&a) {
+                Ok(Some((id, state))) => {
                     tracing::info!(push = id.0, node = a.node, outcome = ?a.outcome, "push acknowledged");
                     self.stats.pushes_acknowledged += 1;
                     self.push_event(GatewayEvent::PushUpdate { id, state });
                 }
-            }
+                Ok(None) => {}
+                Err(id) => {
+                    tracing::warn!(
+                        push = id.0,
+                        node = a.node,
+                        version = a.version,
+                        "parameter ack refused: its digest is not the signed set's"
+                    );
+                    self.drop_counted(DropReason::AckMismatch);
+                }
+            },
             Message::CommandAck(a) => {
-                if let Some((id, state)) = self.commands.on_ack(&a) {
+                if let Ok(Some((id, state))) = self.commands.on_ack(&a) {
                     tracing::info!(
                         command = id.0,
                         node = a.node,
@@ -187,6 +271,24 @@ impl Gateway {
             }
             _ => {}
         }
+    }
+
+    /// `[auth]`: is `s` (of the origin's current epoch) not older than the last status
+    /// accepted (by `uptime_s`, which only grows within an epoch)? Records it if so. A relay
+    /// holding the string key could otherwise resend an authentic old report. Always `true`
+    /// without auth (unchanged behaviour).
+    fn status_is_newest(&mut self, s: &NodeStatus) -> bool {
+        if self.config.auth.is_none() {
+            return true;
+        }
+        let Some(o) = self.origins.get_mut(&s.node) else {
+            return true;
+        };
+        if o.last_uptime_s.is_some_and(|u| s.uptime_s < u) {
+            return false;
+        }
+        o.last_uptime_s = Some(s.uptime_s);
+        true
     }
 
     /// Track the origin's boot epoch; `false` if `epoch` is older than the one known.
@@ -214,6 +316,7 @@ impl Gateway {
                         boot_epoch: epoch,
                         last_heard: now,
                         next_seq: BTreeMap::new(),
+                        last_uptime_s: None,
                     },
                 );
             }
@@ -375,7 +478,7 @@ impl Gateway {
             };
             let ack = s.ack();
             let msg = Message::EndToEndAck(ack);
-            let Some((body, size)) = encode_queued(GATEWAY_ID, &msg) else {
+            let Some((body, size)) = self.downlink_queued(key.0, &msg) else {
                 continue;
             };
             if self.ack_tokens < size as f64 {
@@ -503,7 +606,7 @@ impl Gateway {
                 tracker(self).defer(id, now);
                 continue;
             }
-            let Some((body, size)) = encode_queued(GATEWAY_ID, &msg) else {
+            let Some((body, size)) = self.downlink_queued(target, &msg) else {
                 self.drop_counted(DropReason::Oversize);
                 tracker(self).defer(id, now);
                 continue;
@@ -526,7 +629,10 @@ impl Gateway {
     }
 
     pub fn poll_transmit(&mut self, now: Instant) -> Option<Transmit> {
-        let bytes = self.next_frame(now)?;
+        let mut bytes = self.next_frame(now)?;
+        if let Some(a) = self.link_auth.as_mut() {
+            bytes = a.seal(&bytes)?;
+        }
         self.stats.frames_sent += 1;
         self.stats.bytes_sent += bytes.len() as u64;
         Some(Transmit { bytes })

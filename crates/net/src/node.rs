@@ -4,6 +4,7 @@
 //! it does as an origin (own batches, the resend ring, parameter sets and commands for it) in
 //! [`crate::origin`], parent selection and repair in [`crate::routing`].
 
+use crate::linkauth::{LinkAuth, LinkKeys};
 use crate::links::{LinkTiming, Links, RouteTable, INFINITE_RANK};
 use crate::origin::{CommandMemo, ParamMemo};
 use crate::queue::{Class, Dest, Queued, Queues};
@@ -12,6 +13,7 @@ use crate::ring::Ring;
 use crate::stats::NodeStats;
 use crate::wire;
 use crate::{DropReason, Duration, Instant, NodeConfig, NodeEvent, Transmit};
+use borelink_auth::{DOWN, E2E_TAG_LEN, UP};
 use borelink_proto::{Beacon, Message, NodeId, NodeStatus, MAX_FRAME_LEN, MAX_SAMPLES_PER_BATCH};
 use std::collections::VecDeque;
 
@@ -49,6 +51,8 @@ pub struct Node {
     pub(crate) commands: VecDeque<CommandMemo>,
     pub(crate) events: VecDeque<NodeEvent>,
     pub(crate) stats: NodeStats,
+    /// `[auth]`: the link layer's seal and open (`None`: frames as without auth).
+    pub(crate) link_auth: Option<LinkAuth>,
 }
 
 impl Node {
@@ -57,7 +61,19 @@ impl Node {
     pub fn new(config: NodeConfig, boot_epoch: u32, now: Instant) -> Self {
         let timing = LinkTiming::from_bit_rate(config.link_bit_rate_bps, max_frame_bytes());
         let max_batch = config.max_batch_samples.clamp(1, MAX_SAMPLES_PER_BATCH);
+        let link_auth = config.auth.as_ref().map(|a| {
+            LinkAuth::new(
+                config.id,
+                boot_epoch,
+                LinkKeys {
+                    send: a.keys.link.clone(),
+                    also_accept: a.also_accept.as_ref().map(|k| k.link.clone()),
+                },
+                config.neighbor_capacity.saturating_mul(2),
+            )
+        });
         Node {
+            link_auth,
             links: Links::new(config.id, boot_epoch, timing, config.neighbor_capacity),
             up: Queues::new(
                 config.effective_uplink_bytes(max_frame_bytes()),
@@ -104,6 +120,22 @@ impl Node {
 
     /// A frame heard on the medium (datagram form, framing included).
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
+        let opened;
+        let mut e2e = None;
+        let bytes = match self.link_auth.as_mut().map(|a| a.open(bytes)) {
+            None => bytes,
+            Some(Ok(o)) => {
+                opened = o.datagram;
+                e2e = o.e2e;
+                &opened[..]
+            }
+            Some(Err(refused)) => {
+                if let Some(reason) = refused.reason() {
+                    self.drop_counted(reason);
+                }
+                return;
+            }
+        };
         let me = self.config.id;
         // A unicast frame for another node only tells us its sender is alive: check the
         // header alone and never parse the message (most receptions are overheard).
@@ -121,6 +153,11 @@ impl Node {
                 if !self.links.on_unicast(now, header.sender, header.link_seq) {
                     self.stats.dropped.add(DropReason::Duplicate);
                     return;
+                }
+                let mut body = body;
+                // `[auth]`: the origin's end-to-end tag travels on with the message.
+                if let Some(t) = e2e {
+                    body.extend_from_slice(&t);
                 }
                 self.relay_up(now, header.sender, origin, Class::Samples, None, body);
                 return;
@@ -164,7 +201,7 @@ impl Node {
                     self.stats.dropped.add(DropReason::Duplicate);
                     return;
                 }
-                self.dispatch(now, frame.sender, msg, body);
+                self.dispatch(now, frame.sender, msg, body, e2e);
             }
             _ => {}
         }
@@ -186,8 +223,40 @@ impl Node {
     }
 
     /// Act on a message addressed to this node; `body` is its encoding (relayed as is).
-    fn dispatch(&mut self, now: Instant, from: NodeId, msg: Message, body: Vec<u8>) {
+    fn dispatch(
+        &mut self,
+        now: Instant,
+        from: NodeId,
+        msg: Message,
+        mut body: Vec<u8>,
+        e2e: Option<[u8; E2E_TAG_LEN]>,
+    ) {
         let me = self.config.id;
+        if let Some(auth) = &self.config.auth {
+            let for_me = match &msg {
+                Message::Params(s) => s.body.target == me,
+                Message::Command(c) => c.body.target == me,
+                Message::EndToEndAck(a) => a.origin == me,
+                _ => false,
+            };
+            if for_me {
+                // Sent by the gateway to this node: its tag must verify under this node's
+                // own key (or, during a changeover, the other generation's).
+                let tag = e2e.unwrap_or_default();
+                let ok = auth.keys.e2e.verify(DOWN, &body, &tag)
+                    || auth
+                        .also_accept
+                        .as_ref()
+                        .is_some_and(|k| k.e2e.verify(DOWN, &body, &tag));
+                if !ok {
+                    self.drop_counted(DropReason::BadE2eTag);
+                    return;
+                }
+            } else if let Some(t) = e2e {
+                // Relayed: the tag travels on with the message.
+                body.extend_from_slice(&t);
+            }
+        }
         match msg {
             Message::Samples(_)
             | Message::Status(_)
@@ -233,12 +302,23 @@ impl Node {
 
     /// Queue `msg`; drops (this frame or evicted ones) are counted.
     pub(crate) fn enqueue(&mut self, msg: Message, origin: NodeId, dest: Dest, reroutes: u8) {
-        let Ok(body) = wire::encode_message(&msg) else {
+        let Ok(mut body) = wire::encode_message(&msg) else {
             self.drop_counted(DropReason::Oversize);
             return;
         };
+        if origin == self.config.id {
+            self.tag_own(&mut body);
+        }
         let class = Class::of(&msg);
         self.enqueue_body(Some(msg), class, body, origin, dest, reroutes);
+    }
+
+    /// `[auth]`: append this node's end-to-end tag to the bytes of a message it originates.
+    pub(crate) fn tag_own(&self, body: &mut Vec<u8>) {
+        if let Some(auth) = &self.config.auth {
+            let tag = auth.keys.e2e.tag(UP, body);
+            body.extend_from_slice(&tag);
+        }
     }
 
     /// Queue a message of `class` whose encoding `body` is already known (a frame being
@@ -367,7 +447,10 @@ impl Node {
 
     /// The next frame to transmit, if any; call whenever the transmitter is free.
     pub fn poll_transmit(&mut self, now: Instant) -> Option<Transmit> {
-        let bytes = self.next_frame(now)?;
+        let mut bytes = self.next_frame(now)?;
+        if let Some(a) = self.link_auth.as_mut() {
+            bytes = a.seal(&bytes)?;
+        }
         self.stats.frames_sent += 1;
         self.stats.bytes_sent += bytes.len() as u64;
         Some(Transmit { bytes })

@@ -12,6 +12,12 @@ pub struct DropCounts {
     pub corrupt: u64,
     pub duplicate: u64,
     pub oversize: u64,
+    pub ack_mismatch: u64,
+    pub missing_tag: u64,
+    pub bad_link_tag: u64,
+    pub replay: u64,
+    pub unknown_sender: u64,
+    pub bad_e2e_tag: u64,
 }
 
 impl DropCounts {
@@ -23,6 +29,12 @@ impl DropCounts {
             DropReason::Corrupt => &mut self.corrupt,
             DropReason::Duplicate => &mut self.duplicate,
             DropReason::Oversize => &mut self.oversize,
+            DropReason::AckMismatch => &mut self.ack_mismatch,
+            DropReason::MissingTag => &mut self.missing_tag,
+            DropReason::BadLinkTag => &mut self.bad_link_tag,
+            DropReason::Replay => &mut self.replay,
+            DropReason::UnknownSender => &mut self.unknown_sender,
+            DropReason::BadE2eTag => &mut self.bad_e2e_tag,
         };
         *c += 1;
     }
@@ -34,6 +46,12 @@ impl DropCounts {
             + self.corrupt
             + self.duplicate
             + self.oversize
+            + self.ack_mismatch
+            + self.missing_tag
+            + self.bad_link_tag
+            + self.replay
+            + self.unknown_sender
+            + self.bad_e2e_tag
     }
 }
 
