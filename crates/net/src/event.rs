@@ -29,6 +29,23 @@ pub enum DropReason {
     Duplicate,
     /// Too large to encode as one frame.
     Oversize,
+    /// A `ParamAck` naming a pending push whose digest is not the signed set's: refused,
+    /// the push stays pending.
+    AckMismatch,
+    /// `[auth]`: a frame whose trailer is a CRC-32C, not a tag (an unauthenticated station).
+    MissingTag,
+    /// `[auth]`: a frame whose link tag does not verify (a stranger, a wrong string key, a
+    /// corrupted frame).
+    BadLinkTag,
+    /// `[auth]`: an authentic frame seen already, too old for the window, or from an older
+    /// boot epoch of its sender.
+    Replay,
+    /// `[auth]`: a frame from a sender whose boot epoch is not known yet (none of its
+    /// beacons heard).
+    UnknownSender,
+    /// `[auth]`: a message whose end-to-end tag does not verify under its claimed origin's
+    /// key (uplink, at the gateway) or the node's own key (downlink, at its target).
+    BadE2eTag,
 }
 
 /// Samples declared lost for good: `count` samples from `first_seq` of one sensor stream
@@ -125,13 +142,19 @@ impl LossReason {
 
 impl DropReason {
     /// Every reason, in declaration order.
-    pub const ALL: [DropReason; 6] = [
+    pub const ALL: [DropReason; 12] = [
         DropReason::QueueFull,
         DropReason::NoRoute,
         DropReason::RetriesExhausted,
         DropReason::Corrupt,
         DropReason::Duplicate,
         DropReason::Oversize,
+        DropReason::AckMismatch,
+        DropReason::MissingTag,
+        DropReason::BadLinkTag,
+        DropReason::Replay,
+        DropReason::UnknownSender,
+        DropReason::BadE2eTag,
     ];
 
     /// The reason's stable snake_case name (`"queue_full"`).
@@ -143,6 +166,12 @@ impl DropReason {
             DropReason::Corrupt => "corrupt",
             DropReason::Duplicate => "duplicate",
             DropReason::Oversize => "oversize",
+            DropReason::AckMismatch => "ack_mismatch",
+            DropReason::MissingTag => "missing_tag",
+            DropReason::BadLinkTag => "bad_link_tag",
+            DropReason::Replay => "replay",
+            DropReason::UnknownSender => "unknown_sender",
+            DropReason::BadE2eTag => "bad_e2e_tag",
         }
     }
 }
