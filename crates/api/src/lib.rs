@@ -317,6 +317,25 @@ pub struct NodeList {
     pub nodes: Vec<NodeInfo>,
     /// The gateway's clock at the query (Unix ms).
     pub now_ms: i64,
+    /// The store's write health (absent from an older gateway's answer).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub store: Option<StoreStatus>,
+}
+
+/// The gateway store's write health, in [`NodeList`].
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StoreStatus {
+    /// `ok`, or `failing` while the disk refuses writes (full, I/O error): nothing more is
+    /// acknowledged end to end until it writes again, the nodes keep their samples.
+    pub state: String,
+    /// Since when it is failing (Unix ms).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failing_since_ms: Option<i64>,
+    /// The error that started the failing state.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// Writes the disk refused since the gateway started.
+    pub write_failures: u64,
 }
 
 // --- Node commands (issue 10) ---

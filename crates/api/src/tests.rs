@@ -76,8 +76,24 @@ fn node_list_has_nodes_and_now() {
     let list = NodeList {
         nodes: vec![node()],
         now_ms: 5250,
+        store: None,
     };
     round_trip(&list, json!({"nodes": [node_json()], "now_ms": 5250}));
+    let failing = NodeList {
+        store: Some(StoreStatus {
+            state: "failing".into(),
+            failing_since_ms: Some(5000),
+            error: Some("database or disk is full".into()),
+            write_failures: 3,
+        }),
+        ..list
+    };
+    round_trip(
+        &failing,
+        json!({"nodes": [node_json()], "now_ms": 5250,
+               "store": {"state": "failing", "failing_since_ms": 5000,
+                         "error": "database or disk is full", "write_failures": 3}}),
+    );
 }
 
 #[test]

@@ -28,6 +28,9 @@ pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&answer)?);
     } else {
         print!("{}", table(&answer));
+        if let Some(line) = store_line(&answer) {
+            println!("{line}");
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -45,6 +48,22 @@ fn params(list: &[ActiveParam]) -> String {
         .map(|p| format!("s{} {} v{}", p.sensor, p.triad, p.version))
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+/// The store's state under the table: `store: ok`, or what fails since when.
+fn store_line(answer: &NodeList) -> Option<String> {
+    let s = answer.store.as_ref()?;
+    Some(match (s.state.as_str(), s.failing_since_ms) {
+        ("ok", _) => format!("store: ok ({} refused writes since start)", s.write_failures),
+        (state, since) => format!(
+            "store: {state} for {} s ({}): nothing more is acknowledged to the nodes until it writes again",
+            since.map_or_else(
+                || "?".to_string(),
+                |t| format!("{:.0}", (answer.now_ms - t).max(0) as f64 / 1000.0)
+            ),
+            s.error.as_deref().unwrap_or("no error text")
+        ),
+    })
 }
 
 /// Renders the node list as an aligned table.

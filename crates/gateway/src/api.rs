@@ -256,7 +256,23 @@ async fn list_nodes(State(st): State<ApiState>) -> Result<Json<NodeList>, ApiErr
     let rows = st.read(move |r| r.nodes(now)).await?;
     let exp = st.inner.expected_rate_hz;
     let nodes = rows.into_iter().map(|n| node_info(n, exp)).collect();
-    Ok(Json(NodeList { nodes, now_ms: now }))
+    let health = st.inner.store.counters().health();
+    let store = borelink_api::StoreStatus {
+        state: if health.failing.is_some() {
+            "failing"
+        } else {
+            "ok"
+        }
+        .into(),
+        failing_since_ms: health.failing.as_ref().map(|f| f.0),
+        error: health.failing.map(|f| f.1),
+        write_failures: health.storage_failures,
+    };
+    Ok(Json(NodeList {
+        nodes,
+        now_ms: now,
+        store: Some(store),
+    }))
 }
 
 async fn get_node(

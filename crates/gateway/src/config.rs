@@ -249,6 +249,8 @@ impl GatewayFileConfig {
         let p = &self.protocol;
         let mut c = GatewayConfig {
             boot_epoch,
+            // End-to-end acks cover only what the store committed (a full disk loses nothing).
+            ack_stored_only: true,
             ..GatewayConfig::default()
         };
         let secs = Duration::from_secs_f64;

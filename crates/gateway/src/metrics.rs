@@ -212,6 +212,29 @@ pub fn render(
         "borelink_store_write_errors_total {}",
         get(&store.write_errors)
     );
+    let health = store.health();
+    header(
+        &mut o,
+        "borelink_store_write_failing",
+        "gauge",
+        "1 while the disk refuses the store's writes (full, I/O error): nothing more is acknowledged end to end until it writes again.",
+    );
+    let _ = writeln!(
+        o,
+        "borelink_store_write_failing {}",
+        u8::from(health.failing.is_some())
+    );
+    header(
+        &mut o,
+        "borelink_store_write_failures_total",
+        "counter",
+        "Store writes the disk refused (full, I/O error) since start.",
+    );
+    let _ = writeln!(
+        o,
+        "borelink_store_write_failures_total {}",
+        health.storage_failures
+    );
     header(
         &mut o,
         "borelink_store_commits_total",

@@ -192,6 +192,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         calibration: calibration_tap,
         commands: CommandDriver::default(),
         command_rx,
+        durable: store.handle().durable(),
     };
     for r in plan.resume {
         let now = driver.net.now();
@@ -299,6 +300,8 @@ struct Driver {
     /// Node commands: started from `command_rx`, their updates sent to their tickets.
     commands: CommandDriver,
     command_rx: mpsc::Receiver<CommandRequest>,
+    /// What the store committed per stream: the machine acks only that.
+    durable: Arc<crate::store::durable::Durable>,
 }
 
 impl Driver {
@@ -316,12 +319,14 @@ impl Driver {
             }
             let push_expiry = sleep_until(self.pushes.next_deadline());
             let command_rx = &mut self.command_rx;
+            let durable = self.durable.clone();
             let owner = async {
                 tokio::select! {
                     biased;
                     () = stopped(&mut stop_rx) => Owner::Stop,
                     cmd = push_rx.recv() => Owner::Push(cmd),
                     Some(req) = command_rx.recv() => Owner::Command(req),
+                    () = durable.changed() => Owner::Stored,
                     () = push_expiry => Owner::PushExpiry,
                 }
             };
@@ -357,6 +362,18 @@ impl Driver {
                 Input::Owner(Owner::Command(req)) => {
                     let now = self.net.now();
                     self.commands.start(self.net.machine(), now, req);
+                }
+                Input::Owner(Owner::Stored) => {
+                    let now = self.net.now();
+                    let machine = self.net.machine();
+                    for ((origin, sensor, epoch), p) in self.durable.take() {
+                        if let Some(up_to) = p.stored {
+                            machine.stored(now, origin, sensor, epoch, up_to);
+                        }
+                        if let Some(from) = p.rewind_from {
+                            machine.not_stored(origin, sensor, epoch, from);
+                        }
+                    }
                 }
                 Input::Owner(Owner::PushExpiry) => {
                     if let Err(e) = self.expire_resumed_pushes().await {
@@ -500,6 +517,8 @@ enum Owner {
     Push(Option<PushCommand>),
     /// A signed node command from the [`CommandHandle`].
     Command(CommandRequest),
+    /// The store reported what it committed (or could not keep).
+    Stored,
     PushExpiry,
 }
 

@@ -109,6 +109,10 @@ pub struct GatewayConfig {
     pub stream_capacity: usize,
     /// Bound on the pushes tracked (finished ones are forgotten oldest first).
     pub push_capacity: usize,
+    /// End-to-end acks cover only what the driver reported stored (`Gateway::stored`), with
+    /// no SACK ranges: the gateway daemon sets it, so nothing is acknowledged that is not in
+    /// its database. Off (acks cover what was delivered) for drivers that keep everything.
+    pub ack_stored_only: bool,
 }
 
 impl Default for GatewayConfig {
@@ -128,6 +132,7 @@ impl Default for GatewayConfig {
             route_capacity: 256,
             stream_capacity: 256 * borelink_proto::MAX_SENSORS_PER_NODE,
             push_capacity: 1024,
+            ack_stored_only: false,
         }
     }
 }

@@ -373,7 +373,7 @@ impl Gateway {
             let Some(s) = self.streams.get(&key) else {
                 continue;
             };
-            let ack = s.ack();
+            let ack = s.ack_for(self.config.ack_stored_only);
             let msg = Message::EndToEndAck(ack);
             let Some((body, size)) = encode_queued(GATEWAY_ID, &msg) else {
                 continue;
@@ -432,6 +432,40 @@ impl Gateway {
         self.routes
             .next_hop(target)
             .or_else(|| self.links.get(target).map(|p| p.id))
+    }
+
+    /// The daemon's store committed every sample and loss of (`origin`, `sensor`,
+    /// `boot_epoch`) below `up_to`. With [`GatewayConfig::ack_stored_only`] the end-to-end
+    /// ack covers only what was reported so (an ack is scheduled when the point moves).
+    pub fn stored(
+        &mut self,
+        now: Instant,
+        origin: NodeId,
+        sensor: u8,
+        boot_epoch: u32,
+        up_to: u32,
+    ) {
+        let interval = self.config.e2e_ack_interval;
+        let Some(s) = self.streams.get_mut(&(origin, sensor)) else {
+            return;
+        };
+        if s.boot_epoch != boot_epoch || !s.mark_stored(up_to) {
+            return;
+        }
+        let at = ack_due_at(s, interval, now);
+        self.wake_acks(at);
+    }
+
+    /// The daemon's store could not keep what this machine delivered of (`origin`,
+    /// `sensor`, `boot_epoch`) from `from` on (a full disk): those sequence numbers are
+    /// delivered again when the origin resends them (it still holds them: they were never
+    /// acknowledged with [`GatewayConfig::ack_stored_only`]).
+    pub fn not_stored(&mut self, origin: NodeId, sensor: u8, boot_epoch: u32, from: u32) {
+        if let Some(s) = self.streams.get_mut(&(origin, sensor)) {
+            if s.boot_epoch == boot_epoch {
+                s.rewind(from);
+            }
+        }
     }
 
     pub fn handle_timeout(&mut self, now: Instant) {

@@ -54,6 +54,9 @@ pub struct Stream {
     pub dup_since_ack: bool,
     pub progress_since_ack: u64,
     pub last_ack_at: Option<Instant>,
+    /// Every sample (and loss) below this is kept by the daemon's store
+    /// (`Gateway::stored`); only used with `GatewayConfig::ack_stored_only`.
+    stored: u32,
 }
 
 /// Identity of a stream (for events).
@@ -108,6 +111,7 @@ impl Stream {
             dup_since_ack: false,
             progress_since_ack: 0,
             last_ack_at: None,
+            stored: 0,
         }
     }
 
@@ -263,6 +267,41 @@ impl Stream {
         }
     }
 
+    /// The acknowledgement to send: [`Stream::ack`], or with `stored_only` only what the
+    /// daemon's store has kept: the stored point as the cumulative one and no SACK ranges
+    /// (buffered samples are in memory only, and a SACK lets the origin drop them).
+    pub fn ack_for(&self, stored_only: bool) -> EndToEndAck {
+        let mut a = self.ack();
+        if stored_only {
+            a.cumulative = self.cum.min(self.stored);
+            a.sack.clear();
+        }
+        a
+    }
+
+    /// The store kept everything below `up_to` (at most what was delivered); whether the
+    /// stored point moved (an ack is then due).
+    pub fn mark_stored(&mut self, up_to: u32) -> bool {
+        let to = up_to.min(self.cum);
+        if to <= self.stored {
+            return false;
+        }
+        self.progress_since_ack += u64::from(to - self.stored);
+        self.stored = to;
+        self.dirty = true;
+        true
+    }
+
+    /// The store could not keep what was delivered from `from` on: take those sequence
+    /// numbers again when the origin resends them (never below the stored point).
+    pub fn rewind(&mut self, from: u32) {
+        let to = from.max(self.stored);
+        if to < self.cum {
+            self.cum = to;
+            self.dirty = true;
+        }
+    }
+
     pub fn mark_acked(&mut self) {
         self.dirty = false;
         self.dup_since_ack = false;
@@ -298,6 +337,42 @@ impl Stream {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn with_stored_only_the_ack_covers_only_what_the_store_kept_and_a_rewind_takes_it_again() {
+        let mut s = Stream::new(4, 0, 1);
+        let mut out = Vec::new();
+        s.on_batch(&batch(0, 10), 1000, &mut out);
+        s.on_batch(&batch(20, 10), 1000, &mut out);
+        assert_eq!(delivered(&out).len(), 10);
+        // Without the gate: delivered = acked, the buffered range is SACKed.
+        let a = s.ack_for(false);
+        assert_eq!((a.cumulative, a.sack.len()), (10, 1));
+        // With it: nothing is stored yet, nothing acked, no SACK.
+        let a = s.ack_for(true);
+        assert_eq!((a.cumulative, a.sack.len()), (0, 0));
+        assert!(s.mark_stored(6));
+        assert_eq!(s.ack_for(true).cumulative, 6);
+        assert!(!s.mark_stored(5), "never backwards");
+        assert!(s.mark_stored(99), "capped at what was delivered");
+        assert_eq!(s.ack_for(true).cumulative, 10);
+        // The store lost [10, 20) after all? It cannot: 10 is stored. Rewind to 4 stays at 10.
+        s.rewind(4);
+        assert_eq!(s.next_expected(), 10);
+        // Deliver 10..20 (fills the gap, delivers 20..30 too), store only to 15, rewind there.
+        out.clear();
+        s.on_batch(&batch(10, 10), 1000, &mut out);
+        assert_eq!(s.next_expected(), 30);
+        assert!(s.mark_stored(15));
+        s.rewind(15);
+        assert_eq!(s.next_expected(), 15);
+        // The resend of 15..30 is delivered again (not a duplicate of the machine's).
+        out.clear();
+        s.on_batch(&batch(10, 20), 1000, &mut out);
+        let again = delivered(&out);
+        assert_eq!(again, (15..30).collect::<Vec<i32>>());
+        assert_eq!(s.ack_for(true).cumulative, 15);
+    }
     use borelink_proto::{QuantSample, SampleKind, Samples};
 
     fn batch(first_seq: u32, n: usize) -> SampleBatch {

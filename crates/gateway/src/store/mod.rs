@@ -14,6 +14,7 @@ use tokio::sync::{mpsc, oneshot};
 
 pub mod calibrations;
 mod commands;
+pub mod durable;
 mod limits;
 mod losses;
 mod pending;
@@ -134,11 +135,40 @@ pub struct StoreCounters {
     pub samples_lost: AtomicU64,
     pub commits: AtomicU64,
     pub write_errors: AtomicU64,
+    /// Writes the disk refused (full, I/O error), since start.
+    pub storage_failures: AtomicU64,
+    /// The failing state: since when (Unix ms) and the error that started it.
+    failing: std::sync::Mutex<Option<(i64, String)>>,
+}
+
+/// The store's write health, as `/metrics` and status report it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct StoreHealth {
+    /// `Some((since_ms, error))` while the disk refuses writes.
+    pub failing: Option<(i64, String)>,
+    pub storage_failures: u64,
 }
 
 impl StoreCounters {
     pub fn get(c: &AtomicU64) -> u64 {
         c.load(Ordering::Relaxed)
+    }
+
+    fn set_failing(&self, error: Option<String>) {
+        let mut f = self.failing.lock().unwrap_or_else(|p| p.into_inner());
+        *f = error.map(|e| (unix_ms(), e));
+    }
+
+    /// The write health now.
+    pub fn health(&self) -> StoreHealth {
+        StoreHealth {
+            failing: self
+                .failing
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .clone(),
+            storage_failures: Self::get(&self.storage_failures),
+        }
     }
 }
 
@@ -217,6 +247,7 @@ pub struct Store {
 pub struct StoreHandle {
     tx: mpsc::Sender<StoreMsg>,
     counters: Arc<StoreCounters>,
+    durable: Arc<durable::Durable>,
 }
 
 /// Messages the channel holds before senders wait (back-pressure on ingest).
@@ -263,14 +294,19 @@ impl Store {
         // Pushes a previous run left pending stay pending: the runtime resumes them (or fails
         // those whose deadline passed meanwhile), see `crate::pushes`.
         let counters = Arc::new(StoreCounters::default());
-        let writer = writer::Writer::new(conn, config, counters.clone())?;
+        let durable = Arc::new(durable::Durable::default());
+        let writer = writer::Writer::new(conn, config, counters.clone(), durable.clone())?;
         let (tx, rx) = mpsc::channel(CHANNEL_CAPACITY);
         let thread = std::thread::Builder::new()
             .name("store-writer".into())
             .spawn(move || writer.run(rx))
             .map_err(|e| StoreError::Thread(e.to_string()))?;
         Ok(Store {
-            handle: StoreHandle { tx, counters },
+            handle: StoreHandle {
+                tx,
+                counters,
+                durable,
+            },
             thread: Some(thread),
             path: path.to_path_buf(),
             boot_epoch,
@@ -319,6 +355,11 @@ impl Store {
 impl StoreHandle {
     pub fn counters(&self) -> &StoreCounters {
         &self.counters
+    }
+
+    /// What the writer has committed per sample stream (for the end-to-end acks).
+    pub fn durable(&self) -> Arc<durable::Durable> {
+        self.durable.clone()
     }
 
     /// Queues a message; waits while the channel is full.

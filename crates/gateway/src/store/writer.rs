@@ -7,6 +7,13 @@
 //! and savepoint discipline; what each record writes is in `ingest` (samples, losses),
 //! `nodes` (node status, boot epochs, active parameter versions) and `pushes` (parameter
 //! sets, pushes, acknowledgements).
+//!
+//! What is committed is reported per sample stream ([`super::durable`]), so that end-to-end
+//! acks cover only stored samples. A write the disk refuses (`SQLITE_FULL`, an I/O error)
+//! puts the writer in the *failing* state (logged once, `borelink_store_write_failing 1`):
+//! samples and losses are then not written (they are asked for again, the nodes keep them)
+//! except one probe after a backoff (0.1 s doubling to 5 s), committed at once; the first
+//! probe that commits ends the state (logged once).
 
 use std::collections::HashMap;
 use std::sync::atomic::Ordering;
@@ -19,6 +26,7 @@ use rusqlite::Connection;
 use tokio::sync::{mpsc, oneshot};
 
 use super::calibrations::{CalibrationWrite, NewSession, SessionProgress};
+use super::durable::{Durable, StreamKey, Tracker};
 use super::{PushRecordState, StoreCounters, StoreError};
 
 mod ingest;
@@ -107,8 +115,38 @@ impl Default for WriterConfig {
     }
 }
 
+/// First wait before retrying after a write the disk refused.
+const FIRST_BACKOFF: Duration = Duration::from_millis(100);
+/// Longest wait between retries while the disk refuses writes.
+const MAX_BACKOFF: Duration = Duration::from_secs(5);
+
+/// The failing state: since when, and when to try again.
+#[derive(Debug)]
+struct Failing {
+    retry_at: Instant,
+    backoff: Duration,
+}
+
+/// Whether `e` says the disk refused the write (full, I/O error, read-only), as opposed to a
+/// record refused by content (which would never be written, however often retried).
+fn is_storage_error(e: &StoreError) -> bool {
+    use rusqlite::ErrorCode as C;
+    match e {
+        StoreError::Sql(rusqlite::Error::SqliteFailure(f, _)) => matches!(
+            f.code,
+            C::DiskFull | C::SystemIoFailure | C::ReadOnly | C::CannotOpen
+        ),
+        StoreError::Io(_) => true,
+        _ => false,
+    }
+}
+
 pub(super) struct Writer {
     conn: Connection,
+    /// What each stream has committed (reported to the protocol loop).
+    tracker: Tracker,
+    durable: Arc<Durable>,
+    failing: Option<Failing>,
     config: WriterConfig,
     counters: Arc<StoreCounters>,
     /// Samples in the open transaction (0 = no transaction open).
@@ -128,11 +166,15 @@ impl Writer {
         conn: Connection,
         config: WriterConfig,
         counters: Arc<StoreCounters>,
+        durable: Arc<Durable>,
     ) -> Result<Self, StoreError> {
         let active = load_active(&conn)?;
         let node_epoch = load_node_epochs(&conn)?;
         Ok(Writer {
             conn,
+            tracker: Tracker::default(),
+            durable,
+            failing: None,
             config,
             counters,
             in_tx: 0,
@@ -157,7 +199,7 @@ impl Writer {
                     let deadline = started + self.config.batch_interval;
                     let now = Instant::now();
                     if now >= deadline {
-                        self.commit()?;
+                        self.commit_logged();
                         continue;
                     }
                     match rt
@@ -165,7 +207,7 @@ impl Writer {
                     {
                         Ok(msg) => msg,
                         Err(_elapsed) => {
-                            self.commit()?;
+                            self.commit_logged();
                             continue;
                         }
                     }
@@ -177,8 +219,7 @@ impl Writer {
             }
             if let Err(e) = self.handle(msg) {
                 // A commit failed: the open transaction is gone. Count it and keep serving.
-                tracing::error!(error = %e, "store commit failed");
-                self.counters.write_errors.fetch_add(1, Ordering::Relaxed);
+                self.failed(&e);
                 self.rollback();
             }
         }
@@ -193,22 +234,138 @@ impl Writer {
         Ok(())
     }
 
+    /// Commits the open transaction; on failure it is rolled back (and what it wrote asked
+    /// for again) and the error returned.
     fn commit(&mut self) -> Result<(), StoreError> {
-        if self.tx_started.take().is_some() {
-            self.conn.execute_batch("COMMIT")?;
+        if self.tx_started.is_some() {
+            if let Err(e) = self.conn.execute_batch("COMMIT") {
+                self.rollback();
+                return Err(e.into());
+            }
+            self.tx_started = None;
             self.counters.commits.fetch_add(1, Ordering::Relaxed);
+            if self.tracker.committed(&self.durable) {
+                self.recovered();
+            }
         }
         self.in_tx = 0;
         self.tx_records = 0;
         Ok(())
     }
 
+    /// [`Writer::commit`], a failure counted and logged.
+    fn commit_logged(&mut self) {
+        if let Err(e) = self.commit() {
+            self.failed(&e);
+        }
+    }
+
     fn rollback(&mut self) {
         if self.tx_started.take().is_some() {
             let _ = self.conn.execute_batch("ROLLBACK");
         }
+        self.tracker.rolled_back(&self.durable);
         self.in_tx = 0;
         self.tx_records = 0;
+    }
+
+    /// A write failed: counted; a disk refusal enters (or prolongs) the failing state, logged
+    /// once when it starts; any other error is logged.
+    fn failed(&mut self, e: &StoreError) {
+        self.counters.write_errors.fetch_add(1, Ordering::Relaxed);
+        if !is_storage_error(e) {
+            tracing::error!(error = %e, "store write failed");
+            return;
+        }
+        self.counters
+            .storage_failures
+            .fetch_add(1, Ordering::Relaxed);
+        let now = Instant::now();
+        match &mut self.failing {
+            Some(f) => {
+                f.backoff = (f.backoff * 2).min(MAX_BACKOFF);
+                f.retry_at = now + f.backoff;
+            }
+            None => {
+                tracing::warn!(
+                    error = %e,
+                    "the store cannot write: nothing more is acknowledged to the nodes until it \
+                     can (they keep their samples); retrying"
+                );
+                self.failing = Some(Failing {
+                    retry_at: now + FIRST_BACKOFF,
+                    backoff: FIRST_BACKOFF,
+                });
+                self.counters.set_failing(Some(e.to_string()));
+            }
+        }
+    }
+
+    /// A commit with samples or losses went through: the failing state, if any, is over.
+    fn recovered(&mut self) {
+        if self.failing.take().is_some() {
+            tracing::info!("the store writes again; the nodes' resends fill in what was missed");
+            self.counters.set_failing(None);
+        }
+    }
+
+    /// Failing and not yet time to retry.
+    fn holding_back(&self) -> bool {
+        self.failing
+            .as_ref()
+            .is_some_and(|f| Instant::now() < f.retry_at)
+    }
+
+    /// Writes one item `[start, end)` of a sample stream (a batch or a loss) with `f`, unless
+    /// an earlier item of the stream is missing or the writer is holding back: then it is
+    /// left out and asked for again ([`super::durable`]).
+    fn stream_item(
+        &mut self,
+        key: StreamKey,
+        (start, end): (u32, u32),
+        f: impl FnOnce(&mut Self) -> Result<(), StoreError>,
+    ) -> Result<(), StoreError> {
+        if self.holding_back() || !self.tracker.admits(key, start) {
+            self.tracker.skipped(key, start, &self.durable);
+            return Ok(());
+        }
+        let probing = self.failing.is_some();
+        if let Err(e) = self.begin() {
+            self.tracker.skipped(key, start, &self.durable);
+            return Err(e);
+        }
+        self.conn.prepare_cached("SAVEPOINT msg")?.execute([])?;
+        match f(self) {
+            Ok(()) => {
+                self.conn.prepare_cached("RELEASE msg")?.execute([])?;
+                self.tracker.written(key, start, end);
+            }
+            Err(e) => {
+                let storage = is_storage_error(&e);
+                if storage {
+                    self.tracker.skipped(key, start, &self.durable);
+                } else {
+                    // Refused by content: it would never be written; accounted as today.
+                    tracing::error!(error = %e, "store write failed; record dropped");
+                    self.tracker.written(key, start, end);
+                }
+                let undone = self.conn.execute_batch("ROLLBACK TO msg; RELEASE msg");
+                self.active = load_active(&self.conn)?;
+                self.active_epoch.clear();
+                undone?;
+                if storage {
+                    self.failed(&e);
+                    // Probe failed: give up this transaction now, not at its deadline.
+                    self.rollback();
+                    return Ok(());
+                }
+                self.counters.write_errors.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        if probing || self.in_tx >= self.config.batch_samples {
+            self.commit()?;
+        }
+        Ok(())
     }
 
     /// Runs one message's statements inside a savepoint of the open transaction: if any of
@@ -223,8 +380,7 @@ impl Writer {
                 self.conn.prepare_cached("RELEASE msg")?.execute([])?;
             }
             Err(e) => {
-                tracing::error!(error = %e, "store write failed; record dropped");
-                self.counters.write_errors.fetch_add(1, Ordering::Relaxed);
+                self.failed(&e);
                 self.conn.execute_batch("ROLLBACK TO msg; RELEASE msg")?;
                 self.active = load_active(&self.conn)?;
                 self.active_epoch.clear();
@@ -256,11 +412,17 @@ impl Writer {
     fn handle(&mut self, msg: StoreMsg) -> Result<(), StoreError> {
         match msg {
             StoreMsg::Samples { batch, received_ms } => {
-                self.begin()?;
-                self.in_savepoint(|w| w.insert_samples(&batch, received_ms))?;
-                if self.in_tx >= self.config.batch_samples {
-                    self.commit()?;
-                }
+                let key = (batch.origin, batch.sensor, batch.boot_epoch);
+                let n = u32::try_from(batch.samples.0.len()).unwrap_or(u32::MAX);
+                let span = (batch.first_seq, batch.first_seq.saturating_add(n));
+                self.stream_item(key, span, |w| w.insert_samples(&batch, received_ms))?;
+            }
+            StoreMsg::Loss { lost, at_ms } => {
+                let key = (lost.origin, lost.sensor, lost.boot_epoch);
+                let span = (lost.first_seq, lost.first_seq.saturating_add(lost.count));
+                self.stream_item(key, span, |w| {
+                    w.handle_record(StoreMsg::Loss { lost, at_ms })
+                })?;
             }
             StoreMsg::Flush { reply } => {
                 let r = self.commit();
