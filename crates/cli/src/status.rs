@@ -128,3 +128,40 @@ pub fn table(answer: &NodeList) -> String {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use borelink_api::StoreStatus;
+
+    #[test]
+    fn the_store_line_says_ok_or_what_fails_since_when() {
+        let mut list = NodeList {
+            nodes: Vec::new(),
+            now_ms: 12_000,
+            store: None,
+        };
+        assert_eq!(store_line(&list), None, "an older gateway says nothing");
+        list.store = Some(StoreStatus {
+            state: "ok".into(),
+            failing_since_ms: None,
+            error: None,
+            write_failures: 2,
+        });
+        assert_eq!(
+            store_line(&list).unwrap(),
+            "store: ok (2 refused writes since start)"
+        );
+        list.store = Some(StoreStatus {
+            state: "failing".into(),
+            failing_since_ms: Some(2_000),
+            error: Some("database or disk is full".into()),
+            write_failures: 5,
+        });
+        let l = store_line(&list).unwrap();
+        assert!(
+            l.starts_with("store: failing for 10 s (database or disk is full)"),
+            "{l}"
+        );
+    }
+}
