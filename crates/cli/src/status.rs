@@ -28,6 +28,9 @@ pub fn run(args: StatusArgs) -> anyhow::Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&answer)?);
     } else {
         print!("{}", table(&answer));
+        if let Some(line) = store_line(&answer) {
+            println!("{line}");
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -45,6 +48,22 @@ fn params(list: &[ActiveParam]) -> String {
         .map(|p| format!("s{} {} v{}", p.sensor, p.triad, p.version))
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+/// The store's state under the table: `store: ok`, or what fails since when.
+fn store_line(answer: &NodeList) -> Option<String> {
+    let s = answer.store.as_ref()?;
+    Some(match (s.state.as_str(), s.failing_since_ms) {
+        ("ok", _) => format!("store: ok ({} refused writes since start)", s.write_failures),
+        (state, since) => format!(
+            "store: {state} for {} s ({}): nothing more is acknowledged to the nodes until it writes again",
+            since.map_or_else(
+                || "?".to_string(),
+                |t| format!("{:.0}", (answer.now_ms - t).max(0) as f64 / 1000.0)
+            ),
+            s.error.as_deref().unwrap_or("no error text")
+        ),
+    })
 }
 
 /// Renders the node list as an aligned table.
@@ -108,4 +127,41 @@ pub fn table(answer: &NodeList) -> String {
         out.push_str("(no node heard yet)\n");
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use borelink_api::StoreStatus;
+
+    #[test]
+    fn the_store_line_says_ok_or_what_fails_since_when() {
+        let mut list = NodeList {
+            nodes: Vec::new(),
+            now_ms: 12_000,
+            store: None,
+        };
+        assert_eq!(store_line(&list), None, "an older gateway says nothing");
+        list.store = Some(StoreStatus {
+            state: "ok".into(),
+            failing_since_ms: None,
+            error: None,
+            write_failures: 2,
+        });
+        assert_eq!(
+            store_line(&list).unwrap(),
+            "store: ok (2 refused writes since start)"
+        );
+        list.store = Some(StoreStatus {
+            state: "failing".into(),
+            failing_since_ms: Some(2_000),
+            error: Some("database or disk is full".into()),
+            write_failures: 5,
+        });
+        let l = store_line(&list).unwrap();
+        assert!(
+            l.starts_with("store: failing for 10 s (database or disk is full)"),
+            "{l}"
+        );
+    }
 }

@@ -134,6 +134,10 @@ pub struct GatewayConfig {
     pub push_capacity: usize,
     /// Frame authentication; `None`: off.
     pub auth: Option<GatewayAuth>,
+    /// End-to-end acks cover only what the driver reported stored (`Gateway::stored`), with
+    /// no SACK ranges: the gateway daemon sets it, so nothing is acknowledged that is not in
+    /// its database. Off (acks cover what was delivered) for drivers that keep everything.
+    pub ack_stored_only: bool,
 }
 
 impl Default for GatewayConfig {
@@ -154,6 +158,7 @@ impl Default for GatewayConfig {
             stream_capacity: 256 * borelink_proto::MAX_SENSORS_PER_NODE,
             push_capacity: 1024,
             auth: None,
+            ack_stored_only: false,
         }
     }
 }
