@@ -152,6 +152,8 @@ fn gateway_toml(plan: &Plan) -> String {
     }
     s.push_str("\n[protocol]\nbeacon_interval_s = 1\ne2e_ack_interval_s = 1\npush_retry_interval_s = 2\npush_deadline_s = 60\n");
     s.push_str(&format!("\n[expect]\nsample_rate_hz = {}\n", plan.rate_hz));
+    // Frame authentication on (docs/security.md): every node's keys derive from this master.
+    s.push_str("\n[auth]\nmaster_key = \"keys/auth-master.key\"\n");
     s
 }
 
@@ -164,6 +166,14 @@ fn write_world(dir: &Path, plan: &Plan) -> anyhow::Result<()> {
         .context("writing keys/gateway.key")?;
     borelink_keys::write_verifying_key(&dir.join("keys/gateway.pub"), &key.verifying_key(), false)
         .context("writing keys/gateway.pub")?;
+    let master = borelink_keys::generate_auth_master();
+    borelink_keys::write_auth_master(&dir.join("keys/auth-master.key"), &master, false)
+        .context("writing keys/auth-master.key")?;
+    for n in &plan.nodes {
+        let path = dir.join(format!("keys/node-{}.key", n.id));
+        borelink_keys::write_node_keys(&path, &master.node_keys(n.id), false)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     std::fs::write(dir.join("gateway.toml"), gateway_toml(plan))?;
     for n in &plan.nodes {
         std::fs::write(dir.join(format!("node-{}.toml", n.id)), plan.node_toml(n))?;
@@ -521,7 +531,18 @@ mod tests {
             let cfg =
                 borelink_node::NodeConfig::load(&dir.join(format!("node-{}.toml", n.id))).unwrap();
             assert_eq!(cfg.id, n.id);
+            let auth = cfg
+                .auth
+                .expect("the demo runs with frame authentication on");
+            let keys = borelink_keys::read_node_keys(&dir.join(&auth.key)).unwrap();
+            assert_eq!(keys.node, n.id);
         }
+        let master = gw.auth.expect("the gateway has [auth]").master_key;
+        let master = borelink_keys::read_auth_master(&dir.join(master)).unwrap();
+        assert_eq!(
+            master.node_keys(1),
+            borelink_keys::read_node_keys(&dir.join("keys/node-1.key")).unwrap()
+        );
         // A kept directory must be empty.
         assert!(WorkDir::new(Some(&dir)).is_err());
         drop(work);

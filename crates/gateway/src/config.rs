@@ -52,6 +52,21 @@ pub struct GatewayFileConfig {
     pub store: StoreConfig,
     #[serde(default)]
     pub expect: Expectations,
+    /// `[auth]`: frame authentication (docs/security.md). Absent: off, frames as without.
+    #[serde(default)]
+    pub auth: Option<AuthConfig>,
+}
+
+/// `[auth]` of the gateway.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AuthConfig {
+    /// The frame-authentication master key file (`borelink keygen --auth-master`).
+    pub master_key: PathBuf,
+    /// During a key changeover: the other generation's master key file, also accepted
+    /// (docs/security.md, "Frame key rotation").
+    #[serde(default)]
+    pub accept_master_key: Option<PathBuf>,
 }
 
 fn default_http_bind() -> SocketAddr {
@@ -200,6 +215,13 @@ impl GatewayFileConfig {
         if self.signing_key.as_os_str().is_empty() {
             return Err("signing_key: empty path".into());
         }
+        if self
+            .auth
+            .as_ref()
+            .is_some_and(|a| a.master_key.as_os_str().is_empty())
+        {
+            return Err("auth.master_key: empty path".into());
+        }
         self.link.validate().map_err(|e| format!("link: {e}"))?;
         let p = &self.protocol;
         check_seconds("http.header_timeout_s", self.http.header_timeout_s)?;
@@ -317,6 +339,10 @@ mod tests {
         assert_eq!(
             c.signing_key,
             PathBuf::from("config/examples/keys/gateway.key")
+        );
+        assert_eq!(
+            c.auth.as_ref().map(|a| a.master_key.clone()),
+            Some(PathBuf::from("config/examples/keys/auth-master.key"))
         );
         match &c.link {
             LinkConfig::Udp(u) => {

@@ -29,6 +29,9 @@ use crate::store::{unix_ms, PushRecordState, Store, StoreError, StoreHandle, Sto
 pub enum GatewayError {
     #[error("signing key: {0}")]
     Key(#[from] borelink_keys::KeyError),
+    /// An `[auth]` key file that cannot be used (names the file and why).
+    #[error("[auth] master key: {0}")]
+    AuthKey(borelink_keys::KeyError),
     #[error(transparent)]
     Store(#[from] StoreError),
     #[error("link: {0}")]
@@ -124,7 +127,25 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
             .map_err(|e| GatewayError::Task(e.to_string()))??
     };
     let boot_epoch = store.boot_epoch();
-    let net_config = config.net_config(boot_epoch);
+    let mut net_config = config.net_config(boot_epoch);
+    if let Some(auth) = &config.auth {
+        let read =
+            |p: &std::path::Path| borelink_keys::read_auth_master(p).map_err(GatewayError::AuthKey);
+        let master = read(&auth.master_key)?;
+        let also_accept = match &auth.accept_master_key {
+            Some(p) => Some(read(p)?),
+            None => None,
+        };
+        tracing::info!(
+            master_key_id = %borelink_keys::hex(&master.id()),
+            changeover = also_accept.is_some(),
+            "frame authentication on"
+        );
+        net_config.auth = Some(borelink_net::GatewayAuth {
+            master,
+            also_accept,
+        });
+    }
     let pending = {
         let reader = store.reader()?;
         tokio::task::spawn_blocking(move || reader.pending_pushes_with_sets())

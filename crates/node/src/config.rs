@@ -138,6 +138,21 @@ pub struct NodeConfig {
     pub protocol: ProtocolConfig,
     #[serde(default, rename = "sensor")]
     pub sensors: Vec<NodeSensorConfig>,
+    /// `[auth]`: frame authentication (docs/security.md). Absent: off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub auth: Option<NodeAuthConfig>,
+}
+
+/// `[auth]` of a node.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeAuthConfig {
+    /// This node's frame key file (`borelink keygen --node-key N --master FILE`).
+    pub key: PathBuf,
+    /// During a key changeover: the other generation's key file, also accepted
+    /// (docs/security.md, "Frame key rotation").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accept_key: Option<PathBuf>,
 }
 
 /// A timer of the node: at least [`borelink_net::MIN_TIMER_S`] (the bound the gateway checks

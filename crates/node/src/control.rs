@@ -260,6 +260,10 @@ pub async fn execute(line: &str, handle: &NodeHandle) -> Result<Option<serde_jso
                 })),
                 "samples_lost": s.samples_lost,
                 "frames_dropped": s.frames_dropped,
+                "frames_dropped_by_reason": borelink_net::DropReason::ALL
+                    .iter()
+                    .map(|r| (r.as_str(), s.frames_dropped_by_reason.get(r.as_str()).copied().unwrap_or(0)))
+                    .collect::<std::collections::BTreeMap<_, _>>(),
                 "correction_fallbacks": s.correction_fallbacks,
             })))
         }

@@ -44,6 +44,9 @@ pub enum NodeError {
     Config(#[from] ConfigError),
     #[error("gateway public key: {0}")]
     Key(#[from] borelink_keys::KeyError),
+    /// An `[auth]` key file that cannot be used (names the file and why).
+    #[error("[auth] key: {0}")]
+    AuthKey(borelink_keys::KeyError),
     #[error("parameter store: {0}")]
     Store(#[from] StoreError),
     #[error("link: {0}")]
@@ -89,6 +92,9 @@ pub struct Snapshot {
     pub last_command_ack: Option<CommandAck>,
     pub samples_lost: u64,
     pub frames_dropped: u64,
+    /// `frames_dropped` by reason (`DropReason::as_str`; with `[auth]`, `missing_tag`,
+    /// `bad_link_tag`, `replay`, `unknown_sender`, `bad_e2e_tag` among them).
+    pub frames_dropped_by_reason: std::collections::BTreeMap<&'static str, u64>,
     pub correction_fallbacks: u64,
 }
 
@@ -144,9 +150,38 @@ impl NodeRuntime {
             }
         }
         tracing::info!(node = cfg.id, boot_epoch, store = %store.path().display(), active_sets = store.all().count(), refused_sets = store.refused().len(), "node starting");
+        let mut net_config = cfg.net_config()?;
+        if let Some(auth) = &cfg.auth {
+            let read = |path: &std::path::Path| -> Result<borelink_auth::NodeKeys, NodeError> {
+                let keys = borelink_keys::read_node_keys(path).map_err(NodeError::AuthKey)?;
+                if keys.node != cfg.id {
+                    return Err(NodeError::Config(crate::config::ConfigError::Invalid {
+                        key: "auth.key".into(),
+                        reason: format!(
+                            "{} holds node {}'s keys, this node is {}",
+                            path.display(),
+                            keys.node,
+                            cfg.id
+                        ),
+                    }));
+                }
+                Ok(keys)
+            };
+            let keys = read(&auth.key)?;
+            let also_accept = match &auth.accept_key {
+                Some(p) => Some(read(p)?),
+                None => None,
+            };
+            tracing::info!(
+                link_key_id = %borelink_keys::hex(&keys.link.id()),
+                changeover = also_accept.is_some(),
+                "frame authentication on"
+            );
+            net_config.auth = Some(borelink_net::NodeAuth { keys, also_accept });
+        }
         let link = Link::open(&cfg.link).await?;
         let net = Driver::new(
-            borelink_net::Node::new(cfg.net_config()?, boot_epoch, Instant::ZERO),
+            borelink_net::Node::new(net_config, boot_epoch, Instant::ZERO),
             link,
         );
         let (tx, samples) = mpsc::channel(1024);
@@ -333,7 +368,12 @@ impl NodeRuntime {
             }
             NodeEvent::FrameDropped { reason } => {
                 tracing::debug!(?reason, "frame dropped");
-                self.update(|s| s.frames_dropped += 1);
+                self.update(|s| {
+                    s.frames_dropped += 1;
+                    *s.frames_dropped_by_reason
+                        .entry(reason.as_str())
+                        .or_default() += 1;
+                });
             }
         }
     }

@@ -252,6 +252,8 @@ impl Plan {
         let _ = writeln!(s, "b = {}", vec3(&t.b));
         let _ = writeln!(s, "mt = {}", mat(&t.mt));
         let _ = writeln!(s, "bt = {}", vec3(&t.bt));
+        // Frame authentication on: the node's keys, derived from the demo's master.
+        let _ = writeln!(s, "\n[auth]\nkey = \"keys/node-{}.key\"", node.id);
         s
     }
 }
