@@ -331,3 +331,65 @@ fn a_replayed_older_status_is_refused() {
     g.handle_frame(t, &node1.send(0, &status(30), up_tag(1)));
     assert_eq!(statuses(&mut g), vec![20, 30], "equal uptime is not older");
 }
+
+/// The cost of `[auth]` on a 10-sample still batch (header as in proto's `wire_size`:
+/// sender 7 → 6, link seq 1234, origin 9, epoch 3, first seq 100 000): the CRC-32C (4 B)
+/// becomes counter (2 B) + link tag (4 B), and the end-to-end tag adds 8 B, so 10 B a
+/// frame (COBS may add one more). Prints the mean over 200 noise draws
+/// (`cargo test --release -p borelink-net --lib auth_overhead -- --nocapture`).
+#[test]
+fn auth_overhead_on_a_ten_sample_still_batch_is_ten_bytes() {
+    let mut x = 0x2545_f491_4f6c_dd1du64;
+    let mut noise = |amp: i32| {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x % (2 * amp as u64 + 1)) as i32 - amp
+    };
+    let (mut plain_total, mut sealed_total) = (0usize, 0usize);
+    let keys = master().node_keys(9);
+    for _ in 0..200 {
+        let samples = (0..10)
+            .map(|_| QuantSample {
+                accel: [noise(40), noise(40), 16_384 + noise(40)],
+                gyro: [noise(12), noise(12), noise(12)],
+                temp: 4137,
+            })
+            .collect();
+        let msg = Message::Samples(SampleBatch {
+            origin: 9,
+            sensor: 0,
+            boot_epoch: 3,
+            first_seq: 100_000,
+            timestamp_ms: 3_600_000,
+            rate_hz: 20,
+            kind: SampleKind::Raw,
+            accel_params_version: 2,
+            gyro_params_version: 2,
+            retained_span: None,
+            samples: Samples(samples),
+        });
+        let body = crate::wire::encode_message(&msg).unwrap();
+        let plain = crate::wire::encode_with_body(7, Some(6), 1234, &body).unwrap();
+        let mut tagged = body.clone();
+        tagged.extend_from_slice(&keys.e2e.tag(UP, &body));
+        let mut link = LinkAuth::new(
+            7,
+            3,
+            LinkKeys {
+                send: keys.link.clone(),
+                also_accept: None,
+            },
+            4,
+        );
+        let with_tags = crate::wire::encode_with_body(7, Some(6), 1234, &tagged).unwrap();
+        let sealed = link.seal(&with_tags).unwrap();
+        let extra = sealed.len() - plain.len();
+        assert!((10..=11).contains(&extra), "{extra}");
+        plain_total += plain.len();
+        sealed_total += sealed.len();
+    }
+    let (p, s) = (plain_total as f64 / 2000.0, sealed_total as f64 / 2000.0);
+    println!("10-sample still batch: {p:.2} B/sample without auth, {s:.2} B/sample with auth");
+    assert!(s - p >= 1.0 && s - p <= 1.1);
+}
