@@ -403,11 +403,34 @@ impl Sim {
         if let Some(v) = n.max_link_retries {
             c.max_link_retries = v;
         }
+        if let Some(master) = self.auth_master() {
+            c.auth = Some(borelink_net::NodeAuth {
+                keys: master.node_keys(id),
+                also_accept: None,
+            });
+        }
         c
     }
 
+    /// `[net] auth = true`: the string's master key (from the seed: simulated keys are not
+    /// secrets, only distinct per seed).
+    fn auth_master(&self) -> Option<borelink_auth::MasterKey> {
+        if !self.sc.net.auth {
+            return None;
+        }
+        let mut bytes = [0x5au8; 32];
+        bytes[..8].copy_from_slice(&self.seed.to_le_bytes());
+        Some(borelink_auth::MasterKey::from_bytes(bytes))
+    }
+
     fn gateway_config(&self) -> GatewayConfig {
-        let mut c = GatewayConfig::default();
+        let mut c = GatewayConfig {
+            auth: self.auth_master().map(|master| borelink_net::GatewayAuth {
+                master,
+                also_accept: None,
+            }),
+            ..GatewayConfig::default()
+        };
         let n = &self.sc.net;
         c.link_bit_rate_bps = self.sc.link.bit_rate_bps;
         if let Some(v) = n.beacon_interval_s {

@@ -140,6 +140,10 @@ pub struct NetSpec {
     pub push_deadline_s: Option<f64>,
     pub e2e_ack_interval_s: Option<f64>,
     pub reorder_capacity_samples: Option<usize>,
+    /// Frame authentication on (docs/security.md): the gateway holds a master key derived
+    /// from the seed, every node its derived keys. Off by default (today's wire bytes).
+    #[serde(default)]
+    pub auth: bool,
 }
 
 /// Kinds of fault.
