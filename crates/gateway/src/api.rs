@@ -242,6 +242,13 @@ fn parse_node_id(s: &str) -> Result<NodeId, ApiError> {
     }
 }
 
+/// A triad named in a request (`"accel"` or `"gyro"`), or the 400 that says so.
+fn parse_triad(s: &str) -> Result<borelink_proto::Triad, ApiError> {
+    s.parse().map_err(|_| {
+        ApiError::bad_request(format!("bad triad {s:?}: expected \"accel\" or \"gyro\""))
+    })
+}
+
 /// The contract's node object: the store's row, plus the rate check when a rate is expected.
 fn node_info(mut row: crate::store::NodeRow, expected: Option<u16>) -> NodeInfo {
     row.rate_check = expected.map(|exp| RateCheck {

@@ -4,7 +4,7 @@
 //! from upward traffic, and downlink deliveries (parameter pushes and node commands) with
 //! retries until acknowledged or failed ([`crate::push`], one tracker for both kinds).
 
-use crate::linkauth::{LinkAuth, LinkKeys};
+use crate::linkauth::{self, LinkAuth, LinkKeys};
 use crate::links::{LinkTiming, Links, RouteTable};
 use crate::node::{encode_queued, jitter, max_frame_bytes};
 use crate::push::{Downlink, Pushes};
@@ -103,22 +103,16 @@ impl Gateway {
     }
 
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
-        let opened;
-        let mut e2e = None;
-        let bytes = match self.link_auth.as_mut().map(|a| a.open(bytes)) {
-            None => bytes,
-            Some(Ok(o)) => {
-                opened = o.datagram;
-                e2e = o.e2e;
-                &opened[..]
-            }
-            Some(Err(refused)) => {
-                if let Some(reason) = refused.reason() {
+        let (opened, e2e) = match linkauth::receive(self.link_auth.as_mut(), bytes) {
+            Ok(r) => r,
+            Err(reason) => {
+                if let Some(reason) = reason {
                     self.drop_counted(reason);
                 }
                 return;
             }
         };
+        let bytes = &opened[..];
         // Overheard unicast between nodes: the header (sender alive) is all we use.
         let header = match wire::decode_header(bytes) {
             Ok(h) => h,

@@ -25,6 +25,7 @@ use borelink_proto::{
     cobs, Frame, Message, NodeId, CRC32C, FRAME_DELIMITER, MAX_FRAME_LEN, MAX_PAYLOAD_LEN,
     PROTOCOL_VERSION,
 };
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 
 /// Bytes of the counter on a frame that is not a beacon.
@@ -116,6 +117,25 @@ pub struct LinkAuth {
     senders: BTreeMap<NodeId, Sender>,
     capacity: usize,
     accepted: u64,
+}
+
+/// A received frame as the handlers take it, and its message's end-to-end tag.
+pub(crate) type Received<'a> = (Cow<'a, [u8]>, Option<[u8; E2E_TAG_LEN]>);
+
+/// What a machine does first with a heard datagram: without `[auth]` it is taken as it is;
+/// with it, it is opened (the frame in its unauthenticated form and the message's end-to-end
+/// tag) or refused with the reason to count (`None`: the station's own frame, not counted).
+pub(crate) fn receive<'a>(
+    auth: Option<&mut LinkAuth>,
+    datagram: &'a [u8],
+) -> Result<Received<'a>, Option<DropReason>> {
+    match auth {
+        None => Ok((Cow::Borrowed(datagram), None)),
+        Some(a) => match a.open(datagram) {
+            Ok(o) => Ok((Cow::Owned(o.datagram), o.e2e)),
+            Err(refused) => Err(refused.reason()),
+        },
+    }
 }
 
 impl LinkAuth {

@@ -4,7 +4,7 @@
 //! it does as an origin (own batches, the resend ring, parameter sets and commands for it) in
 //! [`crate::origin`], parent selection and repair in [`crate::routing`].
 
-use crate::linkauth::{LinkAuth, LinkKeys};
+use crate::linkauth::{self, LinkAuth, LinkKeys};
 use crate::links::{LinkTiming, Links, RouteTable, INFINITE_RANK};
 use crate::origin::{CommandMemo, ParamMemo};
 use crate::queue::{Class, Dest, Queued, Queues};
@@ -120,22 +120,16 @@ impl Node {
 
     /// A frame heard on the medium (datagram form, framing included).
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
-        let opened;
-        let mut e2e = None;
-        let bytes = match self.link_auth.as_mut().map(|a| a.open(bytes)) {
-            None => bytes,
-            Some(Ok(o)) => {
-                opened = o.datagram;
-                e2e = o.e2e;
-                &opened[..]
-            }
-            Some(Err(refused)) => {
-                if let Some(reason) = refused.reason() {
+        let (opened, e2e) = match linkauth::receive(self.link_auth.as_mut(), bytes) {
+            Ok(r) => r,
+            Err(reason) => {
+                if let Some(reason) = reason {
                     self.drop_counted(reason);
                 }
                 return;
             }
         };
+        let bytes = &opened[..];
         let me = self.config.id;
         // A unicast frame for another node only tells us its sender is alive: check the
         // header alone and never parse the message (most receptions are overheard).

@@ -74,12 +74,7 @@ async fn validate(st: &ApiState, req: CalibrationRequest) -> Result<Create, ApiE
     if node == 0 {
         return Err(ApiError::bad_request("node 0 is the gateway itself"));
     }
-    let triad: Triad = req.triad.parse().map_err(|_| {
-        ApiError::bad_request(format!(
-            "bad triad {:?}: expected \"accel\" or \"gyro\"",
-            req.triad
-        ))
-    })?;
+    let triad: Triad = super::parse_triad(&req.triad)?;
     let sensor = req.sensor;
     if usize::from(sensor) >= MAX_SENSORS_PER_NODE {
         return Err(ApiError::bad_request(format!(

@@ -143,12 +143,7 @@ impl Pusher {
         req: &RollbackRequest,
         by: String,
     ) -> Result<PushAccepted, PushFailure> {
-        let triad: borelink_proto::Triad = req.triad.parse().map_err(|_| {
-            ApiError::bad_request(format!(
-                "bad triad {:?}: expected \"accel\" or \"gyro\"",
-                req.triad
-            ))
-        })?;
+        let triad = super::parse_triad(&req.triad)?;
         let (sensor, to) = (req.sensor, req.to_version);
         let stored = blocking_read(&self.reader, move |r| {
             r.signed_set(target, sensor, triad, to)
@@ -198,12 +193,7 @@ impl Pusher {
             ))
             .into());
         }
-        let triad = req.triad().ok_or_else(|| {
-            ApiError::bad_request(format!(
-                "bad triad {:?}: expected \"accel\" or \"gyro\"",
-                req.triad
-            ))
-        })?;
+        let triad = super::parse_triad(&req.triad)?;
         if usize::from(req.sensor) >= MAX_SENSORS_PER_NODE {
             return Err(ApiError::bad_request(format!(
                 "bad sensor {}: a node has at most {MAX_SENSORS_PER_NODE} sensors (0..={})",
