@@ -31,7 +31,7 @@ pub mod solve;
 pub mod station;
 pub mod truth;
 
-pub use allan::{overlapping_adev, AllanPoint};
+pub use allan::{fit_noise, overlapping_adev, AllanPoint, NoiseFit};
 pub use design::DesignAnalysis;
 pub use diagnostics::{CorrelatedPair, StationResidual, Warning};
 pub use linalg::{Mat3, Vec3};

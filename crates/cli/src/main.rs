@@ -3,8 +3,10 @@
 
 use clap::{Parser, Subcommand};
 
+mod allan;
 mod calibrate;
 mod client;
+mod crlf;
 mod demo;
 mod export;
 mod gateway;
@@ -16,6 +18,7 @@ mod signal;
 mod sim;
 mod solve;
 mod status;
+mod timeseries;
 
 #[derive(Parser)]
 #[command(
@@ -54,6 +57,9 @@ enum Command {
     Export(export::ExportArgs),
     /// Start a gateway and N simulated node agents as processes on loopback and report.
     Demo(demo::DemoArgs),
+    /// Allan deviation of a raw time series: noise density, bias instability, random walk
+    /// (and Kalibr's imu.yaml keys).
+    Allan(allan::AllanArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -70,6 +76,7 @@ fn main() -> std::process::ExitCode {
         Command::Status(args) => status::run(args),
         Command::Export(args) => export::run(args),
         Command::Demo(args) => demo::run(args),
+        Command::Allan(args) => allan::run(args),
     };
     match result {
         Ok(code) => code,
