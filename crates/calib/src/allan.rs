@@ -254,7 +254,7 @@ fn solve_small(a: &[[f64; 3]; 3], b: &[f64; 3], k: usize) -> Option<[f64; 3]> {
                 .partial_cmp(&m[j][col].abs())
                 .unwrap_or(core::cmp::Ordering::Equal)
         })?;
-        if !(m[piv][col].abs() > 0.0) {
+        if m[piv][col] == 0.0 || !m[piv][col].is_finite() {
             return None;
         }
         m.swap(col, piv);
