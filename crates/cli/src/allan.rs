@@ -29,6 +29,9 @@ pub struct AllanArgs {
     /// Write the noise terms as a Kalibr `imu.yaml` to this file.
     #[arg(long, value_name = "FILE.yaml")]
     pub kalibr: Option<PathBuf>,
+    /// Also draw the curves, log-log, to this file (`.png` or `.svg`).
+    #[arg(long, value_name = "FILE.png|svg")]
+    pub plot: Option<PathBuf>,
     /// The `rostopic` written into the Kalibr file.
     #[arg(long, value_name = "TOPIC", default_value = "/imu0")]
     pub rostopic: String,
@@ -73,6 +76,19 @@ pub fn run(args: AllanArgs) -> anyhow::Result<ExitCode> {
     if let Some(path) = &args.kalibr {
         write_atomically(path, &kalibr_yaml(&report, &args.rostopic))
             .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if let Some(path) = &args.plot {
+        crate::plot::draw(
+            path,
+            &crate::plot::AllanFigure {
+                title: format!("Allan deviation: {}", args.input.display()),
+                curves: report
+                    .axes
+                    .iter()
+                    .map(|(name, a)| (*name, a.curve.clone()))
+                    .collect(),
+            },
+        )?;
     }
     let mut out = std::io::stdout().lock();
     if args.json {

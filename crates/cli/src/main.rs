@@ -13,6 +13,7 @@ mod gateway;
 mod keygen;
 mod logging;
 mod node;
+mod plot;
 mod push;
 mod signal;
 mod sim;
@@ -60,6 +61,8 @@ enum Command {
     /// Allan deviation of a raw time series: noise density, bias instability, random walk
     /// (and Kalibr's imu.yaml keys).
     Allan(allan::AllanArgs),
+    /// Lab plots (PNG or SVG): stations raw against corrected, residuals, Allan deviation.
+    Plot(plot::PlotArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -77,6 +80,7 @@ fn main() -> std::process::ExitCode {
         Command::Export(args) => export::run(args),
         Command::Demo(args) => demo::run(args),
         Command::Allan(args) => allan::run(args),
+        Command::Plot(args) => plot::run(args),
     };
     match result {
         Ok(code) => code,

@@ -14,7 +14,7 @@ use borelink_calib::{
     solve, ParamFile, Provenance, SolveError, SolveOptions, TemperatureModel, Triad, Weighting,
 };
 
-mod csvin;
+pub(crate) mod csvin;
 pub(crate) mod report;
 
 #[derive(clap::Args)]
