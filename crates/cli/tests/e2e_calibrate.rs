@@ -272,6 +272,58 @@ fn calibrate_push_verify_recovers_the_configured_m_and_b() {
     assert!(after < 3.0 * floor, "{v:#}");
     assert_eq!(v["per_axis"].as_array().unwrap().len(), 3, "{v:#}");
     assert_eq!(v["params_version"], r["push"]["version"], "{v:#}");
+
+    // The stations go out with their samples (`export --stations`), and solving the
+    // calibrate stage of that export again gives the session's M and b.
+    let session = r["session"].as_i64().unwrap().to_string();
+    let db = world.db();
+    let export = world.dir.join("export.csv");
+    // To a file: `run_cli` reads the pipes only after the exit.
+    let out = run_cli(
+        &[
+            "export",
+            "--db",
+            db.to_str().unwrap(),
+            "--stations",
+            "--session",
+            &session,
+            "--csv",
+            "--output",
+            export.to_str().unwrap(),
+        ],
+        &world.dir,
+        Duration::from_secs(30),
+    );
+    assert!(out.status.success(), "{}", stderr_of(&out));
+    let text = std::fs::read_to_string(&export).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    assert!(header.starts_with("session,node,sensor,triad,stage,station,label"));
+    let calibrate: Vec<&str> = lines
+        .filter(|l| l.split(',').nth(4) == Some("calibrate"))
+        .collect();
+    assert!(calibrate.len() >= 100 * 6, "{} rows", calibrate.len());
+    let csv = world.dir.join("stations.csv");
+    std::fs::write(&csv, format!("{header}\n{}\n", calibrate.join("\n"))).unwrap();
+    let out = run_cli(
+        &["solve", "--input", csv.to_str().unwrap(), "--json"],
+        &world.dir,
+        Duration::from_secs(30),
+    );
+    assert!(out.status.success(), "{}", stderr_of(&out));
+    let again: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for i in 0..3 {
+        let sd = num(&r["b_std"][i]);
+        assert!(
+            (num(&again["b"][i]) - num(&r["b"][i])).abs() <= 2.0 * sd,
+            "b[{i}]: {again:#}"
+        );
+        for j in 0..3 {
+            let sd = num(&r["m_std"][i][j]);
+            let d = num(&again["m"][i][j]) - num(&r["m"][i][j]);
+            assert!(d.abs() <= 2.0 * sd, "M[{i}][{j}]: {again:#}");
+        }
+    }
 }
 
 #[test]

@@ -557,11 +557,11 @@ impl StoreReader {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::store::{Store, StoreMsg, WriterConfig};
 
-    fn session() -> NewSession {
+    pub(crate) fn session() -> NewSession {
         NewSession {
             node: 3,
             sensor: 1,
@@ -589,7 +589,7 @@ mod tests {
         }
     }
 
-    fn captured(label: &str, seq: u32) -> CapturedStation {
+    pub(crate) fn captured(label: &str, seq: u32) -> CapturedStation {
         CapturedStation {
             station: Station {
                 label: label.into(),

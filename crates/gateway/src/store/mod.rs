@@ -20,10 +20,12 @@ mod losses;
 mod pending;
 mod read;
 pub mod schema;
+mod stations_export;
 mod writer;
 
 pub use pending::PendingPush;
 pub use read::{ActiveParam, ExportFilter, NodeRow, PushRow, StoreReader, Totals, EXPORT_HEADER};
+pub use stations_export::{StationExportFilter, STATIONS_EXPORT_HEADER};
 pub use writer::{StoreMsg, WriterConfig};
 
 /// Errors of the store.
