@@ -440,8 +440,8 @@ mod tests {
         let truth = [0.0, 0.0, 9.80665];
         let s = Station::from_mean("z up", truth, p.predict(truth, 25.0));
         let rows = corrected_stations(&[s], &p).unwrap();
-        for k in 0..3 {
-            assert!((rows.corrected[0][k] - truth[k]).abs() < 1e-9);
+        for (c, t) in rows.corrected[0].iter().zip(truth) {
+            assert!((c - t).abs() < 1e-9);
         }
         assert!((rows.raw[0][0] - truth[0]).abs() > 0.05);
     }
