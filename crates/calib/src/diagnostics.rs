@@ -80,11 +80,29 @@ pub enum Warning {
         normalized: f64,
     },
     /// Weighted fit with a reduced chi-square far above 1: the model or the truths are off.
+    /// The standard errors are scaled by `√(χ²/dof)` (see `docs/calibration.md`).
     PoorFit {
         /// χ²/dof.
         reduced_chi2: f64,
         /// Degrees of freedom.
         dof: usize,
+    },
+    /// Orientation refinement asked for, but the stations have no covariances (means only,
+    /// too few samples, or equal weighting asked): truths taken as exact.
+    OrientationNeedsWeights,
+    /// Some stations' orientation errors are determined mostly by the prior, not the data.
+    OrientationNotIdentifiable {
+        /// How many stations.
+        count: usize,
+        /// Of how many.
+        of: usize,
+        /// Their labels (the first few).
+        stations: String,
+    },
+    /// The orientation refinement stopped at its iteration cap before converging.
+    OrientationNotConverged {
+        /// Iterations taken.
+        iterations: usize,
     },
     /// Temperatures span too little to fit temperature terms; constants fitted.
     TemperatureSpanTooSmall {
@@ -133,7 +151,31 @@ impl fmt::Display for Warning {
             Warning::PoorFit { reduced_chi2, dof } => write!(
                 f,
                 "poor fit: chi-square/dof = {reduced_chi2:.2} with {dof} dof; the residuals \
-                 are larger than the station noise explains (truth errors, drift or model error)"
+                 are larger than the station noise explains (truth errors, drift or model \
+                 error); standard errors scaled by √(chi-square/dof) = {:.2}, an approximation \
+                 that holds only if the misfit acts like extra random noise",
+                libm::sqrt(*reduced_chi2)
+            ),
+            Warning::OrientationNeedsWeights => write!(
+                f,
+                "orientation refinement needs station covariances (samples per station): not \
+                 done, truths taken as exact"
+            ),
+            Warning::OrientationNotIdentifiable {
+                count,
+                of,
+                stations,
+            } => write!(
+                f,
+                "orientation errors of {count} of {of} stations are not identifiable from these \
+                 stations ({stations}): their estimates are mostly the prior, and that \
+                 uncertainty is in the reported errors of M and b; add stations in new \
+                 orientations (tilts between the axes) to determine them"
+            ),
+            Warning::OrientationNotConverged { iterations } => write!(
+                f,
+                "orientation refinement did not converge in {iterations} iterations: the best \
+                 point found is reported"
             ),
             Warning::TemperatureSpanTooSmall { span_c, min_c } => write!(
                 f,
@@ -346,13 +388,21 @@ pub(crate) fn finish(
     let p = raw.n_params;
     let rows = 3 * stations.len();
     let dof = rows - p;
-    let chi2: f64 = raw.white_resid.iter().map(|e| e * e).sum();
+    // With orientation refinement the prior's rows count as observations: 5·n rows for
+    // p + 2·n parameters leave the same 3·n − p degrees of freedom.
+    let chi2: f64 = raw.white_resid.iter().map(|e| e * e).sum::<f64>() + raw.prior_chi2;
+    let poor_fit = weighted && dof > 0 && {
+        let red = chi2 / dof as f64;
+        red > 1.0 + 4.0 * libm::sqrt(2.0 / dof as f64)
+    };
+    // A poor weighted fit: the errors are scaled by the Birge ratio √(χ²/dof).
+    let std_scale = poor_fit.then(|| libm::sqrt(chi2 / dof as f64));
     // Equal weights: scale each axis block by its own reduced chi-square (the blocks are
     // uncorrelated, so cross terms stay zero).
     let (rss, dof_axis) = axis_rss(stations, &raw);
     let s_axis: [f64; 3] = core::array::from_fn(|k| {
         if weighted || dof_axis == 0 {
-            1.0
+            std_scale.unwrap_or(1.0)
         } else {
             libm::sqrt(rss[k] / dof_axis as f64)
         }
@@ -424,13 +474,32 @@ pub(crate) fn finish(
     for pair in &correlated {
         warnings.push(Warning::Correlated(pair.clone()));
     }
-    if weighted && dof > 0 {
-        let red = chi2 / dof as f64;
-        if red > 1.0 + 4.0 * libm::sqrt(2.0 / dof as f64) {
-            warnings.push(Warning::PoorFit {
-                reduced_chi2: red,
-                dof,
+    if poor_fit {
+        warnings.push(Warning::PoorFit {
+            reduced_chi2: chi2 / dof as f64,
+            dof,
+        });
+    }
+    let mut orientation = raw.orientation;
+    if let Some(o) = &mut orientation {
+        if !o.converged {
+            warnings.push(Warning::OrientationNotConverged {
+                iterations: o.iterations,
             });
+        }
+        let count = o.stations.iter().filter(|s| !s.identifiable).count();
+        if count > 0 {
+            warnings.push(Warning::OrientationNotIdentifiable {
+                count,
+                of: o.stations.len(),
+                stations: crate::orient::unidentified_labels(o, stations, 8),
+            });
+        }
+        // Every reported standard error carries the same scale.
+        if let Some(k) = std_scale {
+            for so in &mut o.stations {
+                so.std_deg *= k;
+            }
         }
     }
 
@@ -449,6 +518,9 @@ pub(crate) fn finish(
         stations: station_res,
         correlated,
         warnings,
+        orientation,
+        std_scale,
+        dof_per_axis: (!weighted).then_some(dof_axis),
     }
 }
 

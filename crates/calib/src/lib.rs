@@ -2,8 +2,9 @@
 //! temperature terms), the weighted least-squares solve of the seed paper's (6)–(11) with
 //! diagnostics, truth helpers for tilt and turntable stations, the correction stage
 //! `M⁻¹(measured − b)` a node's firmware runs, the parameter-set file type, and an
-//! Allan-variance helper, and calibration plans (stations, capture settings, the check
-//! before capture).
+//! Allan-variance helper, calibration plans (stations, capture settings, the check
+//! before capture), and the orientation refinement of accelerometer stations whose truth
+//! direction is off nominal (`orient`, estimated jointly with `M` and `b`).
 //!
 //! Builds without `std` (`--no-default-features`): everything but TOML (de)serialisation
 //! of [`ParamFile`] is available on a microcontroller with an allocator.
@@ -22,6 +23,7 @@ pub mod diagnostics;
 pub mod fuzz_entry;
 pub mod linalg;
 pub mod model;
+pub mod orient;
 mod outliers;
 pub mod paramfile;
 pub mod params;
@@ -36,6 +38,7 @@ pub use design::DesignAnalysis;
 pub use diagnostics::{CorrelatedPair, StationResidual, Warning};
 pub use linalg::{Mat3, Vec3};
 pub use model::{condition_number, CorrectionError, Corrector, TriadParams, SINGULAR_CONDITION};
+pub use orient::{Orientation, StationOrientation};
 pub use paramfile::{ParamFile, ParamFileError, Provenance, Triad, PARAM_FORMAT};
 pub use params::Param;
 pub use plan::{

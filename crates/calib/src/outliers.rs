@@ -16,17 +16,23 @@ use alloc::vec::Vec;
 use nalgebra::Matrix3;
 
 use crate::diagnostics::studentized;
-use crate::solve::{fit, RawFit};
+use crate::solve::{RawFit, SolveError};
 use crate::station::Station;
 
+/// `whiten` of the stations (`None` for equal weights), the fit of `full`'s model to a
+/// subset of them.
+pub(crate) type Refit<'a> =
+    dyn Fn(&[Station], &[Option<Matrix3<f64>>]) -> Result<RawFit, SolveError> + 'a;
+
+/// Backward deletion over `stations` (whitening factors `whiten`), starting from the fit of
+/// all of them, `full`; `refit` fits a subset with the same model.
 pub(crate) fn scan(
     stations: &[Station],
     whiten: &[Option<Matrix3<f64>>],
-    temperature: bool,
-    ref_temp: f64,
     weighted: bool,
     threshold: f64,
     full: &RawFit,
+    refit: &Refit<'_>,
 ) -> (Vec<Option<f64>>, Vec<bool>) {
     let n = stations.len();
     let (mut normalized, mut level) = studentized(stations, full, weighted, threshold);
@@ -54,8 +60,7 @@ pub(crate) fn scan(
         }
         let sub: Vec<Station> = active.iter().map(|&i| stations[i].clone()).collect();
         let subw: Vec<Option<Matrix3<f64>>> = active.iter().map(|&i| whiten[i]).collect();
-        let t = if temperature { Some(ref_temp) } else { None };
-        let Ok(refit) = fit(&sub, &subw, t, weighted) else {
+        let Ok(refit) = refit(&sub, &subw) else {
             break;
         };
         (current, level) = studentized(&sub, &refit, weighted, threshold);

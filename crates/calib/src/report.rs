@@ -28,6 +28,16 @@ pub struct ReportStation {
     pub outlier: bool,
     /// Station temperature, °C.
     pub temp_c: Option<f64>,
+    /// Orientation refinement: the estimated rotation of the truth direction, degrees
+    /// (rotation vector in the sensor frame, perpendicular to the truth).
+    #[serde(default)]
+    pub orientation_errors_deg: Option<Vec3>,
+    /// Orientation refinement: posterior σ of the least determined tilt direction, degrees.
+    #[serde(default)]
+    pub orientation_std_deg: Option<f64>,
+    /// Orientation refinement: the data determine this station's orientation error.
+    #[serde(default)]
+    pub orientation_identifiable: Option<bool>,
 }
 
 /// A strongly correlated parameter pair in the report.
@@ -72,6 +82,21 @@ pub struct SolveReport {
     pub reduced_chi2: Option<f64>,
     /// Degrees of freedom.
     pub dof: usize,
+    /// Equal weights: degrees of freedom of each axis' regression (Student-t errors).
+    #[serde(default)]
+    pub dof_per_axis: Option<usize>,
+    /// Poor weighted fit: the factor `√(χ²/dof)` the standard errors were scaled by.
+    #[serde(default)]
+    pub std_scale: Option<f64>,
+    /// The orientation errors were estimated (`stations[].orientation_errors_deg`).
+    #[serde(default)]
+    pub orientation_refined: bool,
+    /// The orientation prior σ, degrees (when refined).
+    #[serde(default)]
+    pub orientation_prior_deg: Option<f64>,
+    /// Every station's orientation error is identifiable (when refined).
+    #[serde(default)]
+    pub orientation_identifiable: Option<bool>,
     /// Equal weights: per-axis noise estimate.
     pub noise_estimate: Option<Vec3>,
     /// Strongly correlated pairs.
@@ -104,17 +129,25 @@ impl SolveReport {
     /// correlated pairs, and its warnings followed by `extra_warnings` (e.g. notes from
     /// reading the input). The temperature terms are present only when they were fitted.
     pub fn from_solution(sol: &Solution, extra_warnings: &[String]) -> SolveReport {
+        let orient = sol.orientation.as_ref();
         let stations = sol
             .stations
             .iter()
-            .map(|s| ReportStation {
-                station: s.label.clone(),
-                n: s.n,
-                truth: s.truth,
-                residual: s.residual,
-                normalized: s.normalized.and_then(finite),
-                outlier: s.outlier,
-                temp_c: s.temp_c.and_then(finite),
+            .enumerate()
+            .map(|(i, s)| {
+                let o = orient.and_then(|o| o.stations.get(i));
+                ReportStation {
+                    station: s.label.clone(),
+                    n: s.n,
+                    truth: s.truth,
+                    residual: s.residual,
+                    normalized: s.normalized.and_then(finite),
+                    outlier: s.outlier,
+                    temp_c: s.temp_c.and_then(finite),
+                    orientation_errors_deg: o.map(|o| o.rotation_deg),
+                    orientation_std_deg: o.and_then(|o| finite(o.std_deg)),
+                    orientation_identifiable: o.map(|o| o.identifiable),
+                }
             })
             .collect();
         let correlated = sol
@@ -144,6 +177,11 @@ impl SolveReport {
             chi2: finite(sol.chi2),
             reduced_chi2: finite(sol.reduced_chi2()),
             dof: sol.dof,
+            dof_per_axis: sol.dof_per_axis,
+            std_scale: sol.std_scale.and_then(finite),
+            orientation_refined: orient.is_some(),
+            orientation_prior_deg: orient.map(|o| o.prior_deg),
+            orientation_identifiable: orient.map(|o| o.identifiable),
             noise_estimate: sol.noise_estimate,
             correlated,
             stations,

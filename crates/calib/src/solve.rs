@@ -19,6 +19,7 @@ use nalgebra::{DMatrix, DVector, Vector3};
 use crate::diagnostics::{self, CorrelatedPair, StationResidual, Warning};
 use crate::linalg::{cholesky3, forward_sub, Mat3, Vec3, SVD_MAX_ITER};
 use crate::model::TriadParams;
+use crate::orient::{self, Orientation};
 use crate::params::{Param, N_CONST, N_TEMP};
 use crate::station::Station;
 
@@ -82,6 +83,12 @@ pub enum SolveError {
     /// The SVD did not converge (should not happen for finite input).
     #[error("numerical failure in the SVD")]
     NumericalFailure,
+    /// A solver option or an input it needs is out of range (the message says which).
+    #[error("{what}")]
+    InvalidOption {
+        /// What is wrong.
+        what: String,
+    },
 }
 
 /// How stations are weighted.
@@ -120,6 +127,11 @@ pub struct SolveOptions {
     pub outlier_threshold: f64,
     /// Design condition number above which a warning is issued (default 100).
     pub condition_warning: f64,
+    /// Accelerometer stations: estimate a small orientation error per station with this
+    /// prior σ in degrees (0 < σ ≤ 10), jointly with `M` and `b` ([`crate::orient`]).
+    /// Needs station covariances (a weighted fit); otherwise a warning says it was not
+    /// done. `None` (the default): truths are taken as exact.
+    pub orientation_prior_deg: Option<f64>,
 }
 
 impl Default for SolveOptions {
@@ -132,6 +144,7 @@ impl Default for SolveOptions {
             correlation_threshold: 0.95,
             outlier_threshold: 3.0,
             condition_warning: 100.0,
+            orientation_prior_deg: None,
         }
     }
 }
@@ -182,6 +195,14 @@ pub struct Solution {
     pub correlated: Vec<CorrelatedPair>,
     /// Everything the user should know about this fit.
     pub warnings: Vec<Warning>,
+    /// The estimated orientation errors when the refinement ran.
+    pub orientation: Option<Orientation>,
+    /// Weighted fit with a poor fit (see [`Warning::PoorFit`]): the factor `√(χ²/dof)` the
+    /// standard errors and the covariance were scaled by. `None`: not scaled.
+    pub std_scale: Option<f64>,
+    /// Equal weights: the degrees of freedom of each axis' regression (`stations − 4`, − 8
+    /// with temperature), the Student-t degrees of freedom of its standard errors.
+    pub dof_per_axis: Option<usize>,
 }
 
 impl Solution {
@@ -246,8 +267,21 @@ pub fn solve(stations: &[Station], opts: &SolveOptions) -> Result<Solution, Solv
         vec![None; stations.len()]
     };
 
+    let prior = match opts.orientation_prior_deg {
+        Some(deg) => {
+            let deg = orient::check_prior(deg)?;
+            if weighted {
+                Some(deg)
+            } else {
+                warnings.push(Warning::OrientationNeedsWeights);
+                None
+            }
+        }
+        None => None,
+    };
+
     let (ref_temp, try_temp) = temperature_choice(stations, opts, &mut warnings);
-    let raw = fit_model(
+    let mut raw = fit_model(
         stations,
         &whiten,
         ref_temp,
@@ -255,14 +289,25 @@ pub fn solve(stations: &[Station], opts: &SolveOptions) -> Result<Solution, Solv
         weighted,
         &mut warnings,
     )?;
+    let t = (raw.n_params == N_TEMP).then_some(ref_temp);
+    if let Some(deg) = prior {
+        raw = orient::refine(stations, &whiten, t, &raw, deg)?;
+    }
+    // The outlier scan refits subsets with the same model (refined when asked).
+    let refit = |st: &[Station], w: &[Option<nalgebra::Matrix3<f64>>]| {
+        let lin = fit(st, w, t, weighted)?;
+        match prior {
+            Some(deg) => orient::refine(st, w, t, &lin, deg),
+            None => Ok(lin),
+        }
+    };
     let scan = crate::outliers::scan(
         stations,
         &whiten,
-        raw.n_params == N_TEMP,
-        ref_temp,
         weighted,
         opts.outlier_threshold,
         &raw,
+        &refit,
     );
     Ok(diagnostics::finish(
         stations, raw, ref_temp, weighted, opts, scan, warnings,
@@ -404,6 +449,40 @@ pub(crate) struct RawFit {
     pub leverage: Vec<f64>,
     /// Unwhitened residuals per station.
     pub resid: Vec<Vec3>,
+    /// The orientation prior's share of the objective, `Σ (α² + β²)/σ²` (0 without it).
+    pub prior_chi2: f64,
+    /// The orientation errors (refined fits only).
+    pub orientation: Option<Orientation>,
+}
+
+/// The unwhitened 3×p block `Π_i` of one station (paper (8), row-major θ): the rows of
+/// `measured_k = b_k + M_k·truth (+ dt·(bt_k + Mt_k·truth))`, for `p` = 12 or 24.
+pub(crate) fn design_block(truth: &Vec3, dt: f64, p: usize) -> [[f64; N_TEMP]; 3] {
+    let mut block = [[0.0f64; N_TEMP]; 3];
+    for k in 0..3 {
+        block[k][k] = 1.0;
+        for j in 0..3 {
+            block[k][3 + 3 * k + j] = truth[j];
+        }
+        if p == N_TEMP {
+            block[k][12 + k] = dt;
+            for j in 0..3 {
+                block[k][15 + 3 * k + j] = dt * truth[j];
+            }
+        }
+    }
+    block
+}
+
+/// Each station's `T − T0` for the temperature model (`ref_temp`), or 0 without it.
+pub(crate) fn temp_offsets(stations: &[Station], ref_temp: Option<f64>) -> Vec<f64> {
+    stations
+        .iter()
+        .map(|s| match ref_temp {
+            Some(t0) => s.temp_c.unwrap_or(t0) - t0,
+            None => 0.0,
+        })
+        .collect()
 }
 
 pub(crate) fn fit(
@@ -423,30 +502,12 @@ pub(crate) fn fit(
     if !weighted && rows == p {
         return Err(SolveError::NoDegreesOfFreedom);
     }
-    let dt: Vec<f64> = stations
-        .iter()
-        .map(|s| match ref_temp {
-            Some(t0) => s.temp_c.unwrap_or(t0) - t0,
-            None => 0.0,
-        })
-        .collect();
+    let dt = temp_offsets(stations, ref_temp);
     let mut a = DMatrix::<f64>::zeros(rows, p);
     let mut y = DVector::<f64>::zeros(rows);
     for (si, s) in stations.iter().enumerate() {
         // Unwhitened 3×p block Π_i (paper (8), row-major θ) and observation.
-        let mut block = [[0.0f64; N_TEMP]; 3];
-        for k in 0..3 {
-            block[k][k] = 1.0;
-            for j in 0..3 {
-                block[k][3 + 3 * k + j] = s.truth[j];
-            }
-            if p == N_TEMP {
-                block[k][12 + k] = dt[si];
-                for j in 0..3 {
-                    block[k][15 + 3 * k + j] = dt[si] * s.truth[j];
-                }
-            }
-        }
+        let mut block = design_block(&s.truth, dt[si], p);
         let obs = Vector3::new(s.mean[0], s.mean[1], s.mean[2]);
         let wy = match &whiten[si] {
             Some(l) => {
@@ -587,5 +648,7 @@ pub(crate) fn fit(
         white_resid: white.iter().cloned().collect(),
         leverage,
         resid,
+        prior_chi2: 0.0,
+        orientation: None,
     })
 }
