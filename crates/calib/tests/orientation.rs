@@ -27,7 +27,9 @@ use rand_chacha::ChaCha8Rng;
 
 const G: f64 = 9.80665;
 const PRIOR_DEG: f64 = 0.5;
-const TRIALS: usize = 200;
+/// Sensors per design. A debug build (CI's overflow-check pass) runs fewer: the solves are
+/// ~60× slower there, and the release run (the README's test command) has the full count.
+const TRIALS: usize = if cfg!(debug_assertions) { 60 } else { 200 };
 const SAMPLES: usize = 200;
 
 fn seed() -> u64 {
