@@ -60,7 +60,13 @@ pub fn analyse(stations: &[Station], opts: &SolveOptions) -> Result<DesignAnalys
             limit: opts.condition_warning,
         });
     }
-    let correlated = correlated_pairs(&raw.cov, raw.n_params, opts.correlation_threshold, &design);
+    let correlated = correlated_pairs(
+        &raw.cov,
+        raw.n_params,
+        opts.correlation_threshold,
+        &design,
+        false,
+    );
     for pair in &correlated {
         warnings.push(Warning::Correlated(pair.clone()));
     }

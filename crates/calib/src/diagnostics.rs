@@ -195,8 +195,9 @@ impl fmt::Display for Warning {
     }
 }
 
-/// Advice on which stations would separate parameters `a` and `b`.
-fn advice(a: Param, b: Param, stations: &[Station]) -> String {
+/// Advice on which stations would separate parameters `a` and `b` (`orientation`: the fit
+/// estimated the stations' orientation errors).
+fn advice(a: Param, b: Param, stations: &[Station], orientation: bool) -> String {
     let range = |j: usize| {
         let lo = stations
             .iter()
@@ -214,6 +215,14 @@ fn advice(a: Param, b: Param, stations: &[Station]) -> String {
         (b, a)
     };
     match (p, q) {
+        (Param::M(i1, j1), Param::M(i2, j2)) if orientation && i1 == j2 && j1 == i2 => {
+            String::from(
+                "with orientation errors estimated, a rotation common to all stations looks \
+                 exactly like a rotation of M (its antisymmetric part); only the orientation \
+                 prior sets it, and its uncertainty is in these errors. No station separates \
+                 them: an absolute reference (the rig's datum) would",
+            )
+        }
         (Param::Bias(i), Param::M(k, j)) if i == k => {
             let j = j as usize;
             let (lo, hi) = range(j);
@@ -247,6 +256,7 @@ pub(crate) fn correlated_pairs(
     p: usize,
     threshold: f64,
     stations: &[Station],
+    orientation: bool,
 ) -> Vec<CorrelatedPair> {
     let mut correlated = Vec::new();
     for i in 0..p {
@@ -265,7 +275,7 @@ pub(crate) fn correlated_pairs(
                     a: format!("{a}"),
                     b: format!("{b}"),
                     correlation: rho,
-                    advice: advice(a, b, stations),
+                    advice: advice(a, b, stations, orientation),
                 });
             }
         }
@@ -470,7 +480,13 @@ pub(crate) fn finish(
         });
     }
     // Correlated pairs.
-    let correlated = correlated_pairs(&cov, p, opts.correlation_threshold, stations);
+    let correlated = correlated_pairs(
+        &cov,
+        p,
+        opts.correlation_threshold,
+        stations,
+        raw.orientation.is_some(),
+    );
     for pair in &correlated {
         warnings.push(Warning::Correlated(pair.clone()));
     }

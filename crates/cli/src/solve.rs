@@ -45,6 +45,17 @@ pub struct SolveArgs {
     /// Reference temperature T0 in °C (default: mean station temperature).
     #[arg(long, value_name = "CELSIUS")]
     pub ref_temp: Option<f64>,
+    /// Accelerometer stations: estimate each station's orientation error (a small tilt of
+    /// its truth direction) jointly with M and b, with this prior σ in degrees (0 < DEG ≤
+    /// 10; the flag alone: 0.5). Needs sampled stations (a `station` column).
+    #[arg(
+        long,
+        value_name = "DEG",
+        num_args = 0..=1,
+        require_equals = true,
+        default_missing_value = "0.5"
+    )]
+    pub refine_orientation: Option<f64>,
 }
 
 /// `--triad`: the one `Triad` type's own names (`Triad::from_str`).
@@ -61,6 +72,17 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
     if let Some(t) = args.ref_temp {
         anyhow::ensure!(t.is_finite(), "--ref-temp must be finite");
     }
+    if let Some(deg) = args.refine_orientation {
+        anyhow::ensure!(
+            args.triad != Some(Triad::Gyro),
+            "--refine-orientation is for accelerometer stations (gravity truths), not --triad gyro"
+        );
+        anyhow::ensure!(
+            deg.is_finite() && deg > 0.0 && deg <= borelink_calib::orient::MAX_PRIOR_DEG,
+            "--refine-orientation must be a prior σ in degrees in (0, {}], got {deg}",
+            borelink_calib::orient::MAX_PRIOR_DEG
+        );
+    }
     let input = csvin::read(&args.input, scale)?;
     let opts = SolveOptions {
         weighting: if args.unweighted {
@@ -74,6 +96,7 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
             TemperatureModel::Auto
         },
         ref_temp_c: args.ref_temp,
+        orientation_prior_deg: args.refine_orientation,
         ..SolveOptions::default()
     };
     let sol = solve(&input.stations, &opts).map_err(|e| {

@@ -132,6 +132,17 @@ fn table2_vectornav_fits_better_than_13_and_warns_about_bz_mzz() {
         warnings.iter().any(|w| w.contains("inverted")),
         "{warnings:?}"
     );
+    // The b_z error docs/calibration.md quotes: z's own noise estimate scales it.
+    let bz = v["b"][2].as_f64().unwrap();
+    let bz_std = v["b_std"][2].as_f64().unwrap();
+    assert!(
+        (bz - 0.41).abs() < 0.005 && (bz_std - 0.28).abs() < 0.005,
+        "{bz} ± {bz_std}"
+    );
+    // Equal weights: 9 stations − 4 per axis, Student-t.
+    assert_eq!(v["dof_per_axis"], 5);
+    assert_eq!(v["std_scale"], Value::Null);
+    assert_eq!(v["orientation_refined"], false);
     // The same file through the readable report.
     let out = run(&[
         "solve",
@@ -143,6 +154,7 @@ fn table2_vectornav_fits_better_than_13_and_warns_about_bz_mzz() {
     assert!(text.contains("b_z and M_zz"), "{text}");
     assert!(text.contains("pos_8"), "{text}");
     assert!(text.contains("condition number"), "{text}");
+    assert!(text.contains("Student-t with 5 dof per axis"), "{text}");
 }
 
 #[test]
@@ -333,4 +345,196 @@ fn sampled_stations_with_temperature_and_gravity_scaling() {
     assert_eq!(v1["temperature_fitted"], false);
     assert!((mat(&v1["m"])[0][0] / g - 0.99).abs() < 0.01);
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// `R(δ)·t` (Rodrigues), δ a rotation vector in radians.
+fn rotate(delta: [f64; 3], t: [f64; 3]) -> [f64; 3] {
+    let th = (delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2]).sqrt();
+    if th == 0.0 {
+        return t;
+    }
+    let k = delta.map(|d| d / th);
+    let kxt = [
+        k[1] * t[2] - k[2] * t[1],
+        k[2] * t[0] - k[0] * t[2],
+        k[0] * t[1] - k[1] * t[0],
+    ];
+    let kt = k[0] * t[0] + k[1] * t[1] + k[2] * t[2];
+    let (s, c) = th.sin_cos();
+    [0, 1, 2].map(|i| t[i] * c + kxt[i] * s + k[i] * kt * (1.0 - c))
+}
+
+#[test]
+fn refine_orientation_estimates_each_stations_tilt_error() {
+    // Twelve stations (±axes and six 45° tilts) whose poses are off by known rotations of
+    // up to ~0.7°, perpendicular to gravity; 100 samples of 0.01 m/s² noise each.
+    let g = 9.80665;
+    let p = TriadParams::constant(
+        [
+            [0.99, 0.02, -0.01],
+            [-0.015, 1.02, 0.004],
+            [0.01, -0.003, 0.98],
+        ],
+        [0.2, -0.15, 0.3],
+    );
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let dirs: [[f64; 3]; 12] = [
+        [1.0, 0.0, 0.0],
+        [-1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, -1.0, 0.0],
+        [0.0, 0.0, 1.0],
+        [0.0, 0.0, -1.0],
+        [h, h, 0.0],
+        [-h, -h, 0.0],
+        [0.0, h, h],
+        [0.0, -h, -h],
+        [h, 0.0, -h],
+        [-h, 0.0, h],
+    ];
+    let mut noise = Noise(7);
+    let mut truths_delta = Vec::new();
+    let mut csv = String::from("station,truth_x,truth_y,truth_z,meas_x,meas_y,meas_z\r\n");
+    for (d, dir) in dirs.iter().enumerate() {
+        // A rotation vector of 0.3–0.7° perpendicular to the direction.
+        let v = [noise.next(), noise.next(), noise.next()];
+        let dot = v[0] * dir[0] + v[1] * dir[1] + v[2] * dir[2];
+        let perp = [0, 1, 2].map(|i| v[i] - dot * dir[i]);
+        let n = (perp[0] * perp[0] + perp[1] * perp[1] + perp[2] * perp[2]).sqrt();
+        let ang = (0.3 + 0.4 * (d as f64 / 11.0)).to_radians();
+        let delta = perp.map(|x| x / n * ang);
+        truths_delta.push(delta.map(f64::to_degrees));
+        let actual = rotate(delta, dir.map(|x| x * g));
+        let m = p.predict(actual, 25.0);
+        for _ in 0..100 {
+            csv.push_str(&format!(
+                "s{d},{},{},{},{},{},{}\r\n",
+                dir[0] * g,
+                dir[1] * g,
+                dir[2] * g,
+                m[0] + 0.01 * noise.next(),
+                m[1] + 0.01 * noise.next(),
+                m[2] + 0.01 * noise.next()
+            ));
+        }
+    }
+    let dir = tmpdir();
+    let input = dir.join("tilted.csv");
+    std::fs::write(&input, csv).unwrap();
+
+    // Truths taken as exact: a poor fit, its errors scaled and said so.
+    let v = solve_json(&input, &[]);
+    assert_eq!(v["weighted"], true);
+    assert_eq!(v["orientation_refined"], false);
+    let scale = v["std_scale"].as_f64().expect("scaled errors");
+    let red = v["reduced_chi2"].as_f64().unwrap();
+    assert!(
+        red > 100.0 && (scale - red.sqrt()).abs() < 1e-9 * scale,
+        "{red} {scale}"
+    );
+    assert!(v["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|w| w.as_str().unwrap().contains("scaled by")));
+    let text = String::from_utf8_lossy(&run(&["solve", "--input", input.to_str().unwrap()]).stdout)
+        .into_owned();
+    assert!(
+        text.contains("note: poor fit: the standard errors above are scaled"),
+        "{text}"
+    );
+
+    // Refined: each station's rotation is recovered within its reported error.
+    let v = solve_json(&input, &["--refine-orientation"]);
+    assert_eq!(v["orientation_refined"], true);
+    assert_eq!(v["orientation_prior_deg"], 0.5);
+    assert_eq!(v["std_scale"], Value::Null, "{}", v["reduced_chi2"]);
+    let red = v["reduced_chi2"].as_f64().unwrap();
+    assert!(red < 3.0, "{red}");
+    // The common rotation only the prior fixes is named as such.
+    let pairs = v["correlated"].as_array().unwrap();
+    assert!(
+        pairs.iter().any(|c| c["a"] == "M_xy"
+            && c["b"] == "M_yx"
+            && c["advice"]
+                .as_str()
+                .unwrap()
+                .contains("rotation common to all stations")),
+        "{pairs:?}"
+    );
+    for (k, st) in v["stations"].as_array().unwrap().iter().enumerate() {
+        let est = vec3(&st["orientation_errors_deg"]);
+        let sd = st["orientation_std_deg"].as_f64().unwrap();
+        assert!(sd > 0.0 && sd <= 0.5, "{sd}");
+        assert!(st["orientation_identifiable"].is_boolean());
+        let tru = truths_delta[k];
+        for i in 0..3 {
+            assert!(
+                (est[i] - tru[i]).abs() <= 4.0 * sd,
+                "station {k}: {est:?} vs {tru:?} ± {sd}"
+            );
+        }
+        // Perpendicular to the nominal gravity direction.
+        let d = dirs[k];
+        assert!((est[0] * d[0] + est[1] * d[1] + est[2] * d[2]).abs() < 1e-9);
+    }
+    let m = mat(&v["m"]);
+    let m_std = mat(&v["m_std"]);
+    let b = vec3(&v["b"]);
+    let b_std = vec3(&v["b_std"]);
+    for i in 0..3 {
+        assert!((b[i] - p.b[i]).abs() < 4.0 * b_std[i], "{b:?} ± {b_std:?}");
+        for j in 0..3 {
+            assert!((m[i][j] - p.m[i][j]).abs() < 4.0 * m_std[i][j], "{m:?}");
+        }
+    }
+    // Another prior, and the readable report's table.
+    let v = solve_json(&input, &["--refine-orientation=1.5"]);
+    assert_eq!(v["orientation_prior_deg"], 1.5);
+    let out = run(&[
+        "solve",
+        "--input",
+        input.to_str().unwrap(),
+        "--refine-orientation",
+    ]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("orientation errors (rotation of each truth direction"),
+        "{text}"
+    );
+    assert!(text.contains("s11"), "{text}");
+
+    // Refused: a prior out of range, a gyroscope.
+    for (args, needle) in [
+        (vec!["--refine-orientation=0"], "(0, 10]"),
+        (vec!["--refine-orientation=11"], "(0, 10]"),
+        (
+            vec!["--refine-orientation", "--triad", "gyro"],
+            "accelerometer",
+        ),
+    ] {
+        let mut a = vec!["solve", "--input", input.to_str().unwrap()];
+        a.extend(args);
+        let out = run(&a);
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{err}");
+    }
+}
+
+#[test]
+fn windows_line_endings_name_the_editors_line() {
+    let dir = tmpdir();
+    let input = dir.join("excel.csv");
+    std::fs::write(
+        &input,
+        "# exported\r\ntruth_x,truth_y,truth_z,meas_x,meas_y,meas_z\r\n0,0,1,0,0,1\r\n\
+         0,0,1,0,x,1\r\n",
+    )
+    .unwrap();
+    let out = run(&["solve", "--input", input.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("line 4, column 'meas_y'"), "{err}");
 }

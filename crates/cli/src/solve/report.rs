@@ -106,12 +106,24 @@ pub fn report_text(w: &mut impl Write, r: &SolveReport) -> std::io::Result<()> {
         opt_num(r.residual_rms, 6)
     )?;
     match &r.noise_estimate {
-        Some(s) => writeln!(
-            w,
-            "noise estimate per axis (x, y, z): {:.3e} {:.3e} {:.3e}",
-            s[0], s[1], s[2]
-        )?,
+        Some(s) => {
+            write!(
+                w,
+                "noise estimate per axis (x, y, z): {:.3e} {:.3e} {:.3e}",
+                s[0], s[1], s[2]
+            )?;
+            match r.dof_per_axis {
+                Some(d) => writeln!(w, " (errors Student-t with {d} dof per axis)")?,
+                None => writeln!(w)?,
+            }
+        }
         None => writeln!(w, "chi-square/dof: {}", opt_num(r.reduced_chi2, 3))?,
+    }
+    if let Some(k) = r.std_scale {
+        writeln!(
+            w,
+            "note: poor fit: the standard errors above are scaled by √(chi-square/dof) = {k:.2}"
+        )?;
     }
     writeln!(w)?;
     writeln!(
@@ -134,6 +146,41 @@ pub fn report_text(w: &mut impl Write, r: &SolveReport) -> std::io::Result<()> {
             opt_num(s.normalized, 2),
             if s.outlier { "  OUTLIER" } else { "" }
         )?;
+    }
+    if r.orientation_refined {
+        writeln!(w)?;
+        writeln!(
+            w,
+            "orientation errors (rotation of each truth direction, degrees, prior σ {}°; \
+             ± 1σ of the least determined tilt):",
+            opt_num(r.orientation_prior_deg, 2)
+        )?;
+        writeln!(
+            w,
+            "{:<16} {:>9} {:>9} {:>9} {:>8} {:>8}",
+            "station", "rot_x", "rot_y", "rot_z", "angle", "± 1σ"
+        )?;
+        for s in &r.stations {
+            let Some(d) = s.orientation_errors_deg else {
+                continue;
+            };
+            let angle = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            writeln!(
+                w,
+                "{:<16} {:>9.4} {:>9.4} {:>9.4} {:>8.4} {:>8}{}",
+                s.station,
+                d[0],
+                d[1],
+                d[2],
+                angle,
+                opt_num(s.orientation_std_deg, 4),
+                if s.orientation_identifiable == Some(false) {
+                    "  not identifiable"
+                } else {
+                    ""
+                }
+            )?;
+        }
     }
     if !r.warnings.is_empty() {
         writeln!(w)?;
