@@ -219,6 +219,11 @@ pub struct Plan {
     pub station_timeout_s: Option<f64>,
     /// Local gravity, m/s² (default [`STANDARD_GRAVITY`]).
     pub gravity: f64,
+    /// Accelerometer plans: the prior σ of each station's orientation error, degrees, for
+    /// the solve's orientation refinement (key `orientation_prior_deg`, default
+    /// [`crate::orient::DEFAULT_PRIOR_DEG`]; `0` turns the refinement off). `None` for
+    /// gyroscope plans and when turned off.
+    pub orientation_prior_deg: Option<f64>,
     /// The stations.
     pub stations: Vec<PlanStation>,
     /// Verification stations (the plan's `[[verify]]`, or [`default_verify`]).
@@ -598,6 +603,7 @@ mod file {
         temperatures_c: Vec<f64>,
         station_timeout_s: Option<f64>,
         gravity: Option<f64>,
+        orientation_prior_deg: Option<f64>,
         #[serde(default)]
         station: Vec<RawStation>,
         #[serde(default)]
@@ -792,6 +798,20 @@ mod file {
             }
         }
         let gravity = c.range("gravity", r.gravity.unwrap_or(STANDARD_GRAVITY), 9.7, 9.9)?;
+        let orientation_prior_deg = match (r.triad, r.orientation_prior_deg) {
+            (Triad::Gyro, Some(_)) => {
+                return Err(c.err(
+                    "orientation_prior_deg",
+                    "is for accelerometer plans (gravity truths)",
+                ))
+            }
+            (Triad::Gyro, None) => None,
+            (Triad::Accel, None) => Some(crate::orient::DEFAULT_PRIOR_DEG),
+            (Triad::Accel, Some(d)) if d == 0.0 => None,
+            (Triad::Accel, Some(d)) => {
+                Some(c.positive("orientation_prior_deg", d, crate::orient::MAX_PRIOR_DEG)?)
+            }
+        };
         if r.station.is_empty() {
             return Err(c.err("station", "a plan needs [[station]] entries"));
         }
@@ -832,6 +852,7 @@ mod file {
             temperatures_c: r.temperatures_c,
             station_timeout_s,
             gravity,
+            orientation_prior_deg,
             stations,
             verify,
         })

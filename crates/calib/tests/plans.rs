@@ -420,3 +420,36 @@ fn gravity_vectors_become_the_pose_that_gives_them() {
         "set the rig to pitch −10°, roll 0°, yaw 30° and hold it still"
     );
 }
+
+#[test]
+fn the_orientation_prior_is_on_for_accelerometer_plans_unless_turned_off() {
+    let ok = tilts(&[(0.0, 0.0), (10.0, 0.0), (0.0, 10.0), (0.0, 180.0)]);
+    let p = Plan::from_toml_str(&with_stations(&ok), "ok.toml").unwrap();
+    assert_eq!(p.orientation_prior_deg, Some(0.5));
+    assert_eq!(load("six-position.toml").orientation_prior_deg, Some(0.5));
+    let p = Plan::from_toml_str(
+        &format!("orientation_prior_deg = 1.25\n{BASE}\n{ok}"),
+        "ok.toml",
+    )
+    .unwrap();
+    assert_eq!(p.orientation_prior_deg, Some(1.25));
+    let p = Plan::from_toml_str(
+        &format!("orientation_prior_deg = 0\n{BASE}\n{ok}"),
+        "ok.toml",
+    )
+    .unwrap();
+    assert_eq!(p.orientation_prior_deg, None);
+    for bad in ["-1", "10.5", "nan"] {
+        refused_with(
+            &format!("orientation_prior_deg = {bad}\n{BASE}\n{ok}"),
+            "orientation_prior_deg",
+            None,
+        );
+    }
+    // Gyroscope plans have no gravity truths to refine.
+    let gyro = load("turntable-200.toml");
+    assert_eq!(gyro.orientation_prior_deg, None);
+    let text = std::fs::read_to_string(plan_path("turntable-200.toml")).unwrap();
+    let text = text.replacen("\n[", "\norientation_prior_deg = 0.5\n[", 1);
+    refused_with(&text, "orientation_prior_deg", None);
+}

@@ -247,7 +247,13 @@ pub(crate) async fn session_reference(
 }
 
 /// The machine's spec for a stored or new session.
+/// The solve estimates the stations' orientation errors with the plan's prior (accelerometer
+/// plans: on unless the plan says `orientation_prior_deg = 0`).
 fn spec(s: &NewSession, plan: Plan) -> CalibrationSpec {
+    let solve = SolveOptions {
+        orientation_prior_deg: plan.orientation_prior_deg,
+        ..SolveOptions::default()
+    };
     CalibrationSpec {
         node: s.node,
         sensor: s.sensor,
@@ -257,7 +263,7 @@ fn spec(s: &NewSession, plan: Plan) -> CalibrationSpec {
         samples: s.samples,
         settle_s: s.settle_s,
         rate_hz: s.rate_hz,
-        solve: SolveOptions::default(),
+        solve,
         restore_output: s.restore_output,
         reference: s.reference.clone(),
     }
