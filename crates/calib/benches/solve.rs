@@ -1,5 +1,7 @@
 //! Solve-time benchmarks: 9 stations × 1000 samples (the seed paper's Table I/II capture),
-//! 100 stations (constant and temperature model), and the per-sample correction.
+//! 12 stations × 1000 samples with orientation errors (linear, and with the orientation
+//! refinement), 100 stations (constant and temperature model), and the per-sample
+//! correction.
 
 use borelink_calib::{
     gravity_truth, solve, Corrector, SolveOptions, Station, StationBuilder, TriadParams,
@@ -53,6 +55,51 @@ fn samples_9x1000(rng: &mut ChaCha8Rng) -> Vec<(TruthSamples, Vec<[f64; 3]>)> {
 
 type TruthSamples = [f64; 3];
 
+/// Twelve positions (±axes, six 45° tilts), each off by a rotation of ~0.5° perpendicular
+/// to gravity, 1000 samples each.
+fn samples_12x1000_tilted(rng: &mut ChaCha8Rng) -> Vec<(TruthSamples, Vec<[f64; 3]>)> {
+    let p = params();
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let dirs = [
+        [1.0, 0.0, 0.0],
+        [-1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, -1.0, 0.0],
+        [0.0, 0.0, 1.0],
+        [0.0, 0.0, -1.0],
+        [h, h, 0.0],
+        [-h, -h, 0.0],
+        [0.0, h, h],
+        [0.0, -h, -h],
+        [h, 0.0, -h],
+        [-h, 0.0, h],
+    ];
+    dirs.iter()
+        .map(|d: &[f64; 3]| {
+            let t = d.map(|x| x * 9.80665);
+            // Small rotation δ × t with |δ| ≈ 0.5°, perpendicular to t.
+            let v = [rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0), 0.3];
+            let c = [
+                v[1] * d[2] - v[2] * d[1],
+                v[2] * d[0] - v[0] * d[2],
+                v[0] * d[1] - v[1] * d[0],
+            ];
+            let n = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+            let delta = c.map(|x| x / n * 0.5f64.to_radians());
+            let tilt = [
+                t[0] + delta[1] * t[2] - delta[2] * t[1],
+                t[1] + delta[2] * t[0] - delta[0] * t[2],
+                t[2] + delta[0] * t[1] - delta[1] * t[0],
+            ];
+            let m = p.predict(tilt, 30.0);
+            let s = (0..1000)
+                .map(|_| [m[0] + noise(rng), m[1] + noise(rng), m[2] + noise(rng)])
+                .collect();
+            (t, s)
+        })
+        .collect()
+}
+
 fn stations_100(rng: &mut ChaCha8Rng, temperature: bool) -> Vec<Station> {
     let p = params();
     (0..100)
@@ -101,6 +148,39 @@ fn bench(c: &mut Criterion) {
         .collect();
     c.bench_function("9 stations: solve only", |b| {
         b.iter(|| black_box(solve(black_box(&st9), &opts).unwrap()))
+    });
+    let raw12 = samples_12x1000_tilted(&mut rng);
+    let refine = SolveOptions {
+        orientation_prior_deg: Some(0.5),
+        ..SolveOptions::default()
+    };
+    c.bench_function(
+        "12 stations x 1000 samples, orientation refined: accumulate + solve",
+        |b| {
+            b.iter(|| {
+                let st: Vec<Station> = raw12
+                    .iter()
+                    .enumerate()
+                    .map(|(i, (t, s))| Station::from_samples(format!("p{i}"), *t, s).unwrap())
+                    .collect();
+                black_box(solve(&st, &refine).unwrap())
+            })
+        },
+    );
+    let st12: Vec<Station> = raw12
+        .iter()
+        .enumerate()
+        .map(|(i, (t, s))| Station::from_samples(format!("p{i}"), *t, s).unwrap())
+        .collect();
+    c.bench_function("12 stations: solve only, truths exact (linear)", |b| {
+        b.iter(|| black_box(solve(black_box(&st12), &opts).unwrap()))
+    });
+    c.bench_function("12 stations: solve only, orientation refined", |b| {
+        b.iter(|| {
+            let s = solve(black_box(&st12), &refine).unwrap();
+            assert!(s.orientation.is_some());
+            black_box(s)
+        })
     });
     let st100 = stations_100(&mut rng, false);
     c.bench_function("100 stations: solve (12 parameters)", |b| {
