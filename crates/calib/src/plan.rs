@@ -807,7 +807,7 @@ mod file {
             }
             (Triad::Gyro, None) => None,
             (Triad::Accel, None) => Some(crate::orient::DEFAULT_PRIOR_DEG),
-            (Triad::Accel, Some(d)) if d == 0.0 => None,
+            (Triad::Accel, Some(0.0)) => None,
             (Triad::Accel, Some(d)) => {
                 Some(c.positive("orientation_prior_deg", d, crate::orient::MAX_PRIOR_DEG)?)
             }
