@@ -258,6 +258,38 @@ mod tests {
     }
 
     #[test]
+    fn reports_stored_before_issue_12_still_read() {
+        let r = SolveReport::from_solution(&solution(), &[]);
+        assert_eq!(r.dof_per_axis, Some(4));
+        let mut v = serde_json::to_value(&r).unwrap();
+        let o = v.as_object_mut().unwrap();
+        for k in [
+            "dof_per_axis",
+            "std_scale",
+            "orientation_refined",
+            "orientation_prior_deg",
+            "orientation_identifiable",
+        ] {
+            assert!(o.remove(k).is_some(), "{k}");
+        }
+        for st in o.get_mut("stations").unwrap().as_array_mut().unwrap() {
+            let so = st.as_object_mut().unwrap();
+            for k in [
+                "orientation_errors_deg",
+                "orientation_std_deg",
+                "orientation_identifiable",
+            ] {
+                assert!(so.remove(k).is_some(), "{k}");
+            }
+        }
+        let back: SolveReport = serde_json::from_value(v).unwrap();
+        assert!(!back.orientation_refined);
+        assert_eq!((back.dof_per_axis, back.std_scale), (None, None));
+        assert_eq!(back.stations[0].orientation_errors_deg, None);
+        assert_eq!(back.m, r.m);
+    }
+
+    #[test]
     fn non_finite_numbers_become_none() {
         let mut sol = solution();
         sol.condition_number = f64::INFINITY;
