@@ -6,7 +6,7 @@ use clap::{Parser, Subcommand};
 mod allan;
 mod calibrate;
 mod client;
-mod crlf;
+mod csvlines;
 mod demo;
 mod export;
 mod gateway;

@@ -89,12 +89,13 @@ pub fn read(path: &Path) -> anyhow::Result<TimeSeries> {
 
 /// Parse a series from a reader, one record at a time.
 pub fn parse(input: impl std::io::Read) -> anyhow::Result<TimeSeries> {
+    let (counted, lines) = crate::csvlines::counted(input);
     let mut rdr = csv::ReaderBuilder::new()
         .has_headers(true)
         .comment(Some(b'#'))
         .trim(csv::Trim::All)
         .flexible(false)
-        .from_reader(crate::crlf::LfLines::new(input));
+        .from_reader(counted);
     let headers = rdr
         .headers()
         .map_err(|e| anyhow::anyhow!("bad header: {e}"))?
@@ -131,7 +132,7 @@ pub fn parse(input: impl std::io::Read) -> anyhow::Result<TimeSeries> {
             Ok(true) => {}
             Ok(false) => break,
             Err(e) => {
-                let line = e.position().map(|p| p.line()).unwrap_or(0);
+                let line = lines.borrow_mut().line_ending_at(rdr.position().byte());
                 match e.kind() {
                     csv::ErrorKind::UnequalLengths {
                         expected_len, len, ..
@@ -141,7 +142,7 @@ pub fn parse(input: impl std::io::Read) -> anyhow::Result<TimeSeries> {
                 }
             }
         }
-        let line = rec.position().map(|p| p.line()).unwrap_or(0);
+        let line = lines.borrow_mut().line_ending_at(rdr.position().byte());
         if let (Some(i), Some(t)) = (t_col, t.as_mut()) {
             let v = cell(&rec, i, "t", line)?;
             if let Some(&prev) = t.last() {
@@ -224,6 +225,10 @@ mod tests {
     fn errors_name_the_file_line_with_lf_and_crlf() {
         for nl in ["\n", "\r\n"] {
             let text = ["# comment", "t,ax", "0,1", "0.1,oops"].join(nl);
+            let e = err(&text);
+            assert!(e.contains("line 4, column 'ax'"), "{nl:?}: {e}");
+            // A comment after the header counts too.
+            let text = ["t,ax", "0,1", "# note", "0.1,oops"].join(nl);
             let e = err(&text);
             assert!(e.contains("line 4, column 'ax'"), "{nl:?}: {e}");
         }

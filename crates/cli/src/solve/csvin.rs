@@ -51,65 +51,9 @@ fn parse_cell(
     }
 }
 
-/// The file's line numbers, counted here: the csv reader's own count skips comment lines
-/// after the header and runs one short per line with CRLF endings (as Excel writes), so
-/// the line an error named was not the editor's. [`LineCounter`] notes the byte offset of
-/// every `\n` it hands to the csv reader; [`Lines::line_ending_at`] turns the offset where
-/// a record ends into its 1-based line. Only newlines within the csv reader's read-ahead
-/// are held.
-#[derive(Default)]
-struct Lines {
-    /// Offsets of newlines not yet passed by a record.
-    pending: std::collections::VecDeque<u64>,
-    /// Newlines before `pending`'s first.
-    passed: u64,
-    /// Bytes read so far.
-    read: u64,
-}
-
-impl Lines {
-    /// 1-based line of a record that ends just before offset `end` (the csv reader's
-    /// position after reading it; not before an earlier call's): the line of its last byte,
-    /// which is its terminator. The record's *start* the csv reader reports is no help: it
-    /// is where parsing began, before any comment lines it skipped, and after a CRLF it is
-    /// the LF.
-    fn line_ending_at(&mut self, end: u64) -> u64 {
-        while self.pending.front().is_some_and(|&nl| nl + 1 < end) {
-            self.pending.pop_front();
-            self.passed += 1;
-        }
-        self.passed + 1
-    }
-}
-
-/// `inner`, with the newlines it passes noted in a shared [`Lines`].
-struct LineCounter<R> {
-    inner: R,
-    lines: std::rc::Rc<std::cell::RefCell<Lines>>,
-}
-
-impl<R: std::io::Read> std::io::Read for LineCounter<R> {
-    fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(out)?;
-        let mut l = self.lines.borrow_mut();
-        let base = l.read;
-        for (i, b) in out[..n].iter().enumerate() {
-            if *b == b'\n' {
-                l.pending.push_back(base + i as u64);
-            }
-        }
-        l.read = base + n as u64;
-        Ok(n)
-    }
-}
-
 /// Parse CSV from a reader, one record at a time.
 pub fn parse(input: impl std::io::Read, truth_scale: f64) -> anyhow::Result<CsvStations> {
-    let lines = std::rc::Rc::new(std::cell::RefCell::new(Lines::default()));
-    let input = LineCounter {
-        inner: input,
-        lines: lines.clone(),
-    };
+    let (input, lines) = crate::csvlines::counted(input);
     let mut rdr = csv::ReaderBuilder::new()
         .has_headers(true)
         .comment(Some(b'#'))
@@ -316,26 +260,6 @@ mod tests {
         assert!(e.contains("line 3") && e.contains("line 2"), "{e}");
         let e = err(&format!("{HEAD},meas_x\n0,0,1,0,0,1,1\n"));
         assert!(e.contains("twice"), "{e}");
-    }
-
-    #[test]
-    fn a_records_line_is_the_line_of_its_terminator() {
-        use std::io::Read;
-        let lines = std::rc::Rc::new(std::cell::RefCell::new(Lines::default()));
-        let mut r = LineCounter {
-            inner: &b"a\r\nb\n\nc"[..],
-            lines: lines.clone(),
-        };
-        let mut buf = [0u8; 3];
-        while r.read(&mut buf).unwrap() > 0 {}
-        let mut l = lines.borrow_mut();
-        // "a\r\n" ends at 3, "b\n" at 5, "\n" at 6, "c" at 7.
-        assert_eq!(l.line_ending_at(3), 1);
-        assert_eq!(l.line_ending_at(5), 2);
-        assert_eq!(l.line_ending_at(6), 3);
-        assert_eq!(l.line_ending_at(7), 4);
-        assert_eq!(l.line_ending_at(7), 4);
-        assert!(l.pending.is_empty());
     }
 
     #[test]
