@@ -312,3 +312,67 @@ fn exact_truths_are_refined_to_nearly_zero_and_the_fit_stays_honest() {
     };
     assert!(solve(&stations, &bad).is_err());
 }
+
+#[test]
+fn the_temperature_model_is_refined_too() {
+    // The six positions at 10, 30 and 50 °C, every station off by its own 0.5° tilt: the
+    // 24-parameter fit with orientation errors recovers M0, b0 and the temperature terms
+    // within their errors. (Fewer sensors in a debug build, as above.)
+    let seed = seed() ^ 0x24;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let sigma = PRIOR_DEG.to_radians();
+    let mut z = Vec::new();
+    let trials = if cfg!(debug_assertions) { 8 } else { 40 };
+    for trial in 0..trials {
+        let mut truth = random_params(&mut rng, 0.3);
+        for i in 0..3 {
+            truth.b_per_c[i] = 0.005 * gauss(&mut rng);
+            for j in 0..3 {
+                truth.m_per_c[i][j] = 2e-4 * gauss(&mut rng);
+            }
+        }
+        truth.ref_temp_c = 30.0;
+        let mut stations = Vec::new();
+        for temp in [10.0, 30.0, 50.0] {
+            for (s, d) in six().iter().enumerate() {
+                let nominal = Vector3::new(d[0], d[1], d[2]) * G;
+                let u = nominal.normalize();
+                let v = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng));
+                let a = Rotation3::new((v - u * u.dot(&v)) * sigma) * nominal;
+                let l = random_noise_factor(&mut rng, 0.01, 0.03);
+                let mean = truth.predict([a[0], a[1], a[2]], temp);
+                let mut b = StationBuilder::new(
+                    format!("s{s}@{temp}"),
+                    [nominal[0], nominal[1], nominal[2]],
+                );
+                for _ in 0..100 {
+                    b.push(noisy(&mut rng, mean, &l), Some(temp));
+                }
+                stations.push(b.finish().unwrap());
+            }
+        }
+        let opts = SolveOptions {
+            orientation_prior_deg: Some(PRIOR_DEG),
+            ..SolveOptions::default()
+        };
+        let sol = solve(&stations, &opts)
+            .unwrap_or_else(|e| panic!("trial {trial}: {e} (seed {seed:#x})"));
+        assert!(sol.temperature_fitted, "seed {seed:#x}");
+        assert_eq!(sol.orientation.as_ref().unwrap().stations.len(), 18);
+        assert!(
+            sol.std_scale.is_none(),
+            "χ²/dof {} (seed {seed:#x})",
+            sol.reduced_chi2()
+        );
+        normalized_errors(&sol, &truth, &mut z);
+        for i in 0..3 {
+            z.push((sol.params.b_per_c[i] - truth.b_per_c[i]) / sol.std.b_per_c[i]);
+        }
+    }
+    let rms = (z.iter().map(|v| v * v).sum::<f64>() / z.len() as f64).sqrt();
+    println!("temperature model, refined: normalized errors RMS {rms:.3} (seed {seed:#x})");
+    assert!(
+        (0.75..=1.25).contains(&rms),
+        "RMS {rms:.3} (seed {seed:#x})"
+    );
+}
