@@ -1067,3 +1067,57 @@ async fn set_output(
         CommandStatus::Pending => Err("the command ended pending".to_string()),
     }
 }
+
+#[cfg(test)]
+mod spec_tests {
+    use super::*;
+    use borelink_calib::Triad;
+    use borelink_proto::SampleKind;
+
+    fn session(triad: Triad) -> NewSession {
+        NewSession {
+            node: 1,
+            sensor: 0,
+            triad,
+            plan_name: String::from("p.toml"),
+            plan_text: String::new(),
+            rig: String::from("prompt"),
+            push: false,
+            verify: false,
+            samples: None,
+            settle_s: None,
+            rate_hz: 100.0,
+            restore_output: SampleKind::Raw,
+            reference: None,
+            created_ms: 0,
+        }
+    }
+
+    fn plan(file: &str, extra: &str) -> Plan {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/plans/");
+        let text = std::fs::read_to_string(format!("{path}{file}")).unwrap();
+        Plan::from_toml_str(&format!("{extra}{text}"), file).unwrap()
+    }
+
+    #[test]
+    fn accelerometer_sessions_solve_with_the_plans_orientation_prior() {
+        // On by default (0.5°), the plan's value otherwise, off with 0; never for a gyro.
+        let s = spec(&session(Triad::Accel), plan("six-position.toml", ""));
+        assert_eq!(s.solve.orientation_prior_deg, Some(0.5));
+        let p = plan("six-position.toml", "orientation_prior_deg = 1.0\n");
+        assert_eq!(
+            spec(&session(Triad::Accel), p).solve.orientation_prior_deg,
+            Some(1.0)
+        );
+        let p = plan("six-position.toml", "orientation_prior_deg = 0\n");
+        assert_eq!(
+            spec(&session(Triad::Accel), p).solve.orientation_prior_deg,
+            None
+        );
+        let p = plan("turntable-200.toml", "");
+        assert_eq!(
+            spec(&session(Triad::Gyro), p).solve.orientation_prior_deg,
+            None
+        );
+    }
+}
