@@ -51,7 +51,7 @@ fn forged_batch() -> Vec<u8> {
         sender: 1,
         receiver: Some(0),
         link_seq: 7,
-        message: Message::Samples(SampleBatch {
+        message: Message::Samples(borelink_proto::CompactBatch::standalone(&SampleBatch {
             origin: 1,
             sensor: 0,
             boot_epoch: u32::MAX,
@@ -63,7 +63,7 @@ fn forged_batch() -> Vec<u8> {
             gyro_params_version: 0,
             retained_span: None,
             samples: Samples(vec![QuantSample::default(); 20]),
-        }),
+        })),
     })
     .unwrap()
 }
@@ -96,7 +96,7 @@ fn foreign_frames() -> Vec<Vec<u8>> {
     node.handle_frame(t, &gw.poll_transmit(t).unwrap().bytes);
     assert_eq!(node.parent(), Some(0));
     if let Message::Samples(b) = decode(&forged_batch()) {
-        node.submit_samples(t, b);
+        node.submit_samples(t, b.resolve(None).unwrap());
     }
     let mut out = Vec::new();
     for i in 1..=60u64 {

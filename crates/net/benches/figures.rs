@@ -22,7 +22,7 @@ fn frame_len(b: &borelink_proto::SampleBatch) -> usize {
         sender: b.origin,
         receiver: Some(b.origin),
         link_seq: 1000,
-        message: Message::Samples(b.clone()),
+        message: Message::Samples(borelink_proto::CompactBatch::standalone(b)),
     };
     encode_frame(&f).map_or(0, |v| v.len())
 }

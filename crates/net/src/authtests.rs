@@ -84,7 +84,7 @@ fn gateway() -> Gateway {
 }
 
 fn batch(origin: NodeId, epoch: u32, first_seq: u32, temp: i32) -> Message {
-    Message::Samples(SampleBatch {
+    Message::Samples(borelink_proto::CompactBatch::standalone(&SampleBatch {
         origin,
         sensor: 0,
         boot_epoch: epoch,
@@ -102,7 +102,7 @@ fn batch(origin: NodeId, epoch: u32, first_seq: u32, temp: i32) -> Message {
             };
             10
         ]),
-    })
+    }))
 }
 
 fn delivered(g: &mut Gateway) -> Vec<SampleBatch> {
@@ -228,7 +228,7 @@ fn node_with_unacked_samples() -> (Node, Station) {
     n.handle_frame(t, &beacon.bytes);
     assert_eq!(n.parent(), Some(GATEWAY_ID));
     if let Message::Samples(b) = batch(1, 1, 0, 0) {
-        n.submit_samples(t, b);
+        n.submit_samples(t, b.resolve(None).unwrap());
     }
     while n.poll_transmit(t).is_some() {}
     assert_eq!(n.unacked_samples(), 10);
@@ -356,7 +356,7 @@ fn auth_overhead_on_a_ten_sample_still_batch_is_ten_bytes() {
                 temp: 4137,
             })
             .collect();
-        let msg = Message::Samples(SampleBatch {
+        let batch = SampleBatch {
             origin: 9,
             sensor: 0,
             boot_epoch: 3,
@@ -368,7 +368,17 @@ fn auth_overhead_on_a_ten_sample_still_batch_is_ten_bytes() {
             gyro_params_version: 2,
             retained_span: None,
             samples: Samples(samples),
-        });
+        };
+        // Steady state: the gateway holds the stream's context (anchored half an hour in),
+        // the first sample's time is derived (the wire-size bench's frame).
+        let anchor = borelink_proto::StreamContext {
+            anchor_seq: 64_000,
+            anchor_ms: 1_800_000,
+            ..borelink_proto::StreamContext::of(&batch)
+        };
+        let msg = Message::Samples(borelink_proto::CompactBatch::compress(
+            &batch, &anchor, 1, false,
+        ));
         let body = crate::wire::encode_message(&msg).unwrap();
         let plain = crate::wire::encode_with_body(7, Some(6), 1234, &body).unwrap();
         let mut tagged = body.clone();

@@ -39,6 +39,10 @@ pub const MIN_QUEUE_BYTES: usize = LARGE_FRAME_BYTES;
 /// both configs check.
 pub const MIN_TIMER_S: f64 = 0.01;
 
+/// Default of `NodeConfig::timestamp_tolerance_ms`: the jitter of a node daemon's clock at
+/// a batch's first sample is of this order, so a steady stream keeps one context.
+pub const DEFAULT_TIMESTAMP_TOLERANCE_MS: u32 = 2;
+
 /// Configuration of a string node's protocol machine.
 #[derive(Clone, Debug)]
 pub struct NodeConfig {
@@ -74,6 +78,11 @@ pub struct NodeConfig {
     /// Frame authentication; `None`: off (frames carry a CRC-32C, byte for byte the
     /// unauthenticated protocol).
     pub auth: Option<NodeAuth>,
+    /// A batch of a fixed-rate stream whose first-sample time is within this many ms of
+    /// the time derived from its stream context's anchor carries no timestamp and is
+    /// delivered with the derived time; beyond it the stream re-anchors at that batch (a
+    /// new context, carried until acknowledged). 0: every delivered time is the node's own.
+    pub timestamp_tolerance_ms: u32,
 }
 
 impl NodeConfig {
@@ -94,6 +103,7 @@ impl NodeConfig {
             route_capacity: 256,
             max_queue_delay: Duration::from_secs(3),
             auth: None,
+            timestamp_tolerance_ms: DEFAULT_TIMESTAMP_TOLERANCE_MS,
         }
     }
 

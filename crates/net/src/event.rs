@@ -46,6 +46,10 @@ pub enum DropReason {
     /// `[auth]`: a message whose end-to-end tag does not verify under its claimed origin's
     /// key (uplink, at the gateway) or the node's own key (downlink, at its target).
     BadE2eTag,
+    /// A samples batch that carries no stream context, at a gateway that holds none of its
+    /// generation (it restarted, or missed a re-anchoring): dropped unacknowledged, so the
+    /// origin's end-to-end resend (which always carries the context) settles it.
+    NoContext,
 }
 
 /// Samples declared lost for good: `count` samples from `first_seq` of one sensor stream
@@ -142,7 +146,7 @@ impl LossReason {
 
 impl DropReason {
     /// Every reason, in declaration order.
-    pub const ALL: [DropReason; 12] = [
+    pub const ALL: [DropReason; 13] = [
         DropReason::QueueFull,
         DropReason::NoRoute,
         DropReason::RetriesExhausted,
@@ -155,6 +159,7 @@ impl DropReason {
         DropReason::Replay,
         DropReason::UnknownSender,
         DropReason::BadE2eTag,
+        DropReason::NoContext,
     ];
 
     /// The reason's stable snake_case name (`"queue_full"`).
@@ -172,6 +177,7 @@ impl DropReason {
             DropReason::Replay => "replay",
             DropReason::UnknownSender => "unknown_sender",
             DropReason::BadE2eTag => "bad_e2e_tag",
+            DropReason::NoContext => "no_context",
         }
     }
 }

@@ -18,8 +18,8 @@ use crate::{
 };
 use borelink_auth::{DOWN, E2E_TAG_LEN, UP};
 use borelink_proto::{
-    Beacon, Message, NodeId, NodeStatus, ParamSet, SampleBatch, SignedCommand, GATEWAY_ID,
-    MAX_SAMPLES_PER_BATCH,
+    Beacon, CompactBatch, Message, NodeId, NodeStatus, ParamSet, ResolveError, SignedCommand,
+    GATEWAY_ID, MAX_SAMPLES_PER_BATCH,
 };
 use std::collections::{BTreeMap, VecDeque};
 
@@ -362,13 +362,33 @@ impl Gateway {
             .or_insert_with(|| Stream::new(origin, sensor, epoch))
     }
 
-    fn on_samples(&mut self, now: Instant, b: SampleBatch) {
+    fn on_samples(&mut self, now: Instant, c: CompactBatch) {
         let cap = self
             .config
             .reorder_capacity_samples
             .max(MAX_SAMPLES_PER_BATCH);
         let interval = self.config.e2e_ack_interval;
-        let s = self.stream_mut(now, b.origin, b.sensor, b.boot_epoch);
+        let s = self.stream_mut(now, c.origin, c.sensor, c.boot_epoch);
+        let same_epoch = s.boot_epoch == c.boot_epoch;
+        let held = same_epoch.then(|| s.context(c.context_gen)).flatten();
+        let b = match c.resolve(held.as_ref()) {
+            Ok(b) => b,
+            Err(e) => {
+                // Unacknowledged: the origin resends it, with its context.
+                let reason = if e == ResolveError::NoContext {
+                    DropReason::NoContext
+                } else {
+                    DropReason::Corrupt
+                };
+                tracing::debug!(origin = c.origin, sensor = c.sensor, first_seq = c.first_seq, error = %e, "batch not resolved");
+                self.drop_counted(reason);
+                return;
+            }
+        };
+        let s = self.stream_mut(now, c.origin, c.sensor, c.boot_epoch);
+        if let (true, Some(ctx)) = (same_epoch, c.context) {
+            s.learn_context(c.context_gen, ctx);
+        }
         let before = s.duplicates;
         let mut out = Vec::new();
         if s.boot_epoch == b.boot_epoch {

@@ -80,11 +80,15 @@ impl Node {
                 max_frame_bytes(),
             ),
             down: Queues::new(config.downlink_queue_bytes, max_frame_bytes()),
-            ring: Ring::new(
-                config.ring_capacity_samples,
-                max_batch,
-                config.e2e_resend_timeout,
-            ),
+            ring: {
+                let mut ring = Ring::new(
+                    config.ring_capacity_samples,
+                    max_batch,
+                    config.e2e_resend_timeout,
+                );
+                ring.set_timestamp_tolerance(u64::from(config.timestamp_tolerance_ms));
+                ring
+            },
             routes: RouteTable::new(config.route_capacity),
             parent: None,
             backup: None,
@@ -678,7 +682,10 @@ mod tests {
         // CRC): a relay never looks at them, it forwards the bytes as they came.
         let mut b2 = batch(0, 10);
         b2.origin = 2;
-        let mut body = wire::encode_message(&Message::Samples(b2)).unwrap();
+        let mut body = wire::encode_message(&Message::Samples(
+            borelink_proto::CompactBatch::standalone(&b2),
+        ))
+        .unwrap();
         let n = body.len();
         for x in &mut body[n - 8..] {
             *x = 0xEE;

@@ -7,7 +7,7 @@ use crate::node::{encode_queued, max_frame_bytes, Node};
 use crate::queue::{Class, Dest, Queued};
 use crate::{DropReason, Instant, NodeEvent};
 use borelink_proto::{
-    CommandAck, Message, ParamAck, SampleBatch, Signature, SignedCommand, Triad,
+    CommandAck, CompactBatch, Message, ParamAck, SampleBatch, Signature, SignedCommand, Triad,
     MAX_SAMPLES_PER_BATCH,
 };
 use std::collections::VecDeque;
@@ -105,7 +105,7 @@ impl Node {
     /// Queue one own batch as the own origin's DRR flow. Under pressure it takes room
     /// like any flow (the longest flow loses a frame); if it cannot enter, it stays in
     /// the ring unsent.
-    pub(crate) fn enqueue_own(&mut self, batch: SampleBatch) -> bool {
+    pub(crate) fn enqueue_own(&mut self, batch: CompactBatch) -> bool {
         let (sensor, first_seq, n) = (batch.sensor, batch.first_seq, batch.samples.0.len());
         let msg = Message::Samples(batch);
         let me = self.config.id;

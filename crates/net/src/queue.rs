@@ -334,19 +334,21 @@ mod tests {
 
     fn sample(origin: NodeId, size: usize) -> Queued {
         Queued {
-            msg: Some(Message::Samples(SampleBatch {
-                origin,
-                sensor: 0,
-                boot_epoch: 1,
-                first_seq: 0,
-                timestamp_ms: 0,
-                rate_hz: 100,
-                kind: SampleKind::Raw,
-                accel_params_version: 0,
-                gyro_params_version: 0,
-                retained_span: None,
-                samples: Samples::default(),
-            })),
+            msg: Some(Message::Samples(borelink_proto::CompactBatch::standalone(
+                &SampleBatch {
+                    origin,
+                    sensor: 0,
+                    boot_epoch: 1,
+                    first_seq: 0,
+                    timestamp_ms: 0,
+                    rate_hz: 100,
+                    kind: SampleKind::Raw,
+                    accel_params_version: 0,
+                    gyro_params_version: 0,
+                    retained_span: None,
+                    samples: Samples::default(),
+                },
+            ))),
             body: Vec::new(),
             class: Class::Samples,
             origin,

@@ -8,11 +8,16 @@
 //! Unsent contiguous batches are merged (up to `max_batch_samples`, and up to the per-sensor
 //! cap the node derives from the frame size its samples actually encode to) so a busy uplink
 //! carries few large frames while an idle one sends each batch at once.
+//! The ring also owns each stream's header compression state (`docs/protocol.md`, "Stream
+//! context"): the context in force (kind, rate, versions, timestamp anchor, generation), the
+//! re-anchoring when a batch's time strays from the derived one, and which generation the
+//! gateway is known to hold (a batch carrying it was acknowledged), so a batch carries its
+//! context only until then, and on every resend.
 
 use crate::arq::RttEstimator;
 use crate::congestion::{Congestion, MAX_CWND};
 use crate::{Duration, Instant, LossReason, LostSamples, NodeEvent};
-use borelink_proto::{EndToEndAck, SampleBatch, MAX_SENSORS_PER_NODE};
+use borelink_proto::{CompactBatch, EndToEndAck, SampleBatch, StreamContext, MAX_SENSORS_PER_NODE};
 use std::cell::Cell;
 use std::collections::{BTreeMap, VecDeque};
 
@@ -29,6 +34,11 @@ struct Entry {
     batch: SampleBatch,
     state: State,
     sends: u32,
+    /// The stream context the batch was taken under, and its generation.
+    ctx: StreamContext,
+    gen: u8,
+    /// Sent at least once carrying `ctx`: acknowledged, the gateway holds it.
+    carried: bool,
 }
 
 impl Entry {
@@ -100,6 +110,14 @@ struct SensorRing {
     /// sample held is no higher, the gateway has no gap the origin gave up on, and batches
     /// need not say what is retained.
     acked_cum: u32,
+    /// The stream's context in force and its generation (wrapping; `CONTEXT_GEN_MOD` of it
+    /// on the wire).
+    ctx: Option<StreamContext>,
+    gen: u8,
+    /// Newest generation the gateway is known to hold (a batch carrying it was acked).
+    known_gen: Option<u8>,
+    /// First seq and (own) time of the batch submitted last.
+    last_time: Option<(u32, u64)>,
 }
 
 /// Every own sensor's resend ring.
@@ -124,6 +142,11 @@ pub struct Ring {
     /// Cached `next_deadline` (cleared by every mutation): relays poll timers far more
     /// often than their own ring changes.
     deadline_cache: Cell<Option<Option<Instant>>>,
+    /// A batch whose time is within this of the context's derived time goes without a
+    /// timestamp (and is stamped with the derived time); beyond it the stream re-anchors.
+    timestamp_tolerance_ms: u64,
+    /// Contexts started (re-anchorings included), for the tests and the stats.
+    pub contexts_started: u64,
 }
 
 impl Ring {
@@ -141,7 +164,14 @@ impl Ring {
             evicted_samples: 0,
             rejected_batches: 0,
             deadline_cache: Cell::new(None),
+            timestamp_tolerance_ms: 0,
+            contexts_started: 0,
         }
+    }
+
+    /// See `NodeConfig::timestamp_tolerance_ms`.
+    pub fn set_timestamp_tolerance(&mut self, ms: u64) {
+        self.timestamp_tolerance_ms = ms;
     }
 
     /// Samples held (not yet acknowledged end to end).
@@ -162,7 +192,7 @@ impl Ring {
 
     /// Add a batch; evictions are appended to `events`. Returns whether a batch that was
     /// never delivered left the ring (the gateway should hear `oldest_retained_seq` soon).
-    pub fn submit(&mut self, batch: SampleBatch, events: &mut VecDeque<NodeEvent>) -> bool {
+    pub fn submit(&mut self, mut batch: SampleBatch, events: &mut VecDeque<NodeEvent>) -> bool {
         self.deadline_cache.set(None);
         if batch.samples.0.is_empty() {
             return false;
@@ -186,10 +216,32 @@ impl Ring {
                 next_seq: batch.first_seq,
                 merge_cap: usize::MAX,
                 acked_cum: 0,
+                ctx: None,
+                gen: 0,
+                known_gen: None,
+                last_time: None,
             });
         if ring.boot_epoch != batch.boot_epoch {
+            // A new stream: the gateway holds nothing of it.
             ring.acked_cum = 0;
+            ring.ctx = None;
+            ring.known_gen = None;
         }
+        let (ctx, reanchor) = context_for(
+            ring.ctx,
+            ring.last_time,
+            &mut batch,
+            self.timestamp_tolerance_ms,
+        );
+        ring.last_time = Some((batch.first_seq, batch.timestamp_ms));
+        if reanchor {
+            if ring.ctx.is_some() {
+                ring.gen = ring.gen.wrapping_add(1);
+            }
+            ring.ctx = Some(ctx);
+            self.contexts_started += 1;
+        }
+        let gen = ring.gen;
         ring.boot_epoch = batch.boot_epoch;
         let n = batch.samples.0.len();
         let end = batch.first_seq.wrapping_add(n as u32);
@@ -199,6 +251,7 @@ impl Ring {
             Some(last)
                 if last.state == State::Unsent
                     && last.end() == batch.first_seq
+                    && last.gen == gen
                     && last.batch.boot_epoch == batch.boot_epoch
                     && last.batch.rate_hz == batch.rate_hz
                     && last.batch.kind == batch.kind
@@ -217,6 +270,9 @@ impl Ring {
                 batch,
                 state: State::Unsent,
                 sends: 0,
+                ctx,
+                gen,
+                carried: false,
             });
             ring.unsent += 1;
         }
@@ -270,7 +326,7 @@ impl Ring {
 
     /// The next batch to hand to the uplink (oldest unsent of the next sensor in turn);
     /// marks it sent at `now`.
-    pub fn take_next(&mut self, now: Instant) -> Option<SampleBatch> {
+    pub fn take_next(&mut self, now: Instant) -> Option<CompactBatch> {
         self.deadline_cache.set(None);
         if self.congestion.window_full(self.in_network()) {
             return None;
@@ -312,7 +368,11 @@ impl Ring {
                 // from somewhere above the gateway's acknowledged point.
                 out.retained_span =
                     (oldest > ring.acked_cum).then(|| out.first_seq.wrapping_sub(oldest));
-                return Some(out);
+                // The context goes until the gateway is known to hold it, and on every
+                // resend (a gateway that lost it recovers at the first).
+                let carry = e.sends > 1 || ring.known_gen != Some(e.gen);
+                e.carried |= carry;
+                return Some(CompactBatch::compress(&out, &e.ctx, e.gen, carry));
             }
         }
         None
@@ -458,6 +518,14 @@ impl Ring {
         for mut e in ring.entries.drain(..) {
             let (start, end) = (e.batch.first_seq, e.end());
             if covered(start, end) {
+                // Acknowledged after carrying its context: the gateway holds it (the
+                // newest such generation; an old one's resend moves nothing back).
+                let newer = ring
+                    .known_gen
+                    .is_none_or(|k| (e.gen.wrapping_sub(k) as i8) > 0);
+                if e.carried && newer {
+                    ring.known_gen = Some(e.gen);
+                }
                 if let State::Sent { at, .. } = e.state {
                     if e.sends == 1 {
                         self.rtt.sample(now.saturating_duration_since(at));
@@ -525,6 +593,49 @@ impl Ring {
             self.loss_signal(now);
         }
         released
+    }
+}
+
+/// The context `batch` goes under, and whether it is a new one (anchored at `batch`).
+/// Under the current context `cur` (if its kind, rate and versions fit): a time within
+/// `tolerance` ms of the derived one is replaced by it (no timestamp on the wire); one
+/// that is not, but is the derived time from the previous batch (`last`: the clock moved
+/// and runs steadily again, e.g. drift), re-anchors; anything else (a one-off, or a rate
+/// the stamps do not follow) keeps the context and carries its own timestamp. Without a
+/// fixed rate every batch carries its timestamp under one context.
+fn context_for(
+    cur: Option<StreamContext>,
+    last: Option<(u32, u64)>,
+    batch: &mut SampleBatch,
+    tolerance: u64,
+) -> (StreamContext, bool) {
+    let Some(c) = cur.filter(|c| c.fits(batch)) else {
+        return (StreamContext::of(batch), true);
+    };
+    if c.rate_mhz == 0 {
+        return (c, false);
+    }
+    let near = |ctx: &StreamContext| {
+        ctx.derive(batch.first_seq)
+            .ok()
+            .filter(|t| t.abs_diff(batch.timestamp_ms) <= tolerance)
+    };
+    if let Some(t) = near(&c) {
+        batch.timestamp_ms = t;
+        return (c, false);
+    }
+    let steady = last.is_some_and(|(seq, ms)| {
+        near(&StreamContext {
+            anchor_seq: seq,
+            anchor_ms: ms,
+            ..c
+        })
+        .is_some()
+    });
+    if steady {
+        (StreamContext::of(batch), true)
+    } else {
+        (c, false)
     }
 }
 

@@ -18,6 +18,7 @@ pub struct DropCounts {
     pub replay: u64,
     pub unknown_sender: u64,
     pub bad_e2e_tag: u64,
+    pub no_context: u64,
 }
 
 impl DropCounts {
@@ -35,6 +36,7 @@ impl DropCounts {
             DropReason::Replay => &mut self.replay,
             DropReason::UnknownSender => &mut self.unknown_sender,
             DropReason::BadE2eTag => &mut self.bad_e2e_tag,
+            DropReason::NoContext => &mut self.no_context,
         };
         *c += 1;
     }
@@ -52,6 +54,7 @@ impl DropCounts {
             + self.replay
             + self.unknown_sender
             + self.bad_e2e_tag
+            + self.no_context
     }
 }
 

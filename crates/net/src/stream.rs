@@ -1,12 +1,15 @@
 //! One origin sensor stream at the gateway, for one boot epoch: deduplication by sequence
 //! number, a bounded reorder buffer, in-order delivery, gap accounting and the state
-//! behind its `EndToEndAck` (cumulative point + SACK ranges).
+//! behind its `EndToEndAck` (cumulative point + SACK ranges), and the stream contexts its
+//! batches are resolved under (one per generation, `docs/protocol.md`, "Stream context").
 //!
 //! Sequence numbers are compared as plain `u32` inside an epoch (2³² samples at 1 kHz
 //! is 49 days; a stream that would wrap must start a new boot epoch).
 
 use crate::{Instant, LossReason};
-use borelink_proto::{EndToEndAck, NodeId, SampleBatch, SeqRange, MAX_SACK_RANGES};
+use borelink_proto::{
+    EndToEndAck, NodeId, SampleBatch, SeqRange, StreamContext, CONTEXT_GEN_MOD, MAX_SACK_RANGES,
+};
 use std::collections::BTreeMap;
 
 /// What the stream hands to the gateway.
@@ -57,6 +60,8 @@ pub struct Stream {
     /// Every sample (and loss) below this is kept by the daemon's store
     /// (`Gateway::stored`); only used with `GatewayConfig::ack_stored_only`.
     stored: u32,
+    /// The newest context heard of each generation (modulo `CONTEXT_GEN_MOD`).
+    contexts: [Option<StreamContext>; CONTEXT_GEN_MOD as usize],
 }
 
 /// Identity of a stream (for events).
@@ -112,6 +117,22 @@ impl Stream {
             progress_since_ack: 0,
             last_ack_at: None,
             stored: 0,
+            contexts: [None; CONTEXT_GEN_MOD as usize],
+        }
+    }
+
+    /// The context held for generation `gen` (modulo `CONTEXT_GEN_MOD`).
+    pub fn context(&self, gen: u8) -> Option<StreamContext> {
+        self.contexts[usize::from(gen % CONTEXT_GEN_MOD)]
+    }
+
+    /// A resolved batch carried `ctx` of generation `gen`: hold it, unless the slot holds a
+    /// newer one (anchors only move forward in a stream: a resend of an old batch carries
+    /// an old context, which must not replace the one newer batches rely on).
+    pub fn learn_context(&mut self, gen: u8, ctx: StreamContext) {
+        let slot = &mut self.contexts[usize::from(gen % CONTEXT_GEN_MOD)];
+        if slot.is_none_or(|held| ctx.anchor_seq >= held.anchor_seq) {
+            *slot = Some(ctx);
         }
     }
 

@@ -110,8 +110,23 @@ fn varint_u16(body: &[u8], at: &mut usize) -> Option<u16> {
     None
 }
 
+/// A postcard `u32` varint at `body[*at..]` (at most 5 bytes, the last at most `0b1111`).
+fn varint_u32(body: &[u8], at: &mut usize) -> Option<u32> {
+    let mut out = 0u32;
+    for i in 0..5 {
+        let val = *body.get(*at)?;
+        *at += 1;
+        out |= u32::from(val & 0x7f) << (7 * i);
+        if val & 0x80 == 0 {
+            return (i < 4 || val <= 0b1111).then_some(out);
+        }
+    }
+    None
+}
+
 /// Parse the header fields at the start of `body` the way postcard does (a `u16` varint
-/// takes at most 3 bytes, the last at most `0b11`; an `Option` tag is 0 or 1).
+/// takes at most 3 bytes, the last at most `0b11`; the receiver is a `u32` varint, 0 or a
+/// node id + 1).
 fn parse_header(body: &[u8]) -> Option<FrameHeader> {
     parse_header_len(body).map(|(h, _)| h)
 }
@@ -122,12 +137,9 @@ pub(crate) fn parse_header_len(body: &[u8]) -> Option<(FrameHeader, usize)> {
     let version = *body.first()?;
     let mut at = 1;
     let sender = varint(body, &mut at)?;
-    let tag = *body.get(at)?;
-    at += 1;
-    let receiver = match tag {
+    let receiver = match varint_u32(body, &mut at)? {
         0 => None,
-        1 => Some(varint(body, &mut at)?),
-        _ => return None,
+        r => Some(NodeId::try_from(r - 1).ok()?),
     };
     let link_seq = varint(body, &mut at)?;
     Some((
@@ -200,17 +212,17 @@ pub fn frame(sender: NodeId, receiver: Option<NodeId>, link_seq: u16, message: M
 /// Bytes of the CRC trailer.
 const CRC_LEN: usize = 4;
 
-/// Longest postcard header: version 1, sender 3, receiver 1 + 3, link sequence 3.
-const MAX_HEADER_LEN: usize = 11;
+/// Longest postcard header: version 1, sender 3, receiver 3, link sequence 3.
+const MAX_HEADER_LEN: usize = 10;
 
 /// The postcard encoding of a frame header (version, sender, receiver, link sequence):
-/// unsigned LEB128 varints, `Option` as a 0/1 tag.
+/// unsigned LEB128 varints, the receiver as 0 (broadcast) or its id + 1.
 fn header_bytes(
     sender: NodeId,
     receiver: Option<NodeId>,
     link_seq: u16,
 ) -> ([u8; MAX_HEADER_LEN], usize) {
-    fn varint(out: &mut [u8; MAX_HEADER_LEN], at: &mut usize, mut v: u16) {
+    fn varint(out: &mut [u8; MAX_HEADER_LEN], at: &mut usize, mut v: u32) {
         loop {
             let byte = (v & 0x7f) as u8;
             v >>= 7;
@@ -226,19 +238,9 @@ fn header_bytes(
     let mut out = [0u8; MAX_HEADER_LEN];
     out[0] = PROTOCOL_VERSION;
     let mut at = 1;
-    varint(&mut out, &mut at, sender);
-    match receiver {
-        None => {
-            out[at] = 0;
-            at += 1;
-        }
-        Some(r) => {
-            out[at] = 1;
-            at += 1;
-            varint(&mut out, &mut at, r);
-        }
-    }
-    varint(&mut out, &mut at, link_seq);
+    varint(&mut out, &mut at, u32::from(sender));
+    varint(&mut out, &mut at, receiver.map_or(0, |r| u32::from(r) + 1));
+    varint(&mut out, &mut at, u32::from(link_seq));
     (out, at)
 }
 
@@ -432,7 +434,7 @@ mod tests {
 
     fn samples(origin: NodeId) -> Message {
         use borelink_proto::{QuantSample, SampleBatch, SampleKind, Samples};
-        Message::Samples(SampleBatch {
+        Message::Samples(borelink_proto::CompactBatch::standalone(&SampleBatch {
             origin,
             sensor: 1,
             boot_epoch: 3,
@@ -451,7 +453,7 @@ mod tests {
                 };
                 5
             ]),
-        })
+        }))
     }
 
     #[test]

@@ -21,7 +21,7 @@ fn forged_batch(origin: u16, epoch: u32, first_seq: u32) -> Frame {
         sender: origin,
         receiver: Some(0),
         link_seq: 999,
-        message: Message::Samples(SampleBatch {
+        message: Message::Samples(borelink_proto::CompactBatch::standalone(&SampleBatch {
             origin,
             sensor: 0,
             boot_epoch: epoch,
@@ -33,7 +33,7 @@ fn forged_batch(origin: u16, epoch: u32, first_seq: u32) -> Frame {
             gyro_params_version: 0,
             retained_span: None,
             samples: Samples(vec![QuantSample::default(); 20]),
-        }),
+        })),
     }
 }
 
@@ -148,7 +148,7 @@ fn forged_batches_without_the_string_key_change_nothing_and_are_counted() {
     stranger.handle_frame(now, &beacon.bytes);
     assert_eq!(stranger.parent(), Some(0));
     if let Message::Samples(b) = &forged[0].message {
-        stranger.submit_samples(now, b.clone());
+        stranger.submit_samples(now, b.resolve(None).unwrap());
     }
     let before = w.gateway.stats().dropped.bad_link_tag;
     let mut sent = 0;
@@ -313,7 +313,7 @@ fn frames_of_a_node_keyed_by(
     node.handle_frame(now, &beacon.bytes);
     assert_eq!(node.parent(), Some(0));
     if let Message::Samples(b) = forged_batch(id, 1, 0).message {
-        node.submit_samples(now, b);
+        node.submit_samples(now, b.resolve(None).unwrap());
     }
     let mut out = Vec::new();
     let mut t = now;

@@ -32,7 +32,7 @@ fn up(sender: u16, seq: u16, b: SampleBatch) -> Vec<u8> {
         sender,
         receiver: Some(0),
         link_seq: seq,
-        message: Message::Samples(b),
+        message: Message::Samples(borelink_proto::CompactBatch::standalone(&b)),
     })
     .unwrap()
 }

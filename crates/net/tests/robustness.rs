@@ -87,7 +87,7 @@ fn arb_message() -> impl Strategy<Value = Message> {
             .prop_map(|(origin, first_seq, n, ts, rate, epoch)| {
                 let mut b = batch(origin, first_seq, n, ts, rate);
                 b.boot_epoch = epoch % 3;
-                Message::Samples(b)
+                Message::Samples(borelink_proto::CompactBatch::standalone(&b))
             }),
     ]
 }
@@ -262,7 +262,8 @@ fn a_different_set_with_a_seen_version_goes_to_the_owner() {
 
 /// Valid COBS + CRC + header around a message that does not decode (unknown variant).
 fn frame_with_bad_message(sender: u8, receiver: u8) -> Vec<u8> {
-    let mut body = vec![PROTOCOL_VERSION, sender, 1, receiver, 5, 0x7f];
+    // Receiver on the wire: its id + 1.
+    let mut body = vec![PROTOCOL_VERSION, sender, receiver + 1, 5, 0x7f];
     let crc = borelink_proto::CRC32C.checksum(&body);
     body.extend_from_slice(&crc.to_le_bytes());
     let mut out = Vec::new();
@@ -330,7 +331,15 @@ fn extreme_batch_fields_overlapping_delivered_data_never_panic() {
     let mut send = |g: &mut Gateway, b: borelink_proto::SampleBatch| {
         now = now + std::time::Duration::from_millis(10);
         link_seq = link_seq.wrapping_add(1);
-        g.handle_frame(now, &frame(5, Some(0), link_seq, Message::Samples(b)));
+        g.handle_frame(
+            now,
+            &frame(
+                5,
+                Some(0),
+                link_seq,
+                Message::Samples(borelink_proto::CompactBatch::standalone(&b)),
+            ),
+        );
         while g.poll_transmit(now).is_some() {}
         while g.poll_event().is_some() {}
     };

@@ -36,9 +36,10 @@ pub const MAX_PAYLOAD_LEN: usize = 8192;
 pub const MAX_FRAME_LEN: usize = cobs::max_encoded_len(MAX_PAYLOAD_LEN) + 1;
 
 /// Largest postcard header of a `Samples` frame: every integer at its longest varint
-/// (frame 1 + 3 + 4 + 3, message index 1, batch 3 + 1 + 5 + 5 + 10 + 3 + 1 + 10 + 10 + 6) plus
-/// the byte-string length prefix (2).
-const MAX_SAMPLES_HEADER_LEN: usize = 11 + 1 + 54 + 2;
+/// (frame 1 + 3 + 3 + 3, message index 1, batch origin 3, flags 1, escaped sensor 1,
+/// boot epoch 5, first seq 5, context 1 + 5 + 10 + 10 + 5 + 10, timestamp 10, retained span
+/// 5) plus the byte-string length prefix (2).
+const MAX_SAMPLES_HEADER_LEN: usize = 10 + 1 + 3 + 1 + 1 + 5 + 5 + 41 + 10 + 5 + 2;
 
 // The largest legal batch always fits one frame.
 const _: () = assert!(
@@ -203,6 +204,7 @@ pub(crate) fn decode_block(block: &mut [u8]) -> Result<Frame, DecodeError> {
 pub struct FrameHeader {
     pub version: u8,
     pub sender: NodeId,
+    #[serde(with = "crate::receiver")]
     pub receiver: Option<NodeId>,
     pub link_seq: u16,
 }
@@ -272,6 +274,7 @@ impl CommandBody {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::context::CompactBatch;
     use crate::message::{Beacon, LinkAck, QuantSample, SampleBatch, SampleKind, Samples, Triad};
     use crate::stream::FrameDecoder;
     use alloc::vec;
@@ -330,18 +333,22 @@ mod tests {
             sender: u16::MAX,
             receiver: Some(u16::MAX),
             link_seq: u16::MAX,
-            message: Message::Samples(SampleBatch {
-                origin: u16::MAX,
-                sensor: u8::MAX,
-                boot_epoch: u32::MAX,
-                first_seq: u32::MAX,
-                timestamp_ms: u64::MAX,
-                rate_hz: u16::MAX,
-                kind: SampleKind::Corrected,
-                accel_params_version: u64::MAX,
-                gyro_params_version: u64::MAX,
-                retained_span: None,
-                samples: Samples(samples),
+            message: Message::Samples(CompactBatch {
+                timestamp_ms: Some(u64::MAX),
+                retained_span: Some(u32::MAX),
+                ..CompactBatch::standalone(&SampleBatch {
+                    origin: u16::MAX,
+                    sensor: u8::MAX,
+                    boot_epoch: u32::MAX,
+                    first_seq: u32::MAX,
+                    timestamp_ms: u64::MAX,
+                    rate_hz: u16::MAX,
+                    kind: SampleKind::Corrected,
+                    accel_params_version: u64::MAX,
+                    gyro_params_version: u64::MAX,
+                    retained_span: None,
+                    samples: Samples(samples),
+                })
             }),
         }
     }

@@ -44,15 +44,19 @@ extern crate alloc;
 mod bits;
 mod bounded;
 pub mod cobs;
+pub mod context;
 pub mod frame;
 #[doc(hidden)]
 pub mod fuzz_entry;
 pub mod message;
 mod names;
 pub mod quant;
+#[doc(hidden)]
+pub mod receiver;
 pub mod samples;
 pub mod stream;
 
+pub use context::{CompactBatch, ResolveError, StreamContext, CONTEXT_GEN_MOD, MAX_INLINE_SENSOR};
 pub use frame::{
     decode_datagram, decode_datagram_header, encode_frame, encode_frame_into, DecodeError,
     EncodeError, FrameHeader, COMMAND_SIGNING_DOMAIN, CRC32C, FRAME_DELIMITER, MAX_FRAME_LEN,

@@ -8,7 +8,7 @@ use alloc::vec::Vec;
 use serde::{Deserialize, Serialize};
 
 /// Version byte carried first in every frame.
-pub const PROTOCOL_VERSION: u8 = 1;
+pub const PROTOCOL_VERSION: u8 = 2;
 
 /// Node identifier. `0` is the surface gateway; string nodes are `1..`, node 1 nearest the surface.
 pub type NodeId = u16;
@@ -29,7 +29,9 @@ pub struct Frame {
     pub version: u8,
     /// The node that transmitted this frame on this hop (not the origin).
     pub sender: NodeId,
-    /// The intended next hop; `None` = broadcast (beacons), not link-acknowledged.
+    /// The intended next hop; `None` = broadcast (beacons), not link-acknowledged. On the
+    /// wire one varint: 0 = `None`, else the id + 1 ([`crate::receiver`]).
+    #[serde(with = "crate::receiver")]
     pub receiver: Option<NodeId>,
     /// Per (sender, receiver) link sequence number, for hop-by-hop acks. 0 for broadcasts.
     pub link_seq: u16,
@@ -40,7 +42,9 @@ pub struct Frame {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Message {
     Beacon(Beacon),
-    Samples(SampleBatch),
+    /// A batch in its compressed wire form; [`crate::CompactBatch::resolve`] gives the
+    /// full [`SampleBatch`].
+    Samples(crate::CompactBatch),
     Status(NodeStatus),
     Params(ParamSet),
     ParamAck(ParamAck),
@@ -74,7 +78,9 @@ pub enum SampleKind {
     Corrected,
 }
 
-/// A batch of consecutive IMU samples from one sensor of one origin node.
+/// A batch of consecutive IMU samples from one sensor of one origin node, every field
+/// explicit: what the node submits and the gateway delivers. On the wire it travels as a
+/// [`crate::CompactBatch`] (the fields a receiver can infer omitted).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SampleBatch {
     /// The node whose sensor produced the samples.

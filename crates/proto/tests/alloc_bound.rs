@@ -118,7 +118,7 @@ fn decoders_stay_within_the_frame_bound() {
         sender: 2,
         receiver: Some(1),
         link_seq: 9,
-        message: Message::Samples(SampleBatch {
+        message: Message::Samples(CompactBatch::standalone(&SampleBatch {
             origin: 2,
             sensor: 0,
             boot_epoch: 1,
@@ -130,7 +130,7 @@ fn decoders_stay_within_the_frame_bound() {
             gyro_params_version: 0,
             retained_span: None,
             samples: Samples(samples),
-        }),
+        })),
     };
     let valid = encode_frame(&big).unwrap();
     let mut decoder = FrameDecoder::new();

@@ -216,7 +216,7 @@ fn corruption_census_per_variant() {
             seq: 999,
             boot_epoch: 4,
         }),
-        Message::Samples(SampleBatch {
+        Message::Samples(CompactBatch::standalone(&SampleBatch {
             origin: 9,
             sensor: 0,
             boot_epoch: 3,
@@ -228,7 +228,7 @@ fn corruption_census_per_variant() {
             gyro_params_version: 2,
             retained_span: None,
             samples: Samples(samples),
-        }),
+        })),
         Message::Status(NodeStatus {
             node: 9,
             boot_epoch: 3,

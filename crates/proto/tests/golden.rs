@@ -5,10 +5,10 @@
 //! --nocapture` prints the current encodings for that edit.
 
 use borelink_proto::{
-    decode_datagram, encode_frame, Beacon, CommandAck, CommandBody, CommandOutcome,
+    decode_datagram, encode_frame, Beacon, CommandAck, CommandBody, CommandOutcome, CompactBatch,
     CorrectedReading, EndToEndAck, Frame, LinkAck, Message, NodeCommand, NodeStatus, ParamAck,
     ParamBody, ParamOutcome, ParamSet, QuantSample, RejectReason, SampleBatch, SampleKind, Samples,
-    SensorStatus, SeqRange, Signature, SignedCommand, Triad, PROTOCOL_VERSION,
+    SensorStatus, SeqRange, Signature, SignedCommand, StreamContext, Triad, PROTOCOL_VERSION,
 };
 
 mod golden_doc;
@@ -40,6 +40,27 @@ fn vectors() -> Vec<(&'static str, Frame)> {
         key_id: [0x11, 0x22, 0x33, 0x44, 0x55, 0x66, 0x77, 0x88],
     };
     let signature = Signature([0xa5; 32], [0x5a; 32]);
+    let samples_batch = SampleBatch {
+        origin: 3,
+        sensor: 0,
+        boot_epoch: 4,
+        first_seq: 100,
+        timestamp_ms: 5_000,
+        rate_hz: 100,
+        kind: SampleKind::Raw,
+        accel_params_version: 7,
+        gyro_params_version: 0,
+        retained_span: Some(2_000),
+        samples: Samples(
+            (0..3)
+                .map(|i| QuantSample {
+                    accel: [12 + i, -7, 19_613 - i],
+                    gyro: [1, -2 + i, 0],
+                    temp: 2_500,
+                })
+                .collect(),
+        ),
+    };
     vec![
         (
             "beacon",
@@ -62,27 +83,27 @@ fn vectors() -> Vec<(&'static str, Frame)> {
                 3,
                 Some(2),
                 17,
-                Message::Samples(SampleBatch {
-                    origin: 3,
-                    sensor: 0,
-                    boot_epoch: 4,
-                    first_seq: 100,
-                    timestamp_ms: 5_000,
-                    rate_hz: 100,
-                    kind: SampleKind::Raw,
-                    accel_params_version: 7,
-                    gyro_params_version: 0,
-                    retained_span: Some(2_000),
-                    samples: Samples(
-                        (0..3)
-                            .map(|i| QuantSample {
-                                accel: [12 + i, -7, 19_613 - i],
-                                gyro: [1, -2 + i, 0],
-                                temp: 2_500,
-                            })
-                            .collect(),
-                    ),
-                }),
+                Message::Samples(CompactBatch::standalone(&samples_batch)),
+            ),
+        ),
+        (
+            // Steady state: the gateway holds the context (anchored at seq 40, 4 400 ms), so
+            // the batch carries neither it nor its timestamp (derived: 4 400 + 60·10 ms).
+            "samples_lean",
+            frame(
+                3,
+                Some(2),
+                17,
+                Message::Samples(CompactBatch::compress(
+                    &samples_batch,
+                    &StreamContext {
+                        anchor_seq: 40,
+                        anchor_ms: 4_400,
+                        ..StreamContext::of(&samples_batch)
+                    },
+                    1,
+                    false,
+                )),
             ),
         ),
         (

@@ -37,7 +37,46 @@ proptest! {
     fn beacon_round_trips(m in beacon()) { check(&wrap(Message::Beacon(m)))?; }
 
     #[test]
-    fn samples_round_trip(m in sample_batch()) { check(&wrap(Message::Samples(m)))?; }
+    fn samples_round_trip(m in compact_batch()) { check(&wrap(Message::Samples(m)))?; }
+
+    /// Any batch under any context (fitting or not, carried or not, any generation)
+    /// resolves to itself, through the wire, under the context the sender used; a batch
+    /// that carries no context is refused without one.
+    #[test]
+    fn compressed_batches_resolve_to_themselves(
+        b in sample_batch(),
+        ctx in stream_context(),
+        gen in any::<u8>(),
+        carry in any::<bool>(),
+    ) {
+        let c = CompactBatch::compress(&b, &ctx, gen, carry);
+        let f = wrap(Message::Samples(c.clone()));
+        check(&f)?;
+        let Message::Samples(back) = decode_datagram(&encode_frame(&f).unwrap()).unwrap().message else {
+            unreachable!()
+        };
+        prop_assert_eq!(back.context_gen, gen % CONTEXT_GEN_MOD);
+        let held = if ctx.fits(&b) { ctx } else { StreamContext::of(&b) };
+        prop_assert_eq!(back.resolve(Some(&held)), Ok(b.clone()));
+        if back.context.is_none() {
+            prop_assert_eq!(back.resolve(None), Err(ResolveError::NoContext));
+        } else {
+            prop_assert_eq!(back.resolve(None), Ok(b));
+        }
+    }
+
+    /// A wire batch with arbitrary fields resolves or is refused with an error; never a
+    /// panic, never a wrapped timestamp.
+    #[test]
+    fn arbitrary_wire_batches_resolve_or_refuse(c in compact_batch(), held in stream_context()) {
+        if let Ok(b) = c.resolve(Some(&held)) {
+            let ctx = c.context.unwrap_or(held);
+            if c.timestamp_ms.is_none() {
+                prop_assert!(b.timestamp_ms >= ctx.anchor_ms);
+                prop_assert_eq!(Ok(b.timestamp_ms), ctx.derive(c.first_seq));
+            }
+        }
+    }
 
     #[test]
     fn status_round_trips(m in node_status()) { check(&wrap(Message::Status(m)))?; }
@@ -85,8 +124,8 @@ fn enum_variant_indices_are_append_only() {
     let tag = |m: Message| encode_tag(&wrap(m));
     fn encode_tag(f: &Frame) -> u8 {
         let bytes = postcard::to_allocvec(f).unwrap();
-        // version(1) sender(1) receiver Some(1 + 1) link_seq(1)
-        bytes[5]
+        // version(1) sender(1) receiver id + 1 (1) link_seq(1)
+        bytes[4]
     }
     let b = Beacon {
         rank: 0,

@@ -137,7 +137,17 @@ fn batch_frame_bytes(spf: u32) -> usize {
         sender: 5,
         receiver: Some(4),
         link_seq: 100,
-        message: Message::Samples(batch),
+        // Steady state: the gateway holds the stream's context, the time is derived.
+        message: Message::Samples(borelink_proto::CompactBatch::compress(
+            &batch,
+            &borelink_proto::StreamContext {
+                anchor_seq: 940,
+                anchor_ms: 0,
+                ..borelink_proto::StreamContext::of(&batch)
+            },
+            0,
+            false,
+        )),
     };
     borelink_proto::encode_frame(&f)
         .map(|b| b.len())

@@ -82,7 +82,10 @@ pub fn spawn_lean_origin(
         let bodies: Vec<Vec<u8>> = (0..BODIES)
             .map(|i| {
                 let b = sensor.batch(i as u64);
-                wire::encode_message(&Message::Samples(b)).expect("a 10-sample batch encodes")
+                wire::encode_message(&Message::Samples(borelink_proto::CompactBatch::standalone(
+                    &b,
+                )))
+                .expect("a 10-sample batch encodes")
             })
             .collect();
         let peers = [relay];

@@ -88,8 +88,12 @@ impl StillSensor {
 
 /// The datagram a relay would receive for `batch` (unicast from `sender` to `receiver`).
 pub fn frame_bytes(batch: SampleBatch, sender: NodeId, receiver: NodeId, seq: u16) -> Vec<u8> {
-    let f =
-        borelink_net::internals::wire::frame(sender, Some(receiver), seq, Message::Samples(batch));
+    let f = borelink_net::internals::wire::frame(
+        sender,
+        Some(receiver),
+        seq,
+        Message::Samples(borelink_proto::CompactBatch::standalone(&batch)),
+    );
     borelink_net::internals::wire::encode(&f).expect("a 10-sample batch always encodes")
 }
 
@@ -108,6 +112,9 @@ mod tests {
         // A still 10-sample frame is ≈ 78 B (docs/PERFORMANCE.md, borelink-proto).
         assert!((60..100).contains(&bytes.len()), "{} B", bytes.len());
         let f = borelink_net::internals::wire::decode(&bytes).unwrap();
-        assert_eq!(f.message, Message::Samples(b));
+        let Message::Samples(c) = f.message else {
+            panic!("not a batch")
+        };
+        assert_eq!(c.resolve(None), Ok(b));
     }
 }

@@ -3,7 +3,8 @@
 #![allow(dead_code)]
 
 use borelink_proto::{
-    Frame, Message, PhysicalSample, QuantSample, SampleBatch, SampleKind, Samples, PROTOCOL_VERSION,
+    CompactBatch, Frame, Message, PhysicalSample, QuantSample, SampleBatch, SampleKind, Samples,
+    StreamContext, PROTOCOL_VERSION,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -100,25 +101,39 @@ pub fn quantised(scenario: Scenario, n: usize, seed: u64) -> Vec<QuantSample> {
 }
 
 /// A full frame with a realistic header: relay 7 to its parent 6, link_seq 1234, origin 9,
-/// boot epoch 3, first_seq 100 000, timestamp one hour in ms, 20 Hz.
+/// boot epoch 3, first_seq 100 000, timestamp one hour in ms, 20 Hz. In steady state: the
+/// gateway holds the stream's context (anchored at seq 64 000, half an hour in; the first sample one hour
+/// in is its derived time), so the batch carries neither context nor timestamp.
 pub fn frame(samples: Vec<QuantSample>) -> Frame {
+    let batch = batch(samples);
+    let anchor = StreamContext {
+        anchor_seq: 64_000,
+        anchor_ms: 1_800_000,
+        ..StreamContext::of(&batch)
+    };
+    assert_eq!(anchor.derive(batch.first_seq), Ok(batch.timestamp_ms));
     Frame {
         version: PROTOCOL_VERSION,
         sender: 7,
         receiver: Some(6),
         link_seq: 1234,
-        message: Message::Samples(SampleBatch {
-            origin: 9,
-            sensor: 0,
-            boot_epoch: 3,
-            first_seq: 100_000,
-            timestamp_ms: 3_600_000,
-            rate_hz: RATE_HZ,
-            kind: SampleKind::Raw,
-            accel_params_version: 2,
-            gyro_params_version: 2,
-            retained_span: None,
-            samples: Samples(samples),
-        }),
+        message: Message::Samples(CompactBatch::compress(&batch, &anchor, 1, false)),
+    }
+}
+
+/// The full batch of [`frame`].
+pub fn batch(samples: Vec<QuantSample>) -> SampleBatch {
+    SampleBatch {
+        origin: 9,
+        sensor: 0,
+        boot_epoch: 3,
+        first_seq: 100_000,
+        timestamp_ms: 3_600_000,
+        rate_hz: RATE_HZ,
+        kind: SampleKind::Raw,
+        accel_params_version: 2,
+        gyro_params_version: 2,
+        retained_span: None,
+        samples: Samples(samples),
     }
 }

@@ -61,6 +61,51 @@ pub fn beacon() -> impl Strategy<Value = Beacon> {
         })
 }
 
+pub fn stream_context() -> impl Strategy<Value = StreamContext> {
+    (
+        sample_kind(),
+        prop_oneof![
+            Just(0u32),
+            Just(1),
+            Just(100_000),
+            Just(u32::MAX),
+            any::<u32>()
+        ],
+        any::<u64>(),
+        any::<u64>(),
+        any::<u32>(),
+        prop_oneof![Just(0u64), Just(u64::MAX), any::<u64>()],
+    )
+        .prop_map(
+            |(kind, rate_mhz, accel_params_version, gyro_params_version, anchor_seq, anchor_ms)| {
+                StreamContext {
+                    kind,
+                    rate_mhz,
+                    accel_params_version,
+                    gyro_params_version,
+                    anchor_seq,
+                    anchor_ms,
+                }
+            },
+        )
+}
+
+/// Any wire batch: every presence combination, any sensor (escaped or not), extreme values.
+pub fn compact_batch() -> impl Strategy<Value = CompactBatch> {
+    (
+        sample_batch(),
+        0..CONTEXT_GEN_MOD,
+        proptest::option::of(stream_context()),
+        any::<Option<u64>>(),
+    )
+        .prop_map(|(b, context_gen, context, timestamp_ms)| CompactBatch {
+            context_gen,
+            context,
+            timestamp_ms,
+            ..CompactBatch::standalone(&b)
+        })
+}
+
 pub fn sample_batch() -> impl Strategy<Value = SampleBatch> {
     (
         (
@@ -315,7 +360,7 @@ pub fn command_ack() -> impl Strategy<Value = CommandAck> {
 pub fn message() -> impl Strategy<Value = Message> {
     prop_oneof![
         beacon().prop_map(Message::Beacon),
-        sample_batch().prop_map(Message::Samples),
+        compact_batch().prop_map(Message::Samples),
         node_status().prop_map(Message::Status),
         param_set().prop_map(Message::Params),
         param_ack().prop_map(Message::ParamAck),
