@@ -402,4 +402,6 @@ fn auth_overhead_on_a_ten_sample_still_batch_is_ten_bytes() {
     let (p, s) = (plain_total as f64 / 2000.0, sealed_total as f64 / 2000.0);
     println!("10-sample still batch: {p:.2} B/sample without auth, {s:.2} B/sample with auth");
     assert!(s - p >= 1.0 && s - p <= 1.1);
+    // Issue 11's budget with authentication on (the header diet, docs/PERFORMANCE.md).
+    assert!(s <= 8.5, "{s:.2} B/sample with auth");
 }
