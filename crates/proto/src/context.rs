@@ -111,7 +111,7 @@ impl StreamContext {
 
     /// `SampleBatch::rate_hz` of this context's rate.
     pub fn rate_hz(&self) -> Result<u16, ResolveError> {
-        if self.rate_mhz % 1000 != 0 {
+        if !self.rate_mhz.is_multiple_of(1000) {
             return Err(ResolveError::RateUnsupported(self.rate_mhz));
         }
         u16::try_from(self.rate_mhz / 1000)
@@ -451,7 +451,7 @@ mod tests {
             b.retained_span = Some(u32::MAX);
             let c = CompactBatch::compress(&b, &StreamContext::of(&b), 3, sensor % 2 == 0);
             let bytes = postcard::to_allocvec(&c).unwrap();
-            assert_eq!(bytes.len() > 4 + usize::from(sensor >= 7), true);
+            assert!(bytes.len() > 4 + usize::from(sensor >= 7));
             let back = round_trip(&c);
             assert_eq!(back, c);
             assert_eq!(back.resolve(Some(&StreamContext::of(&b))).unwrap(), b);
