@@ -313,6 +313,21 @@ impl ReplayWindow {
         }
     }
 
+    /// Take in everything `other` accepted that lies inside this window (two windows over
+    /// the same counter merged into the one ahead; `other`'s top must not be above ours).
+    pub fn absorb(&mut self, other: &ReplayWindow) {
+        let (Some(top), Some(other_top)) = (self.top, other.top) else {
+            return;
+        };
+        if other_top > top {
+            return;
+        }
+        let back = top - other_top;
+        if back < WINDOW {
+            self.seen |= other.seen << back;
+        }
+    }
+
     /// Record `value` as accepted (it was [`Freshness::Fresh`] and its tag verified).
     pub fn accept(&mut self, value: u64) {
         match self.top {

@@ -111,6 +111,29 @@ fn window_accepts_once_refuses_replays_and_the_too_old() {
 }
 
 #[test]
+fn absorbing_a_window_behind_keeps_what_it_saw_inside_ours() {
+    let mut ahead = ReplayWindow::new();
+    ahead.accept(100);
+    let mut behind = ReplayWindow::new();
+    behind.accept(50);
+    behind.accept(48);
+    behind.accept(30);
+    ahead.absorb(&behind);
+    assert_eq!(ahead.top(), Some(100));
+    assert_eq!(ahead.check(50), Freshness::Seen);
+    assert_eq!(ahead.check(48), Freshness::Seen);
+    assert_eq!(ahead.check(49), Freshness::Fresh);
+    assert_eq!(ahead.check(30), Freshness::TooOld);
+    // A window ahead of ours, or an empty one, changes nothing.
+    let before = ahead;
+    let mut further = ReplayWindow::new();
+    further.accept(500);
+    ahead.absorb(&further);
+    ahead.absorb(&ReplayWindow::new());
+    assert_eq!(ahead, before);
+}
+
+#[test]
 fn extension_follows_a_u16_across_many_wraps_and_never_wraps_u64() {
     let mut w = ReplayWindow::new();
     assert_eq!(w.extend(65_535, 16), 65_535);

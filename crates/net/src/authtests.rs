@@ -6,8 +6,8 @@
 
 use crate::linkauth::{LinkAuth, LinkKeys};
 use crate::{
-    DropReason, Gateway, GatewayAuth, GatewayConfig, GatewayEvent, Instant, Node, NodeAuth,
-    NodeConfig, PushState,
+    DropReason, Duration, Gateway, GatewayAuth, GatewayConfig, GatewayEvent, Instant, Node,
+    NodeAuth, NodeConfig, PushState,
 };
 use borelink_auth::{MasterKey, DOWN, UP};
 use borelink_proto::{
@@ -35,7 +35,7 @@ impl Station {
             also_accept: None,
         };
         Station {
-            link: LinkAuth::new(id, 1, keys, 8),
+            link: LinkAuth::new(id, 1, keys, 8, Duration::from_secs(20)),
             id,
             seq: 100,
         }
@@ -381,6 +381,7 @@ fn auth_overhead_on_a_ten_sample_still_batch_is_ten_bytes() {
                 also_accept: None,
             },
             4,
+            Duration::from_secs(20),
         );
         let with_tags = crate::wire::encode_with_body(7, Some(6), 1234, &tagged).unwrap();
         let sealed = link.seal(&with_tags).unwrap();

@@ -70,6 +70,7 @@ impl Gateway {
                     also_accept: a.also_accept.as_ref().map(|m| m.link_key()),
                 },
                 config.neighbor_capacity.saturating_mul(2),
+                linkauth::stale_after(config.beacon_interval),
             )
         });
         Gateway {
@@ -103,7 +104,7 @@ impl Gateway {
     }
 
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
-        let (opened, e2e) = match linkauth::receive(self.link_auth.as_mut(), bytes) {
+        let (opened, e2e) = match linkauth::receive(self.link_auth.as_mut(), now, bytes) {
             Ok(r) => r,
             Err(reason) => {
                 if let Some(reason) = reason {

@@ -70,6 +70,7 @@ impl Node {
                     also_accept: a.also_accept.as_ref().map(|k| k.link.clone()),
                 },
                 config.neighbor_capacity.saturating_mul(2),
+                linkauth::stale_after(config.beacon_interval),
             )
         });
         Node {
@@ -120,7 +121,7 @@ impl Node {
 
     /// A frame heard on the medium (datagram form, framing included).
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
-        let (opened, e2e) = match linkauth::receive(self.link_auth.as_mut(), bytes) {
+        let (opened, e2e) = match linkauth::receive(self.link_auth.as_mut(), now, bytes) {
             Ok(r) => r,
             Err(reason) => {
                 if let Some(reason) = reason {
