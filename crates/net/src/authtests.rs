@@ -26,18 +26,25 @@ struct Station {
     link: LinkAuth,
     id: NodeId,
     seq: u16,
+    epoch: u32,
 }
 
 impl Station {
     fn new(id: NodeId) -> Self {
+        Station::with_epoch(id, 1)
+    }
+
+    /// A station claiming `id` in boot epoch `epoch`.
+    fn with_epoch(id: NodeId, epoch: u32) -> Self {
         let keys = LinkKeys {
             send: master().link_key(),
             also_accept: None,
         };
         Station {
-            link: LinkAuth::new(id, 1, keys, 8, Duration::from_secs(20)),
+            link: LinkAuth::new(id, epoch, keys, 8, Duration::from_secs(20)),
             id,
             seq: 100,
+            epoch,
         }
     }
 
@@ -47,7 +54,7 @@ impl Station {
             hops: 1,
             parent: Some(GATEWAY_ID),
             seq: 1,
-            boot_epoch: 1,
+            boot_epoch: self.epoch,
         };
         let plain = crate::wire::encode(&crate::wire::frame(self.id, None, 0, Message::Beacon(b)));
         self.link.seal(&plain.unwrap()).unwrap()
@@ -112,6 +119,34 @@ fn delivered(g: &mut Gateway) -> Vec<SampleBatch> {
             _ => None,
         })
         .collect()
+}
+
+/// The insider claims node 1's very link identity (sender 1, a newer boot epoch) and sends
+/// batches of origin 1, tagged under its own key, at the link sequence numbers node 1 uses
+/// next. Refused end to end before the link's duplicate filter: node 1's real frames at
+/// those link seqs are delivered, not dropped as duplicates, and its link keeps working.
+#[test]
+fn an_insider_under_a_neighbours_link_identity_does_not_take_its_link_seqs() {
+    let mut g = gateway();
+    let mut node1 = Station::new(1);
+    let mut forger = Station::with_epoch(1, 1_000_000);
+    let t = Instant(1_000);
+    g.handle_frame(t, &node1.beacon());
+    g.handle_frame(t, &forger.beacon());
+    for i in 0..20u32 {
+        g.handle_frame(t, &forger.send(0, &batch(1, 1, i * 10, 9), up_tag(INSIDER)));
+        g.handle_frame(t, &node1.send(0, &batch(1, 1, i * 10, 7), up_tag(1)));
+        // The forger's beacons between (its newer epoch) must not lock node 1 out either.
+        if i % 5 == 0 {
+            g.handle_frame(t, &forger.beacon());
+        }
+    }
+    let got = delivered(&mut g);
+    assert_eq!(got.len(), 20, "every real batch delivered");
+    assert!(got.iter().all(|b| b.samples.0[0].temp == 7));
+    let stats = g.stats();
+    assert_eq!(stats.dropped.bad_e2e_tag, 20);
+    assert_eq!(stats.dropped.duplicate, 0);
 }
 
 /// Attacks (b) and (c): the insider sends, under node 1's id, a batch with

@@ -159,11 +159,21 @@ impl Gateway {
                 let _ = self.links.on_ack(now, frame.sender, ack);
             }
             (Some(GATEWAY_ID), msg) => {
+                let authentic = self.e2e_authentic(&msg, &body, e2e);
+                // A message of its link sender's own that fails end to end is a forgery
+                // under that sender's id (an insider with the string key): it must not
+                // take the real sender's link sequence numbers in the duplicate filter
+                // (the real frames would be dropped as duplicates). A relayed one may come
+                // from a genuine relay and is taken off its link as usual.
+                if !authentic && crate::relay::upward_origin(&msg) == Some(frame.sender) {
+                    self.drop_counted(DropReason::BadE2eTag);
+                    return;
+                }
                 if !self.links.on_unicast(now, frame.sender, frame.link_seq) {
                     self.stats.dropped.add(DropReason::Duplicate);
                     return;
                 }
-                if !self.e2e_authentic(&msg, &body, e2e) {
+                if !authentic {
                     self.drop_counted(DropReason::BadE2eTag);
                     return;
                 }
