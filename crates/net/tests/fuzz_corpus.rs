@@ -1,15 +1,28 @@
-//! Replays the committed fuzz corpus `fuzz/corpus/net_rx` (seeds, kept fuzzer finds, crash
-//! reproducers) through the fuzz target's body, `borelink_net::fuzz_entry::net_rx`, on stable as part
-//! of `cargo test`. See `docs/fuzzing.md`.
+//! Replays the committed fuzz corpora `fuzz/corpus/net_rx` and `fuzz/corpus/net_rx_auth`
+//! (seeds, kept fuzzer finds, crash reproducers) through the fuzz targets' bodies,
+//! `borelink_net::fuzz_entry::net_rx` and `net_rx_auth`, on stable as part of `cargo test`.
+//! See `docs/fuzzing.md`.
 
-#[test]
-fn fuzz_corpus_replays() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/net_rx");
+fn replay(target: &str, body: fn(&[u8])) {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fuzz/corpus")
+        .join(target);
     let mut n = 0;
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
-        borelink_net::fuzz_entry::net_rx(&std::fs::read(&path).unwrap());
+        body(&std::fs::read(&path).unwrap());
         n += 1;
     }
     assert!(n > 0, "empty corpus {}", dir.display());
+}
+
+#[test]
+fn fuzz_corpus_replays() {
+    replay("net_rx", borelink_net::fuzz_entry::net_rx);
+}
+
+/// The `[auth]` receive path: every corpus input sealed as its claimed senders would.
+#[test]
+fn fuzz_corpus_replays_with_auth() {
+    replay("net_rx_auth", borelink_net::fuzz_entry::net_rx_auth);
 }
