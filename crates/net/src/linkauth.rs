@@ -21,9 +21,10 @@
 //! forged higher epoch or a counter far ahead must not put the real sender's frames below a
 //! window (refused as replays: a denial of service from one frame). A track unheard for
 //! `stale` is forgotten (never the one just heard); a new track needs a free place, so a
-//! burst of forgeries cannot push out a track still heard. An epoch not remembered and not
-//! above every remembered one is refused (an older boot), and so is anything below a
-//! track's window.
+//! burst of forgeries cannot push out a track still heard. A track forgotten while one of a
+//! higher epoch is still heard (the sender rebooted) raises the sender's *floor*: an epoch
+//! at or below it is refused (an older boot), and so is anything below a track's window; a
+//! forger's epoch that goes quiet raises nothing, so a real reboot below it is accepted.
 //! Residual insider powers (routing lies, denying a rebooted sender while it keeps
 //! forging) are in `docs/security.md`. Everything the machine does with a frame happens
 //! after the frame was opened, on the frame with a valid CRC restored, so the handlers are
@@ -152,6 +153,11 @@ impl Track {
 struct Sender {
     /// At most [`TRACKS_PER_SENDER`], never empty.
     tracks: Vec<Track>,
+    /// Epochs at or below this are over: a track forgotten while one of a higher epoch was
+    /// still heard (the sender rebooted) leaves its epoch here, so its beacons and frames
+    /// are refused from then on. A forgotten track above every other (a forger's epoch that
+    /// went quiet) leaves nothing, so a forger cannot push the floor up for the real sender.
+    floor: Option<u32>,
     /// Order of the last accepted frame (eviction of the least recently heard sender).
     last: u64,
 }
@@ -355,7 +361,8 @@ impl LinkAuth {
             None => (restore(body), None),
         };
         // Authentic: now freshness, then (only then) the sender's state moves.
-        let place = place(tracks, epoch, counter)?;
+        let floor = self.senders.get(&header.sender).and_then(|s| s.floor);
+        let place = place(tracks, floor, epoch, counter)?;
         self.accepted += 1;
         let order = self.accepted;
         let stale = self.stale;
@@ -367,6 +374,7 @@ impl LinkAuth {
         }
         let sender = self.senders.entry(header.sender).or_insert(Sender {
             tracks: Vec::new(),
+            floor: None,
             last: order,
         });
         sender.last = order;
@@ -377,16 +385,12 @@ impl LinkAuth {
                 t.heard = now;
                 merge_overlapping(&mut sender.tracks, i);
                 // Tracks unheard for `stale` are forgotten (the one just heard stays).
-                sender
-                    .tracks
-                    .retain(|t| now.saturating_duration_since(t.heard) < stale);
+                sender.forget_stale(now, stale);
             }
             Place::New => {
                 // A new track needs a free place: a burst of forged epochs or jumps cannot
                 // push out a track that is still heard (refused instead, as a replay).
-                sender
-                    .tracks
-                    .retain(|t| now.saturating_duration_since(t.heard) < stale);
+                sender.forget_stale(now, stale);
                 if sender.tracks.len() >= TRACKS_PER_SENDER {
                     return Err(Refused::Replay);
                 }
@@ -403,12 +407,32 @@ impl LinkAuth {
     }
 }
 
+impl Sender {
+    /// Forget the tracks unheard for `stale`; one forgotten below a track still heard
+    /// raises the floor to its epoch.
+    fn forget_stale(&mut self, now: Instant, stale: Duration) {
+        let live = |t: &Track| now.saturating_duration_since(t.heard) < stale;
+        let highest_live = self
+            .tracks
+            .iter()
+            .filter(|t| live(t))
+            .map(|t| t.epoch)
+            .max();
+        for t in self.tracks.iter().filter(|t| !live(t)) {
+            if highest_live.is_some_and(|h| h > t.epoch) {
+                self.floor = Some(self.floor.map_or(t.epoch, |f| f.max(t.epoch)));
+            }
+        }
+        self.tracks.retain(live);
+    }
+}
+
 /// Where an authentic `(epoch, counter)` goes among a sender's `tracks`, or why it is a
 /// replay. The track of that epoch with the highest top among those it fits is the judge;
 /// a frame fitting none starts a track only if it is beyond every track of its epoch (a
-/// jump ahead) or of an epoch above every track's (a reboot): a frame below a window, or
-/// of an epoch older than every one remembered, is refused.
-fn place(tracks: &[Track], epoch: u32, counter: u64) -> Result<Place, Refused> {
+/// jump ahead) or, of an epoch not remembered, above `floor` (a reboot; the epoch need not
+/// be above a forger's): a frame below a window, or of an epoch over, is refused.
+fn place(tracks: &[Track], floor: Option<u32>, epoch: u32, counter: u64) -> Result<Place, Refused> {
     if tracks.is_empty() {
         return Ok(Place::New);
     }
@@ -424,9 +448,8 @@ fn place(tracks: &[Track], epoch: u32, counter: u64) -> Result<Place, Refused> {
         };
     }
     let same: Vec<&Track> = tracks.iter().filter(|t| t.epoch == epoch).collect();
-    let max_epoch = tracks.iter().map(|t| t.epoch).max().unwrap_or(0);
     let beyond = if same.is_empty() {
-        epoch > max_epoch
+        floor.is_none_or(|f| epoch > f)
     } else {
         same.iter()
             .all(|t| counter > t.top().saturating_add(TRACK_JUMP))
@@ -756,6 +779,40 @@ mod tests {
         assert!(b
             .open(later, &rebooted.seal(&unicast(1, 2, 3)).unwrap())
             .is_ok());
+    }
+
+    /// A forger under sender 1 with a far newer epoch is heard first and keeps sending; the
+    /// real sender 1 joins at epoch 1, goes quiet longer than STALE (its track forgotten,
+    /// the floor at 1) and reboots to epoch 2, below the forger's: accepted; its old boot
+    /// stays refused.
+    #[test]
+    fn a_real_reboot_below_a_forgers_epoch_is_accepted_and_the_old_boot_refused() {
+        let mut b = LinkAuth::new(2, 3, keys(1), 8, STALE);
+        let mut forger = LinkAuth::new(1, 1_000_000, keys(1), 8, STALE);
+        let mut real = LinkAuth::new(1, 1, keys(1), 8, STALE);
+        assert!(b
+            .open(T0, &forger.seal(&beacon(1, 1, 1_000_000)).unwrap())
+            .is_ok());
+        let old_beacon = real.seal(&beacon(1, 1, 1)).unwrap();
+        assert!(b.open(T0, &old_beacon).is_ok());
+        assert!(b.open(T0, &real.seal(&unicast(1, 2, 1)).unwrap()).is_ok());
+        let later = T0 + STALE + Duration::from_secs(1);
+        assert!(b
+            .open(later, &forger.seal(&unicast(1, 2, 2)).unwrap())
+            .is_ok());
+        assert_eq!(b.senders[&1].floor, Some(1));
+        let mut rebooted = LinkAuth::new(1, 2, keys(1), 8, STALE);
+        assert!(b
+            .open(later, &rebooted.seal(&beacon(1, 1, 2)).unwrap())
+            .is_ok());
+        assert!(b
+            .open(later, &rebooted.seal(&unicast(1, 2, 3)).unwrap())
+            .is_ok());
+        assert_eq!(b.open(later, &old_beacon), Err(Refused::Replay));
+        assert_eq!(
+            b.open(later, &real.seal(&beacon(1, 2, 1)).unwrap()),
+            Err(Refused::Replay)
+        );
     }
 
     /// Rotation: a receiver that also accepts the next key talks to senders on either key;
