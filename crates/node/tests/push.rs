@@ -230,9 +230,10 @@ fn body(version: u64) -> ParamBody {
     }
 }
 
-fn free_udp_port() -> SocketAddr {
-    let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    s.local_addr().unwrap()
+/// The node's link binds port 0; the test gateway learns the bound address from the
+/// runtime (`Running::link`), so no port is picked before it is bound.
+fn any_port() -> SocketAddr {
+    "127.0.0.1:0".parse().unwrap()
 }
 
 fn node_config(dir: &Path, node_addr: SocketAddr, gw_addr: SocketAddr) -> NodeConfig {
@@ -282,12 +283,15 @@ struct Running {
     stop: oneshot::Sender<()>,
     task: tokio::task::JoinHandle<Result<(), borelink_node::NodeError>>,
     boot_epoch: u32,
+    /// The address the node's link bound.
+    link: SocketAddr,
 }
 
 async fn start(cfg: NodeConfig) -> Running {
     let node = NodeRuntime::start(cfg).await.unwrap();
     let handle = node.handle();
     let boot_epoch = node.boot_epoch();
+    let link = node.local_addr().expect("a UDP link");
     let (stop, rx) = oneshot::channel();
     let task = tokio::spawn(node.run(async move {
         let _ = rx.await;
@@ -297,6 +301,7 @@ async fn start(cfg: NodeConfig) -> Running {
         stop,
         task,
         boot_epoch,
+        link,
     }
 }
 
@@ -310,14 +315,14 @@ async fn stop(r: Running) {
 }
 
 /// The gateway's key (public half written to `dir/gateway.pub`), the test gateway's bound
-/// socket and address, and a free address for the node.
+/// socket and address, and the node's link address to configure (port 0).
 async fn world(dir: &Path) -> (SigningKey, UdpSocket, SocketAddr, SocketAddr) {
     let key = SigningKey::from_bytes(&[5; 32]);
     borelink_keys::write_verifying_key(&dir.join("gateway.pub"), &key.verifying_key(), true)
         .unwrap();
     let sock = UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let gw_addr = sock.local_addr().unwrap();
-    (key, sock, gw_addr, free_udp_port())
+    (key, sock, gw_addr, any_port())
 }
 
 fn tempdir() -> PathBuf {
@@ -342,9 +347,8 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
         beacon_interval: Duration::from_millis(500),
         ..GatewayConfig::default()
     };
-    let mut gw = TestGateway::new(Gateway::new(gw_cfg, Instant::ZERO), sock, node_addr);
-
     let node = start(cfg.clone()).await;
+    let mut gw = TestGateway::new(Gateway::new(gw_cfg, Instant::ZERO), sock, node.link);
     assert_eq!(node.boot_epoch, 1);
     // The node joins and its samples arrive.
     gw.until_samples().await;
@@ -438,8 +442,10 @@ async fn push_applied_persisted_and_bad_pushes_rejected() {
     );
     stop(node).await;
 
-    // Restart: still active, epoch incremented, new samples in the new epoch.
+    // Restart: still active, epoch incremented, new samples in the new epoch (on the
+    // link's new port).
     let node = start(cfg).await;
+    gw.node_addr = node.link;
     assert_eq!(node.boot_epoch, 2);
     assert_eq!(node.handle.snapshot().versions[0], (1, 0));
     let ok = gw
@@ -478,8 +484,8 @@ async fn frames_ready_together_share_a_datagram() {
         e2e_ack_interval: Duration::from_millis(200),
         ..GatewayConfig::default()
     };
-    let mut gw = TestGateway::new(Gateway::new(gw_cfg, Instant::ZERO), sock, node_addr);
     let node = start(cfg).await;
+    let mut gw = TestGateway::new(Gateway::new(gw_cfg, Instant::ZERO), sock, node.link);
     gw.until_samples().await;
     // The gateway stalls for a second: the node's end-to-end window fills and some 50
     // batches wait in its ring. The next end-to-end ack releases a window's worth at
@@ -516,8 +522,8 @@ async fn commands_switch_the_output_and_replays_and_strangers_are_refused() {
         beacon_interval: Duration::from_millis(500),
         ..GatewayConfig::default()
     };
-    let mut gw = TestGateway::new(Gateway::new(gw_cfg, Instant::ZERO), sock, node_addr);
     let node = start(cfg.clone()).await;
+    let mut gw = TestGateway::new(Gateway::new(gw_cfg, Instant::ZERO), sock, node.link);
     gw.until_samples().await;
     assert_eq!(node.handle.snapshot().outputs, vec![SampleKind::Corrected]);
 
@@ -584,6 +590,7 @@ async fn commands_switch_the_output_and_replays_and_strangers_are_refused() {
     // After a restart: the configured mode again, and the last seq is still remembered, so
     // the captured command replayed (the machine's memory is gone) is stale.
     let node = start(cfg).await;
+    gw.node_addr = node.link;
     assert_eq!(node.boot_epoch, 2);
     assert_eq!(node.handle.snapshot().outputs, vec![SampleKind::Corrected]);
     assert_eq!(
