@@ -70,6 +70,7 @@ impl Gateway {
                     also_accept: a.also_accept.as_ref().map(|m| m.link_key()),
                 },
                 config.neighbor_capacity.saturating_mul(2),
+                linkauth::stale_after(config.beacon_interval),
             )
         });
         Gateway {
@@ -103,7 +104,7 @@ impl Gateway {
     }
 
     pub fn handle_frame(&mut self, now: Instant, bytes: &[u8]) {
-        let (opened, e2e) = match linkauth::receive(self.link_auth.as_mut(), bytes) {
+        let (opened, e2e) = match linkauth::receive(self.link_auth.as_mut(), now, bytes) {
             Ok(r) => r,
             Err(reason) => {
                 if let Some(reason) = reason {
@@ -158,11 +159,21 @@ impl Gateway {
                 let _ = self.links.on_ack(now, frame.sender, ack);
             }
             (Some(GATEWAY_ID), msg) => {
+                let authentic = self.e2e_authentic(&msg, &body, e2e);
+                // A message of its link sender's own that fails end to end is a forgery
+                // under that sender's id (an insider with the string key): it must not
+                // take the real sender's link sequence numbers in the duplicate filter
+                // (the real frames would be dropped as duplicates). A relayed one may come
+                // from a genuine relay and is taken off its link as usual.
+                if !authentic && crate::relay::upward_origin(&msg) == Some(frame.sender) {
+                    self.drop_counted(DropReason::BadE2eTag);
+                    return;
+                }
                 if !self.links.on_unicast(now, frame.sender, frame.link_seq) {
                     self.stats.dropped.add(DropReason::Duplicate);
                     return;
                 }
-                if !self.e2e_authentic(&msg, &body, e2e) {
+                if !authentic {
                     self.drop_counted(DropReason::BadE2eTag);
                     return;
                 }
