@@ -256,7 +256,7 @@ mod tests {
                 1,
                 Some(0),
                 first_seq as u16,
-                Message::Samples(SampleBatch {
+                Message::Samples(borelink_proto::CompactBatch::standalone(&SampleBatch {
                     origin: 1,
                     sensor: 0,
                     boot_epoch: 1,
@@ -268,7 +268,7 @@ mod tests {
                     gyro_params_version: 0,
                     retained_span: None,
                     samples: Samples(vec![QuantSample::default(); 5]),
-                }),
+                })),
             )
         };
         let mut senders = BTreeMap::new();
