@@ -3,6 +3,11 @@
 //! by path: the CLI is a binary crate), shared with its corpus replay unit test.
 #![no_main]
 
+// `csvin` counts its lines with the CLI's `csvlines` (as `crate::csvlines`).
+#[path = "../../crates/cli/src/csvlines.rs"]
+#[allow(dead_code)]
+mod csvlines;
+
 #[path = "../../crates/cli/src/solve/csvin.rs"]
 #[allow(dead_code)] // the CLI uses the rest of the module
 mod csvin;
