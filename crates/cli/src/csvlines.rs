@@ -1,7 +1,8 @@
-//! CSV line numbers as an editor counts them, for every CSV reader of the CLI (`solve`'s
-//! stations, the raw time series): the `csv` crate's own count skips comment lines after
-//! the header and runs one short per line with CRLF endings (as Excel writes), so errors
-//! are numbered here from the newlines actually read.
+//! CSV reading shared by every CSV reader of the CLI (`solve`'s stations, the raw time
+//! series): line numbers as an editor counts them (the `csv` crate's own count skips
+//! comment lines after the header and runs one short per line with CRLF endings, as Excel
+//! writes them, so lines are numbered here from the newlines actually read), the error for
+//! a refused record and the numeric cell, each naming its line.
 
 use std::cell::RefCell;
 use std::rc::Rc;
@@ -69,6 +70,36 @@ pub(crate) fn counted<R: std::io::Read>(input: R) -> (LineCounter<R>, Rc<RefCell
         },
         lines,
     )
+}
+
+/// The error for a record the csv reader refused, on file line `line`.
+pub(crate) fn record_error(e: &csv::Error, line: u64) -> anyhow::Error {
+    match e.kind() {
+        csv::ErrorKind::UnequalLengths {
+            expected_len, len, ..
+        } => anyhow::anyhow!("line {line}: {len} fields, expected {expected_len}"),
+        csv::ErrorKind::Utf8 { .. } => anyhow::anyhow!("line {line}: not valid UTF-8"),
+        _ => anyhow::anyhow!("line {line}: {e}"),
+    }
+}
+
+/// A numeric cell: `None` when empty, an error naming the line and column when it is not
+/// a finite number.
+pub(crate) fn number_cell(
+    rec: &csv::StringRecord,
+    idx: usize,
+    name: &str,
+    line: u64,
+) -> anyhow::Result<Option<f64>> {
+    let cell = rec.get(idx).unwrap_or("").trim();
+    if cell.is_empty() {
+        return Ok(None);
+    }
+    match cell.parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(Some(v)),
+        Ok(_) => anyhow::bail!("line {line}, column '{name}': non-finite value '{cell}'"),
+        Err(_) => anyhow::bail!("line {line}, column '{name}': '{cell}' is not a number"),
+    }
 }
 
 #[cfg(test)]

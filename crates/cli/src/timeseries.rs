@@ -133,13 +133,7 @@ pub fn parse(input: impl std::io::Read) -> anyhow::Result<TimeSeries> {
             Ok(false) => break,
             Err(e) => {
                 let line = lines.borrow_mut().line_ending_at(rdr.position().byte());
-                match e.kind() {
-                    csv::ErrorKind::UnequalLengths {
-                        expected_len, len, ..
-                    } => bail!("line {line}: {len} fields, expected {expected_len}"),
-                    csv::ErrorKind::Utf8 { .. } => bail!("line {line}: not valid UTF-8"),
-                    _ => bail!("line {line}: {e}"),
-                }
+                return Err(crate::csvlines::record_error(&e, line));
             }
         }
         let line = lines.borrow_mut().line_ending_at(rdr.position().byte());
@@ -171,15 +165,8 @@ pub fn parse(input: impl std::io::Read) -> anyhow::Result<TimeSeries> {
 }
 
 fn cell(rec: &csv::StringRecord, idx: usize, name: &str, line: u64) -> anyhow::Result<f64> {
-    let cell = rec.get(idx).unwrap_or("").trim();
-    if cell.is_empty() {
-        bail!("line {line}, column '{name}': empty cell");
-    }
-    match cell.parse::<f64>() {
-        Ok(v) if v.is_finite() => Ok(v),
-        Ok(_) => bail!("line {line}, column '{name}': non-finite value '{cell}'"),
-        Err(_) => bail!("line {line}, column '{name}': '{cell}' is not a number"),
-    }
+    crate::csvlines::number_cell(rec, idx, name, line)?
+        .ok_or_else(|| anyhow::anyhow!("line {line}, column '{name}': empty cell"))
 }
 
 #[cfg(test)]

@@ -34,23 +34,6 @@ pub fn read(path: &Path, truth_scale: f64) -> anyhow::Result<CsvStations> {
     parse(std::io::BufReader::new(file), truth_scale).with_context(|| format!("{}", path.display()))
 }
 
-fn parse_cell(
-    rec: &csv::StringRecord,
-    idx: usize,
-    name: &str,
-    line: u64,
-) -> anyhow::Result<Option<f64>> {
-    let cell = rec.get(idx).unwrap_or("").trim();
-    if cell.is_empty() {
-        return Ok(None);
-    }
-    match cell.parse::<f64>() {
-        Ok(v) if v.is_finite() => Ok(Some(v)),
-        Ok(_) => bail!("line {line}, column '{name}': non-finite value '{cell}'"),
-        Err(_) => bail!("line {line}, column '{name}': '{cell}' is not a number"),
-    }
-}
-
 /// Parse CSV from a reader, one record at a time.
 pub fn parse(input: impl std::io::Read, truth_scale: f64) -> anyhow::Result<CsvStations> {
     let (input, lines) = crate::csvlines::counted(input);
@@ -104,19 +87,13 @@ pub fn parse(input: impl std::io::Read, truth_scale: f64) -> anyhow::Result<CsvS
             Ok(false) => break,
             Err(e) => {
                 let line = lines.borrow_mut().line_ending_at(rdr.position().byte());
-                match e.kind() {
-                    csv::ErrorKind::UnequalLengths {
-                        expected_len, len, ..
-                    } => bail!("line {line}: {len} fields, expected {expected_len}"),
-                    csv::ErrorKind::Utf8 { .. } => bail!("line {line}: not valid UTF-8"),
-                    _ => bail!("line {line}: {e}"),
-                }
+                return Err(crate::csvlines::record_error(&e, line));
             }
         }
         let line = lines.borrow_mut().line_ending_at(rdr.position().byte());
         let mut vals = [0.0; 6];
         for (k, name) in REQUIRED.iter().enumerate() {
-            vals[k] = parse_cell(&rec, col[name], name, line)?
+            vals[k] = crate::csvlines::number_cell(&rec, col[name], name, line)?
                 .ok_or_else(|| anyhow::anyhow!("line {line}, column '{name}': empty cell"))?;
         }
         let truth = [
@@ -126,7 +103,7 @@ pub fn parse(input: impl std::io::Read, truth_scale: f64) -> anyhow::Result<CsvS
         ];
         let meas = [vals[3], vals[4], vals[5]];
         let temp = match temp_col {
-            Some(i) => parse_cell(&rec, i, "temp_c", line)?,
+            Some(i) => crate::csvlines::number_cell(&rec, i, "temp_c", line)?,
             None => None,
         };
         let row_label;
