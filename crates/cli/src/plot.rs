@@ -317,27 +317,10 @@ impl Render for StationFigure {
                 .draw()
                 .map_err(pe)?;
             for (name, colour, values) in &series {
-                let pts: Vec<(f64, f64)> = values
-                    .iter()
-                    .enumerate()
-                    .map(|(i, v)| (i as f64, *v))
-                    .collect();
-                let c = *colour;
-                chart
-                    .draw_series(LineSeries::new(pts.clone(), c.stroke_width(1)))
-                    .map_err(pe)?
-                    .label(*name)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
-                chart
-                    .draw_series(pts.iter().map(|&p| Circle::new(p, 3, c.filled())))
-                    .map_err(pe)?;
+                let pts = values.iter().enumerate().map(|(i, v)| (i as f64, *v));
+                line_with_points(&mut chart, name, *colour, 1, pts.collect())?;
             }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(pe)?;
+            legend(&mut chart)?;
         }
         Ok(())
     }
@@ -387,28 +370,55 @@ impl Render for AllanFigure {
         let palette = [RED, GREEN, BLUE, MAGENTA, CYAN, BLACK];
         for (k, (name, curve)) in self.curves.iter().enumerate() {
             let c = palette[k % palette.len()];
-            let line: Vec<(f64, f64)> = curve
+            let line = curve
                 .iter()
                 .filter(|p| p.tau > 0.0 && p.adev > 0.0 && p.adev.is_finite())
-                .map(|p| (p.tau, p.adev))
-                .collect();
-            chart
-                .draw_series(LineSeries::new(line.clone(), c.stroke_width(2)))
-                .map_err(pe)?
-                .label(*name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
-            chart
-                .draw_series(line.iter().map(|&p| Circle::new(p, 3, c.filled())))
-                .map_err(pe)?;
+                .map(|p| (p.tau, p.adev));
+            line_with_points(&mut chart, name, c, 2, line.collect())?;
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(pe)?;
-        Ok(())
+        legend(&mut chart)
     }
+}
+
+/// One named series: a line of `width` through `pts` with a dot at each point, and its
+/// legend entry (the one way every figure draws a series).
+fn line_with_points<'a, DB, X, Y>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
+    name: &str,
+    c: RGBColor,
+    width: u32,
+    pts: Vec<(f64, f64)>,
+) -> anyhow::Result<()>
+where
+    DB: DrawingBackend + 'a,
+    X: Ranged<ValueType = f64>,
+    Y: Ranged<ValueType = f64>,
+{
+    chart
+        .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(width)))
+        .map_err(pe)?
+        .label(name)
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
+    chart
+        .draw_series(pts.into_iter().map(|p| Circle::new(p, 3, c.filled())))
+        .map_err(pe)?;
+    Ok(())
+}
+
+/// The legend box every figure draws over its chart.
+fn legend<'a, DB, X, Y>(chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>) -> anyhow::Result<()>
+where
+    DB: DrawingBackend + 'a,
+    X: Ranged<ValueType = f64>,
+    Y: Ranged<ValueType = f64>,
+{
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(pe)?;
+    Ok(())
 }
 
 #[cfg(test)]
