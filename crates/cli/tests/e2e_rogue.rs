@@ -25,15 +25,15 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, TcpStream, UdpSocket};
+use std::io::{BufRead, BufReader, Write};
+use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use common::{
-    accel_version, check_accounting, get_json, losses, node, push_wait, run_cli, status,
-    stored_seqs, wait_all_seen, wait_for, Daemons, World,
+    accel_version, check_accounting, control, frames_dropped, get_json, losses, metrics, node,
+    node_dropped, push_wait, run_cli, status, stored_seqs, wait_all_seen, wait_for, Daemons, World,
 };
 use serde_json::Value;
 
@@ -120,51 +120,6 @@ fn add_peers(world: &World, file: &str, extra: &[SocketAddr]) {
             peers.push(toml::Value::String(a.to_string()));
         }
     });
-}
-
-/// One line on a node's control socket (`status`), parsed.
-fn control(addr: SocketAddr, line: &str) -> Option<Value> {
-    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-    writeln!(s, "{line}").ok()?;
-    let mut r = BufReader::new(s);
-    let mut reply = String::new();
-    r.read_line(&mut reply).ok()?;
-    serde_json::from_str(reply.strip_prefix("ok ")?).ok()
-}
-
-fn control_addr(world: &World, file: &str) -> SocketAddr {
-    let t: toml::Table =
-        toml::from_str(&std::fs::read_to_string(world.dir.join(file)).unwrap()).unwrap();
-    t["control"].as_str().unwrap().parse().unwrap()
-}
-
-/// `/metrics` as text.
-fn metrics(http: SocketAddr) -> Option<String> {
-    let mut s = TcpStream::connect_timeout(&http, Duration::from_secs(2)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-    write!(
-        s,
-        "GET /metrics HTTP/1.1\r\nHost: {http}\r\nConnection: close\r\n\r\n"
-    )
-    .ok()?;
-    let mut raw = String::new();
-    s.read_to_string(&mut raw).ok()?;
-    Some(raw.split_once("\r\n\r\n")?.1.to_string())
-}
-
-fn dropped(metrics: &str, reason: &str) -> u64 {
-    let prefix = format!("borelink_frames_dropped_total{{reason=\"{reason}\"}} ");
-    metrics
-        .lines()
-        .find_map(|l| l.strip_prefix(prefix.as_str()))
-        .map_or(0, |v| v.trim().parse().unwrap())
-}
-
-fn node_dropped(status: &Value, reason: &str) -> u64 {
-    status["frames_dropped_by_reason"][reason]
-        .as_u64()
-        .unwrap_or(0)
 }
 
 /// The link address the rogue node logged ("node running link=Some(ADDR)").
@@ -289,8 +244,8 @@ fn rogue_devices_in_range_change_nothing_and_are_counted() {
     wait_all_seen(&world, &mut d, Duration::from_secs(60));
 
     // Every rogue is heard and refused by reason, at the gateway and at the nodes.
-    let c1 = control_addr(&world, "node-1.toml");
-    let c2 = control_addr(&world, "node-2.toml");
+    let c1 = world.control_addr("node-1.toml");
+    let c2 = world.control_addr("node-2.toml");
     wait_for(
         "drops by reason at the gateway and both nodes",
         Duration::from_secs(60),
@@ -303,7 +258,7 @@ fn rogue_devices_in_range_change_nothing_and_are_counted() {
             // echo, uncounted; the nodes count them.
             let ok = ["missing_tag", "bad_e2e_tag"]
                 .iter()
-                .all(|r| dropped(&m, r) > 0)
+                .all(|r| frames_dropped(&m, r) > 0)
                 && ["missing_tag", "bad_link_tag"]
                     .iter()
                     .all(|r| node_dropped(&s1, r) > 0 && node_dropped(&s2, r) > 0);
@@ -374,7 +329,7 @@ fn rogue_devices_in_range_change_nothing_and_are_counted() {
     let tmp = world.dir.join("rogue-ack.tmp");
     std::fs::write(&tmp, format!("{version} {hex}\n")).unwrap();
     std::fs::rename(&tmp, world.dir.join(ACK_FILE)).unwrap();
-    let e2e_before = dropped(&metrics(world.http).unwrap(), "bad_e2e_tag");
+    let e2e_before = frames_dropped(&metrics(world.http).unwrap(), "bad_e2e_tag");
     wait_for(
         "the insider's forged acks sent and refused",
         Duration::from_secs(30),
@@ -386,7 +341,7 @@ fn rogue_devices_in_range_change_nothing_and_are_counted() {
                 .parse()
                 .ok()?;
             let m = metrics(world.http)?;
-            (sent >= 10 && dropped(&m, "bad_e2e_tag") > e2e_before).then_some(())
+            (sent >= 10 && frames_dropped(&m, "bad_e2e_tag") > e2e_before).then_some(())
         },
     );
     assert_eq!(
@@ -476,11 +431,11 @@ fn rogue_devices_in_range_change_nothing_and_are_counted() {
     );
     eprintln!(
         "rogue test: missing_tag {} bad_link_tag {} bad_e2e_tag {} replay {} unknown_sender {}; node 2 {n2} samples in {elapsed:.0} s",
-        dropped(&m, "missing_tag"),
-        dropped(&m, "bad_link_tag"),
-        dropped(&m, "bad_e2e_tag"),
-        dropped(&m, "replay"),
-        dropped(&m, "unknown_sender"),
+        frames_dropped(&m, "missing_tag"),
+        frames_dropped(&m, "bad_link_tag"),
+        frames_dropped(&m, "bad_e2e_tag"),
+        frames_dropped(&m, "replay"),
+        frames_dropped(&m, "unknown_sender"),
     );
     drop(insider);
     drop(rogue_gw);

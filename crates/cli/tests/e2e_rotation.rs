@@ -10,54 +10,24 @@ mod common;
 
 use std::time::Duration;
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, TcpStream};
-
 use common::{
-    check_accounting, get_json, losses, node, push_wait, run_cli, wait_all_seen, wait_for, Daemons,
-    World,
+    check_accounting, control, frames_dropped, get_json, losses, metrics, node, node_dropped,
+    push_wait, run_cli, wait_all_seen, wait_for, Daemons, World,
 };
 use serde_json::Value;
 
 /// Refusals by the authentication checks (`bad_link_tag`, `bad_e2e_tag`, `missing_tag`) at
 /// the gateway (`/metrics`, since its start) and at both nodes (control `status`).
 fn auth_refusals(world: &World) -> Option<u64> {
-    let mut s = TcpStream::connect_timeout(&world.http, Duration::from_secs(2)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-    write!(
-        s,
-        "GET /metrics HTTP/1.1\r\nHost: {}\r\nConnection: close\r\n\r\n",
-        world.http
-    )
-    .ok()?;
-    let mut raw = String::new();
-    s.read_to_string(&mut raw).ok()?;
     let reasons = ["bad_link_tag", "bad_e2e_tag", "missing_tag"];
-    let mut n = 0;
-    for r in reasons {
-        let prefix = format!("borelink_frames_dropped_total{{reason=\"{r}\"}} ");
-        n += raw
-            .lines()
-            .find_map(|l| l.strip_prefix(prefix.as_str()))?
-            .trim()
-            .parse::<u64>()
-            .ok()?;
-    }
+    let m = metrics(world.http)?;
+    let mut n: u64 = reasons.iter().map(|r| frames_dropped(&m, r)).sum();
     for i in 1..=2 {
-        let t: toml::Table = toml::from_str(
-            &std::fs::read_to_string(world.dir.join(format!("node-{i}.toml"))).ok()?,
-        )
-        .ok()?;
-        let addr: SocketAddr = t["control"].as_str()?.parse().ok()?;
-        let mut c = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
-        c.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-        writeln!(c, "status").ok()?;
-        let mut line = String::new();
-        BufReader::new(c).read_line(&mut line).ok()?;
-        let v: Value = serde_json::from_str(line.strip_prefix("ok ")?).ok()?;
-        for r in reasons {
-            n += v["frames_dropped_by_reason"][r].as_u64()?;
-        }
+        let status = control(world.control_addr(&format!("node-{i}.toml")), "status")?;
+        n += reasons
+            .iter()
+            .map(|r| node_dropped(&status, r))
+            .sum::<u64>();
     }
     Some(n)
 }

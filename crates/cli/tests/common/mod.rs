@@ -133,6 +133,13 @@ impl World {
         edit(&mut t);
         std::fs::write(&path, toml::to_string(&t).unwrap()).unwrap();
     }
+
+    /// The control socket address in a node's config file (`node-<i>.toml`).
+    pub fn control_addr(&self, file: &str) -> SocketAddr {
+        let t: toml::Table =
+            toml::from_str(&std::fs::read_to_string(self.dir.join(file)).unwrap()).unwrap();
+        t["control"].as_str().unwrap().parse().unwrap()
+    }
 }
 
 /// The daemons of a test, by name (`gateway`, `node-<i>`). Dropping it kills them all.
@@ -299,6 +306,47 @@ pub fn get_json(http: SocketAddr, path: &str) -> Option<Value> {
         return None;
     }
     serde_json::from_str(body).ok()
+}
+
+/// `GET /metrics` on the gateway: the Prometheus text (the body), `None` if it does not answer.
+pub fn metrics(http: SocketAddr) -> Option<String> {
+    let mut s = TcpStream::connect_timeout(&http, Duration::from_secs(2)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    write!(
+        s,
+        "GET /metrics HTTP/1.1\r\nHost: {http}\r\nConnection: close\r\n\r\n"
+    )
+    .ok()?;
+    let mut raw = String::new();
+    s.read_to_string(&mut raw).ok()?;
+    Some(raw.split_once("\r\n\r\n")?.1.to_string())
+}
+
+/// The gateway's `borelink_frames_dropped_total{reason=...}` in a `/metrics` text (0 when
+/// the reason has not occurred).
+pub fn frames_dropped(metrics: &str, reason: &str) -> u64 {
+    let prefix = format!("borelink_frames_dropped_total{{reason=\"{reason}\"}} ");
+    metrics
+        .lines()
+        .find_map(|l| l.strip_prefix(prefix.as_str()))
+        .map_or(0, |v| v.trim().parse().unwrap())
+}
+
+/// One line on a node's control socket, the `ok` reply's JSON; `None` if it cannot be had.
+pub fn control(addr: SocketAddr, line: &str) -> Option<Value> {
+    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    writeln!(s, "{line}").ok()?;
+    let mut reply = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(s), &mut reply).ok()?;
+    serde_json::from_str(reply.strip_prefix("ok ")?).ok()
+}
+
+/// A node's `frames_dropped_by_reason` count in its control `status` reply (0 if absent).
+pub fn node_dropped(status: &Value, reason: &str) -> u64 {
+    status["frames_dropped_by_reason"][reason]
+        .as_u64()
+        .unwrap_or(0)
 }
 
 /// `borelink status --gateway URL --json`, parsed; panics if it fails.
