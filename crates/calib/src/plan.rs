@@ -510,7 +510,53 @@ impl Plan {
                 out.warnings.push(w.to_string());
             }
         }
+        if let (Triad::Accel, Some(prior)) = (self.triad, self.orientation_prior_deg) {
+            out.warnings.extend(self.orientation_check(prior));
+        }
         out
+    }
+
+    /// The stations whose orientation errors this design cannot tell apart from `M`, however
+    /// quiet the sensor: the solve's orientation refinement run on the plan's truths measured
+    /// with a negligible noise (σ of a station mean ≈ 10⁻⁶·g, so the data outweigh the
+    /// prior ~10⁴ times wherever they inform an angle at all). A station still at more than
+    /// [`crate::orient::IDENTIFIED_RATIO`] × the prior there is aliased by the design itself
+    /// (six ±axis stations: a common rotation of an opposite pair is a rotated column of
+    /// `M`), and every capture of this plan will report it as not identifiable.
+    fn orientation_check(&self, prior_deg: f64) -> Option<String> {
+        let per_sample = 1e-6 * self.gravity * libm::sqrt(f64::from(self.samples.max(1)));
+        let var = per_sample * per_sample;
+        let cov = [[var, 0.0, 0.0], [0.0, var, 0.0], [0.0, 0.0, var]];
+        let stations: Vec<Station> = self
+            .expanded()
+            .into_iter()
+            .map(|s| {
+                let st =
+                    Station::from_summary(s.label, s.truth, s.truth, cov, self.samples as usize);
+                match s.temp_c {
+                    Some(t) => st.with_temp(t),
+                    None => st,
+                }
+            })
+            .collect();
+        let opts = SolveOptions {
+            orientation_prior_deg: Some(prior_deg),
+            ..SolveOptions::default()
+        };
+        let o = crate::solve::solve(&stations, &opts).ok()?.orientation?;
+        let count = o.stations.iter().filter(|s| !s.identifiable).count();
+        if count == 0 {
+            return None;
+        }
+        Some(format!(
+            "orientation errors of {count} of {} stations cannot be determined by this design \
+             however quiet the sensor ({}): the refinement will report them as mostly the \
+             prior (orientation_prior_deg = {prior_deg}), and that uncertainty will be in the \
+             errors of M and b; add stations in new orientations (tilts between the axes) to \
+             determine them",
+            o.stations.len(),
+            crate::orient::unidentified_labels(&o, &stations, 4)
+        ))
     }
 }
 

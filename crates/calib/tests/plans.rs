@@ -77,8 +77,20 @@ fn six_position_determines_the_twelve_parameters() {
     let check = plan.check();
     assert!(!check.refused(), "{:?}", check.errors);
     assert_eq!(check.n_params, 12);
-    assert!(check.warnings.is_empty(), "{:?}", check.warnings);
+    // The one warning: the plan check predicts what every capture of it reports, that the
+    // six ±axis stations cannot tell their orientation errors from M's columns.
+    assert_eq!(check.warnings.len(), 1, "{:?}", check.warnings);
+    assert!(
+        check.warnings[0].contains("orientation errors of 6 of 6 stations")
+            && check.warnings[0].contains("however quiet"),
+        "{:?}",
+        check.warnings
+    );
     assert!(check.condition_number.unwrap() < 1.5);
+    // With the refinement off there is nothing to predict.
+    let mut exact = plan.clone();
+    exact.orientation_prior_deg = None;
+    assert!(exact.check().warnings.is_empty());
 }
 
 #[test]
