@@ -188,15 +188,60 @@ fn shifted_sum(values: &[i32], min: i64, max: i64, base: i64, k: u32) -> u64 {
         .sum()
 }
 
-/// Bits of the Rice codes of `values` against `base` with parameter `k`.
-fn rice_cost(values: &[i32], min: i64, max: i64, base: i64, k: u32) -> u64 {
-    shifted_sum(values, min, max, base, k) + values.len() as u64 * (1 + u64::from(k))
+/// `[Σ zigzag(v - bases[j]) >> ks[j] for each j]` over `values` (extremes `min`, `max`) in one
+/// pass: the candidates of one choice are summed together, each value loaded once. Exact, as
+/// [`shifted_sum`] per candidate: the 32-bit lanes are used only when no candidate can
+/// overflow them, and a shift above [`FAST_BITS`] gives 0 there (the zigzag values are
+/// below `2^23`), as a shift by 31 does.
+fn shifted_sums<const C: usize>(
+    values: &[i32],
+    min: i64,
+    max: i64,
+    bases: [i64; C],
+    ks: [u32; C],
+) -> [u64; C] {
+    let lim = 1i64 << FAST_BITS;
+    let fast = values.len() <= MAX_SAMPLES_PER_BATCH
+        && bases.iter().all(|&b| min - b > -lim && max - b < lim);
+    let mut out = [0u64; C];
+    if !fast {
+        for j in 0..C {
+            out[j] = shifted_sum(values, min, max, bases[j], ks[j]);
+        }
+        return out;
+    }
+    // Every base is within 2^22 of every value, so it fits an i32 and each difference is exact.
+    let b: [i32; C] = core::array::from_fn(|j| bases[j] as i32);
+    let k: [u32; C] = core::array::from_fn(|j| ks[j].min(31));
+    let mut acc = [0u32; C];
+    for &v in values {
+        for j in 0..C {
+            let d = v.wrapping_sub(b[j]);
+            acc[j] += (((d << 1) ^ (d >> 31)) as u32) >> k[j];
+        }
+    }
+    for j in 0..C {
+        out[j] = u64::from(acc[j]);
+    }
+    out
 }
 
 struct Choice {
     mode: Mode,
     base: i64,
     bits: u64,
+}
+
+impl Choice {
+    /// The Rice choice `k` with `base`, given `Σ zigzag(v - base) >> k` over the `n` values.
+    fn rice(k: u32, base: i64, shift: u32, sum: u64, n: usize, prev_k: u32) -> Choice {
+        let mode = Mode::Rice(k);
+        let bits = mode_bits(mode, prev_k)
+            + base_bits(base >> shift)
+            + sum
+            + n as u64 * (1 + u64::from(k));
+        Choice { mode, base, bits }
+    }
 }
 
 fn choose(values: &[i32], prev_k: u32) -> Choice {
@@ -220,32 +265,34 @@ fn choose(values: &[i32], prev_k: u32) -> Choice {
     let mean_z: u64 = shifted_sum(values, min, max, mean, 0) / n as u64;
     // Rice optimum is near log2(mean zigzag value · ln 2).
     let guess = bit_len(mean_z * 7 / 10).min(MAX_K);
-    let cost = |k: u32, offset: i64| -> Choice {
-        let mode = Mode::Rice(k);
-        let shift = shift_for(mode, n);
-        let base = base_near(mean, shift, offset);
-        let bits = mode_bits(mode, prev_k)
-            + base_bits(base >> shift)
-            + rice_cost(values, min, max, base, k);
-        Choice { mode, base, bits }
-    };
-    // Best k around the guess with the base nearest the mean ...
-    let mut best = cost(guess, 0);
-    for k in [guess.wrapping_sub(1), guess + 1] {
-        if k <= MAX_K {
-            let c = cost(k, 0);
-            if c.bits < best.bits {
-                best = c;
-            }
+    // The best k around the guess with the base nearest the mean (the guess, then k - 1 and
+    // k + 1, each kept only if strictly cheaper) ... A missing neighbour (k - 1 below 0,
+    // k + 1 above MAX_K) is the guess again, which is never strictly cheaper.
+    let ks = [
+        guess,
+        guess.checked_sub(1).unwrap_or(guess),
+        if guess < MAX_K { guess + 1 } else { guess },
+    ];
+    let shifts = ks.map(|k| shift_for(Mode::Rice(k), n));
+    let bases: [i64; 3] = core::array::from_fn(|j| base_near(mean, shifts[j], 0));
+    let sums = shifted_sums(values, min, max, bases, ks);
+    let mut best = Choice::rice(ks[0], bases[0], shifts[0], sums[0], n, prev_k);
+    let mut best_j = 0;
+    for j in 1..3 {
+        let c = Choice::rice(ks[j], bases[j], shifts[j], sums[j], n, prev_k);
+        if c.bits < best.bits {
+            best = c;
+            best_j = j;
         }
     }
     // ... then the neighbouring bases for that k.
-    if let Mode::Rice(k) = best.mode {
-        for offset in [-1, 1] {
-            let c = cost(k, offset);
-            if c.bits < best.bits {
-                best = c;
-            }
+    let (k, shift) = (ks[best_j], shifts[best_j]);
+    let nb = [base_near(mean, shift, -1), base_near(mean, shift, 1)];
+    let nsums = shifted_sums(values, min, max, nb, [k, k]);
+    for j in 0..2 {
+        let c = Choice::rice(k, nb[j], shift, nsums[j], n, prev_k);
+        if c.bits < best.bits {
+            best = c;
         }
     }
     // k = MAX_K never needs a unary bit; it bounds the size (MAX_SAMPLES_ENCODED_LEN).
@@ -602,6 +649,61 @@ mod tests {
         assert!(len <= 46, "{len} bytes for 10 still samples");
     }
 
+    /// The choice as it was made before the candidates were summed in one pass: each
+    /// candidate's cost computed on its own (the reference the fused [`choose`] must equal).
+    fn choose_one_by_one(values: &[i32], prev_k: u32) -> Choice {
+        let n = values.len();
+        let min = i64::from(*values.iter().min().unwrap());
+        let max = i64::from(*values.iter().max().unwrap());
+        if min == max {
+            return Choice {
+                mode: Mode::Const,
+                base: min,
+                bits: mode_bits(Mode::Const, prev_k) + base_bits(min),
+            };
+        }
+        let sum: i64 = values.iter().map(|&v| i64::from(v)).sum();
+        let mean = (2 * sum + n as i64).div_euclid(2 * n as i64);
+        let mean_z: u64 = shifted_sum(values, min, max, mean, 0) / n as u64;
+        let guess = bit_len(mean_z * 7 / 10).min(MAX_K);
+        let cost = |k: u32, offset: i64| -> Choice {
+            let shift = shift_for(Mode::Rice(k), n);
+            let base = base_near(mean, shift, offset);
+            let sum = shifted_sum(values, min, max, base, k);
+            Choice::rice(k, base, shift, sum, n, prev_k)
+        };
+        let mut best = cost(guess, 0);
+        for k in [guess.wrapping_sub(1), guess + 1] {
+            if k <= MAX_K {
+                let c = cost(k, 0);
+                if c.bits < best.bits {
+                    best = c;
+                }
+            }
+        }
+        if let Mode::Rice(k) = best.mode {
+            for offset in [-1, 1] {
+                let c = cost(k, offset);
+                if c.bits < best.bits {
+                    best = c;
+                }
+            }
+        }
+        let shift = shift_for(Mode::Rice(MAX_K), n);
+        let base = base_near(mean, shift, 0);
+        let bits = mode_bits(Mode::Rice(MAX_K), prev_k)
+            + base_bits(base >> shift)
+            + n as u64 * (1 + u64::from(MAX_K));
+        if bits < best.bits {
+            best = Choice {
+                mode: Mode::Rice(MAX_K),
+                base,
+                bits,
+            };
+        }
+        best
+    }
+
     proptest! {
         #[test]
         fn any_samples_round_trip(s in proptest::collection::vec(
@@ -623,6 +725,30 @@ mod tests {
                 temp: i32::from(t),
             }).collect();
             round_trip(&s);
+        }
+
+        /// The one-pass candidate sums choose exactly what summing each candidate alone did:
+        /// same mode, base and size, on noise of any width (both the 32-bit and the wide path).
+        #[test]
+        fn fused_choice_is_the_per_candidate_choice(
+            centre in any::<i32>(),
+            width in 0u32..31,
+            raw in proptest::collection::vec(any::<i32>(), 2..=MAX_SAMPLES_PER_BATCH),
+            prev_k in 0u32..=MAX_K,
+        ) {
+            let values: Vec<i32> = raw
+                .iter()
+                .map(|&r| {
+                    let span = 1i64 << width;
+                    let v = i64::from(centre) + i64::from(r).rem_euclid(2 * span) - span;
+                    v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+                })
+                .collect();
+            let fused = choose(&values, prev_k);
+            let reference = choose_one_by_one(&values, prev_k);
+            prop_assert_eq!(fused.mode, reference.mode);
+            prop_assert_eq!(fused.base, reference.base);
+            prop_assert_eq!(fused.bits, reference.bits);
         }
 
         #[test]
