@@ -4,7 +4,9 @@
 //! `M⁻¹(measured − b)` a node's firmware runs, the parameter-set file type, and an
 //! Allan-variance helper, calibration plans (stations, capture settings, the check
 //! before capture), and the orientation refinement of accelerometer stations whose truth
-//! direction is off nominal (`orient`, estimated jointly with `M` and `b`).
+//! direction is off nominal (`orient`, estimated jointly with `M` and `b`), and the
+//! known-angle gyroscope solve (`known_angle`: rates integrated over turns through known
+//! angles, plus static stations).
 //!
 //! Builds without `std` (`--no-default-features`): everything but TOML (de)serialisation
 //! of [`ParamFile`] is available on a microcontroller with an allocator.
@@ -21,6 +23,7 @@ pub mod diagnostics;
 #[cfg(feature = "std")]
 #[doc(hidden)]
 pub mod fuzz_entry;
+pub mod known_angle;
 pub mod linalg;
 pub mod model;
 pub mod orient;
@@ -36,6 +39,10 @@ pub mod truth;
 pub use allan::{fit_noise, overlapping_adev, AllanPoint, NoiseFit};
 pub use design::DesignAnalysis;
 pub use diagnostics::{CorrelatedPair, StationResidual, Warning};
+pub use known_angle::{
+    analyse_turns, solve_known_angle, AngleIntegrator, KnownAngleError, KnownAngleSolution,
+    TurnRecord, TurnResidual,
+};
 pub use linalg::{Mat3, Vec3};
 pub use model::{condition_number, CorrectionError, Corrector, TriadParams, SINGULAR_CONDITION};
 pub use orient::{Orientation, StationOrientation};

@@ -38,6 +38,16 @@ pub struct ReportStation {
     /// Orientation refinement: the data determine this station's orientation error.
     #[serde(default)]
     pub orientation_identifiable: Option<bool>,
+    /// Known-angle solve: the station's rotation vector, degrees (zero for a static one).
+    #[serde(default)]
+    pub angle_deg: Option<Vec3>,
+    /// Known-angle solve: the span of the station's sample times, s.
+    #[serde(default)]
+    pub duration_s: Option<f64>,
+    /// Known-angle solve: `∫meas dt − (M·θ + b·T)`, degrees (the residual over the
+    /// station's duration).
+    #[serde(default)]
+    pub residual_deg: Option<Vec3>,
 }
 
 /// A strongly correlated parameter pair in the report.
@@ -97,6 +107,11 @@ pub struct SolveReport {
     /// Every station's orientation error is identifiable (when refined).
     #[serde(default)]
     pub orientation_identifiable: Option<bool>,
+    /// A known-angle gyroscope solve ([`crate::known_angle`]): each station's truth is the
+    /// mean rate `θ/T` of its turn, and `stations[]` carry `angle_deg`, `duration_s` and
+    /// `residual_deg`.
+    #[serde(default)]
+    pub known_angle: bool,
     /// Equal weights: per-axis noise estimate.
     pub noise_estimate: Option<Vec3>,
     /// Strongly correlated pairs.
@@ -147,6 +162,9 @@ impl SolveReport {
                     orientation_errors_deg: o.map(|o| o.rotation_deg),
                     orientation_std_deg: o.and_then(|o| finite(o.std_deg)),
                     orientation_identifiable: o.map(|o| o.identifiable),
+                    angle_deg: None,
+                    duration_s: None,
+                    residual_deg: None,
                 }
             })
             .collect();
@@ -182,6 +200,7 @@ impl SolveReport {
             orientation_refined: orient.is_some(),
             orientation_prior_deg: orient.map(|o| o.prior_deg),
             orientation_identifiable: orient.map(|o| o.identifiable),
+            known_angle: false,
             noise_estimate: sol.noise_estimate,
             correlated,
             stations,
