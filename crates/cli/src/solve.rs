@@ -3,7 +3,8 @@
 //! Reads the station CSV (see [`csvin`]), solves M and b (and temperature terms when the
 //! stations span ≥ 10 °C) by weighted least squares with `borelink-calib`, prints a
 //! readable report or one JSON object, and optionally writes a `borelink-params/1` TOML
-//! file atomically (only on success). Formats are documented in docs/calibration.md.
+//! file atomically (only on success). A known-angle gyroscope time series (`angle_*`
+//! columns) goes to [`known_angle`] instead. Formats are documented in docs/calibration.md.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -15,11 +16,14 @@ use borelink_calib::{
 };
 
 pub(crate) mod csvin;
+pub(crate) mod known_angle;
 pub(crate) mod report;
 
 #[derive(clap::Args)]
 pub struct SolveArgs {
-    /// Station CSV: truth_x,truth_y,truth_z,meas_x,meas_y,meas_z [,station] [,temp_c].
+    /// Station CSV: truth_x,truth_y,truth_z,meas_x,meas_y,meas_z [,station] [,temp_c];
+    /// or a known-angle gyroscope time series:
+    /// station,t,meas_x,meas_y,meas_z,angle_x,angle_y,angle_z.
     #[arg(long, value_name = "FILE.csv")]
     pub input: PathBuf,
     /// The truth columns are in units of g: multiply them by G (local gravity, m/s²;
@@ -64,6 +68,9 @@ fn parse_triad(s: &str) -> Result<Triad, String> {
 }
 
 pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
+    if known_angle::is_known_angle(&args.input) {
+        return known_angle::run(&args);
+    }
     let scale = match args.gravity {
         Some(g) if g.is_finite() && g > 0.0 => g,
         Some(g) => anyhow::bail!("--gravity must be a positive number, got {g}"),
@@ -145,7 +152,7 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// Write to a temporary file in the same directory, fsync, then rename over `path`.
-fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),

@@ -18,12 +18,18 @@ fn solve_report(input: &CsvStations, sol: &Solution) -> SolveReport {
 /// The `--json` object: the solver's report plus `input` (the file) and `rows` (CSV rows
 /// read).
 pub fn json(path: &Path, input: &CsvStations, sol: &Solution) -> Value {
+    report_json(path, &solve_report(input, sol), input.rows)
+}
+
+/// The `--json` object of a report: its keys plus `input` (the file) and `rows` (CSV rows
+/// read).
+pub fn report_json(path: &Path, r: &SolveReport, rows: usize) -> Value {
     // A struct of numbers, strings and maps with string keys: serialisation cannot fail
     // (serde_json writes non-finite floats as null).
-    let mut v = serde_json::to_value(solve_report(input, sol)).unwrap_or(Value::Null);
+    let mut v = serde_json::to_value(r).unwrap_or(Value::Null);
     if let Value::Object(map) = &mut v {
         map.insert("input".into(), json!(path.display().to_string()));
-        map.insert("rows".into(), json!(input.rows));
+        map.insert("rows".into(), json!(rows));
     }
     v
 }
@@ -182,6 +188,36 @@ pub fn report_text(w: &mut impl Write, r: &SolveReport) -> std::io::Result<()> {
             )?;
         }
     }
+    if r.known_angle {
+        writeln!(w)?;
+        writeln!(
+            w,
+            "known-angle stations (truth above = the turn's mean rate θ/T; residual of the \
+             integrated angle ∫meas dt − (M·θ + b·T), degrees):"
+        )?;
+        writeln!(
+            w,
+            "{:<16} {:>9} {:>9} {:>9} {:>9} {:>11} {:>11} {:>11}",
+            "station",
+            "angle_x",
+            "angle_y",
+            "angle_z",
+            "T (s)",
+            "res_x (°)",
+            "res_y (°)",
+            "res_z (°)"
+        )?;
+        for s in &r.stations {
+            let (Some(a), Some(t), Some(d)) = (s.angle_deg, s.duration_s, s.residual_deg) else {
+                continue;
+            };
+            writeln!(
+                w,
+                "{:<16} {:>9.2} {:>9.2} {:>9.2} {:>9.3} {:>11.4} {:>11.4} {:>11.4}",
+                s.station, a[0], a[1], a[2], t, d[0], d[1], d[2]
+            )?;
+        }
+    }
     if !r.warnings.is_empty() {
         writeln!(w)?;
         writeln!(w, "warnings:")?;
@@ -199,16 +235,26 @@ pub fn text(
     sol: &Solution,
     output: Option<&Path>,
 ) -> std::io::Result<()> {
-    let r = solve_report(input, sol);
+    report_file_text(w, path, &solve_report(input, sol), input.rows, output)
+}
+
+/// `borelink solve`'s text of a report read from `path` (`rows` CSV rows).
+pub fn report_file_text(
+    w: &mut impl Write,
+    path: &Path,
+    r: &SolveReport,
+    rows: usize,
+    output: Option<&Path>,
+) -> std::io::Result<()> {
     writeln!(w, "borelink solve: {}", path.display())?;
     writeln!(
         w,
         "{} stations from {} rows, {}",
         r.stations.len(),
-        input.rows,
-        fit_line(&r)
+        rows,
+        fit_line(r)
     )?;
-    report_text(w, &r)?;
+    report_text(w, r)?;
     if let Some(o) = output {
         writeln!(w)?;
         writeln!(w, "parameter set written to {}", o.display())?;
