@@ -14,7 +14,13 @@
 //! - a gravity-vector station is turned into the pitch/roll that gives it:
 //!   `pitch = asin(x/|v|)`, `roll = atan2(y, z)`;
 //! - turntable stations: truth `±rate·axis/|axis|`, clockwise positive (paper), sent to the
-//!   rig as `rotate <sensor> <ax> <ay> <az> <±rate>` (the sign carries the direction).
+//!   rig as `rotate <sensor> <ax> <ay> <az> <±rate>` (the sign carries the direction);
+//! - known-angle stations (`kind = "turn"`, [`crate::known_angle`]): a turn through
+//!   `angle_deg` (signed, clockwise positive) about `axis` at `rate_deg_s`, sent as `turn
+//!   <sensor> <ax> <ay> <az> <angle_deg> <rate_deg_s>`; for the design its truth is the
+//!   turn's mean rate `sign(angle)·rate·axis/|axis|` (the integrated row `M·θ + b·T`
+//!   divided by `T = |angle|/rate`); `kind = "still"` is a static gyroscope station (truth
+//!   0) in an optional pose.
 //!
 //! The check ([`Plan::check`]) is the solver's design analysis ([`crate::design::analyse`])
 //! on the plan's truths and temperature set points: the same column scaling, condition
@@ -80,6 +86,24 @@ pub enum StationKind {
         /// Clockwise (+) or anticlockwise (−).
         direction: Rotation,
     },
+    /// Gyroscope, known angle: a turn through `angle_deg` about `axis` at `rate_deg_s`.
+    Turn {
+        /// Axis in the sensor frame (non-zero, normalised on use).
+        axis: Vec3,
+        /// Signed angle, degrees (clockwise positive, non-zero).
+        angle_deg: f64,
+        /// Rate, deg/s (> 0).
+        rate_deg_s: f64,
+    },
+    /// Gyroscope: a static station (truth 0) held still in a pose.
+    Still {
+        /// Pitch, degrees in [−90, 90].
+        pitch_deg: f64,
+        /// Roll, degrees in [−180, 180].
+        roll_deg: f64,
+        /// Yaw, degrees in [−180, 180].
+        yaw_deg: f64,
+    },
 }
 
 /// One station of a plan.
@@ -110,6 +134,15 @@ pub enum RigStep {
         /// Signed rate.
         rate_deg_s: f64,
     },
+    /// Turn through a signed angle (degrees, clockwise positive) at a rate, then stop.
+    Turn {
+        /// Axis.
+        axis: Vec3,
+        /// Signed angle, degrees.
+        angle_deg: f64,
+        /// Rate, deg/s (> 0).
+        rate_deg_s: f64,
+    },
 }
 
 impl RigStep {
@@ -131,6 +164,14 @@ impl RigStep {
             }
             RigStep::Rotate { axis, rate_deg_s } => out.push(format!(
                 "rotate {sensor} {} {} {} {rate_deg_s}",
+                axis[0], axis[1], axis[2]
+            )),
+            RigStep::Turn {
+                axis,
+                angle_deg,
+                rate_deg_s,
+            } => out.push(format!(
+                "turn {sensor} {} {} {} {angle_deg} {rate_deg_s}",
                 axis[0], axis[1], axis[2]
             )),
         }
@@ -168,12 +209,48 @@ impl RigStep {
                 fmt_num(axis[1]),
                 fmt_num(axis[2])
             ),
+            RigStep::Turn {
+                axis,
+                angle_deg,
+                rate_deg_s,
+            } => format!(
+                "turn the sensor {}° {} about {} at {} °/s, then hold it still",
+                fmt_num(angle_deg.abs()),
+                if angle_deg >= 0.0 {
+                    "clockwise"
+                } else {
+                    "anticlockwise"
+                },
+                axis_words(axis),
+                fmt_num(rate_deg_s)
+            ),
         };
         if let Some(t) = temp_c {
             s.push_str(&format!(", at {} °C", signed(t)));
         }
         s
     }
+}
+
+/// `x`, `−y`, … for a coordinate axis, else `axis (a, b, c)`.
+fn axis_words(axis: Vec3) -> String {
+    let n = norm(axis);
+    for (k, name) in ["x", "y", "z"].iter().enumerate() {
+        let others = (0..3).filter(|&j| j != k).all(|j| axis[j] == 0.0);
+        if others && axis[k] != 0.0 && n > 0.0 {
+            return if axis[k] > 0.0 {
+                String::from(*name)
+            } else {
+                format!("−{name}")
+            };
+        }
+    }
+    format!(
+        "axis ({}, {}, {})",
+        fmt_num(axis[0]),
+        fmt_num(axis[1]),
+        fmt_num(axis[2])
+    )
 }
 
 fn fmt_num(v: f64) -> String {
@@ -277,6 +354,35 @@ impl StationKind {
                 rate_deg_s,
                 direction,
             } => turntable_truth(axis, rate_deg_s, direction).unwrap_or([0.0; 3]),
+            StationKind::Turn {
+                axis,
+                angle_deg,
+                rate_deg_s,
+            } => {
+                let n = norm(axis);
+                let r = if angle_deg < 0.0 {
+                    -rate_deg_s
+                } else {
+                    rate_deg_s
+                };
+                axis.map(|a| a / n * r)
+            }
+            StationKind::Still { .. } => [0.0; 3],
+        }
+    }
+
+    /// Known-angle stations: the rotation vector in degrees (`axis/|axis|·angle`; zero for
+    /// a still station), `None` for the other kinds.
+    pub fn angle_vector(&self) -> Option<Vec3> {
+        match *self {
+            StationKind::Turn {
+                axis, angle_deg, ..
+            } => {
+                let n = norm(axis);
+                Some(axis.map(|a| a / n * angle_deg))
+            }
+            StationKind::Still { .. } => Some([0.0; 3]),
+            _ => None,
         }
     }
 
@@ -313,13 +419,33 @@ impl StationKind {
                     Rotation::Anticlockwise => -rate_deg_s,
                 },
             },
+            StationKind::Turn {
+                axis,
+                angle_deg,
+                rate_deg_s,
+            } => RigStep::Turn {
+                axis,
+                angle_deg,
+                rate_deg_s,
+            },
+            StationKind::Still {
+                pitch_deg,
+                roll_deg,
+                yaw_deg,
+            } => RigStep::Pose {
+                pitch_deg,
+                roll_deg,
+                yaw_deg,
+            },
         }
     }
 
     #[cfg(feature = "std")]
     fn triad(&self) -> Triad {
         match self {
-            StationKind::Turntable { .. } => Triad::Gyro,
+            StationKind::Turntable { .. }
+            | StationKind::Turn { .. }
+            | StationKind::Still { .. } => Triad::Gyro,
             _ => Triad::Accel,
         }
     }
@@ -510,6 +636,25 @@ impl Plan {
                 out.warnings.push(w.to_string());
             }
         }
+        // Known-angle plans: the turns' own design check (axes, both ways, static stations).
+        if self
+            .stations
+            .iter()
+            .any(|s| matches!(s.kind, StationKind::Turn { .. }))
+        {
+            let angles: Vec<Vec3> = self
+                .stations
+                .iter()
+                .filter_map(|s| s.kind.angle_vector())
+                .collect();
+            match crate::known_angle::analyse_turns(&angles) {
+                Ok(w) => out.warnings.extend(w),
+                Err(e) => {
+                    out.errors.push(e.to_string());
+                    out.n_params = 0;
+                }
+            }
+        }
         out
     }
 }
@@ -637,6 +782,9 @@ mod file {
         axis: Option<RawAxis>,
         rate: Option<f64>,
         direction: Option<String>,
+        kind: Option<String>,
+        angle_deg: Option<f64>,
+        rate_deg_s: Option<f64>,
     }
 
     fn axis_by_name(s: &str) -> Option<Vec3> {
@@ -674,7 +822,86 @@ mod file {
                 ))
             }
         };
+        let parse_axis = |a: Option<RawAxis>| match a {
+            Some(RawAxis::Name(n)) => axis_by_name(&n)
+                .ok_or_else(|| e("axis", "must be x, y, z, -x, -y, -z or [ax, ay, az]")),
+            Some(RawAxis::Vector(v)) => {
+                let n = norm(v);
+                if !v.iter().all(|x| x.is_finite()) || !n.is_finite() || n < 1e-9 {
+                    return Err(e("axis", "must be a finite non-zero vector"));
+                }
+                Ok(v)
+            }
+            None => Err(e("axis", "missing")),
+        };
         let tilt = r.pitch.is_some() || r.roll.is_some() || r.yaw.is_some();
+        if let Some(kind) = r.kind.as_deref() {
+            let kind = match kind {
+                "turn" => {
+                    if tilt || r.gravity.is_some() || r.rate.is_some() || r.direction.is_some() {
+                        return Err(e(
+                            "",
+                            "a turn station takes axis, angle_deg and rate_deg_s only",
+                        ));
+                    }
+                    let axis = parse_axis(r.axis)?;
+                    let a = r.angle_deg.ok_or_else(|| e("angle_deg", "missing"))?;
+                    if !(a.is_finite() && a != 0.0 && a.abs() <= 3600.0) {
+                        return Err(e(
+                            "angle_deg",
+                            "must be finite, non-zero and within ±3600° (the sign is the \
+                             direction, clockwise positive)",
+                        ));
+                    }
+                    let rate = r.rate_deg_s.ok_or_else(|| e("rate_deg_s", "missing"))?;
+                    if !(rate.is_finite() && rate > 0.0 && rate <= 10_000.0) {
+                        return Err(e("rate_deg_s", "must be finite, > 0 and ≤ 10000 deg/s"));
+                    }
+                    StationKind::Turn {
+                        axis,
+                        angle_deg: a,
+                        rate_deg_s: rate,
+                    }
+                }
+                "still" => {
+                    if r.gravity.is_some()
+                        || r.axis.is_some()
+                        || r.rate.is_some()
+                        || r.direction.is_some()
+                        || r.angle_deg.is_some()
+                        || r.rate_deg_s.is_some()
+                    {
+                        return Err(e(
+                            "",
+                            "a still station takes an optional pitch, roll and yaw only",
+                        ));
+                    }
+                    StationKind::Still {
+                        pitch_deg: angle("pitch", r.pitch.unwrap_or(0.0), 90.0)?,
+                        roll_deg: angle("roll", r.roll.unwrap_or(0.0), 180.0)?,
+                        yaw_deg: angle("yaw", r.yaw.unwrap_or(0.0), 180.0)?,
+                    }
+                }
+                _ => return Err(e("kind", "must be \"turn\" or \"still\"")),
+            };
+            if kind.triad() != triad {
+                return Err(e(
+                    "",
+                    &format!(
+                        "a {} station in a {} plan",
+                        kind.triad().as_str(),
+                        triad.as_str()
+                    ),
+                ));
+            }
+            return Ok(PlanStation { label, kind });
+        }
+        if r.angle_deg.is_some() || r.rate_deg_s.is_some() {
+            return Err(e(
+                "",
+                "angle_deg and rate_deg_s belong to kind = \"turn\" stations",
+            ));
+        }
         let turn = r.axis.is_some() || r.rate.is_some() || r.direction.is_some();
         let kind = match (tilt, r.gravity, turn) {
             (true, None, false) => {
@@ -694,18 +921,7 @@ mod file {
                 StationKind::Gravity { dir: g }
             }
             (false, None, true) => {
-                let axis = match r.axis {
-                    Some(RawAxis::Name(n)) => axis_by_name(&n)
-                        .ok_or_else(|| e("axis", "must be x, y, z, -x, -y, -z or [ax, ay, az]"))?,
-                    Some(RawAxis::Vector(v)) => {
-                        let n = norm(v);
-                        if !v.iter().all(|x| x.is_finite()) || !n.is_finite() || n < 1e-9 {
-                            return Err(e("axis", "must be a finite non-zero vector"));
-                        }
-                        v
-                    }
-                    None => return Err(e("axis", "missing")),
-                };
+                let axis = parse_axis(r.axis)?;
                 let rate = r.rate.ok_or_else(|| e("rate", "missing"))?;
                 if !(rate.is_finite() && rate > 0.0 && rate <= 10_000.0) {
                     return Err(e(

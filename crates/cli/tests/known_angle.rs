@@ -8,6 +8,8 @@
 //! the refusals (bad rows named by line, turns about two axes only) are checked. The seed
 //! is printed in every assertion message; set `BORELINK_MC_SEED` to replay.
 
+#![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
+
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -18,7 +18,7 @@ pub mod source;
 pub mod vectornav;
 
 pub use config::{ConfigError, SensorConfig, SimulatedConfig, TemperatureProfile, TriadConfig};
-pub use rig::{Pose, Rig, Rotation};
+pub use rig::{Pose, Rig, Rotation, Turn};
 pub use simulated::{SimulatedImu, Truth};
 pub use vectornav::{VnError, VnImu, VnParser, VnStats};
 

@@ -3,7 +3,11 @@
 //! (`x = sin p`, `y = sin r·cos p`, `z = cos p·cos r`, times local g), and an optional
 //! turntable rotation (axis in the sensor frame + rate in deg/s). While the turntable turns,
 //! the gravity vector seen by the sensor rotates with it (`dv/dt = −ω × v`), so a rotation
-//! about a vertical axis keeps gravity fixed and any other axis sweeps it. Earth rate is not
+//! about a vertical axis keeps gravity fixed and any other axis sweeps it. A **turn**
+//! ([`Turn`], the control socket's `turn` line) rotates through a known angle at a rate and
+//! then stops: the truth rate is the turn's for `angle/rate` seconds, zero after; the mean
+//! rate over a sample interval ([`Rig::mean_gyro`]) is what a sample reports, so the
+//! samples integrate to the angle exactly. Earth rate is not
 //! modelled. This is the "known truth" a calibration run is checked against.
 
 use serde::{Deserialize, Serialize};
@@ -81,6 +85,48 @@ impl Rotation {
     }
 }
 
+/// A turn through a known angle: `angle_deg` (signed, clockwise positive like a rate)
+/// about `axis` (sensor frame) at `rate_deg_s` (> 0), then still.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Turn {
+    /// Rotation axis in the sensor frame (any non-zero length).
+    pub axis: [f64; 3],
+    /// Signed angle, degrees (non-zero).
+    pub angle_deg: f64,
+    /// Rate, deg/s (> 0).
+    pub rate_deg_s: f64,
+}
+
+impl Turn {
+    /// Seconds the turn takes, `|angle| / rate`.
+    pub fn duration_s(&self) -> f64 {
+        self.angle_deg.abs() / self.rate_deg_s
+    }
+
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        let n = norm(self.axis);
+        let ok = n.is_finite()
+            && n > 1e-12
+            && self.angle_deg.is_finite()
+            && self.angle_deg != 0.0
+            && self.angle_deg.abs() <= 36_000.0
+            && self.rate_deg_s.is_finite()
+            && self.rate_deg_s > 0.0
+            && self.rate_deg_s <= 10_000.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(ConfigError::Invalid {
+                key: "turn".into(),
+                reason: "axis must be a finite non-zero vector, the angle finite, non-zero and \
+                         at most 36000°, the rate finite in (0, 10000] deg/s"
+                    .into(),
+            })
+        }
+    }
+}
+
 fn norm(v: [f64; 3]) -> f64 {
     (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
@@ -92,6 +138,8 @@ pub struct Rig {
     pose: Pose,
     dir: [f64; 3],
     rotation: Option<Rotation>,
+    /// With a turn: the angle still to go, degrees (> 0); the turn's rotation is `rotation`.
+    turn_left_deg: Option<f64>,
 }
 
 impl Rig {
@@ -102,6 +150,7 @@ impl Rig {
             pose,
             dir: pose.gravity_direction(),
             rotation: None,
+            turn_left_deg: None,
         }
     }
 
@@ -131,7 +180,39 @@ impl Rig {
             r.validate()?;
         }
         self.rotation = rotation;
+        self.turn_left_deg = None;
         Ok(())
+    }
+
+    /// Start a turn through a known angle (replacing any rotation or turn); the rig stops
+    /// by itself once the angle is done. An invalid turn is refused and the rig keeps its
+    /// previous state.
+    pub fn start_turn(&mut self, turn: Turn) -> Result<(), ConfigError> {
+        turn.validate()?;
+        self.rotation = Some(Rotation {
+            axis: turn.axis,
+            rate_deg_s: turn.rate_deg_s.copysign(turn.angle_deg),
+        });
+        self.turn_left_deg = Some(turn.angle_deg.abs());
+        Ok(())
+    }
+
+    /// A turn is in progress.
+    pub fn turning(&self) -> bool {
+        self.turn_left_deg.is_some()
+    }
+
+    /// The mean true angular rate over the next `dt` seconds, deg/s: the rate, or for a turn
+    /// ending within `dt` the rate times the share of `dt` it still turns.
+    pub fn mean_gyro(&self, dt: f64) -> [f64; 3] {
+        let w = self.true_gyro();
+        match (self.turn_left_deg, self.rotation) {
+            (Some(left), Some(r)) if dt > 0.0 => {
+                let share = (left / (r.rate_deg_s.abs() * dt)).min(1.0);
+                w.map(|x| x * share)
+            }
+            _ => w,
+        }
     }
 
     /// The current turntable rotation.
@@ -154,8 +235,20 @@ impl Rig {
         let Some(rot) = self.rotation else { return };
         let n = norm(rot.axis);
         let k = rot.axis.map(|a| a / n);
+        // A turn turns only through the angle it has left, then stops.
+        let mut turned_dt = dt;
+        if let Some(left) = self.turn_left_deg {
+            let step_deg = rot.rate_deg_s.abs() * dt;
+            if step_deg >= left {
+                turned_dt = left / rot.rate_deg_s.abs();
+                self.rotation = None;
+                self.turn_left_deg = None;
+            } else {
+                self.turn_left_deg = Some(left - step_deg);
+            }
+        }
         // A world-fixed vector seen from the rotating body turns by −ω·dt.
-        let theta = -(rot.rate_deg_s * dt).to_radians();
+        let theta = -(rot.rate_deg_s * turned_dt).to_radians();
         let (s, c) = theta.sin_cos();
         let v = self.dir;
         let kxv = [
@@ -222,5 +315,66 @@ mod tests {
                 rate_deg_s: 1.0
             }))
             .is_err());
+    }
+
+    #[test]
+    fn a_turn_goes_through_its_angle_and_stops() {
+        let mut rig = Rig::new(9.8, Pose::default());
+        // 90° about x at 40 °/s: 2.25 s, not a whole number of 0.1 s steps.
+        rig.start_turn(Turn {
+            axis: [2.0, 0.0, 0.0],
+            angle_deg: -90.0,
+            rate_deg_s: 40.0,
+        })
+        .unwrap();
+        assert!(rig.turning());
+        let dt = 0.1;
+        let mut angle = 0.0;
+        for _ in 0..30 {
+            angle += rig.mean_gyro(dt)[0] * dt;
+            rig.step(dt);
+        }
+        assert!(!rig.turning());
+        assert_eq!(rig.true_gyro(), [0.0; 3]);
+        assert!((angle + 90.0).abs() < 1e-9, "{angle}");
+        // Gravity (0,0,1) turned −90° about x: seen from the body it is (0,−1,0).
+        let a = rig.true_accel();
+        assert!(
+            a[0].abs() < 1e-9 && (a[1] + 9.8).abs() < 1e-9 && a[2].abs() < 1e-9,
+            "{a:?}"
+        );
+        for bad in [
+            Turn {
+                axis: [0.0; 3],
+                angle_deg: 90.0,
+                rate_deg_s: 10.0,
+            },
+            Turn {
+                axis: [1.0, 0.0, 0.0],
+                angle_deg: 0.0,
+                rate_deg_s: 10.0,
+            },
+            Turn {
+                axis: [1.0, 0.0, 0.0],
+                angle_deg: 90.0,
+                rate_deg_s: -10.0,
+            },
+            Turn {
+                axis: [1.0, 0.0, 0.0],
+                angle_deg: f64::NAN,
+                rate_deg_s: 10.0,
+            },
+        ] {
+            assert!(rig.start_turn(bad).is_err(), "{bad:?}");
+        }
+        // `still` (no rotation) ends a turn.
+        rig.start_turn(Turn {
+            axis: [0.0, 0.0, 1.0],
+            angle_deg: 360.0,
+            rate_deg_s: 90.0,
+        })
+        .unwrap();
+        rig.set_rotation(None).unwrap();
+        assert!(!rig.turning());
     }
 }

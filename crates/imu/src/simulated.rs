@@ -130,6 +130,11 @@ impl SimulatedImu {
         self.rig.set_rotation(rotation)
     }
 
+    /// Turn through a known angle, then stop ([`Rig::start_turn`]).
+    pub fn start_turn(&mut self, turn: crate::rig::Turn) -> Result<(), ConfigError> {
+        self.rig.start_turn(turn)
+    }
+
     /// Force the sensor temperature (Some) or return to the configured profile (None).
     pub fn set_temperature(&mut self, celsius: Option<f64>) {
         self.temp_override = celsius.filter(|c| c.is_finite());
@@ -140,12 +145,13 @@ impl SimulatedImu {
         self.n as f64 / self.rate_hz
     }
 
-    /// The truth the next sample will be produced from.
+    /// The truth the next sample will be produced from (the rate is the mean over the
+    /// sample period, [`Rig::mean_gyro`]: a turn ending within it counts only its share).
     pub fn truth(&self) -> Truth {
         let t = self.next_time();
         Truth {
             accel: self.rig.true_accel(),
-            gyro: self.rig.true_gyro(),
+            gyro: self.rig.mean_gyro(1.0 / self.rate_hz),
             temp_c: self.temp_override.unwrap_or_else(|| self.temperature.at(t)),
         }
     }

@@ -6,7 +6,8 @@
 //! |---|---|
 //! | `pose <sensor> <pitch_deg> <roll_deg> [<yaw_deg>]` | move a simulated sensor's rig |
 //! | `rotate <sensor> <ax> <ay> <az> <rate_deg_s>` | start the turntable about axis `a` |
-//! | `still <sensor>` | stop the turntable |
+//! | `turn <sensor> <ax> <ay> <az> <angle_deg> <rate_deg_s>` | turn through a known angle (signed) at a rate (> 0) about axis `a`, then stop; `ok` when the turn starts |
+//! | `still <sensor>` | stop the turntable (or a turn) |
 //! | `temp <sensor> <celsius>` / `temp <sensor> auto` | force / release the sensor temperature |
 //! | `read <sensor>` | latest raw and corrected reading, as JSON |
 //! | `status` | node state (boot epoch, versions, each sensor's output kind `outputs`, counters), as JSON |
@@ -18,7 +19,7 @@
 use std::net::SocketAddr;
 use std::sync::Arc;
 
-use borelink_imu::{Pose, Rotation};
+use borelink_imu::{Pose, Rotation, Turn};
 use borelink_proto::{CommandOutcome, ParamOutcome};
 use serde_json::json;
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
@@ -33,7 +34,7 @@ pub const MAX_LINE: usize = 256;
 /// Most simultaneous control connections.
 pub const MAX_CLIENTS: usize = 8;
 
-const HELP: &str = "commands: pose <s> <pitch> <roll> [<yaw>] | rotate <s> <ax> <ay> <az> <rate_deg_s> | still <s> | temp <s> <celsius>|auto | read <s> | status | help";
+const HELP: &str = "commands: pose <s> <pitch> <roll> [<yaw>] | rotate <s> <ax> <ay> <az> <rate_deg_s> | turn <s> <ax> <ay> <az> <angle_deg> <rate_deg_s> | still <s> | temp <s> <celsius>|auto | read <s> | status | help";
 
 /// Binds the control socket and serves it in a background task; returns the bound address.
 pub async fn spawn(addr: SocketAddr, handle: NodeHandle) -> std::io::Result<SocketAddr> {
@@ -152,6 +153,7 @@ pub async fn execute(line: &str, handle: &NodeHandle) -> Result<Option<serde_jso
     let arity = match cmd {
         "pose" => 4..=5,
         "rotate" => 6..=6,
+        "turn" => 7..=7,
         "still" | "read" => 2..=2,
         "temp" => 3..=3,
         "status" => 1..=1,
@@ -191,6 +193,22 @@ pub async fn execute(line: &str, handle: &NodeHandle) -> Result<Option<serde_jso
                 rate_deg_s: rate,
             };
             rig(handle, i, |r| RigCommand::SetRotation(Some(rot), r)).await
+        }
+        "turn" => {
+            let i = sensor(words.next(), handle)?;
+            let axis = [
+                num(words.next(), "ax")?,
+                num(words.next(), "ay")?,
+                num(words.next(), "az")?,
+            ];
+            let angle = num(words.next(), "angle_deg")?;
+            let rate = num(words.next(), "rate_deg_s")?;
+            let turn = Turn {
+                axis,
+                angle_deg: angle,
+                rate_deg_s: rate,
+            };
+            rig(handle, i, |r| RigCommand::StartTurn(turn, r)).await
         }
         "still" => {
             let i = sensor(words.next(), handle)?;

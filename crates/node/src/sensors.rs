@@ -11,7 +11,7 @@
 
 use std::time::Duration;
 
-use borelink_imu::{Pose, Rotation, Sample, SensorConfig, SimulatedImu};
+use borelink_imu::{Pose, Rotation, Sample, SensorConfig, SimulatedImu, Turn};
 use tokio::sync::{mpsc, oneshot};
 
 use crate::schedule::Schedule;
@@ -21,6 +21,8 @@ use crate::schedule::Schedule;
 pub enum RigCommand {
     SetPose(Pose, oneshot::Sender<Result<(), String>>),
     SetRotation(Option<Rotation>, oneshot::Sender<Result<(), String>>),
+    /// Turn through a known angle, then stop (the reply comes when the turn starts).
+    StartTurn(Turn, oneshot::Sender<Result<(), String>>),
     SetTemperature(Option<f64>, oneshot::Sender<Result<(), String>>),
 }
 
@@ -95,6 +97,9 @@ async fn run_simulated(
                 }
                 Some(RigCommand::SetRotation(rot, reply)) => {
                     let _ = reply.send(imu.set_rotation(rot).map_err(|e| e.to_string()));
+                }
+                Some(RigCommand::StartTurn(turn, reply)) => {
+                    let _ = reply.send(imu.start_turn(turn).map_err(|e| e.to_string()));
                 }
                 Some(RigCommand::SetTemperature(t, reply)) => {
                     imu.set_temperature(t);

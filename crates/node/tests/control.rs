@@ -112,6 +112,11 @@ port = "/dev/nonexistent-borelink-vn100"
     c.read_until(|v| f(v, &["raw", "gyro"], 2) > 25.0).await;
     assert_eq!(c.cmd("still 0").await, "ok");
     c.read_until(|v| f(v, &["raw", "gyro"], 2) < 5.0).await;
+    // A turn through a known angle (−360° about z at 240 deg/s, 1.5 s) stops by itself.
+    assert_eq!(c.cmd("turn 0 0 0 1 -360 240").await, "ok");
+    c.read_until(|v| f(v, &["raw", "gyro"], 2) < -100.0).await;
+    c.read_until(|v| f(v, &["raw", "gyro"], 2).abs() < 5.0)
+        .await;
     // Temperature override and release.
     assert_eq!(c.cmd("temp 0 60").await, "ok");
     c.read_until(|v| (v["raw"]["temp_c"].as_f64().unwrap() - 60.0).abs() < 0.5)
@@ -126,6 +131,9 @@ port = "/dev/nonexistent-borelink-vn100"
         "pose 3 0 0",
         "pose 0 1",
         "rotate 0 0 0 0 10",
+        "turn 0 1 0 0 90 0",
+        "turn 0 1 0 0 0 90",
+        "turn 0 1 0 0 90",
         "read",
         "status now",
         "fly 0",

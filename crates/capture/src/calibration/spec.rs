@@ -74,6 +74,19 @@ pub fn station_spec(
         )));
     }
     let (station_triad, accel_std, gyro_std) = match station.rig {
+        // A gyroscope plan's still station (truth 0, `kind = "still"`): still in a pose.
+        RigStep::Pose { .. } if plan.triad == Triad::Gyro && station.truth == [0.0; 3] => (
+            Triad::Gyro,
+            Some(plan.stillness.accel_std),
+            plan.stillness.gyro_std,
+        ),
+        RigStep::Turn { .. } => {
+            return Err(invalid(format!(
+                "station '{label}': known-angle turns are not captured by the calibration \
+                 service yet; record the turns' time series and run `borelink solve --triad \
+                 gyro` on it"
+            )))
+        }
         RigStep::Pose { .. } => (
             Triad::Accel,
             Some(plan.stillness.accel_std),
@@ -127,4 +140,26 @@ pub fn station_spec(
         )));
     }
     Ok(spec)
+}
+
+#[cfg(all(test, feature = "std"))]
+mod tests {
+    use super::*;
+
+    /// Known-angle plans: a still gyroscope station is captured like any still station
+    /// (truth 0, both stillness limits); a turn is refused by name until the service
+    /// captures turns.
+    #[test]
+    fn known_angle_stations() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../config/plans/gyro-known-angle.toml");
+        let plan = Plan::load(&path).unwrap();
+        let st = plan.expanded();
+        let still = station_spec(&plan, &st[0], None, None, 100.0).unwrap();
+        assert_eq!(still.truth, [0.0; 3]);
+        assert_eq!(still.accel_std_max, Some(plan.stillness.accel_std));
+        assert_eq!(still.gyro_std_max, Some(plan.stillness.gyro_std));
+        let e = station_spec(&plan, &st[1], None, None, 100.0).unwrap_err();
+        assert!(e.to_string().contains("'+x'") && e.to_string().contains("borelink solve"));
+    }
 }
