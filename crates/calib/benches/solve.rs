@@ -1,10 +1,11 @@
 //! Solve-time benchmarks: 9 stations × 1000 samples (the seed paper's Table I/II capture),
 //! 12 stations × 1000 samples with orientation errors (linear, and with the orientation
-//! refinement), 100 stations (constant and temperature model), and the per-sample
-//! correction.
+//! refinement), 100 stations (constant and temperature model), a known-angle gyroscope set
+//! (six ±360° turns and two static stations at 100 Hz), and the per-sample correction.
 
 use borelink_calib::{
-    gravity_truth, solve, Corrector, SolveOptions, Station, StationBuilder, TriadParams,
+    gravity_truth, solve, solve_known_angle, AngleIntegrator, Corrector, SolveOptions, Station,
+    StationBuilder, TriadParams,
 };
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use rand::{Rng, SeedableRng};
@@ -127,8 +128,73 @@ fn stations_100(rng: &mut ChaCha8Rng, temperature: bool) -> Vec<Station> {
         .collect()
 }
 
+/// One known-angle station at 100 Hz: (label, angle, samples `(t, rate)`): a turn through
+/// `angle` at a mean 90 °/s (raised-cosine rate, 0.5 s still either side) or, for a zero
+/// angle, 10 s still.
+type KnownAngleStation = (String, [f64; 3], Vec<(f64, [f64; 3])>);
+
+fn known_angle_set(rng: &mut ChaCha8Rng) -> Vec<KnownAngleStation> {
+    let p = params();
+    let mut out = Vec::new();
+    let mut angles = vec![[0.0; 3]];
+    for k in 0..3 {
+        for sign in [1.0, -1.0] {
+            let mut a = [0.0; 3];
+            a[k] = 360.0 * sign;
+            angles.push(a);
+        }
+    }
+    angles.push([0.0; 3]);
+    for (i, a) in angles.into_iter().enumerate() {
+        let still = a == [0.0; 3];
+        let (lead, dur) = if still { (5.0, 0.0) } else { (0.5, 4.0) };
+        let n = ((2.0 * lead + dur) * 100.0) as usize + 1;
+        let frac = |t: f64| {
+            if dur == 0.0 {
+                return 0.0;
+            }
+            let u = ((t - lead) / dur).clamp(0.0, 1.0);
+            u - (2.0 * std::f64::consts::PI * u).sin() / (2.0 * std::f64::consts::PI)
+        };
+        let s = (0..n)
+            .map(|j| {
+                let t = j as f64 * 0.01;
+                let df = if j == 0 {
+                    0.0
+                } else {
+                    frac(t) - frac(t - 0.01)
+                };
+                let m = p.predict(a.map(|x| x * df / 0.01), 30.0);
+                (t, [m[0] + noise(rng), m[1] + noise(rng), m[2] + noise(rng)])
+            })
+            .collect();
+        out.push((format!("k{i}"), a, s));
+    }
+    out
+}
+
 fn bench(c: &mut Criterion) {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let ka = known_angle_set(&mut rng);
+    let opts = SolveOptions::default();
+    c.bench_function(
+        "known angle: 6 turns + 2 static at 100 Hz: integrate + solve",
+        |b| {
+            b.iter(|| {
+                let recs: Vec<_> = ka
+                    .iter()
+                    .map(|(l, a, s)| {
+                        let mut it = AngleIntegrator::new(l.clone(), *a);
+                        for (t, y) in s {
+                            it.push(*t, *y).unwrap();
+                        }
+                        it.finish().unwrap()
+                    })
+                    .collect();
+                black_box(solve_known_angle(&recs, &opts).unwrap())
+            })
+        },
+    );
     let raw = samples_9x1000(&mut rng);
     let opts = SolveOptions::default();
     c.bench_function("9 stations x 1000 samples: accumulate + solve", |b| {
