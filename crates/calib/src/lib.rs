@@ -22,6 +22,7 @@ pub mod diagnostics;
 #[doc(hidden)]
 pub mod fuzz_entry;
 pub mod linalg;
+mod lm;
 pub mod model;
 pub mod orient;
 mod outliers;

@@ -9,9 +9,9 @@
 //! which enters as the regularising rows `α_i/σ`, `β_i/σ` of the least-squares system.
 //!
 //! The joint estimate minimises `Σ |L_i⁻¹ (mean_i − pred_i)|² + Σ (α_i² + β_i²)/σ²` by
-//! Levenberg–Marquardt, started from the linear WLS (all angles zero), on the column-scaled
-//! whitened Jacobian (one SVD per iteration, the damping applied to its singular values,
-//! at most [`MAX_ITERATIONS`] iterations). At the optimum the covariance of all parameters
+//! Levenberg–Marquardt ([`crate::lm`]), started from the linear WLS (all angles zero), on
+//! the column-scaled whitened Jacobian (one SVD per iteration, the damping applied to its
+//! singular values, at most [`MAX_ITERATIONS`] iterations). At the optimum the covariance of all parameters
 //! is `(JᵀJ)⁻¹` of the augmented system; its θ block is the parameter covariance with the
 //! orientation uncertainty marginalised. An angle pair whose posterior σ (the larger of its
 //! 2×2 block's two) is above [`IDENTIFIED_RATIO`] × the prior σ is said to be *not
@@ -26,7 +26,8 @@ use alloc::vec::Vec;
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 
-use crate::linalg::{forward_sub, Vec3, SVD_MAX_ITER};
+use crate::linalg::{forward_sub, Vec3};
+use crate::lm::{self, Linearised, Minimum};
 use crate::params::N_TEMP;
 use crate::solve::{design_block, temp_offsets, RawFit, SolveError};
 use crate::station::Station;
@@ -145,9 +146,12 @@ struct System {
     resid: Vec<Vec3>,
 }
 
-impl System {
-    fn cost(&self) -> f64 {
-        self.r.norm_squared()
+impl Linearised for System {
+    fn jacobian(&self) -> &DMatrix<f64> {
+        &self.j
+    }
+    fn residual(&self) -> &DVector<f64> {
+        &self.r
     }
 }
 
@@ -213,40 +217,6 @@ fn system(
     System { j, r, resid }
 }
 
-/// Column scale (unit norm) and SVD of `j`.
-struct Decomposed {
-    scale: Vec<f64>,
-    u: DMatrix<f64>,
-    sv: DVector<f64>,
-    v_t: DMatrix<f64>,
-}
-
-fn decompose(j: &DMatrix<f64>) -> Result<Decomposed, SolveError> {
-    if !j.iter().all(|v| v.is_finite()) {
-        return Err(SolveError::NumericalFailure);
-    }
-    let mut js = j.clone();
-    let mut scale = vec![1.0; j.ncols()];
-    for c in 0..j.ncols() {
-        let nrm = js.column(c).norm();
-        if nrm > 0.0 {
-            scale[c] = 1.0 / nrm;
-            js.column_mut(c).scale_mut(1.0 / nrm);
-        }
-    }
-    let svd = js
-        .try_svd(true, true, f64::EPSILON, SVD_MAX_ITER)
-        .ok_or(SolveError::NumericalFailure)?;
-    let u = svd.u.ok_or(SolveError::NumericalFailure)?;
-    let v_t = svd.v_t.ok_or(SolveError::NumericalFailure)?;
-    Ok(Decomposed {
-        scale,
-        u,
-        sv: svd.singular_values,
-        v_t,
-    })
-}
-
 /// Refine the linear fit `start` of `stations` (weighted: every `whiten` is `Some`) with an
 /// orientation error per station, prior σ `prior_deg` (checked by [`check_prior`]).
 /// `ref_temp` is `Some` when `start` is the temperature model.
@@ -273,73 +243,25 @@ pub(crate) fn refine(
     let frames: Vec<Frame> = stations.iter().map(Frame::new).collect::<Result<_, _>>()?;
     let dt = temp_offsets(stations, ref_temp);
 
-    let mut x: Vec<f64> = start.theta.clone();
-    x.resize(p + 2 * n, 0.0);
-    let mut sys = system(stations, &white, &frames, &dt, p, sigma, &x);
-    let mut cost = sys.cost();
-    let mut lambda = 1e-3;
-    let mut converged = false;
-    let mut iterations = 0;
-    for _ in 0..MAX_ITERATIONS {
-        iterations += 1;
-        let d = decompose(&sys.j)?;
-        let utr = d.u.transpose() * &sys.r;
-        let mut accepted = None;
-        // Damping: at most 12 increases per iteration (λ from 1e-12 to 1e6).
-        for _ in 0..12 {
-            let mut step = vec![0.0; x.len()];
-            for k in 0..d.sv.len() {
-                let s = d.sv[k];
-                let f = s / (s * s + lambda) * utr[k];
-                for c in 0..x.len() {
-                    step[c] += d.v_t[(k, c)] * f;
-                }
-            }
-            let x_new: Vec<f64> = x
-                .iter()
-                .zip(&step)
-                .zip(&d.scale)
-                .map(|((xi, si), sc)| xi + si * sc)
-                .collect();
-            let sys_new = system(stations, &white, &frames, &dt, p, sigma, &x_new);
-            let cost_new = sys_new.cost();
-            if cost_new.is_finite() && cost_new <= cost {
-                let scaled_step = libm::sqrt(step.iter().map(|v| v * v).sum::<f64>());
-                accepted = Some((x_new, sys_new, cost_new, scaled_step));
-                lambda = (lambda / 10.0).max(1e-12);
-                break;
-            }
-            lambda *= 10.0;
-        }
-        let Some((x_new, sys_new, cost_new, scaled_step)) = accepted else {
-            // No damping decreases the cost: at the minimum to rounding.
-            converged = true;
-            break;
-        };
-        let decrease = cost - cost_new;
-        x = x_new;
-        sys = sys_new;
-        cost = cost_new;
-        if decrease <= 1e-12 * cost.max(1.0) || scaled_step <= 1e-12 {
-            converged = true;
-            break;
-        }
-    }
+    let mut x0: Vec<f64> = start.theta.clone();
+    x0.resize(p + 2 * n, 0.0);
+    let Minimum {
+        x,
+        sys,
+        iterations,
+        converged,
+    } = lm::minimise(x0, MAX_ITERATIONS, |x| {
+        Ok(system(stations, &white, &frames, &dt, p, sigma, x))
+    })?;
 
     // Covariance and leverages at the optimum (undamped).
-    let d = decompose(&sys.j)?;
+    let d = lm::decompose(&sys.j)?;
     let cols = x.len();
     let smin = d.sv.iter().cloned().fold(f64::INFINITY, f64::min);
     if smin.is_nan() || smin <= 0.0 {
         return Err(SolveError::NumericalFailure);
     }
-    let cov_full = |i: usize, k: usize| {
-        let mut acc = 0.0;
-        for r in 0..d.sv.len() {
-            acc += d.v_t[(r, i)] * d.v_t[(r, k)] / (d.sv[r] * d.sv[r]);
-        }
-        acc * d.scale[i] * d.scale[k]
-    };
+    let cov_full = |i: usize, k: usize| d.cov(i, k);
     let mut cov = vec![0.0; p * p];
     for i in 0..p {
         for k in 0..p {
