@@ -31,6 +31,7 @@ pub mod params;
 pub mod plan;
 pub mod report;
 pub mod solve;
+pub mod static_detect;
 pub mod station;
 pub mod truth;
 
