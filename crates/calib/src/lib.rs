@@ -4,7 +4,10 @@
 //! `M⁻¹(measured − b)` a node's firmware runs, the parameter-set file type, and an
 //! Allan-variance helper, calibration plans (stations, capture settings, the check
 //! before capture), and the orientation refinement of accelerometer stations whose truth
-//! direction is off nominal (`orient`, estimated jointly with `M` and `b`).
+//! direction is off nominal (`orient`, estimated jointly with `M` and `b`), and the
+//! fixture-free calibration of a raw record (`static_detect` finds its static intervals,
+//! `fixture_free` solves the accelerometer by `|a| = g` and the gyroscope by the gravity
+//! direction across the rotations).
 //!
 //! Builds without `std` (`--no-default-features`): everything but TOML (de)serialisation
 //! of [`ParamFile`] is available on a microcontroller with an allocator.
@@ -18,6 +21,7 @@ extern crate alloc;
 pub mod allan;
 pub mod design;
 pub mod diagnostics;
+pub mod fixture_free;
 #[cfg(feature = "std")]
 #[doc(hidden)]
 pub mod fuzz_entry;

@@ -52,6 +52,36 @@ impl Decomposed {
         }
         acc * self.scale[i] * self.scale[k]
     }
+
+    /// Largest over smallest singular value of the scaled matrix (`INFINITY` if singular).
+    pub fn condition_number(&self) -> f64 {
+        let max = self.sv.iter().cloned().fold(0.0, f64::max);
+        let min = self.sv.iter().cloned().fold(f64::INFINITY, f64::min);
+        if min > 0.0 && max.is_finite() {
+            max / min
+        } else {
+            f64::INFINITY
+        }
+    }
+
+    /// The unscaled-parameter direction of the smallest singular value (the least determined
+    /// combination), normalised to unit length.
+    pub fn weakest(&self) -> Vec<f64> {
+        let mut k = 0;
+        for r in 1..self.sv.len() {
+            if self.sv[r] < self.sv[k] {
+                k = r;
+            }
+        }
+        let mut v: Vec<f64> = (0..self.v_t.ncols())
+            .map(|c| self.v_t[(k, c)] * self.scale[c])
+            .collect();
+        let n = libm::sqrt(v.iter().map(|a| a * a).sum::<f64>());
+        if n > 0.0 {
+            v.iter_mut().for_each(|a| *a /= n);
+        }
+        v
+    }
 }
 
 /// Column-scale and decompose `j`; a non-finite entry or an SVD that does not converge is a
@@ -212,6 +242,8 @@ mod tests {
                 assert!((d.cov(i, k) - inv[(i, k)]).abs() < 1e-9 * inv[(i, i)].abs());
             }
         }
+        assert!(d.condition_number() >= 1.0 && d.condition_number().is_finite());
+        assert_eq!(d.weakest().len(), 2);
         assert!(decompose(&DMatrix::from_element(2, 2, f64::NAN)).is_err());
     }
 }
