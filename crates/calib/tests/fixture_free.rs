@@ -21,8 +21,12 @@ use ffsim::{mems, simulate};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-/// Sensors per run; a debug build (CI's overflow-check pass) runs fewer.
-const TRIALS: usize = if cfg!(debug_assertions) { 20 } else { 150 };
+/// Sensors per run. A debug build (CI's overflow-check pass) runs a few, ~100× slower
+/// there, and checks each error against 5σ; the release run (the README's test command)
+/// has the full count and the coverage figures.
+const TRIALS: usize = if cfg!(debug_assertions) { 3 } else { 150 };
+/// Degenerate sets per kind.
+const DEGENERATE: usize = if cfg!(debug_assertions) { 1 } else { 5 };
 
 fn seed() -> u64 {
     std::env::var("BORELINK_MC_SEED")
@@ -141,7 +145,7 @@ fn poses_that_do_not_determine_the_parameters_get_the_warning() {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xdead);
     let opts = FixtureFreeOptions::default();
     // Every turn about the body's x axis: gravity stays in one plane of the sensor.
-    for trial in 0..5 {
+    for trial in 0..DEGENERATE {
         let mut sc = mems(&mut rng, 15);
         sc.axis = Some([1.0, 0.0, 0.0]);
         let sim = simulate(&mut rng, &sc);
@@ -166,7 +170,7 @@ fn poses_that_do_not_determine_the_parameters_get_the_warning() {
         }
     }
     // Small turns: every pose within a narrow cone.
-    for trial in 0..5 {
+    for trial in 0..DEGENERATE {
         let mut sc = mems(&mut rng, 15);
         sc.angle_deg = (4.0, 8.0);
         let sim = simulate(&mut rng, &sc);

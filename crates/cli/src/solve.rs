@@ -15,6 +15,7 @@ use borelink_calib::{
 };
 
 pub(crate) mod csvin;
+mod fixture_free;
 pub(crate) mod report;
 
 #[derive(clap::Args)]
@@ -56,6 +57,27 @@ pub struct SolveArgs {
         default_missing_value = "0.5"
     )]
     pub refine_orientation: Option<f64>,
+    /// Fixture-free calibration: `--input` is a raw time series (t,ax,ay,az[,gx,gy,gz]
+    /// [,temp_c]); static intervals are detected, the accelerometer solved by |a| = G
+    /// (`--gravity`, default 9.80665) and the gyroscope by the rotations between them.
+    #[arg(long)]
+    pub fixture_free: bool,
+    /// Fixture-free: write the gyroscope's parameter set to this file (`--output` holds the
+    /// accelerometer's).
+    #[arg(long, value_name = "FILE.toml", requires = "fixture_free")]
+    pub output_gyro: Option<PathBuf>,
+    /// Fixture-free: the initial still period T_init, seconds (default 10).
+    #[arg(long, value_name = "SECONDS", requires = "fixture_free")]
+    pub static_init: Option<f64>,
+    /// Fixture-free: the variance window, seconds (default 1).
+    #[arg(long, value_name = "SECONDS", requires = "fixture_free")]
+    pub static_window: Option<f64>,
+    /// Fixture-free: the threshold as a multiple of the initial period's variance (default 4).
+    #[arg(long, value_name = "K", requires = "fixture_free")]
+    pub static_threshold: Option<f64>,
+    /// Fixture-free: the shortest static interval kept, seconds (default 1).
+    #[arg(long, value_name = "SECONDS", requires = "fixture_free")]
+    pub static_min: Option<f64>,
 }
 
 /// `--triad`: the one `Triad` type's own names (`Triad::from_str`).
@@ -64,6 +86,9 @@ fn parse_triad(s: &str) -> Result<Triad, String> {
 }
 
 pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
+    if args.fixture_free {
+        return fixture_free::run(&args);
+    }
     let scale = match args.gravity {
         Some(g) if g.is_finite() && g > 0.0 => g,
         Some(g) => anyhow::bail!("--gravity must be a positive number, got {g}"),
