@@ -628,107 +628,24 @@ pub fn solve_fixture_free(
     let means: Vec<Vec3> = stats_of.iter().map(|s| s.0).collect();
     let covs: Vec<Mat3> = stats_of.iter().map(|s| s.1).collect();
 
-    // Accelerometer: two weighted runs (weights from the start, then from the first fit).
-    let aerr = |source| FixtureFreeError::Solve {
-        triad: Triad::Accel,
-        source,
-    };
-    let scale = means
-        .iter()
-        .map(|a| libm::sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]))
-        .sum::<f64>()
-        / (means.len() as f64 * g);
-    let mut x = vec![0.0, 0.0, 0.0, scale, 0.0, scale, 0.0, 0.0, scale];
-    let mut run = None;
-    for _ in 0..2 {
-        let sigma = accel_sigmas(&means, &covs, &x).map_err(aerr)?;
-        let m = lm::minimise(x.clone(), MAX_ITERATIONS, |x| {
-            accel_system(&means, &sigma, g, x)
-        })
-        .map_err(aerr)?;
-        x = m.x.clone();
-        run = Some((m, sigma));
-    }
-    let Some((min, sigma)) = run else {
-        return Err(aerr(SolveError::NumericalFailure));
-    };
-    if !min.converged {
-        warnings.push(FixtureFreeWarning::NotConverged {
-            triad: Triad::Accel,
-            iterations: min.iterations,
-        });
-    }
-    // The canonical sign: a positive diagonal (flipping a column of M and the sign of the
-    // corrected axis leaves every magnitude unchanged).
-    for (col, di) in [(0usize, 3usize), (1, 5), (2, 8)] {
-        if x[di] < 0.0 {
-            for (p, &(_, c)) in ACCEL_M_INDEX.iter().enumerate() {
-                if c == col {
-                    x[3 + p] = -x[3 + p];
-                }
-            }
-        }
-    }
-    let sys = accel_system(&means, &sigma, g, &x).map_err(aerr)?;
-    let names = accel_names();
-    let st = stats(
-        Triad::Accel,
-        &sys,
-        &names,
-        ivs.len() - 9,
-        opts,
-        &mut warnings,
-    )?;
-    let (m, b) = accel_params(&x);
-    let m_inv = inv3(&m).ok_or_else(|| aerr(SolveError::NumericalFailure))?;
-    let mut std = ParamStd {
-        m: [[0.0; 3]; 3],
-        b: [0.0; 3],
-        m_per_c: [[0.0; 3]; 3],
-        b_per_c: [0.0; 3],
-    };
-    for k in 0..3 {
-        std.b[k] = libm::sqrt(st.cov[k * 9 + k]);
-    }
-    for (p, &(j, k)) in ACCEL_M_INDEX.iter().enumerate() {
-        std.m[j][k] = libm::sqrt(st.cov[(3 + p) * 9 + 3 + p]);
-    }
-    let z_out = familywise_z(3.0, ivs.len());
-    let k_scale = st.std_scale.unwrap_or(1.0);
+    let core = fit_accel(&means, &covs, opts, &mut warnings)?;
+    let x = core.x;
+    let accel = core.fit;
     let mut intervals = Vec::with_capacity(ivs.len());
     let mut dirs = Vec::with_capacity(ivs.len());
-    let mut sq = 0.0;
-    for (i, iv) in ivs.iter().enumerate() {
-        let (c, norm, _) = corrected(&m_inv, &means[i], &b);
-        let resid = norm - g;
-        sq += resid * resid;
-        let h = st.leverage[i].min(1.0 - 1e-12);
-        let normalized = resid / (sigma[i] * k_scale * libm::sqrt(1.0 - h));
-        dirs.push(Vector3::new(c[0] / norm, c[1] / norm, c[2] / norm));
+    for (iv, pose) in ivs.iter().zip(&core.poses) {
+        let u = pose.direction;
+        dirs.push(Vector3::new(u[0], u[1], u[2]));
         intervals.push(IntervalFit {
             interval: *iv,
-            accel_mean: means[i],
+            accel_mean: pose.mean,
             gyro_mean: rec.gyro.map(|gy| mean_cov(&gy[iv.start..iv.end]).0),
-            residual: resid,
-            sigma: sigma[i],
-            normalized,
-            outlier: libm::fabs(normalized) > z_out,
+            residual: pose.residual,
+            sigma: pose.sigma,
+            normalized: pose.normalized,
+            outlier: pose.outlier,
         });
     }
-    let accel = TriadFit {
-        params: TriadParams::constant(m, b),
-        std,
-        names,
-        covariance: st.cov,
-        chi2: st.chi2,
-        dof: st.dof,
-        condition_number: st.condition_number,
-        residual_rms: libm::sqrt(sq / ivs.len() as f64),
-        iterations: min.iterations,
-        converged: min.converged,
-        std_scale: st.std_scale,
-        correlated: st.correlated,
-    };
 
     let (gyro, rotations) = match rec.gyro {
         None => {
@@ -768,6 +685,178 @@ pub fn solve_fixture_free(
         rotations,
         warnings,
     })
+}
+
+/// One still pose of the accelerometer's fit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseFit {
+    /// Mean of the accelerometer.
+    pub mean: Vec3,
+    /// The corrected gravity direction (unit vector, calibrated frame).
+    pub direction: Vec3,
+    /// `|M⁻¹(mean − b)| − g`, m/s².
+    pub residual: f64,
+    /// σ of the corrected magnitude from the mean's noise, m/s².
+    pub sigma: f64,
+    /// The residual studentized by its σ and leverage.
+    pub normalized: f64,
+    /// Flagged as an outlier (family-wise 3σ level).
+    pub outlier: bool,
+}
+
+struct AccelCore {
+    x: Vec<f64>,
+    fit: TriadFit,
+    poses: Vec<PoseFit>,
+}
+
+/// The accelerometer from still-pose means and the covariances of those means.
+fn fit_accel(
+    means: &[Vec3],
+    covs: &[Mat3],
+    opts: &FixtureFreeOptions,
+    warnings: &mut Vec<FixtureFreeWarning>,
+) -> Result<AccelCore, FixtureFreeError> {
+    let g = opts.gravity;
+    // Accelerometer: two weighted runs (weights from the start, then from the first fit).
+    let aerr = |source| FixtureFreeError::Solve {
+        triad: Triad::Accel,
+        source,
+    };
+    let scale = means
+        .iter()
+        .map(|a| libm::sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]))
+        .sum::<f64>()
+        / (means.len() as f64 * g);
+    let mut x = vec![0.0, 0.0, 0.0, scale, 0.0, scale, 0.0, 0.0, scale];
+    let mut run = None;
+    for _ in 0..2 {
+        let sigma = accel_sigmas(means, covs, &x).map_err(aerr)?;
+        let m = lm::minimise(x.clone(), MAX_ITERATIONS, |x| {
+            accel_system(means, &sigma, g, x)
+        })
+        .map_err(aerr)?;
+        x = m.x.clone();
+        run = Some((m, sigma));
+    }
+    let Some((min, sigma)) = run else {
+        return Err(aerr(SolveError::NumericalFailure));
+    };
+    if !min.converged {
+        warnings.push(FixtureFreeWarning::NotConverged {
+            triad: Triad::Accel,
+            iterations: min.iterations,
+        });
+    }
+    // The canonical sign: a positive diagonal (flipping a column of M and the sign of the
+    // corrected axis leaves every magnitude unchanged).
+    for (col, di) in [(0usize, 3usize), (1, 5), (2, 8)] {
+        if x[di] < 0.0 {
+            for (p, &(_, c)) in ACCEL_M_INDEX.iter().enumerate() {
+                if c == col {
+                    x[3 + p] = -x[3 + p];
+                }
+            }
+        }
+    }
+    let sys = accel_system(means, &sigma, g, &x).map_err(aerr)?;
+    let names = accel_names();
+    let st = stats(Triad::Accel, &sys, &names, means.len() - 9, opts, warnings)?;
+    let (m, b) = accel_params(&x);
+    let m_inv = inv3(&m).ok_or_else(|| aerr(SolveError::NumericalFailure))?;
+    let mut std = ParamStd {
+        m: [[0.0; 3]; 3],
+        b: [0.0; 3],
+        m_per_c: [[0.0; 3]; 3],
+        b_per_c: [0.0; 3],
+    };
+    for k in 0..3 {
+        std.b[k] = libm::sqrt(st.cov[k * 9 + k]);
+    }
+    for (p, &(j, k)) in ACCEL_M_INDEX.iter().enumerate() {
+        std.m[j][k] = libm::sqrt(st.cov[(3 + p) * 9 + 3 + p]);
+    }
+    let z_out = familywise_z(3.0, means.len());
+    let k_scale = st.std_scale.unwrap_or(1.0);
+    let mut poses = Vec::with_capacity(means.len());
+    let mut sq = 0.0;
+    for (i, mean) in means.iter().enumerate() {
+        let (c, norm, _) = corrected(&m_inv, mean, &b);
+        let resid = norm - g;
+        sq += resid * resid;
+        let h = st.leverage[i].min(1.0 - 1e-12);
+        let normalized = resid / (sigma[i] * k_scale * libm::sqrt(1.0 - h));
+        poses.push(PoseFit {
+            mean: *mean,
+            direction: [c[0] / norm, c[1] / norm, c[2] / norm],
+            residual: resid,
+            sigma: sigma[i],
+            normalized,
+            outlier: libm::fabs(normalized) > z_out,
+        });
+    }
+    let fit = TriadFit {
+        params: TriadParams::constant(m, b),
+        std,
+        names,
+        covariance: st.cov,
+        chi2: st.chi2,
+        dof: st.dof,
+        condition_number: st.condition_number,
+        residual_rms: libm::sqrt(sq / means.len() as f64),
+        iterations: min.iterations,
+        converged: min.converged,
+        std_scale: st.std_scale,
+        correlated: st.correlated,
+    };
+    Ok(AccelCore { x, fit, poses })
+}
+
+/// The accelerometer alone from still poses whose orientation is unknown, e.g. the stations
+/// of a fixture-free plan captured by the existing stillness capture (the `truth` of each
+/// station is ignored; its sample covariance and count weight it). The same fit as the
+/// accelerometer of [`solve_fixture_free`].
+pub fn solve_accel_poses(
+    poses: &[crate::station::Station],
+    opts: &FixtureFreeOptions,
+) -> Result<(TriadFit, Vec<PoseFit>, Vec<FixtureFreeWarning>), FixtureFreeError> {
+    check_options(opts)?;
+    if poses.len() < MIN_INTERVALS {
+        return Err(FixtureFreeError::TooFewIntervals {
+            found: poses.len(),
+            need: MIN_INTERVALS,
+        });
+    }
+    let mut means = Vec::with_capacity(poses.len());
+    let mut covs = Vec::with_capacity(poses.len());
+    for s in poses {
+        let Some(c) = s.cov.filter(|_| s.n >= 2) else {
+            return Err(FixtureFreeError::InvalidOption {
+                what: format!("pose '{}': no sample covariance to weight it by", s.label),
+            });
+        };
+        let finite = s
+            .mean
+            .iter()
+            .chain(c.iter().flatten())
+            .all(|v| v.is_finite());
+        if !finite {
+            return Err(FixtureFreeError::InvalidOption {
+                what: format!("pose '{}': non-finite mean or covariance", s.label),
+            });
+        }
+        means.push(s.mean);
+        covs.push(c.map(|row| row.map(|v| v / s.n as f64)));
+    }
+    let mut warnings = Vec::new();
+    if poses.len() < RECOMMENDED_INTERVALS {
+        warnings.push(FixtureFreeWarning::FewIntervals {
+            found: poses.len(),
+            recommended: RECOMMENDED_INTERVALS,
+        });
+    }
+    let core = fit_accel(&means, &covs, opts, &mut warnings)?;
+    Ok((core.fit, core.poses, warnings))
 }
 
 /// One rotation's fixed data.
@@ -1350,6 +1439,50 @@ mod tests {
         let tn = libm::sqrt(s.truth.iter().map(|v| v * v).sum::<f64>());
         assert!((tn - STANDARD_GRAVITY).abs() < 1e-9);
         assert!(r.gyro.is_none());
+    }
+
+    #[test]
+    fn captured_poses_give_the_same_accelerometer_fit() {
+        use crate::station::Station;
+        let m = [[0.99, 0.0, 0.0], [-0.02, 1.01, 0.0], [0.004, 0.009, 1.003]];
+        let b = [-0.1, 0.05, 0.2];
+        let (t, a) = record(&m, &b, &dirs());
+        let rec = Record {
+            t: &t,
+            accel: &a,
+            gyro: None,
+        };
+        let opts = FixtureFreeOptions::default();
+        let ff = solve_fixture_free(&rec, &opts).unwrap();
+        // The same intervals as stations with a made-up truth (ignored).
+        let stations: Vec<Station> = ff
+            .intervals
+            .iter()
+            .enumerate()
+            .map(|(i, iv)| {
+                let s = &a[iv.interval.start..iv.interval.end];
+                Station::from_samples(format!("pose {i}"), [0.0, 0.0, 9.8], s).unwrap()
+            })
+            .collect();
+        let (fit, poses, warnings) = solve_accel_poses(&stations, &opts).unwrap();
+        assert!(warnings.is_empty(), "{warnings:?}");
+        assert_eq!(poses.len(), 14);
+        for i in 0..3 {
+            assert!((fit.params.b[i] - ff.accel.params.b[i]).abs() < 1e-9);
+            for j in 0..3 {
+                assert!((fit.params.m[i][j] - ff.accel.params.m[i][j]).abs() < 1e-9);
+                assert!((fit.std.m[i][j] - ff.accel.std.m[i][j]).abs() < 1e-9);
+            }
+        }
+        assert!((poses[2].residual - ff.intervals[2].residual).abs() < 1e-9);
+        assert!(matches!(
+            solve_accel_poses(&stations[..9], &opts),
+            Err(FixtureFreeError::TooFewIntervals { found: 9, need: 10 })
+        ));
+        let mut bare = stations.clone();
+        bare[4] = Station::from_mean("bare", [0.0; 3], bare[4].mean);
+        let e = solve_accel_poses(&bare, &opts).unwrap_err().to_string();
+        assert!(e.contains("'bare'") && e.contains("covariance"), "{e}");
     }
 
     #[test]
