@@ -490,7 +490,6 @@ struct Stats {
     dof: usize,
     condition_number: f64,
     std_scale: Option<f64>,
-    correlated: Vec<(String, String, f64)>,
     leverage: Vec<f64>,
 }
 
@@ -540,6 +539,29 @@ fn stats(
             cov[i * p + k] = d.cov(i, k) * s2;
         }
     }
+    let leverage = (0..sys.j.nrows())
+        .map(|r| d.u.row(r).norm_squared())
+        .collect();
+    Ok(Stats {
+        cov,
+        chi2,
+        dof,
+        condition_number,
+        std_scale,
+        leverage,
+    })
+}
+
+/// The parameter pairs of `cov` (`p × p`, `names`) correlated above the threshold, each
+/// also a warning.
+fn correlations(
+    triad: Triad,
+    cov: &[f64],
+    names: &[String],
+    opts: &FixtureFreeOptions,
+    warnings: &mut Vec<FixtureFreeWarning>,
+) -> Vec<(String, String, f64)> {
+    let p = names.len();
     let mut correlated = Vec::new();
     for i in 0..p {
         for k in i + 1..p {
@@ -556,18 +578,7 @@ fn stats(
             }
         }
     }
-    let leverage = (0..sys.j.nrows())
-        .map(|r| d.u.row(r).norm_squared())
-        .collect();
-    Ok(Stats {
-        cov,
-        chi2,
-        dof,
-        condition_number,
-        std_scale,
-        correlated,
-        leverage,
-    })
+    correlated
 }
 
 fn check_options(opts: &FixtureFreeOptions) -> Result<(), FixtureFreeError> {
@@ -795,6 +806,7 @@ fn fit_accel(
             outlier: libm::fabs(normalized) > z_out,
         });
     }
+    let correlated = correlations(Triad::Accel, &st.cov, &names, opts, warnings);
     let fit = TriadFit {
         params: TriadParams::constant(m, b),
         std,
@@ -807,7 +819,7 @@ fn fit_accel(
         iterations: min.iterations,
         converged: min.converged,
         std_scale: st.std_scale,
-        correlated: st.correlated,
+        correlated,
     };
     Ok(AccelCore { x, fit, poses })
 }
@@ -1118,6 +1130,7 @@ fn solve_gyro(
             sigma_deg: p.sigma / DEG,
         });
     }
+    let correlated = correlations(Triad::Gyro, &st.cov, &names, opts, warnings);
     let fit = TriadFit {
         params: TriadParams::constant(m, bias),
         std,
@@ -1130,7 +1143,7 @@ fn solve_gyro(
         iterations: min.iterations,
         converged: min.converged,
         std_scale: st.std_scale,
-        correlated: st.correlated,
+        correlated,
     };
     Ok(Some((fit, rotations)))
 }
