@@ -55,6 +55,9 @@ pub struct GatewayFileConfig {
     /// `[auth]`: frame authentication (docs/security.md). Absent: off, frames as without.
     #[serde(default)]
     pub auth: Option<AuthConfig>,
+    /// `[mqtt]`: publication to an MQTT broker (docs/integration.md). Absent: off.
+    #[serde(default)]
+    pub mqtt: Option<crate::mqtt::MqttConfig>,
 }
 
 /// `[auth]` of the gateway.
@@ -263,6 +266,9 @@ impl GatewayFileConfig {
         }
         nonzero("store.batch_samples", Some(self.store.batch_samples))?;
         nonzero("expect.sample_rate_hz", self.expect.sample_rate_hz)?;
+        if let Some(m) = &self.mqtt {
+            m.validate()?;
+        }
         Ok(())
     }
 
@@ -377,6 +383,14 @@ mod tests {
         let c = GatewayFileConfig::parse(&full, Path::new("m.toml")).unwrap();
         assert_eq!(c.writer_config().integrity_check, IntegrityCheck::Full);
         assert_eq!(IntegrityCheck::Full.as_str(), "full");
+        assert!(c.mqtt.is_none());
+        let with_mqtt = format!("{text}[mqtt]\nurl = \"mqtt://127.0.0.1:1883\"\n");
+        let c = GatewayFileConfig::parse(&with_mqtt, Path::new("m.toml")).unwrap();
+        let m = c.mqtt.unwrap();
+        assert_eq!(
+            (m.group_id.as_str(), m.edge_node_id.as_str()),
+            ("borelink", "gateway")
+        );
     }
 
     #[test]
@@ -428,6 +442,11 @@ mod tests {
                 format!("{base}[store]\nintegrity_check = \"fast\"\n"),
                 "integrity_check",
             ),
+            (
+                format!("{base}[mqtt]\nurl = \"tcp://127.0.0.1:1883\"\n"),
+                "mqtt.url",
+            ),
+            (format!("{base}[mqtt]\ngroup_id = \"g\"\n"), "url"),
         ];
         for (text, want) in cases {
             let e = GatewayFileConfig::parse(&text, Path::new("bad.toml"))

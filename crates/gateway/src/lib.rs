@@ -2,7 +2,8 @@
 //! `borelink-link` medium, stores every delivered sample and protocol record in SQLite
 //! ([`store`]), signs and pushes parameter sets (resumed across restarts: [`pushes`]) after
 //! refusing what the target node would refuse ([`accept`]), sends signed node commands
-//! ([`commands`]: [`CommandHandle`]), and serves the HTTP API ([`api`]).
+//! ([`commands`]: [`CommandHandle`]), serves the HTTP API ([`api`]) and publishes to an MQTT
+//! broker after Sparkplug B ([`mqtt`], when `[mqtt]` is configured).
 
 pub mod accept;
 pub mod api;
@@ -10,6 +11,7 @@ pub mod calibration;
 pub mod commands;
 pub mod config;
 pub mod metrics;
+pub mod mqtt;
 pub mod pushes;
 pub mod runtime;
 pub mod store;

@@ -25,6 +25,8 @@ pub struct RuntimeMetrics {
     link: OnceLock<LinkSender>,
     /// The HTTP server loop's counters (shared with `api::serve`).
     pub http: std::sync::Arc<crate::api::serve::ServeCounters>,
+    /// The MQTT publisher's counters (all 0 without `[mqtt]`).
+    pub mqtt: std::sync::Arc<crate::mqtt::MqttCounters>,
 }
 
 impl RuntimeMetrics {
@@ -282,6 +284,16 @@ pub fn render(
             "borelink_node_samples_lost_total{{node=\"{}\"}} {}",
             n.id, n.samples_lost
         );
+    }
+    // The MQTT publisher (docs/integration.md, "Backlog"); a gauge ends without `_total`.
+    for (name, help, v) in rt.mqtt.rows() {
+        let kind = if name.ends_with("_total") {
+            "counter"
+        } else {
+            "gauge"
+        };
+        header(&mut o, name, kind, &format!("MQTT: {help}."));
+        let _ = writeln!(o, "{name} {v}");
     }
     o
 }

@@ -49,6 +49,10 @@ pub enum GatewayError {
     /// The API's access settings cannot work (a token file, a bind beyond loopback).
     #[error("HTTP API: {0}")]
     Access(String),
+    /// The MQTT publisher cannot start or its store failed (a broker that is down is not
+    /// an error: it is retried).
+    #[error(transparent)]
+    Mqtt(#[from] crate::mqtt::MqttError),
 }
 
 /// What a run did, reported at shutdown.
@@ -195,6 +199,17 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
     let (stop, stop_rx) = watch::channel(false);
     let (state, calibration_tap, calibration_task) =
         start_calibration(&store, state, commands.clone(), stop_rx.clone())?;
+    // MQTT publication (issue 13): a task of its own reading the store.
+    let mqtt = match &config.mqtt {
+        Some(m) => Some(crate::mqtt::start(
+            m,
+            store.path(),
+            u64::from(boot_epoch % 256),
+            metrics.mqtt.clone(),
+            stop_rx.clone(),
+        )?),
+        None => None,
+    };
     let http = tokio::spawn(api::serve::serve(
         listener,
         api::router(state),
@@ -230,7 +245,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
     let task = tokio::spawn(run(
         driver,
         store,
-        (http, calibration_task),
+        (http, calibration_task, mqtt),
         push_rx,
         (stop.clone(), stop_rx),
         boot_epoch,
@@ -246,6 +261,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
 }
 
 type HttpTask = JoinHandle<std::io::Result<()>>;
+type MqttTask = JoinHandle<Result<(), crate::mqtt::MqttError>>;
 
 /// Calibration service: the service task (resuming unfinished sessions), the driver's sample
 /// tap, and the API state with the service's handle.
@@ -271,7 +287,7 @@ fn start_calibration(
 async fn run(
     mut driver: Driver,
     store: Store,
-    (http, calibration): (HttpTask, JoinHandle<()>),
+    (http, calibration, mqtt): (HttpTask, JoinHandle<()>, Option<MqttTask>),
     push_rx: mpsc::Receiver<PushCommand>,
     (stop, stop_rx): (watch::Sender<bool>, watch::Receiver<bool>),
     boot_epoch: u32,
@@ -287,6 +303,13 @@ async fn run(
     let calibration_result = calibration
         .await
         .map_err(|e| GatewayError::Task(e.to_string()));
+    let mqtt_result = match mqtt {
+        Some(t) => match t.await {
+            Ok(r) => r.map_err(GatewayError::Mqtt),
+            Err(e) => Err(GatewayError::Task(e.to_string())),
+        },
+        None => Ok(()),
+    };
     let flushed = driver.store.flush().await;
     let summary = RunSummary {
         boot_epoch,
@@ -302,6 +325,7 @@ async fn run(
     loop_result?;
     http_result?;
     calibration_result?;
+    mqtt_result?;
     flushed?;
     closed?;
     tracing::info!(?summary, "gateway stopped; store flushed");

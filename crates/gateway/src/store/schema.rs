@@ -19,6 +19,9 @@
 //!   TABLE IF NOT EXISTS` adds it to an older database, and older gateways ignore it.
 //! - `command_seqs`: the last node-command seq allocated per node (issue 10; added like
 //!   `node_limits`, without a schema version change).
+//! - `mqtt_cursors`: the MQTT publisher's cursor per Sparkplug group and edge node (issue 13):
+//!   the highest `samples.id` the broker acknowledged with every sample before it, and the
+//!   samples acknowledged in total. Added like `node_limits`, without a schema version change.
 //! - `meta`: the gateway's boot epoch (incremented at every start).
 //! - `calibrations` / `calibration_stations`: the calibration service's sessions (request,
 //!   state, warnings, log, failure, solver report and parameters, push, verification report)
@@ -158,6 +161,14 @@ CREATE TABLE IF NOT EXISTS node_limits (
     node INTEGER PRIMARY KEY,
     max_condition_number REAL,
     reported_ms INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS mqtt_cursors (
+    group_id TEXT NOT NULL,
+    edge_node_id TEXT NOT NULL,
+    acked_sample_id INTEGER NOT NULL,
+    samples_acked INTEGER NOT NULL DEFAULT 0,
+    updated_ms INTEGER NOT NULL,
+    PRIMARY KEY (group_id, edge_node_id)
 );
 CREATE TABLE IF NOT EXISTS command_seqs (
     node INTEGER PRIMARY KEY,
