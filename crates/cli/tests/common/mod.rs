@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+pub mod mosquitto;
 pub mod pty;
 
 pub fn bin() -> PathBuf {
