@@ -38,7 +38,7 @@ fn mosquitto(port: u16, dir: &Path) -> Child {
         .into_iter()
         .find(|p| Path::new(p).exists())
         .unwrap_or("mosquitto");
-    let c = Command::new(bin)
+    let mut c = Command::new(bin)
         .arg("-c")
         .arg(&conf)
         .stdout(Stdio::null())
@@ -52,6 +52,8 @@ fn mosquitto(port: u16, dir: &Path) -> Child {
         }
         std::thread::sleep(Duration::from_millis(25));
     }
+    let _ = c.kill();
+    let _ = c.wait();
     panic!("mosquitto did not listen on {port}");
 }
 
