@@ -148,7 +148,7 @@ fn mqtt_store_and_forward_survives_broker_outages_and_a_gateway_restart() {
         seen.topics
             .iter()
             .any(|t| t == &format!("spBv1.0/rig-7/NDEATH/{EDGE}")),
-        "the clean stop said NDEATH"
+        "an NDEATH was seen (the will of a lost connection, or a clean stop)"
     );
     eprintln!(
         "mqtt e2e: {total} samples in {} streams, {} messages, {dups} duplicate samples dropped by the consumer",
@@ -156,7 +156,8 @@ fn mqtt_store_and_forward_survives_broker_outages_and_a_gateway_restart() {
         seen.batches.len()
     );
     drop(seen);
-    // The cursor is recorded.
+    // The cursor is recorded (at the latest by the clean stop).
+    assert_eq!(d.terminate("gateway"), Some(0));
     let conn =
         rusqlite::Connection::open_with_flags(&db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
             .unwrap();
@@ -172,7 +173,6 @@ fn mqtt_store_and_forward_survives_broker_outages_and_a_gateway_restart() {
         .unwrap();
     assert_eq!(cursor, max_id, "everything acknowledged");
     assert!(acked as usize >= total);
-    assert_eq!(d.terminate("gateway"), Some(0));
 }
 
 /// Polls `f` every 50 ms until true, or panics after `timeout`.

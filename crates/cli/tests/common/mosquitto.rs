@@ -186,6 +186,8 @@ pub struct Seen {
     pub topics: Vec<String>,
     pub connects: u32,
     pub bad_payloads: u32,
+    /// The first `DDATA` messages as received (topic, payload), for other decoders.
+    pub raw: Vec<(String, Vec<u8>)>,
 }
 
 fn metric_u64(p: &Payload, name: &str) -> Option<u64> {
@@ -251,6 +253,9 @@ impl Subscriber {
                     Ok(Ok(Event::Incoming(Incoming::Publish(p)))) => {
                         let mut s = s2.lock().unwrap();
                         s.topics.push(p.topic.clone());
+                        if p.topic.contains("/DDATA/") && s.raw.len() < 16 {
+                            s.raw.push((p.topic.clone(), p.payload.to_vec()));
+                        }
                         if p.topic.contains("/DDATA/") {
                             match decode_batch(&p.topic, &p.payload) {
                                 Some(b) => s.batches.push(b),
