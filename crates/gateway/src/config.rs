@@ -58,6 +58,9 @@ pub struct GatewayFileConfig {
     /// `[mqtt]`: publication to an MQTT broker (docs/integration.md). Absent: off.
     #[serde(default)]
     pub mqtt: Option<crate::mqtt::MqttConfig>,
+    /// `[wits]`: WITS level 0 records on a TCP port (docs/integration.md). Absent: off.
+    #[serde(default)]
+    pub wits: Option<crate::wits::WitsConfig>,
 }
 
 /// `[auth]` of the gateway.
@@ -268,6 +271,9 @@ impl GatewayFileConfig {
         nonzero("expect.sample_rate_hz", self.expect.sample_rate_hz)?;
         if let Some(m) = &self.mqtt {
             m.validate()?;
+        }
+        if let Some(w) = &self.wits {
+            w.validate()?;
         }
         Ok(())
     }

@@ -3,7 +3,8 @@
 //! ([`store`]), signs and pushes parameter sets (resumed across restarts: [`pushes`]) after
 //! refusing what the target node would refuse ([`accept`]), sends signed node commands
 //! ([`commands`]: [`CommandHandle`]), serves the HTTP API ([`api`]) and publishes to an MQTT
-//! broker after Sparkplug B ([`mqtt`], when `[mqtt]` is configured).
+//! broker after Sparkplug B ([`mqtt`], when `[mqtt]` is configured) and WITS level 0 records on
+//! a TCP port ([`wits`], with `[wits]`).
 
 pub mod accept;
 pub mod api;
@@ -16,6 +17,7 @@ pub mod pushes;
 pub mod runtime;
 pub mod store;
 pub mod units;
+pub mod wits;
 
 pub use commands::{CommandError, CommandHandle, CommandStatus, CommandTicket};
 pub use config::GatewayFileConfig;

@@ -53,6 +53,8 @@ pub enum GatewayError {
     /// an error: it is retried).
     #[error(transparent)]
     Mqtt(#[from] crate::mqtt::MqttError),
+    #[error(transparent)]
+    Wits(#[from] crate::wits::WitsError),
 }
 
 /// What a run did, reported at shutdown.
@@ -69,6 +71,8 @@ pub struct RunSummary {
 /// after the shutdown signal given to [`start`] fires).
 pub struct RunningGateway {
     http_addr: SocketAddr,
+    /// The WITS level 0 server's address (with `[wits]`).
+    wits_addr: Option<SocketAddr>,
     link_addr: Option<SocketAddr>,
     boot_epoch: u32,
     stop: watch::Sender<bool>,
@@ -80,6 +84,11 @@ impl RunningGateway {
     /// The address the HTTP API listens on (useful with port 0).
     pub fn http_addr(&self) -> SocketAddr {
         self.http_addr
+    }
+
+    /// The WITS level 0 server's address (useful with port 0), with `[wits]`.
+    pub fn wits_addr(&self) -> Option<SocketAddr> {
+        self.wits_addr
     }
 
     /// The link's local address (UDP).
@@ -210,6 +219,15 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
         )?),
         None => None,
     };
+    // WITS level 0 records (issue 13): a TCP server of its own reading the store.
+    let (wits_addr, wits) = match &config.wits {
+        Some(w) => {
+            let (addr, task) = crate::wits::start(w, store.path(), stop_rx.clone()).await?;
+            tracing::info!(%addr, "WITS level 0 records served");
+            (Some(addr), Some(task))
+        }
+        None => (None, None),
+    };
     let http = tokio::spawn(api::serve::serve(
         listener,
         api::router(state),
@@ -245,12 +263,13 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
     let task = tokio::spawn(run(
         driver,
         store,
-        (http, calibration_task, mqtt),
+        (http, calibration_task, mqtt, wits),
         push_rx,
         (stop.clone(), stop_rx),
         boot_epoch,
     ));
     Ok(RunningGateway {
+        wits_addr,
         http_addr,
         link_addr,
         boot_epoch,
@@ -287,7 +306,12 @@ fn start_calibration(
 async fn run(
     mut driver: Driver,
     store: Store,
-    (http, calibration, mqtt): (HttpTask, JoinHandle<()>, Option<MqttTask>),
+    (http, calibration, mqtt, wits): (
+        HttpTask,
+        JoinHandle<()>,
+        Option<MqttTask>,
+        Option<JoinHandle<()>>,
+    ),
     push_rx: mpsc::Receiver<PushCommand>,
     (stop, stop_rx): (watch::Sender<bool>, watch::Receiver<bool>),
     boot_epoch: u32,
@@ -310,6 +334,9 @@ async fn run(
         },
         None => Ok(()),
     };
+    if let Some(w) = wits {
+        let _ = w.await;
+    }
     let flushed = driver.store.flush().await;
     let summary = RunSummary {
         boot_epoch,

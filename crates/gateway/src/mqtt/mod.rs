@@ -132,6 +132,13 @@ impl MqttCounters {
     }
 }
 
+/// The store's sample reader for the WITS output (`crate::wits`): one read path.
+pub(crate) fn source_for_wits(
+    db: &std::path::Path,
+) -> Result<source::Source, crate::store::StoreError> {
+    source::Source::open(db, "", "")
+}
+
 /// Starts the publisher task on the gateway's database. `bd_seq` is Sparkplug's
 /// birth-death sequence number of this run (the gateway's boot epoch, modulo 256).
 pub fn start(
