@@ -90,7 +90,9 @@ fn two_gateways_share_one_broker_without_clashing() {
 
     // The Python consumer: it compiles, and its decoder agrees with the Rust one.
     let py = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+    // The bytecode goes to the test's directory, not the source tree.
     let st = Command::new(&py)
+        .env("PYTHONPYCACHEPREFIX", a.dir.join("pycache"))
         .args(["-m", "py_compile"])
         .arg(consumer_py())
         .status();
@@ -123,6 +125,7 @@ fn two_gateways_share_one_broker_without_clashing() {
         dir.display().to_string()
     );
     let out = Command::new(&py)
+        .env("PYTHONDONTWRITEBYTECODE", "1")
         .args(["-c", &script])
         .output()
         .expect("python3");
