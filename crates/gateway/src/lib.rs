@@ -2,7 +2,9 @@
 //! `borelink-link` medium, stores every delivered sample and protocol record in SQLite
 //! ([`store`]), signs and pushes parameter sets (resumed across restarts: [`pushes`]) after
 //! refusing what the target node would refuse ([`accept`]), sends signed node commands
-//! ([`commands`]: [`CommandHandle`]), and serves the HTTP API ([`api`]).
+//! ([`commands`]: [`CommandHandle`]), serves the HTTP API ([`api`]) and publishes to an MQTT
+//! broker after Sparkplug B ([`mqtt`], when `[mqtt]` is configured) and WITS level 0 records on
+//! a TCP port ([`wits`], with `[wits]`).
 
 pub mod accept;
 pub mod api;
@@ -10,10 +12,12 @@ pub mod calibration;
 pub mod commands;
 pub mod config;
 pub mod metrics;
+pub mod mqtt;
 pub mod pushes;
 pub mod runtime;
 pub mod store;
 pub mod units;
+pub mod wits;
 
 pub use commands::{CommandError, CommandHandle, CommandStatus, CommandTicket};
 pub use config::GatewayFileConfig;

@@ -49,6 +49,12 @@ pub enum GatewayError {
     /// The API's access settings cannot work (a token file, a bind beyond loopback).
     #[error("HTTP API: {0}")]
     Access(String),
+    /// The MQTT publisher cannot start or its store failed (a broker that is down is not
+    /// an error: it is retried).
+    #[error(transparent)]
+    Mqtt(#[from] crate::mqtt::MqttError),
+    #[error(transparent)]
+    Wits(#[from] crate::wits::WitsError),
 }
 
 /// What a run did, reported at shutdown.
@@ -65,6 +71,8 @@ pub struct RunSummary {
 /// after the shutdown signal given to [`start`] fires).
 pub struct RunningGateway {
     http_addr: SocketAddr,
+    /// The WITS level 0 server's address (with `[wits]`).
+    wits_addr: Option<SocketAddr>,
     link_addr: Option<SocketAddr>,
     boot_epoch: u32,
     stop: watch::Sender<bool>,
@@ -76,6 +84,11 @@ impl RunningGateway {
     /// The address the HTTP API listens on (useful with port 0).
     pub fn http_addr(&self) -> SocketAddr {
         self.http_addr
+    }
+
+    /// The WITS level 0 server's address (useful with port 0), with `[wits]`.
+    pub fn wits_addr(&self) -> Option<SocketAddr> {
+        self.wits_addr
     }
 
     /// The link's local address (UDP).
@@ -195,6 +208,26 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
     let (stop, stop_rx) = watch::channel(false);
     let (state, calibration_tap, calibration_task) =
         start_calibration(&store, state, commands.clone(), stop_rx.clone())?;
+    // MQTT publication (issue 13): a task of its own reading the store.
+    let mqtt = match &config.mqtt {
+        Some(m) => Some(crate::mqtt::start(
+            m,
+            store.path(),
+            u64::from(boot_epoch % 256),
+            metrics.mqtt.clone(),
+            stop_rx.clone(),
+        )?),
+        None => None,
+    };
+    // WITS level 0 records (issue 13): a TCP server of its own reading the store.
+    let (wits_addr, wits) = match &config.wits {
+        Some(w) => {
+            let (addr, task) = crate::wits::start(w, store.path(), stop_rx.clone()).await?;
+            tracing::info!(%addr, "WITS level 0 records served");
+            (Some(addr), Some(task))
+        }
+        None => (None, None),
+    };
     let http = tokio::spawn(api::serve::serve(
         listener,
         api::router(state),
@@ -230,12 +263,13 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
     let task = tokio::spawn(run(
         driver,
         store,
-        (http, calibration_task),
+        (http, calibration_task, mqtt, wits),
         push_rx,
         (stop.clone(), stop_rx),
         boot_epoch,
     ));
     Ok(RunningGateway {
+        wits_addr,
         http_addr,
         link_addr,
         boot_epoch,
@@ -246,6 +280,7 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
 }
 
 type HttpTask = JoinHandle<std::io::Result<()>>;
+type MqttTask = JoinHandle<Result<(), crate::mqtt::MqttError>>;
 
 /// Calibration service: the service task (resuming unfinished sessions), the driver's sample
 /// tap, and the API state with the service's handle.
@@ -271,7 +306,12 @@ fn start_calibration(
 async fn run(
     mut driver: Driver,
     store: Store,
-    (http, calibration): (HttpTask, JoinHandle<()>),
+    (http, calibration, mqtt, wits): (
+        HttpTask,
+        JoinHandle<()>,
+        Option<MqttTask>,
+        Option<JoinHandle<()>>,
+    ),
     push_rx: mpsc::Receiver<PushCommand>,
     (stop, stop_rx): (watch::Sender<bool>, watch::Receiver<bool>),
     boot_epoch: u32,
@@ -287,6 +327,16 @@ async fn run(
     let calibration_result = calibration
         .await
         .map_err(|e| GatewayError::Task(e.to_string()));
+    let mqtt_result = match mqtt {
+        Some(t) => match t.await {
+            Ok(r) => r.map_err(GatewayError::Mqtt),
+            Err(e) => Err(GatewayError::Task(e.to_string())),
+        },
+        None => Ok(()),
+    };
+    if let Some(w) = wits {
+        let _ = w.await;
+    }
     let flushed = driver.store.flush().await;
     let summary = RunSummary {
         boot_epoch,
@@ -302,6 +352,7 @@ async fn run(
     loop_result?;
     http_result?;
     calibration_result?;
+    mqtt_result?;
     flushed?;
     closed?;
     tracing::info!(?summary, "gateway stopped; store flushed");
