@@ -16,8 +16,8 @@ use borelink_calib::{
 };
 
 pub(crate) mod csvin;
-pub(crate) mod known_angle;
 mod fixture_free;
+pub(crate) mod known_angle;
 pub(crate) mod report;
 
 #[derive(clap::Args)]
