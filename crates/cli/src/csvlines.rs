@@ -1,10 +1,12 @@
 //! CSV reading shared by every CSV reader of the CLI (`solve`'s stations, the raw time
 //! series): line numbers as an editor counts them (the `csv` crate's own count skips
 //! comment lines after the header and runs one short per line with CRLF endings, as Excel
-//! writes them, so lines are numbered here from the newlines actually read), the error for
-//! a refused record and the numeric cell, each naming its line.
+//! writes them, so lines are numbered here from the newlines actually read), the one way a
+//! table is opened (header row, `#` comments, trimmed cells, fixed width, columns by name:
+//! [`Table`]), the error for a refused record and the numeric cell, each naming its line.
 
 use std::cell::RefCell;
+use std::collections::HashMap;
 use std::rc::Rc;
 
 /// The file's line numbers, counted here: the csv reader's own count skips comment lines
@@ -72,6 +74,104 @@ pub(crate) fn counted<R: std::io::Read>(input: R) -> (LineCounter<R>, Rc<RefCell
     )
 }
 
+/// A CSV table as every reader of the CLI takes it: a header row, `#` comment lines, cells
+/// trimmed, every row as wide as the header, lines counted as an editor counts them.
+pub(crate) struct Table<R: std::io::Read> {
+    rdr: csv::Reader<LineCounter<R>>,
+    lines: Rc<RefCell<Lines>>,
+    rec: csv::StringRecord,
+}
+
+/// The header of a [`Table`]: the index of each known column, and a note for every column
+/// ignored.
+pub(crate) struct Header {
+    pub columns: HashMap<String, usize>,
+    pub notes: Vec<String>,
+}
+
+impl Header {
+    /// Index of column `name`, if the header has it.
+    pub(crate) fn get(&self, name: &str) -> Option<usize> {
+        self.columns.get(name).copied()
+    }
+
+    /// Index of each of `names`; an error naming the first one missing (`need` says what
+    /// the file must have).
+    pub(crate) fn require<const N: usize>(
+        &self,
+        names: [&str; N],
+        need: &str,
+    ) -> anyhow::Result<[usize; N]> {
+        let mut out = [0; N];
+        for (o, name) in out.iter_mut().zip(names) {
+            *o = self.get(name).ok_or_else(|| {
+                anyhow::anyhow!("header: missing required column '{name}' ({need})")
+            })?;
+        }
+        Ok(out)
+    }
+}
+
+/// Open `input` as a [`Table`]: read its header, keep the columns `known` accepts (each at
+/// most once) and note the others as ignored. An empty file is an error saying what was
+/// `expected`.
+pub(crate) fn table<R: std::io::Read>(
+    input: R,
+    known: impl Fn(&str) -> bool,
+    expected: &str,
+) -> anyhow::Result<(Table<R>, Header)> {
+    let (input, lines) = counted(input);
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .comment(Some(b'#'))
+        .trim(csv::Trim::All)
+        .flexible(false)
+        .from_reader(input);
+    let headers = rdr
+        .headers()
+        .map_err(|e| anyhow::anyhow!("bad header: {e}"))?
+        .clone();
+    if headers.is_empty() || headers.iter().all(|h| h.is_empty()) {
+        anyhow::bail!("empty file: no header line (expected {expected})");
+    }
+    let mut header = Header {
+        columns: HashMap::new(),
+        notes: Vec::new(),
+    };
+    for (i, h) in headers.iter().enumerate() {
+        if known(h) {
+            if header.columns.insert(h.to_string(), i).is_some() {
+                anyhow::bail!("header: column '{h}' appears twice");
+            }
+        } else {
+            header.notes.push(format!("ignored column '{h}'"));
+        }
+    }
+    let table = Table {
+        rdr,
+        lines,
+        rec: csv::StringRecord::new(),
+    };
+    Ok((table, header))
+}
+
+impl<R: std::io::Read> Table<R> {
+    /// The next row and its file line; `None` at the end; an error naming the line of a row
+    /// the csv reader refused. One record buffer is reused for every row.
+    pub(crate) fn next_row(&mut self) -> anyhow::Result<Option<(&csv::StringRecord, u64)>> {
+        let more = self.rdr.read_record(&mut self.rec);
+        let line = self
+            .lines
+            .borrow_mut()
+            .line_ending_at(self.rdr.position().byte());
+        match more {
+            Ok(true) => Ok(Some((&self.rec, line))),
+            Ok(false) => Ok(None),
+            Err(e) => Err(record_error(&e, line)),
+        }
+    }
+}
+
 /// The error for a record the csv reader refused, on file line `line`.
 pub(crate) fn record_error(e: &csv::Error, line: u64) -> anyhow::Error {
     match e.kind() {
@@ -100,6 +200,17 @@ pub(crate) fn number_cell(
         Ok(_) => anyhow::bail!("line {line}, column '{name}': non-finite value '{cell}'"),
         Err(_) => anyhow::bail!("line {line}, column '{name}': '{cell}' is not a number"),
     }
+}
+
+/// A numeric cell that must be there: [`number_cell`], with an empty cell an error too.
+pub(crate) fn required_number(
+    rec: &csv::StringRecord,
+    idx: usize,
+    name: &str,
+    line: u64,
+) -> anyhow::Result<f64> {
+    number_cell(rec, idx, name, line)?
+        .ok_or_else(|| anyhow::anyhow!("line {line}, column '{name}': empty cell"))
 }
 
 #[cfg(test)]

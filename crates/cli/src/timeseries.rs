@@ -8,7 +8,6 @@
 //! The whole series is held in memory (8 bytes per value: a 4-hour record of six axes at
 //! 100 Hz is 69 MB), because the Allan deviation needs every sample at every cluster size.
 
-use std::collections::HashMap;
 use std::path::Path;
 
 use anyhow::{bail, Context};
@@ -89,28 +88,13 @@ pub fn read(path: &Path) -> anyhow::Result<TimeSeries> {
 
 /// Parse a series from a reader, one record at a time.
 pub fn parse(input: impl std::io::Read) -> anyhow::Result<TimeSeries> {
-    let (counted, lines) = crate::csvlines::counted(input);
-    let mut rdr = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .comment(Some(b'#'))
-        .trim(csv::Trim::All)
-        .flexible(false)
-        .from_reader(counted);
-    let headers = rdr
-        .headers()
-        .map_err(|e| anyhow::anyhow!("bad header: {e}"))?
-        .clone();
-    let mut col: HashMap<&str, usize> = HashMap::new();
-    let mut notes = Vec::new();
-    for (i, h) in headers.iter().enumerate() {
-        if h == "t" || h == "temp_c" || AXES.contains(&h) {
-            if col.insert(h, i).is_some() {
-                bail!("header: column '{h}' appears twice");
-            }
-        } else {
-            notes.push(format!("ignored column '{h}'"));
-        }
-    }
+    let expected = format!("t,{},temp_c", AXES.join(","));
+    let (mut table, header) = crate::csvlines::table(
+        input,
+        |h| h == "t" || h == "temp_c" || AXES.contains(&h),
+        &expected,
+    )?;
+    let (col, notes) = (header.columns, header.notes);
     let present: Vec<(&'static str, usize)> = AXES
         .iter()
         .filter_map(|&a| col.get(a).map(|&i| (a, i)))
@@ -126,19 +110,9 @@ pub fn parse(input: impl std::io::Read) -> anyhow::Result<TimeSeries> {
     let mut axes: Vec<(&'static str, Vec<f64>)> =
         present.iter().map(|&(a, _)| (a, Vec::new())).collect();
     let mut rows = 0usize;
-    let mut rec = csv::StringRecord::new();
-    loop {
-        match rdr.read_record(&mut rec) {
-            Ok(true) => {}
-            Ok(false) => break,
-            Err(e) => {
-                let line = lines.borrow_mut().line_ending_at(rdr.position().byte());
-                return Err(crate::csvlines::record_error(&e, line));
-            }
-        }
-        let line = lines.borrow_mut().line_ending_at(rdr.position().byte());
+    while let Some((rec, line)) = table.next_row()? {
         if let (Some(i), Some(t)) = (t_col, t.as_mut()) {
-            let v = cell(&rec, i, "t", line)?;
+            let v = crate::csvlines::required_number(rec, i, "t", line)?;
             if let Some(&prev) = t.last() {
                 if v <= prev {
                     bail!(
@@ -149,7 +123,9 @@ pub fn parse(input: impl std::io::Read) -> anyhow::Result<TimeSeries> {
             t.push(v);
         }
         for (k, &(name, i)) in present.iter().enumerate() {
-            axes[k].1.push(cell(&rec, i, name, line)?);
+            axes[k]
+                .1
+                .push(crate::csvlines::required_number(rec, i, name, line)?);
         }
         rows += 1;
     }
@@ -162,11 +138,6 @@ pub fn parse(input: impl std::io::Read) -> anyhow::Result<TimeSeries> {
         rows,
         notes,
     })
-}
-
-fn cell(rec: &csv::StringRecord, idx: usize, name: &str, line: u64) -> anyhow::Result<f64> {
-    crate::csvlines::number_cell(rec, idx, name, line)?
-        .ok_or_else(|| anyhow::anyhow!("line {line}, column '{name}': empty cell"))
 }
 
 #[cfg(test)]

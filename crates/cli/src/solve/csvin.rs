@@ -36,65 +36,25 @@ pub fn read(path: &Path, truth_scale: f64) -> anyhow::Result<CsvStations> {
 
 /// Parse CSV from a reader, one record at a time.
 pub fn parse(input: impl std::io::Read, truth_scale: f64) -> anyhow::Result<CsvStations> {
-    let (input, lines) = crate::csvlines::counted(input);
-    let mut rdr = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .comment(Some(b'#'))
-        .trim(csv::Trim::All)
-        .flexible(false)
-        .from_reader(input);
-    let headers = rdr
-        .headers()
-        .map_err(|e| anyhow::anyhow!("bad header: {e}"))?
-        .clone();
-    if headers.is_empty() || headers.iter().all(|h| h.is_empty()) {
-        bail!(
-            "empty file: no header line (expected {})",
-            REQUIRED.join(",")
-        );
-    }
-    let mut col: HashMap<&str, usize> = HashMap::new();
-    let mut notes = Vec::new();
-    for (i, h) in headers.iter().enumerate() {
-        if REQUIRED.contains(&h) || OPTIONAL.contains(&h) {
-            if col.insert(h, i).is_some() {
-                bail!("header: column '{h}' appears twice");
-            }
-        } else {
-            notes.push(format!("ignored column '{h}'"));
-        }
-    }
-    for r in REQUIRED {
-        if !col.contains_key(r) {
-            bail!(
-                "header: missing required column '{r}' (need {}; optional station, temp_c)",
-                REQUIRED.join(",")
-            );
-        }
-    }
-    let station_col = col.get("station").copied();
-    let temp_col = col.get("temp_c").copied();
+    let (mut table, header) = crate::csvlines::table(
+        input,
+        |h| REQUIRED.contains(&h) || OPTIONAL.contains(&h),
+        &REQUIRED.join(","),
+    )?;
+    let need = format!("need {}; optional station, temp_c", REQUIRED.join(","));
+    let cols = header.require(REQUIRED, &need)?;
+    let station_col = header.get("station");
+    let temp_col = header.get("temp_c");
+    let notes = header.notes;
 
     // label -> (builder, first line, truth)
     let mut order: Vec<String> = Vec::new();
     let mut groups: HashMap<String, (StationBuilder, u64, [f64; 3])> = HashMap::new();
     let mut rows = 0usize;
-    // One record buffer reused for every row.
-    let mut rec = csv::StringRecord::new();
-    loop {
-        match rdr.read_record(&mut rec) {
-            Ok(true) => {}
-            Ok(false) => break,
-            Err(e) => {
-                let line = lines.borrow_mut().line_ending_at(rdr.position().byte());
-                return Err(crate::csvlines::record_error(&e, line));
-            }
-        }
-        let line = lines.borrow_mut().line_ending_at(rdr.position().byte());
+    while let Some((rec, line)) = table.next_row()? {
         let mut vals = [0.0; 6];
         for (k, name) in REQUIRED.iter().enumerate() {
-            vals[k] = crate::csvlines::number_cell(&rec, col[name], name, line)?
-                .ok_or_else(|| anyhow::anyhow!("line {line}, column '{name}': empty cell"))?;
+            vals[k] = crate::csvlines::required_number(rec, cols[k], name, line)?;
         }
         let truth = [
             vals[0] * truth_scale,
@@ -103,7 +63,7 @@ pub fn parse(input: impl std::io::Read, truth_scale: f64) -> anyhow::Result<CsvS
         ];
         let meas = [vals[3], vals[4], vals[5]];
         let temp = match temp_col {
-            Some(i) => crate::csvlines::number_cell(&rec, i, "temp_c", line)?,
+            Some(i) => crate::csvlines::number_cell(rec, i, "temp_c", line)?,
             None => None,
         };
         let row_label;

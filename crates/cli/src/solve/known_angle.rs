@@ -63,42 +63,11 @@ pub fn read(path: &Path) -> anyhow::Result<TurnInput> {
 
 /// Parse and integrate, one record at a time.
 pub fn parse(input: impl std::io::Read) -> anyhow::Result<TurnInput> {
-    let (input, lines) = crate::csvlines::counted(input);
-    let mut rdr = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .comment(Some(b'#'))
-        .trim(csv::Trim::All)
-        .flexible(false)
-        .from_reader(input);
-    let headers = rdr
-        .headers()
-        .map_err(|e| anyhow::anyhow!("bad header: {e}"))?
-        .clone();
-    if headers.is_empty() || headers.iter().all(|h| h.is_empty()) {
-        bail!(
-            "empty file: no header line (expected {})",
-            REQUIRED.join(",")
-        );
-    }
-    let mut col: HashMap<&str, usize> = HashMap::new();
-    let mut notes = Vec::new();
-    for (i, h) in headers.iter().enumerate() {
-        if REQUIRED.contains(&h) {
-            if col.insert(h, i).is_some() {
-                bail!("header: column '{h}' appears twice");
-            }
-        } else {
-            notes.push(format!("ignored column '{h}'"));
-        }
-    }
-    for r in REQUIRED {
-        if !col.contains_key(r) {
-            bail!(
-                "header: missing required column '{r}' (a known-angle time series needs {})",
-                REQUIRED.join(",")
-            );
-        }
-    }
+    let (mut table, header) =
+        crate::csvlines::table(input, |h| REQUIRED.contains(&h), &REQUIRED.join(","))?;
+    let need = format!("a known-angle time series needs {}", REQUIRED.join(","));
+    let [station_col, t_col, mx, my, mz, ax, ay, az] = header.require(REQUIRED, &need)?;
+    let notes = header.notes;
 
     let mut records: Vec<TurnRecord> = Vec::new();
     // The station being read: integrator, first line, angle.
@@ -106,7 +75,6 @@ pub fn parse(input: impl std::io::Read) -> anyhow::Result<TurnInput> {
     // Every finished station's label and first line (rows must be consecutive).
     let mut seen: HashMap<String, u64> = HashMap::new();
     let mut rows = 0usize;
-    let mut rec = csv::StringRecord::new();
     let finish = |cur: (AngleIntegrator, u64),
                   records: &mut Vec<TurnRecord>,
                   seen: &mut HashMap<String, u64>|
@@ -119,27 +87,19 @@ pub fn parse(input: impl std::io::Read) -> anyhow::Result<TurnInput> {
         records.push(r);
         Ok(())
     };
-    loop {
-        match rdr.read_record(&mut rec) {
-            Ok(true) => {}
-            Ok(false) => break,
-            Err(e) => {
-                let line = lines.borrow_mut().line_ending_at(rdr.position().byte());
-                return Err(crate::csvlines::record_error(&e, line));
-            }
-        }
-        let line = lines.borrow_mut().line_ending_at(rdr.position().byte());
-        let num = |name: &str| -> anyhow::Result<f64> {
-            crate::csvlines::number_cell(&rec, col[name], name, line)?
-                .ok_or_else(|| anyhow::anyhow!("line {line}, column '{name}': empty cell"))
-        };
-        let label = rec.get(col["station"]).unwrap_or("").trim();
+    while let Some((rec, line)) = table.next_row()? {
+        let num = |i: usize, name: &str| crate::csvlines::required_number(rec, i, name, line);
+        let label = rec.get(station_col).unwrap_or("").trim();
         if label.is_empty() {
             bail!("line {line}, column 'station': empty station label");
         }
-        let t = num("t")?;
-        let meas = [num("meas_x")?, num("meas_y")?, num("meas_z")?];
-        let angle = [num("angle_x")?, num("angle_y")?, num("angle_z")?];
+        let t = num(t_col, "t")?;
+        let meas = [num(mx, "meas_x")?, num(my, "meas_y")?, num(mz, "meas_z")?];
+        let angle = [
+            num(ax, "angle_x")?,
+            num(ay, "angle_y")?,
+            num(az, "angle_z")?,
+        ];
         rows += 1;
         let same = current.as_ref().is_some_and(|(it, _)| it.label() == label);
         if !same {
