@@ -10,8 +10,8 @@ mod common;
 use std::time::Duration;
 
 use common::{
-    accel_version, check_accounting, get_json, node, run_cli, samples_stored, status, stored_seqs,
-    wait_all_seen, wait_for, Daemons, World,
+    accel_version, check_accounting, get_json, hand_params, node, run_cli, samples_stored, status,
+    stored_seqs, wait_all_seen, wait_for, Daemons, World,
 };
 
 /// Sends `sig` to a daemon's process.
@@ -56,13 +56,7 @@ fn gateway_restart_loses_no_acknowledged_sample() {
     // Node 5 (deepest) pauses: a push to it is carried down but not answered.
     let node5 = d.pid("node-5");
     signal(node5, libc::SIGSTOP);
-    let params = world.dir.join("hand.toml");
-    std::fs::write(
-        &params,
-        "format = \"borelink-params/1\"\ntriad = \"accel\"\n\
-         m = [[1.01, 0.0, 0.0], [0.0, 0.99, 0.0], [0.0, 0.0, 1.0]]\nb = [0.1, -0.2, 0.05]\n",
-    )
-    .unwrap();
+    let params = hand_params(&world, "hand.toml");
     let url = world.gateway_url();
     let out = run_cli(
         &[

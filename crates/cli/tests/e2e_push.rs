@@ -11,7 +11,8 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use common::{
-    accel_version, node, push_wait, run_cli, status, wait_all_seen, wait_for, Daemons, World,
+    accel_version, hand_params, node, push_wait, run_cli, status, wait_all_seen, wait_for, Daemons,
+    World,
 };
 
 fn example(name: &str) -> PathBuf {
@@ -69,13 +70,7 @@ fn push_acknowledged_and_errors_are_clear() {
     assert_eq!(accel_version(&n3), Some(1), "{n3}");
 
     // A second push (hand-written file in the documented format) raises the version.
-    let hand = world.dir.join("hand.toml");
-    std::fs::write(
-        &hand,
-        "format = \"borelink-params/1\"\ntriad = \"accel\"\n\
-         m = [[1.01, 0.0, 0.0], [0.0, 0.99, 0.0], [0.0, 0.0, 1.0]]\nb = [0.1, -0.2, 0.05]\n",
-    )
-    .unwrap();
+    let hand = hand_params(&world, "hand.toml");
     let out = push("3", hand.to_str().unwrap());
     assert!(
         out.status.success(),

@@ -32,8 +32,9 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use common::{
-    accel_version, check_accounting, control, frames_dropped, get_json, losses, metrics, node,
-    node_dropped, push_wait, run_cli, status, stored_seqs, wait_all_seen, wait_for, Daemons, World,
+    accel_version, check_accounting, control, frames_dropped, get_json, hand_params, losses,
+    metrics, node, node_dropped, push_wait, run_cli, status, stored_seqs, wait_all_seen, wait_for,
+    Daemons, World,
 };
 use serde_json::Value;
 
@@ -267,13 +268,7 @@ fn rogue_devices_in_range_change_nothing_and_are_counted() {
     );
 
     // A real push to node 2, applied and verified while the rogues keep sending.
-    let params = world.dir.join("accel.toml");
-    std::fs::write(
-        &params,
-        "format = \"borelink-params/1\"\ntriad = \"accel\"\n\
-         m = [[1.01, 0.0, 0.0], [0.0, 0.99, 0.0], [0.0, 0.0, 1.0]]\nb = [0.1, -0.2, 0.05]\n",
-    )
-    .unwrap();
+    let params = hand_params(&world, "accel.toml");
     let out = push_wait(&world, "2", &params);
     assert!(
         out.status.success(),

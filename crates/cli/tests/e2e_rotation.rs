@@ -11,8 +11,8 @@ mod common;
 use std::time::Duration;
 
 use common::{
-    check_accounting, control, frames_dropped, get_json, losses, metrics, node, node_dropped,
-    push_wait, run_cli, wait_all_seen, wait_for, Daemons, World,
+    check_accounting, control, frames_dropped, get_json, hand_params, losses, metrics, node,
+    node_dropped, push_wait, run_cli, wait_all_seen, wait_for, Daemons, World,
 };
 use serde_json::Value;
 
@@ -196,13 +196,7 @@ fn master_key_rotation_with_restarting_daemons_loses_nothing() {
         );
     }
     // Downlink under the new key: a push applied and acknowledged.
-    let params = world.dir.join("accel.toml");
-    std::fs::write(
-        &params,
-        "format = \"borelink-params/1\"\ntriad = \"accel\"\n\
-         m = [[1.01, 0.0, 0.0], [0.0, 0.99, 0.0], [0.0, 0.0, 1.0]]\nb = [0.1, -0.2, 0.05]\n",
-    )
-    .unwrap();
+    let params = hand_params(&world, "accel.toml");
     let out = push_wait(&world, "2", &params);
     assert!(
         out.status.success(),

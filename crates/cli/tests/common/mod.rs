@@ -499,6 +499,19 @@ pub fn check_accounting(db: &Path) -> BTreeMap<Stream, i64> {
     out
 }
 
+/// A small hand-written accelerometer parameter set (the documented `borelink-params/1`
+/// format: scale errors of ±1 % and a bias) written as `name` in the world's directory.
+pub fn hand_params(world: &World, name: &str) -> PathBuf {
+    let path = world.dir.join(name);
+    std::fs::write(
+        &path,
+        "format = \"borelink-params/1\"\ntriad = \"accel\"\n\
+         m = [[1.01, 0.0, 0.0], [0.0, 0.99, 0.0], [0.0, 0.0, 1.0]]\nb = [0.1, -0.2, 0.05]\n",
+    )
+    .unwrap();
+    path
+}
+
 /// `borelink push --wait` of accelerometer parameters for sensor 0 of `node` through the
 /// world's gateway, bounded by a 45 s push timeout (60 s for the whole command).
 pub fn push_wait(world: &World, node: &str, params: &Path) -> Output {
