@@ -156,22 +156,38 @@ fn mqtt_store_and_forward_survives_broker_outages_and_a_gateway_restart() {
         seen.batches.len()
     );
     drop(seen);
-    // The cursor is recorded (at the latest by the clean stop).
+    // The subscriber can hold every sample before the gateway has its last acknowledgements:
+    // samples delivered just before the second outage are republished from the cursor after
+    // it (the duplicates above). Wait until the broker has acknowledged everything to the
+    // gateway and the gateway has recorded it, then stop it cleanly.
+    let read_cursor = || -> Option<(i64, i64, i64)> {
+        let conn =
+            rusqlite::Connection::open_with_flags(&db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+                .ok()?;
+        conn.busy_timeout(Duration::from_secs(5)).ok()?;
+        let (cursor, acked): (i64, i64) = conn
+            .query_row(
+                "SELECT acked_sample_id, samples_acked FROM mqtt_cursors WHERE group_id = 'rig-7' AND edge_node_id = ?1",
+                [EDGE],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .ok()?;
+        let max_id: i64 = conn
+            .query_row("SELECT MAX(id) FROM samples", [], |r| r.get(0))
+            .ok()?;
+        Some((cursor, acked, max_id))
+    };
+    wait_until(
+        "the gateway's recorded cursor to reach the last stored sample",
+        Duration::from_secs(30),
+        || read_cursor().is_some_and(|(cursor, _, max_id)| cursor == max_id),
+    );
     assert_eq!(d.terminate("gateway"), Some(0));
-    let conn =
-        rusqlite::Connection::open_with_flags(&db, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
-            .unwrap();
-    let (cursor, acked): (i64, i64) = conn
-        .query_row(
-            "SELECT acked_sample_id, samples_acked FROM mqtt_cursors WHERE group_id = 'rig-7' AND edge_node_id = ?1",
-            [EDGE],
-            |r| Ok((r.get(0)?, r.get(1)?)),
-        )
-        .unwrap();
-    let max_id: i64 = conn
-        .query_row("SELECT MAX(id) FROM samples", [], |r| r.get(0))
-        .unwrap();
-    assert_eq!(cursor, max_id, "everything acknowledged");
+    let (cursor, acked, max_id) = read_cursor().expect("the cursor row");
+    assert_eq!(
+        cursor, max_id,
+        "everything acknowledged, and still so after the clean stop"
+    );
     assert!(acked as usize >= total);
 }
 
