@@ -107,7 +107,9 @@ impl Publisher {
     /// Runs until `stop` says stop: connect, publish, on loss wait and connect again.
     pub(super) async fn run(mut self, mut stop: watch::Receiver<bool>) -> Result<(), MqttError> {
         let cursor = block(|| self.source.cursor())?;
-        let mut plan = Planner::new(self.plan_cfg.clone(), cursor);
+        let status_cursor = block(|| self.source.status_cursor())?;
+        let mut plan =
+            Planner::new(self.plan_cfg.clone(), cursor).with_status_cursor(status_cursor);
         tracing::info!(
             url = %self.cfg.url,
             group = %self.cfg.group_id,
@@ -224,6 +226,10 @@ impl Publisher {
 
     /// Reads what the planner wants, publishes what it allows, records the cursor.
     async fn step(&mut self, plan: &mut Planner, client: &AsyncClient) -> Result<(), MqttError> {
+        if let Some((after, limit)) = plan.wants_records() {
+            let records = block(|| self.source.read_records(after, limit))?;
+            plan.records(unix_ms_u64(), records);
+        }
         if let Some((after, limit)) = plan.wants_rows() {
             let (rows, max_id) = block(|| self.source.read(after, limit))?;
             plan.rows(unix_ms_u64(), rows, max_id);
@@ -241,6 +247,13 @@ impl Publisher {
     }
 
     fn record(&mut self, plan: &mut Planner) -> Result<(), MqttError> {
+        let marks = plan.take_marks();
+        if !marks.is_empty() {
+            block(|| self.source.record_marks(&marks))?;
+        }
+        if let Some(c) = plan.take_status_cursor() {
+            block(|| self.source.record_status(c))?;
+        }
         if let Some(c) = plan.take_cursor() {
             let acked = plan.stats().samples_acked;
             let delta = acked.saturating_sub(self.counters.recorded_acked());

@@ -7,12 +7,15 @@
 //! - [`sparkplug`]: topics, the Sparkplug B payload (prost), metric names.
 //! - [`plan`]: the sans-IO planner (what to publish next, what an ack advances, births,
 //!   deaths, the backlog bound).
+//! - [`records`]: the non-sample records (node status, pushes, calibration results), their
+//!   metric names and types.
 //! - `source`: the store reads and the cursor; `client`: rumqttc and the loop.
 //!
 //! `docs/integration.md` is the consumer's description.
 
 pub mod config;
 pub mod plan;
+pub mod records;
 pub mod sparkplug;
 
 mod client;
@@ -41,6 +44,13 @@ pub struct MqttCounters {
     pub messages_rewound: AtomicU64,
     pub rows_refused: AtomicU64,
     pub cursor: AtomicU64,
+    pub status_published: AtomicU64,
+    pub status_acked: AtomicU64,
+    pub pushes_published: AtomicU64,
+    pub pushes_acked: AtomicU64,
+    pub calibrations_published: AtomicU64,
+    pub calibrations_acked: AtomicU64,
+    pub status_cursor: AtomicU64,
     recorded_acked: AtomicU64,
 }
 
@@ -59,6 +69,16 @@ impl MqttCounters {
         set(&self.messages_rewound, s.messages_rewound);
         set(&self.rows_refused, refused);
         set(&self.cursor, u64::try_from(s.cursor).unwrap_or(0));
+        set(&self.status_published, s.status_published);
+        set(&self.status_acked, s.status_acked);
+        set(&self.pushes_published, s.pushes_published);
+        set(&self.pushes_acked, s.pushes_acked);
+        set(&self.calibrations_published, s.calibrations_published);
+        set(&self.calibrations_acked, s.calibrations_acked);
+        set(
+            &self.status_cursor,
+            u64::try_from(s.status_cursor).unwrap_or(0),
+        );
     }
 
     fn recorded_acked(&self) -> u64 {
@@ -127,6 +147,41 @@ impl MqttCounters {
                 "borelink_mqtt_cursor",
                 "highest samples.id acknowledged with everything before it",
                 g(&self.cursor),
+            ),
+            (
+                "borelink_mqtt_status_published_total",
+                "node status DDATA messages published (resends included)",
+                g(&self.status_published),
+            ),
+            (
+                "borelink_mqtt_status_acked_total",
+                "node status DDATA messages acknowledged",
+                g(&self.status_acked),
+            ),
+            (
+                "borelink_mqtt_pushes_published_total",
+                "push DDATA messages published (one per push and state; resends included)",
+                g(&self.pushes_published),
+            ),
+            (
+                "borelink_mqtt_pushes_acked_total",
+                "push DDATA messages acknowledged",
+                g(&self.pushes_acked),
+            ),
+            (
+                "borelink_mqtt_calibrations_published_total",
+                "calibration result DDATA messages published (resends included)",
+                g(&self.calibrations_published),
+            ),
+            (
+                "borelink_mqtt_calibrations_acked_total",
+                "calibration result DDATA messages acknowledged",
+                g(&self.calibrations_acked),
+            ),
+            (
+                "borelink_mqtt_status_cursor",
+                "highest status_snapshots.id acknowledged with everything before it",
+                g(&self.status_cursor),
             ),
         ]
     }

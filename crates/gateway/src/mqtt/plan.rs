@@ -8,10 +8,23 @@
 //! message the broker acknowledged (or skipped by the backlog bound). Restarting from the
 //! cursor therefore loses nothing; it may resend samples the broker already has, which a
 //! consumer drops by their key (`origin`, `sensor`, `boot_epoch`, seq).
+//!
+//! Records (`mqtt::records`: status reports, pushes, finished calibrations) go the same way,
+//! one per `DDATA` of the node's device, ahead of sample batches: status reports by a second
+//! prefix cursor over `status_snapshots.id` ([`Planner::take_status_cursor`]), pushes and
+//! calibrations by the (id, state) the broker acknowledged ([`Planner::take_marks`]), which
+//! the store then stops offering.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
+use super::records::{self, Record, RecordKind};
 use super::sparkplug::{self as sp, MessageType, Metric, Payload};
+
+/// Records buffered (read, not yet published) at most.
+const RECORDS_BUFFERED: usize = 64;
+
+/// The key an acknowledgement of a record marks done: (kind, store id, state).
+pub type RecordKey = (RecordKind, i64, String);
 
 /// One stored sample, as read for publication.
 #[derive(Clone, Debug, PartialEq)]
@@ -77,6 +90,15 @@ pub struct PlanStats {
     /// Messages that were in flight when a connection was lost (republished from the cursor).
     pub messages_rewound: u64,
     pub cursor: i64,
+    /// Records published / acknowledged, per kind (resends included).
+    pub status_published: u64,
+    pub status_acked: u64,
+    pub pushes_published: u64,
+    pub pushes_acked: u64,
+    pub calibrations_published: u64,
+    pub calibrations_acked: u64,
+    /// The status cursor (`status_snapshots.id`).
+    pub status_cursor: i64,
 }
 
 /// A message handed to the client and not acknowledged yet.
@@ -86,6 +108,16 @@ struct Inflight {
     pkid: Option<u16>,
     /// The samples it carries.
     ids: Vec<i64>,
+    /// The record it carries.
+    record: Option<RecordKey>,
+}
+
+/// A message waiting for the client.
+#[derive(Debug)]
+struct Queued {
+    msg: Outgoing,
+    ids: Vec<i64>,
+    record: Option<RecordKey>,
 }
 
 /// The publisher's state machine.
@@ -104,7 +136,19 @@ pub struct Planner {
     outstanding: BTreeSet<i64>,
     inflight: VecDeque<Inflight>,
     /// Messages waiting for the client (births first).
-    queue: VecDeque<(Outgoing, Vec<i64>)>,
+    queue: VecDeque<Queued>,
+    /// Every status snapshot id at or below it was acknowledged.
+    status_cursor: i64,
+    status_recorded: i64,
+    status_read_up_to: i64,
+    /// Status ids read and not yet acknowledged.
+    status_outstanding: BTreeSet<i64>,
+    /// Records read, not yet in a message.
+    records: VecDeque<Record>,
+    /// Keys of push and calibration records read and not yet acknowledged.
+    records_outstanding: BTreeSet<RecordKey>,
+    /// Push and calibration records acknowledged, not yet handed out.
+    marks: Vec<RecordKey>,
     connected: bool,
     /// Sparkplug's per-edge-node message sequence, 0..=255.
     seq: u8,
@@ -125,6 +169,13 @@ impl Planner {
             outstanding: BTreeSet::new(),
             inflight: VecDeque::new(),
             queue: VecDeque::new(),
+            status_cursor: 0,
+            status_recorded: 0,
+            status_read_up_to: 0,
+            status_outstanding: BTreeSet::new(),
+            records: VecDeque::new(),
+            records_outstanding: BTreeSet::new(),
+            marks: Vec::new(),
             connected: false,
             seq: 0,
             devices: BTreeMap::new(),
@@ -133,6 +184,15 @@ impl Planner {
                 ..PlanStats::default()
             },
         }
+    }
+
+    /// Resumes the status reports from `cursor` (the recorded `status_snapshots.id`).
+    pub fn with_status_cursor(mut self, cursor: i64) -> Planner {
+        self.status_cursor = cursor;
+        self.status_recorded = cursor;
+        self.status_read_up_to = cursor;
+        self.stats.status_cursor = cursor;
+        self
     }
 
     pub fn stats(&self) -> PlanStats {
@@ -180,6 +240,45 @@ impl Planner {
         self.outstanding.clear();
         self.devices.clear();
         self.read_up_to = self.cursor;
+        self.records.clear();
+        self.records_outstanding.clear();
+        self.status_outstanding.clear();
+        self.status_read_up_to = self.status_cursor;
+    }
+
+    /// Records wanted from the store: the status id to read after, or `None` while enough
+    /// are buffered or there is no connection. Pushes and calibrations are read whole each
+    /// time (the store offers those whose state was not acknowledged; the ones already
+    /// outstanding here are dropped by [`Planner::records`]).
+    pub fn wants_records(&self) -> Option<(i64, usize)> {
+        (self.connected && self.records.len() < RECORDS_BUFFERED).then(|| {
+            (
+                self.status_read_up_to,
+                RECORDS_BUFFERED - self.records.len(),
+            )
+        })
+    }
+
+    /// Records read after [`Planner::wants_records`] (status reports in id order).
+    pub fn records(&mut self, now_ms: u64, rows: Vec<Record>) {
+        for r in rows {
+            match r.kind {
+                RecordKind::Status => {
+                    if r.id <= self.status_read_up_to {
+                        continue;
+                    }
+                    self.status_read_up_to = r.id;
+                    self.status_outstanding.insert(r.id);
+                }
+                RecordKind::Push | RecordKind::Calibration => {
+                    if !self.records_outstanding.insert(r.key()) {
+                        continue;
+                    }
+                }
+            }
+            self.devices.entry(r.origin).and_modify(|t| *t = now_ms);
+            self.records.push_back(r);
+        }
     }
 
     /// Rows wanted from the store: `(after_id, limit)`, or `None` while enough are buffered
@@ -227,14 +326,31 @@ impl Planner {
         }
         self.expire_devices(now_ms);
         if self.queue.is_empty() {
-            self.next_batch(now_ms);
+            if let Some(r) = self.records.pop_front() {
+                self.record_message(now_ms, r);
+            } else {
+                self.next_batch(now_ms);
+            }
         }
         if self.inflight.len() >= self.cfg.max_inflight.max(1) {
             return None;
         }
-        let (msg, ids) = self.queue.pop_front()?;
+        let Queued { msg, ids, record } = self.queue.pop_front()?;
         let n = ids.len() as u64;
-        self.inflight.push_back(Inflight { pkid: None, ids });
+        if let Some((kind, _, _)) = &record {
+            let s = &mut self.stats;
+            let c = match kind {
+                RecordKind::Status => &mut s.status_published,
+                RecordKind::Push => &mut s.pushes_published,
+                RecordKind::Calibration => &mut s.calibrations_published,
+            };
+            *c = c.saturating_add(1);
+        }
+        self.inflight.push_back(Inflight {
+            pkid: None,
+            ids,
+            record,
+        });
         self.stats.messages_published = self.stats.messages_published.saturating_add(1);
         self.stats.samples_published = self.stats.samples_published.saturating_add(n);
         Some(msg)
@@ -260,7 +376,40 @@ impl Planner {
         for id in m.ids {
             self.outstanding.remove(&id);
         }
+        if let Some(key) = m.record {
+            let s = &mut self.stats;
+            match key.0 {
+                RecordKind::Status => {
+                    s.status_acked = s.status_acked.saturating_add(1);
+                    self.status_outstanding.remove(&key.1);
+                }
+                RecordKind::Push | RecordKind::Calibration => {
+                    let c = if key.0 == RecordKind::Push {
+                        &mut s.pushes_acked
+                    } else {
+                        &mut s.calibrations_acked
+                    };
+                    *c = c.saturating_add(1);
+                    self.records_outstanding.remove(&key);
+                    self.marks.push(key);
+                }
+            }
+        }
         self.advance();
+    }
+
+    /// The status cursor to record, when it moved since the last call.
+    pub fn take_status_cursor(&mut self) -> Option<i64> {
+        (self.status_cursor != self.status_recorded).then(|| {
+            self.status_recorded = self.status_cursor;
+            self.status_cursor
+        })
+    }
+
+    /// Push and calibration records the broker acknowledged since the last call: their
+    /// (kind, id, state) to record, so the store stops offering them.
+    pub fn take_marks(&mut self) -> Vec<RecordKey> {
+        std::mem::take(&mut self.marks)
     }
 
     /// The cursor to record, when it moved since the last call.
@@ -273,7 +422,10 @@ impl Planner {
 
     /// Whether anything is buffered, queued or in flight.
     pub fn busy(&self) -> bool {
-        !self.buffer.is_empty() || !self.queue.is_empty() || !self.inflight.is_empty()
+        !self.buffer.is_empty()
+            || !self.records.is_empty()
+            || !self.queue.is_empty()
+            || !self.inflight.is_empty()
     }
 
     /// The `NDEATH` to publish before a clean disconnect (the will says the same if the
@@ -291,6 +443,14 @@ impl Planner {
             self.cursor = done;
             self.stats.cursor = done;
         }
+        let done = match self.status_outstanding.first() {
+            Some(&first) => first.saturating_sub(1),
+            None => self.status_read_up_to,
+        };
+        if done > self.status_cursor {
+            self.status_cursor = done;
+            self.stats.status_cursor = done;
+        }
     }
 
     fn next_seq(&mut self) -> u64 {
@@ -300,14 +460,90 @@ impl Planner {
     }
 
     fn push(&mut self, ty: MessageType, device: Option<&str>, payload: Payload, ids: Vec<i64>) {
+        self.push_record(ty, device, payload, ids, None);
+    }
+
+    fn push_record(
+        &mut self,
+        ty: MessageType,
+        device: Option<&str>,
+        payload: Payload,
+        ids: Vec<i64>,
+        record: Option<RecordKey>,
+    ) {
         let topic = sp::topic(&self.cfg.group_id, ty, &self.cfg.edge_node_id, device);
-        self.queue.push_back((
-            Outgoing {
+        self.queue.push_back(Queued {
+            msg: Outgoing {
                 topic,
                 payload: payload.to_bytes(),
             },
             ids,
-        ));
+            record,
+        });
+    }
+
+    /// The device's `DBIRTH` unless it was born on this connection: every metric a later
+    /// `DDATA` of it may carry (the samples' with the stream's values when a batch is first,
+    /// nulls otherwise; every record metric as a null). The device is alive from `now_ms`.
+    fn birth_device(&mut self, now_ms: u64, origin: u16, stream: Option<(u8, u32, &str)>) {
+        if !self.devices.contains_key(&origin) {
+            let mut metrics = vec![Metric::u16(sp::names::ORIGIN, origin)];
+            match stream {
+                Some((sensor, boot_epoch, _)) => metrics.extend([
+                    Metric::u32(sp::names::SENSOR, u32::from(sensor)),
+                    Metric::u32(sp::names::BOOT_EPOCH, boot_epoch),
+                ]),
+                None => metrics.extend([
+                    Metric::null(sp::names::SENSOR, sp::datatype::UINT32),
+                    Metric::null(sp::names::BOOT_EPOCH, sp::datatype::UINT32),
+                ]),
+            }
+            metrics.extend([
+                Metric::u64(sp::names::FIRST_SEQ, 0),
+                Metric::u64(sp::names::COUNT, 0),
+            ]);
+            metrics.push(match stream {
+                Some((_, _, kind)) => Metric::string(sp::names::KIND, kind),
+                None => Metric::null(sp::names::KIND, sp::datatype::STRING),
+            });
+            metrics.push(Metric::dataset(
+                sp::names::SAMPLES,
+                sp::samples_dataset(Vec::new()),
+            ));
+            metrics.extend(records::birth_metrics());
+            let payload = Payload {
+                timestamp: Some(now_ms),
+                metrics,
+                seq: Some(self.next_seq()),
+            };
+            self.push(
+                MessageType::DBirth,
+                Some(&sp::device_id(origin)),
+                payload,
+                Vec::new(),
+            );
+        }
+        self.devices.insert(origin, now_ms);
+    }
+
+    /// One record's `DDATA` (after the device's `DBIRTH` if it has none).
+    fn record_message(&mut self, now_ms: u64, r: Record) {
+        self.birth_device(now_ms, r.origin, None);
+        let key = r.key();
+        let mut metrics = vec![Metric::u16(sp::names::ORIGIN, r.origin)];
+        metrics.extend(r.metrics);
+        let payload = Payload {
+            timestamp: Some(now_ms),
+            metrics,
+            seq: Some(self.next_seq()),
+        };
+        self.push_record(
+            MessageType::DData,
+            Some(&sp::device_id(r.origin)),
+            payload,
+            Vec::new(),
+            Some(key),
+        );
     }
 
     /// `DDEATH` for devices silent longer than `node_lost_ms`.
@@ -361,23 +597,7 @@ impl Planner {
         }
         let (origin, sensor, boot_epoch) = stream;
         let device = sp::device_id(origin);
-        if !self.devices.contains_key(&origin) {
-            let payload = Payload {
-                timestamp: Some(now_ms),
-                metrics: vec![
-                    Metric::u16(sp::names::ORIGIN, origin),
-                    Metric::u32(sp::names::SENSOR, u32::from(sensor)),
-                    Metric::u32(sp::names::BOOT_EPOCH, boot_epoch),
-                    Metric::u64(sp::names::FIRST_SEQ, 0),
-                    Metric::u64(sp::names::COUNT, 0),
-                    Metric::string(sp::names::KIND, &kind),
-                    Metric::dataset(sp::names::SAMPLES, sp::samples_dataset(Vec::new())),
-                ],
-                seq: Some(self.next_seq()),
-            };
-            self.push(MessageType::DBirth, Some(&device), payload, Vec::new());
-        }
-        self.devices.insert(origin, now_ms);
+        self.birth_device(now_ms, origin, Some((sensor, boot_epoch, &kind)));
         let first_seq = taken.first().map_or(0, |r| r.seq);
         let rows = taken.iter().map(dataset_row).collect();
         let payload = Payload {
@@ -635,5 +855,180 @@ mod tests {
         let d = death(&cfg(), 1);
         assert_eq!(d.topic, "spBv1.0/g/NDEATH/e");
         assert_eq!(decode(&d).metric("bdSeq").and_then(Metric::as_u64), Some(4));
+    }
+
+    fn status_record(id: i64, origin: u16) -> Record {
+        records::status(&records::StatusRow {
+            id,
+            node: origin,
+            received_ms: 1,
+            boot_epoch: 1,
+            uptime_s: 1,
+            parent: Some(0),
+            rank: 1,
+            hops: 1,
+            link_quality: 255,
+            queue_bytes: 0,
+            frames_dropped: 0,
+            sensors: Vec::new(),
+        })
+    }
+
+    fn push_record(id: i64, origin: u16, state: &str) -> Record {
+        records::push(&borelink_api::PushInfo {
+            id,
+            node: origin,
+            sensor: 0,
+            triad: "accel".into(),
+            version: 2,
+            state: state.into(),
+            reason: None,
+            attempts: 1,
+            created_ms: 1,
+            updated_ms: 1,
+            finished_ms: None,
+            pushed_by: None,
+            rollback_of: None,
+        })
+    }
+
+    /// Every metric of a device's `DDATA` was declared, with its type, by the `DBIRTH` of
+    /// that device before it on the connection.
+    fn assert_born(out: &[(u16, Outgoing)]) {
+        let mut born: BTreeMap<String, Vec<(String, u32)>> = BTreeMap::new();
+        for (_, o) in out {
+            let device = o.topic.rsplit('/').next().unwrap().to_string();
+            let p = decode(o);
+            let declared = || {
+                p.metrics
+                    .iter()
+                    .map(|m| (m.name.clone().unwrap(), m.datatype.unwrap()))
+                    .collect::<Vec<_>>()
+            };
+            if o.topic.contains("/DBIRTH/") {
+                born.insert(device, declared());
+            } else if o.topic.contains("/DDATA/") {
+                let b = born
+                    .get(&device)
+                    .unwrap_or_else(|| panic!("DDATA of {device} before its DBIRTH"));
+                for m in declared() {
+                    assert!(b.contains(&m), "{m:?} not in the DBIRTH of {device}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn records_go_first_one_per_message_and_acks_advance_the_status_cursor_and_marks() {
+        let mut p = Planner::new(
+            PlanConfig {
+                max_inflight: 100,
+                ..cfg()
+            },
+            0,
+        )
+        .with_status_cursor(10);
+        assert_eq!(p.wants_records(), None, "nothing before a connection");
+        p.connected(0);
+        assert_eq!(p.wants_records(), Some((10, RECORDS_BUFFERED)));
+        p.rows(0, vec![row(1, 1, 1)], 1);
+        p.records(
+            0,
+            vec![
+                status_record(9, 1), // at or below the cursor: done before
+                status_record(11, 1),
+                status_record(12, 2),
+                push_record(5, 2, "pending"),
+            ],
+        );
+        assert_eq!(p.wants_records(), Some((12, RECORDS_BUFFERED - 3)));
+        // Read again while outstanding: nothing new is queued.
+        p.records(0, vec![push_record(5, 2, "pending"), status_record(12, 2)]);
+        let mut pk = 0;
+        let out = drain(&mut p, &mut pk);
+        assert_born(&out);
+        let topics: Vec<&str> = out.iter().map(|(_, o)| o.topic.as_str()).collect();
+        assert_eq!(
+            topics,
+            [
+                "spBv1.0/g/NBIRTH/e",
+                "spBv1.0/g/DBIRTH/e/node-1",
+                "spBv1.0/g/DDATA/e/node-1", // status 11
+                "spBv1.0/g/DBIRTH/e/node-2",
+                "spBv1.0/g/DDATA/e/node-2", // status 12
+                "spBv1.0/g/DDATA/e/node-2", // push 5
+                "spBv1.0/g/DDATA/e/node-1", // samples
+            ]
+        );
+        let status = decode(&out[2].1);
+        assert_eq!(
+            status.metric("status/id").and_then(Metric::as_u64),
+            Some(11)
+        );
+        assert_eq!(status.metric("origin").and_then(Metric::as_u64), Some(1));
+        assert!(status.metric("samples").is_none());
+        // The status of node 2 acked before node 1's: the cursor waits for 11.
+        p.acked(out[4].0);
+        assert_eq!(p.take_status_cursor(), None);
+        p.acked(out[2].0);
+        assert_eq!(p.take_status_cursor(), Some(12));
+        assert_eq!(p.take_marks(), vec![]);
+        p.acked(out[5].0);
+        assert_eq!(
+            p.take_marks(),
+            vec![(RecordKind::Push, 5, "pending".to_string())]
+        );
+        assert_eq!(p.take_marks(), vec![]);
+        let s = p.stats();
+        assert_eq!((s.status_published, s.status_acked), (2, 2));
+        assert_eq!((s.pushes_published, s.pushes_acked), (1, 1));
+        assert_eq!(s.status_cursor, 12);
+        // The push moved on: its new state is a new record.
+        p.records(0, vec![push_record(5, 2, "applied")]);
+        let out = drain(&mut p, &mut pk);
+        assert_eq!(out.len(), 1);
+        let m = decode(&out[0].1);
+        assert_eq!(
+            m.metric("push/state").and_then(|m| m.value.clone()),
+            Some(sp::MetricValue::StringValue("applied".into()))
+        );
+    }
+
+    #[test]
+    fn records_in_flight_at_a_lost_connection_are_read_again() {
+        let mut p = Planner::new(cfg(), 0);
+        p.connected(0);
+        p.records(0, vec![status_record(1, 1), push_record(3, 1, "failed")]);
+        let mut pk = 0;
+        let out = drain(&mut p, &mut pk);
+        assert_eq!(out.len(), 2, "NBIRTH, DBIRTH fill the window");
+        p.acked(out[0].0);
+        p.acked(out[1].0);
+        let out = drain(&mut p, &mut pk);
+        assert_eq!(out.len(), 2, "status 1 and push 3 in flight");
+        p.disconnected();
+        assert_eq!(p.take_status_cursor(), None);
+        assert!(p.take_marks().is_empty());
+        p.connected(0);
+        assert_eq!(p.wants_records(), Some((0, RECORDS_BUFFERED)));
+        p.records(0, vec![status_record(1, 1), push_record(3, 1, "failed")]);
+        let mut all = drain(&mut p, &mut pk);
+        assert_eq!(all.len(), 2);
+        for (id, _) in &all {
+            p.acked(*id);
+        }
+        let out = drain(&mut p, &mut pk);
+        for (id, _) in &out {
+            p.acked(*id);
+        }
+        all.extend(out);
+        assert_born(&all);
+        assert_eq!(all.len(), 4, "births again, then both records");
+        assert_eq!(p.take_status_cursor(), Some(1));
+        assert_eq!(
+            p.take_marks(),
+            vec![(RecordKind::Push, 3, "failed".to_string())]
+        );
+        assert!(!p.busy());
     }
 }

@@ -195,6 +195,22 @@ impl Metric {
         Metric::new(name, datatype::DATASET, MetricValue::DatasetValue(v))
     }
 
+    pub fn double(name: &str, v: f64) -> Metric {
+        Metric::new(name, datatype::DOUBLE, MetricValue::DoubleValue(v))
+    }
+
+    /// A metric of type `datatype` without a value (`is_null`): a `DBIRTH` declaration, or a
+    /// field the record does not have.
+    pub fn null(name: &str, datatype: u32) -> Metric {
+        Metric {
+            name: Some(name.to_string()),
+            timestamp: None,
+            datatype: Some(datatype),
+            is_null: Some(true),
+            value: None,
+        }
+    }
+
     /// The metric's unsigned integer value (`int_value` or `long_value`).
     pub fn as_u64(&self) -> Option<u64> {
         match self.value {

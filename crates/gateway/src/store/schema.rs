@@ -22,6 +22,9 @@
 //! - `mqtt_cursors`: the MQTT publisher's cursor per Sparkplug group and edge node (issue 13):
 //!   the highest `samples.id` the broker acknowledged with every sample before it, and the
 //!   samples acknowledged in total. Added like `node_limits`, without a schema version change.
+//!   `acked_status_id`: the same for `status_snapshots.id` (appended to `ADDED_COLUMNS`);
+//!   `mqtt_published`: the last state of each push and calibration session the broker
+//!   acknowledged (both added without a schema version change).
 //! - `meta`: the gateway's boot epoch (incremented at every start).
 //! - `calibrations` / `calibration_stations`: the calibration service's sessions (request,
 //!   state, warnings, log, failure, solver report and parameters, push, verification report)
@@ -236,6 +239,17 @@ CREATE TABLE IF NOT EXISTS calibration_stations (
     captured_ms INTEGER NOT NULL,
     UNIQUE (session, stage, idx)
 );
+-- The MQTT publisher's acknowledged records (issue 13): per Sparkplug group and edge node,
+-- the last state of each push / calibration session the broker acknowledged.
+CREATE TABLE IF NOT EXISTS mqtt_published (
+    group_id TEXT NOT NULL,
+    edge_node_id TEXT NOT NULL,
+    record TEXT NOT NULL CHECK (record IN ('push', 'calibration')),
+    key_id INTEGER NOT NULL,
+    state TEXT NOT NULL,
+    acked_ms INTEGER NOT NULL,
+    PRIMARY KEY (group_id, edge_node_id, record, key_id)
+);
 "#;
 
 /// Settings for the writer connection: WAL journal (readers never block the writer and
@@ -264,6 +278,13 @@ pub fn configure_reader(conn: &Connection) -> rusqlite::Result<()> {
 const ADDED_COLUMNS: &[(&str, &str, &str)] = &[
     ("pushes", "pushed_by", "TEXT"),
     ("pushes", "rollback_of", "INTEGER"),
+    // Issue 13: the MQTT publisher's status cursor (`status_snapshots.id`), without a
+    // schema version change (older gateways ignore it).
+    (
+        "mqtt_cursors",
+        "acked_status_id",
+        "INTEGER NOT NULL DEFAULT 0",
+    ),
 ];
 
 /// Creates the tables if missing and brings an older database to [`SCHEMA_VERSION`] (in one
