@@ -1,10 +1,12 @@
 #!/usr/bin/env python3
-"""Consumer of borelink's Sparkplug B samples (docs/integration.md).
+"""Consumer of borelink's Sparkplug B samples and records (docs/integration.md).
 
 Subscribes (QoS 1, persistent session) to spBv1.0/<group>/DDATA/#, decodes each samples
 message with a small protobuf reader (no generated code needed), deduplicates by
 (edge node, origin, sensor, boot_epoch, seq) and rebuilds every node's sample stream per
-gateway (edge node) as a pandas DataFrame, then reports gaps in seq.
+gateway (edge node) as a pandas DataFrame, then reports gaps in seq. Record messages
+(node status, pushes, calibration results) are printed once each, deduplicated by their key
+(status/id; push/id + push/state; calibration/id + calibration/state).
 
     pip install paho-mqtt pandas
     python3 examples/consumer.py --broker 127.0.0.1 --port 1883 --group borelink --seconds 30
@@ -161,6 +163,77 @@ class Streams:
         return gaps_total
 
 
+RECORD_KEYS = {
+    "status": ("status/id",),
+    "push": ("push/id", "push/state"),
+    "calibration": ("calibration/id", "calibration/state"),
+}
+
+
+def record_kind(metrics):
+    """The record's folder (status, push, calibration), or None for a samples message."""
+    if "samples" in metrics:
+        return None
+    for kind in RECORD_KEYS:
+        if any(name and name.startswith(kind + "/") for name in metrics):
+            return kind
+    raise ValueError("neither samples nor a record")
+
+
+class Records:
+    """Record messages per edge node, deduplicated by their key."""
+
+    def __init__(self):
+        self.seen = set()
+        self.latest_status = {}  # (edge, origin) -> metrics
+        self.duplicates = 0
+
+    def add(self, edge, metrics, out=sys.stdout):
+        kind = record_kind(metrics)
+        key = (edge, kind) + tuple(metrics[k] for k in RECORD_KEYS[kind])
+        if key in self.seen:
+            self.duplicates += 1
+            return False
+        self.seen.add(key)
+        origin = metrics.get("origin")
+        if kind == "status":
+            self.latest_status[(edge, origin)] = metrics
+        elif kind == "push":
+            print(
+                "%s node-%s push %s: %s v%s sensor %s %s%s"
+                % (edge, origin, metrics["push/id"], metrics["push/triad"], metrics["push/version"],
+                   metrics["push/sensor"], metrics["push/state"],
+                   " (%s)" % metrics["push/reason"] if metrics.get("push/reason") else ""),
+                file=out,
+            )
+        else:
+            print(
+                "%s node-%s calibration %s (%s sensor %s, plan %s): %s%s"
+                % (edge, origin, metrics["calibration/id"], metrics["calibration/triad"],
+                   metrics["calibration/sensor"], metrics["calibration/plan"], metrics["calibration/state"],
+                   " %s" % metrics["calibration/failure_kind"] if metrics.get("calibration/failure_kind")
+                   else " error %s -> %s %s" % (metrics.get("calibration/verify_error_before"),
+                                              metrics.get("calibration/verify_error_after"),
+                                              metrics.get("calibration/verify_unit"))),
+                file=out,
+            )
+        return True
+
+    def report(self, out=sys.stdout):
+        for (edge, origin), m in sorted(self.latest_status.items()):
+            columns, rows = m.get("status/sensors") or ([], [])
+            versions = ", ".join(
+                "sensor %s accel v%s gyro v%s" % (r[0], r[3], r[4]) for r in rows
+            )
+            print(
+                "%s node-%s status: epoch %s, parent %s, hops %s, link %s, dropped %s, uptime %s s; %s"
+                % (edge, origin, m["status/boot_epoch"], m.get("status/parent"), m["status/hops"],
+                   m["status/link_quality"], m["status/frames_dropped"], m["status/uptime_s"], versions),
+                file=out,
+            )
+        print("%d records, %d duplicates dropped" % (len(self.seen), self.duplicates), file=out)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--broker", default="127.0.0.1")
@@ -174,6 +247,7 @@ def main(argv=None):
     import paho.mqtt.client as mqtt
 
     streams = Streams()
+    records = Records()
     topic = "spBv1.0/%s/DDATA/#" % args.group
 
     def on_connect(client, userdata, flags, rc, *rest):
@@ -185,7 +259,10 @@ def main(argv=None):
             return
         try:
             _, metrics = decode_payload(msg.payload)
-            streams.add(parts[3], metrics)
+            if record_kind(metrics) is None:
+                streams.add(parts[3], metrics)
+            else:
+                records.add(parts[3], metrics)
         except (ValueError, KeyError) as e:
             print("bad message on %s: %s" % (msg.topic, e), file=sys.stderr)
 
@@ -204,6 +281,7 @@ def main(argv=None):
     time.sleep(args.seconds)
     client.loop_stop()
     client.disconnect()
+    records.report()
     return 1 if streams.report() else 0
 
 

@@ -151,6 +151,14 @@ impl Broker {
         let _ = c.wait();
     }
 
+    /// SIGKILL: no shutdown, no persistence written (what it had acknowledged and not yet
+    /// delivered or saved is the broker's loss, see `docs/integration.md`).
+    pub fn kill9(&mut self) {
+        let mut c = self.child.take().expect("broker running");
+        c.kill().unwrap();
+        c.wait().unwrap();
+    }
+
     pub fn log(&self) -> String {
         std::fs::read_to_string(self.dir.join("mosquitto.log")).unwrap_or_default()
     }
@@ -186,8 +194,47 @@ pub struct Seen {
     pub topics: Vec<String>,
     pub connects: u32,
     pub bad_payloads: u32,
-    /// The first `DDATA` messages as received (topic, payload), for other decoders.
+    /// The first samples `DDATA` messages as received (topic, payload), for other decoders.
     pub raw: Vec<(String, Vec<u8>)>,
+    /// The first record `DDATA` messages as received.
+    pub raw_records: Vec<(String, Vec<u8>)>,
+    /// Record `DDATA` messages (node status, pushes, calibration results), decoded.
+    pub records: Vec<(String, Payload)>,
+    /// Each device's `DBIRTH` metric declarations (name, datatype), the latest per topic's
+    /// device.
+    pub births: std::collections::BTreeMap<String, Vec<(String, u32)>>,
+    /// `DDATA` metrics not declared by the device's last `DBIRTH` (Sparkplug says none).
+    pub undeclared: Vec<String>,
+}
+
+/// A `DDATA` of a record: its folder (`status`, `push`, `calibration`).
+pub fn record_kind(p: &Payload) -> Option<&'static str> {
+    ["status", "push", "calibration"].into_iter().find(|k| {
+        let folder = format!("{k}/");
+        p.metrics
+            .iter()
+            .any(|m| m.name.as_deref().is_some_and(|n| n.starts_with(&folder)))
+    })
+}
+
+/// A record's metric as an unsigned integer.
+pub fn record_u64(p: &Payload, name: &str) -> Option<u64> {
+    p.metric(name).and_then(Metric::as_u64)
+}
+
+/// A record's metric as a string.
+pub fn record_str(p: &Payload, name: &str) -> Option<String> {
+    match p.metric(name).and_then(|m| m.value.as_ref()) {
+        Some(MetricValue::StringValue(s)) => Some(s.clone()),
+        _ => None,
+    }
+}
+
+fn declarations(p: &Payload) -> Vec<(String, u32)> {
+    p.metrics
+        .iter()
+        .filter_map(|m| Some((m.name.clone()?, m.datatype?)))
+        .collect()
 }
 
 fn metric_u64(p: &Payload, name: &str) -> Option<u64> {
@@ -253,13 +300,43 @@ impl Subscriber {
                     Ok(Ok(Event::Incoming(Incoming::Publish(p)))) => {
                         let mut s = s2.lock().unwrap();
                         s.topics.push(p.topic.clone());
-                        if p.topic.contains("/DDATA/") && s.raw.len() < 16 {
-                            s.raw.push((p.topic.clone(), p.payload.to_vec()));
+                        let device = p.topic.rsplit('/').next().unwrap_or("").to_string();
+                        let edge_device = p.topic.splitn(4, '/').nth(3).unwrap_or("").to_string();
+                        let decoded = Payload::from_bytes(&p.payload).ok();
+                        if p.topic.contains("/DBIRTH/") {
+                            match &decoded {
+                                Some(d) => {
+                                    s.births.insert(edge_device.clone(), declarations(d));
+                                }
+                                None => s.bad_payloads += 1,
+                            }
                         }
                         if p.topic.contains("/DDATA/") {
+                            if let Some(d) = &decoded {
+                                let born = s.births.get(&edge_device).cloned().unwrap_or_default();
+                                for m in declarations(d) {
+                                    if !born.contains(&m) {
+                                        s.undeclared.push(format!("{device}: {}", m.0));
+                                    }
+                                }
+                            }
                             match decode_batch(&p.topic, &p.payload) {
-                                Some(b) => s.batches.push(b),
-                                None => s.bad_payloads += 1,
+                                Some(b) => {
+                                    if s.raw.len() < 16 {
+                                        s.raw.push((p.topic.clone(), p.payload.to_vec()));
+                                    }
+                                    s.batches.push(b)
+                                }
+                                None => match decoded.filter(|d| record_kind(d).is_some()) {
+                                    Some(d) => {
+                                        if s.raw_records.len() < 16 {
+                                            s.raw_records
+                                                .push((p.topic.clone(), p.payload.to_vec()));
+                                        }
+                                        s.records.push((p.topic.clone(), d))
+                                    }
+                                    None => s.bad_payloads += 1,
+                                },
                             }
                         }
                     }
