@@ -223,8 +223,10 @@ pub async fn start(config: &GatewayFileConfig) -> Result<RunningGateway, Gateway
     let (wits_addr, wits) = match &config.wits {
         Some(w) => {
             let (addr, task) = crate::wits::start(w, store.path(), stop_rx.clone()).await?;
-            tracing::info!(%addr, "WITS level 0 records served");
-            (Some(addr), Some(task))
+            if let Some(addr) = addr {
+                tracing::info!(%addr, "WITS level 0 records served");
+            }
+            (addr, Some(task))
         }
         None => (None, None),
     };

@@ -69,3 +69,20 @@ async fn a_wits_client_receives_the_latest_reading_of_each_stream() {
     }
     gw.shutdown().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_serial_line_that_cannot_be_opened_fails_the_start_naming_it() {
+    let dir = temp_dir("wits-serial-missing");
+    let node = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let missing = dir.join("no-such-tty");
+    let (config, _key) = gateway_config(
+        &dir,
+        node.local_addr().unwrap(),
+        &format!("\n[wits]\nserial = {:?}\n", missing.display().to_string()),
+    );
+    let e = match borelink_gateway::start(&config).await {
+        Ok(_) => panic!("started with a missing serial device"),
+        Err(e) => e.to_string(),
+    };
+    assert!(e.contains("no-such-tty") && e.contains("[wits]"), "{e}");
+}

@@ -27,7 +27,7 @@ pub fn openpty() -> (OwnedFd, OwnedFd) {
 }
 
 /// The path (`/dev/pts/N`) of a pty slave.
-fn slave_path(slave: &OwnedFd) -> String {
+pub fn slave_path(slave: &OwnedFd) -> String {
     let mut buf = [0 as libc::c_char; 128];
     // SAFETY: the buffer is valid for its length; ttyname_r NUL-terminates on success.
     let r = unsafe { libc::ttyname_r(slave.as_raw_fd(), buf.as_mut_ptr(), buf.len()) };
@@ -39,7 +39,7 @@ fn slave_path(slave: &OwnedFd) -> String {
 }
 
 /// Raw mode (no echo, no line discipline), as socat's `raw,echo=0`.
-fn make_raw(fd: &OwnedFd) {
+pub fn make_raw(fd: &OwnedFd) {
     // SAFETY: termios is plain data filled by tcgetattr before use.
     unsafe {
         let mut t: libc::termios = std::mem::zeroed();
