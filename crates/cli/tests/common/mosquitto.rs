@@ -48,6 +48,8 @@ pub fn mosquitto_bin() -> PathBuf {
 /// A mosquitto process the test can stop and start again on the same port.
 pub struct Broker {
     pub port: u16,
+    /// The TLS listener's port ([`Broker::start_tls`]).
+    pub tls_port: Option<u16>,
     dir: PathBuf,
     bin: PathBuf,
     child: Option<Child>,
@@ -57,6 +59,101 @@ pub struct Broker {
 impl Broker {
     /// Writes its config under `dir` and starts it.
     pub fn start(dir: &Path) -> Broker {
+        Broker::start_with(dir, None)
+    }
+
+    /// A broker with a TLS listener too (on [`Broker::tls_port`]) whose certificate, for
+    /// `127.0.0.1`, is signed by a CA made here with `openssl`; returns the CA's PEM file.
+    /// The plain listener stays for the test's subscriber.
+    pub fn start_tls(dir: &Path) -> (Broker, PathBuf) {
+        let certs = dir.join("tls");
+        std::fs::create_dir_all(&certs).unwrap();
+        let openssl = |args: &[&str]| {
+            let out = Command::new("openssl")
+                .args(args)
+                .current_dir(&certs)
+                .output();
+            let out = out.unwrap_or_else(|e| {
+                panic!(
+                    "this test needs the openssl command ({e}; .ci/run installs it){}",
+                    if std::env::var_os("CI").is_some() {
+                        " and CI is set"
+                    } else {
+                        ""
+                    }
+                )
+            });
+            assert!(
+                out.status.success(),
+                "openssl {args:?}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        };
+        openssl(&[
+            "req",
+            "-x509",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-keyout",
+            "ca.key",
+            "-out",
+            "ca.pem",
+            "-days",
+            "2",
+            "-subj",
+            "/CN=borelink test CA",
+        ]);
+        openssl(&[
+            "req",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-keyout",
+            "server.key",
+            "-out",
+            "server.csr",
+            "-subj",
+            "/CN=127.0.0.1",
+        ]);
+        std::fs::write(
+            certs.join("ext.cnf"),
+            "subjectAltName = IP:127.0.0.1\nbasicConstraints = CA:FALSE\n\
+             keyUsage = digitalSignature, keyEncipherment\nextendedKeyUsage = serverAuth\n",
+        )
+        .unwrap();
+        openssl(&[
+            "x509",
+            "-req",
+            "-in",
+            "server.csr",
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            "server.pem",
+            "-days",
+            "2",
+            "-extfile",
+            "ext.cnf",
+        ]);
+        let tls_port = {
+            let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+            l.local_addr().unwrap().port()
+        };
+        let listener = format!(
+            "listener {tls_port} 127.0.0.1\ncafile {0}/ca.pem\ncertfile {0}/server.pem\n\
+             keyfile {0}/server.key\n",
+            certs.display()
+        );
+        let mut b = Broker::start_with(dir, Some(&listener));
+        b.tls_port = Some(tls_port);
+        (b, certs.join("ca.pem"))
+    }
+
+    fn start_with(dir: &Path, extra_listener: Option<&str>) -> Broker {
         let bin = mosquitto_bin();
         let port = {
             let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
@@ -75,15 +172,17 @@ impl Broker {
         std::fs::write(
             dir.join("mosquitto.conf"),
             format!(
-                "{user}listener {port} 127.0.0.1\nallow_anonymous true\npersistence true\n\
+                "{user}{}listener {port} 127.0.0.1\nallow_anonymous true\npersistence true\n\
                  persistence_location {}/\nmax_queued_messages 0\nmax_inflight_messages 0\n\
                  log_dest stderr\nlog_type error\nlog_type warning\nlog_type notice\n",
+                extra_listener.unwrap_or(""),
                 dir.display()
             ),
         )
         .unwrap();
         let mut b = Broker {
             port,
+            tls_port: None,
             dir,
             bin,
             child: None,
