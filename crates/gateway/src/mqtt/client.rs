@@ -226,6 +226,8 @@ impl Publisher {
 
     /// Reads what the planner wants, publishes what it allows, records the cursor.
     async fn step(&mut self, plan: &mut Planner, client: &AsyncClient) -> Result<(), MqttError> {
+        // Acknowledged records first: the store must not offer them again below.
+        self.record(plan)?;
         if let Some((after, limit)) = plan.wants_records() {
             let records = block(|| self.source.read_records(after, limit))?;
             plan.records(unix_ms_u64(), records);
