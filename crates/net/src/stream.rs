@@ -38,6 +38,10 @@ pub struct StreamInfo {
     pub buffered: usize,
     /// Open gaps: missing ranges between `next_expected` and the newest sample seen.
     pub gaps: Vec<SeqRange>,
+    /// The samples held out of order (received, acknowledged to the origin, not yet
+    /// delivered because an earlier gap is open), as ascending disjoint ranges: in flight at
+    /// the gateway, not lost.
+    pub held: Vec<SeqRange>,
 }
 
 #[derive(Clone, Debug)]
@@ -331,6 +335,7 @@ impl Stream {
 
     pub fn info(&self) -> StreamInfo {
         let mut gaps = Vec::new();
+        let mut held: Vec<SeqRange> = Vec::new();
         let mut cursor = self.cum;
         for (k, v) in &self.buffered {
             if *k > cursor {
@@ -339,7 +344,14 @@ impl Stream {
                     end: *k,
                 });
             }
-            cursor = cursor.max(batch_end(v));
+            let (start, end) = ((*k).max(cursor), batch_end(v));
+            if end > start {
+                match held.last_mut() {
+                    Some(last) if last.end >= start => last.end = last.end.max(end),
+                    _ => held.push(SeqRange { start, end }),
+                }
+            }
+            cursor = cursor.max(end);
         }
         StreamInfo {
             origin: self.origin,
@@ -351,6 +363,7 @@ impl Stream {
             duplicates: self.duplicates,
             buffered: self.buffered_samples,
             gaps,
+            held,
         }
     }
 }
@@ -446,6 +459,24 @@ mod tests {
         assert_eq!(s.duplicates, 5 + 20);
         assert_eq!(s.ack().cumulative, 20);
         assert!(s.ack().sack.is_empty());
+    }
+
+    #[test]
+    fn info_lists_the_held_ranges_and_the_gaps() {
+        let mut s = Stream::new(4, 0, 1);
+        let mut out = Vec::new();
+        s.on_batch(&batch(10, 10), 1000, &mut out);
+        s.on_batch(&batch(20, 5), 1000, &mut out);
+        s.on_batch(&batch(40, 10), 1000, &mut out);
+        let i = s.info();
+        let r = |start, end| SeqRange { start, end };
+        assert_eq!(i.held, vec![r(10, 25), r(40, 50)]);
+        assert_eq!(i.gaps, vec![r(0, 10), r(25, 40)]);
+        assert_eq!(i.buffered, 25);
+        s.on_batch(&batch(0, 12), 1000, &mut out); // delivers 0..25, overlaps the held 10..12
+        let i = s.info();
+        assert_eq!(i.held, vec![r(40, 50)]);
+        assert_eq!(i.gaps, vec![r(25, 40)]);
     }
 
     #[test]

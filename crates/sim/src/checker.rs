@@ -52,6 +52,9 @@ pub struct Accounting {
     /// Reason → count. Every reason that occurred, nothing else.
     pub samples_lost: BTreeMap<String, u64>,
     pub samples_in_flight: u64,
+    /// Of `samples_in_flight`: held out of order at the gateway (received, acknowledged,
+    /// waiting for an earlier gap to fill).
+    pub samples_held_at_gateway: u64,
     pub samples_unaccounted: u64,
     pub duplicates_delivered: u64,
     /// Delivered samples that were never generated.
@@ -178,6 +181,17 @@ impl Checker {
     /// Classify every sample. `held(origin)` = the samples the live origin's machine still
     /// holds for resend (`Node::unacked_samples`), `None` when the origin is down.
     pub fn finish(&self, held: impl Fn(NodeId) -> Option<u64>) -> Accounting {
+        self.finish_with(held, &BTreeMap::new())
+    }
+
+    /// [`Checker::finish`], with the samples the gateway holds out of order per stream
+    /// (`StreamInfo::held`: received and acknowledged, waiting for an earlier gap to fill):
+    /// they are in flight at the gateway (the origin may have released them), not lost.
+    pub fn finish_with(
+        &self,
+        held: impl Fn(NodeId) -> Option<u64>,
+        gateway_held: &BTreeMap<StreamKey, RangeSet>,
+    ) -> Accounting {
         let mut a = Accounting::default();
         // Remaining (unclassified) samples of live streams, per origin, to compare with
         // what the origin holds.
@@ -202,6 +216,14 @@ impl Checker {
                     a.crash_losses_reported_by_gateway +=
                         set.len() - set.intersect_len(&s.delivered);
                 }
+            }
+            if let Some(set) = gateway_held.get(k) {
+                let new = set
+                    .len_below(s.generated)
+                    .saturating_sub(set.intersect_len(&covered));
+                a.samples_held_at_gateway += new;
+                a.samples_in_flight += new;
+                covered = covered.union(set);
             }
             let remaining = s.generated - covered.len_below(s.generated);
             if remaining == 0 {
@@ -308,6 +330,26 @@ mod tests {
         assert!(!a.passed);
         assert_eq!(a.samples_unaccounted, 1);
         assert!(a.failures[0].contains("origin 2"), "{:?}", a.failures);
+    }
+
+    #[test]
+    fn samples_held_out_of_order_at_the_gateway_are_in_flight() {
+        let mut c = Checker::new();
+        c.generated(key(3, 1), 0, 40);
+        c.delivered(key(3, 1), 0, 10);
+        // 10..20 is a gap the origin still holds; the gateway acknowledged and holds
+        // 20..30 out of order (the origin released them); 30..40 are gone.
+        let mut held = BTreeMap::new();
+        let mut r = RangeSet::new();
+        r.insert(20, 30);
+        held.insert(key(3, 1), r);
+        let a = c.finish_with(|_| Some(10), &held);
+        assert_eq!(a.samples_held_at_gateway, 10);
+        assert_eq!(a.samples_in_flight, 20);
+        assert_eq!(a.samples_unaccounted, 10, "{a:?}");
+        assert!(!a.passed);
+        // Without the gateway's view the held samples would be unaccounted.
+        assert_eq!(c.finish(|_| Some(10)).samples_unaccounted, 20);
     }
 
     #[test]

@@ -52,6 +52,9 @@ pub(crate) trait StationMachine: Machine<Event = StationEvent> {
     fn node_mut(&mut self) -> Option<&mut Node> {
         None
     }
+    fn gateway(&self) -> Option<&Gateway> {
+        None
+    }
     fn gateway_mut(&mut self) -> Option<&mut Gateway> {
         None
     }
@@ -92,6 +95,9 @@ impl StationMachine for Driven<Node> {
 }
 
 impl StationMachine for Driven<Gateway> {
+    fn gateway(&self) -> Option<&Gateway> {
+        Some(&self.0)
+    }
     fn gateway_mut(&mut self) -> Option<&mut Gateway> {
         Some(&mut self.0)
     }
@@ -119,6 +125,12 @@ pub(crate) struct Station {
     pub params: BTreeMap<(u8, Triad), ParamSet>,
     /// Seq of the last command accepted (`None`: never one): a replay is refused.
     pub command_seq: Option<u64>,
+    /// When the node first booted (`None` before it is on the string): its presence, for
+    /// the per-node-hour figures.
+    pub first_boot_at: Option<u64>,
+    /// Whether this boot has joined (had its first parent): that first `ParentChanged`
+    /// is the boot's join, not a route change.
+    pub joined: bool,
     // Sensor state (RAM).
     pub boot_at: u64,
     pub phase_us: u64,
@@ -148,6 +160,8 @@ impl Station {
             boot_epoch: 1,
             params: BTreeMap::new(),
             command_seq: None,
+            first_boot_at: None,
+            joined: false,
             boot_at: 0,
             phase_us: 0,
             next_seq: 0,
@@ -233,6 +247,8 @@ pub(crate) struct Counters {
     pub node_drops: BTreeMap<String, u64>,
     pub gateway_drops: BTreeMap<String, u64>,
     pub parent_changes: u64,
+    /// Of `parent_changes`: each boot's first parent (its join).
+    pub joins: u64,
     pub statuses_received: u64,
     pub node_seen: u64,
     pub crashes: u64,

@@ -48,6 +48,8 @@ impl Sim {
         let phase = self.rng_misc.gen_range(0..period.max(1));
         let s = &mut self.st[i];
         s.machine = Some(Box::new(Driven(node)));
+        s.first_boot_at.get_or_insert(now);
+        s.joined = false;
         s.boot_at = now;
         s.phase_us = phase;
         s.next_seq = 0;
@@ -245,7 +247,13 @@ impl Sim {
             }
             NodeEvent::CommandReceived(cmd) => self.apply_command(i, cmd),
             NodeEvent::SamplesLost(lost) => self.checker.lost_samples(lost, true),
-            NodeEvent::ParentChanged { .. } => self.c.parent_changes += 1,
+            NodeEvent::ParentChanged { parent } => {
+                self.c.parent_changes += 1;
+                if parent.is_some() && !self.st[i].joined {
+                    self.st[i].joined = true;
+                    self.c.joins += 1;
+                }
+            }
             NodeEvent::FrameDropped { reason } => {
                 *self
                     .c

@@ -2,7 +2,8 @@
 //! printed as readable text or as one JSON object. Everything except `wall_seconds` is a
 //! pure function of (scenario, seed).
 
-use crate::checker::Accounting;
+use crate::checker::{Accounting, StreamKey};
+use crate::ranges::RangeSet;
 use crate::engine::{Sim, WINDOW_US};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -129,6 +130,12 @@ pub struct Report {
     pub drops_gateway: BTreeMap<String, u64>,
     pub faults: Faults,
     pub parent_changes: u64,
+    /// Of `parent_changes`: each boot's first parent (a node joining after it booted).
+    pub parent_joins: u64,
+    /// Route changes (`parent_changes` − `parent_joins`: switches, detaches and rejoins)
+    /// per hour of each node's presence on the string (from its first boot to the end);
+    /// `None` for a run without nodes.
+    pub parent_changes_per_node_hour: Option<f64>,
     pub statuses_received: u64,
     pub checker: Accounting,
     pub checker_ranges: usize,
@@ -159,10 +166,27 @@ pub fn jain(xs: &[f64]) -> Option<f64> {
 impl Sim {
     /// Assemble the report (call after [`Sim::run`]).
     pub fn report(&self, wall_seconds: f64) -> Report {
-        let acc = self.checker.finish(|origin| {
-            let i = *self.ids.get(&origin)?;
-            self.st[i].node().map(|n| n.unacked_samples())
-        });
+        let mut gateway_held: BTreeMap<StreamKey, RangeSet> = BTreeMap::new();
+        if let Some(g) = self.st[0].machine.as_deref().and_then(|m| m.gateway()) {
+            for info in g.streams() {
+                let key = StreamKey {
+                    origin: info.origin,
+                    epoch: info.boot_epoch,
+                    sensor: info.sensor,
+                };
+                let set = gateway_held.entry(key).or_default();
+                for r in &info.held {
+                    set.insert(u64::from(r.start), u64::from(r.end));
+                }
+            }
+        }
+        let acc = self.checker.finish_with(
+            |origin| {
+                let i = *self.ids.get(&origin)?;
+                self.st[i].node().map(|n| n.unacked_samples())
+            },
+            &gateway_held,
+        );
         let mut failures = acc.failures.clone();
         if self.c.corrupted_undetected > 0 {
             failures.push(format!(
@@ -312,10 +336,24 @@ impl Sim {
                 inserts: self.c.inserts,
             },
             parent_changes: self.c.parent_changes,
+            parent_joins: self.c.joins,
+            parent_changes_per_node_hour: self.route_changes_per_node_hour(),
             statuses_received: self.c.statuses_received,
             checker: acc,
             checker_ranges: self.checker.range_count(),
         }
+    }
+}
+
+impl Sim {
+    /// Route changes (each boot's join not counted) per node-hour of presence.
+    fn route_changes_per_node_hour(&self) -> Option<f64> {
+        let node_us: u64 = self.st[1..]
+            .iter()
+            .filter_map(|s| s.first_boot_at.map(|t| self.end.saturating_sub(t)))
+            .sum();
+        let changes = self.c.parent_changes.saturating_sub(self.c.joins);
+        (node_us > 0).then(|| changes as f64 / (node_us as f64 / 3.6e9))
     }
 }
 
@@ -408,6 +446,15 @@ impl Report {
             o,
             "faults: {} crashes, {} outages, {} partitions, {} loss changes, {} inserts",
             fa.crashes, fa.outages, fa.partitions, fa.loss_changes, fa.inserts
+        );
+        let _ = writeln!(
+            o,
+            "routes: {} parent changes ({} joins), {} route changes per node-hour",
+            self.parent_changes,
+            self.parent_joins,
+            self.parent_changes_per_node_hour
+                .map(|v| format!("{v:.2}"))
+                .unwrap_or_else(|| "n/a".into())
         );
         let _ = writeln!(o, "hops (slot node depth: tx utilisation / peak 1 s):");
         for h in &self.hops {
