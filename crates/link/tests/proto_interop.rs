@@ -24,6 +24,7 @@ fn beacon(seq: u16) -> Frame {
             parent: Some(2),
             seq,
             boot_epoch: 5,
+            route_seq: 0,
         }),
     }
 }

@@ -55,6 +55,7 @@ impl Station {
             parent: Some(GATEWAY_ID),
             seq: 1,
             boot_epoch: self.epoch,
+            route_seq: 0,
         };
         let plain = crate::wire::encode(&crate::wire::frame(self.id, None, 0, Message::Beacon(b)));
         self.link.seal(&plain.unwrap()).unwrap()

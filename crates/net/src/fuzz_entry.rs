@@ -191,6 +191,7 @@ fn sealed_as_sender(
                         parent: Some(0),
                         seq: 0,
                         boot_epoch: epoch,
+                        route_seq: 0,
                     }),
                 );
                 out.push(la.seal(&crate::wire::encode(&b).ok()?)?);

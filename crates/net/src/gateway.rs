@@ -712,6 +712,7 @@ impl Gateway {
                 parent: None,
                 seq: self.beacon_seq,
                 boot_epoch: self.config.boot_epoch,
+                route_seq: crate::routing::gateway_route_seq(self.config.boot_epoch, self.beacon_seq),
             };
             if let Ok(bytes) = wire::encode(&wire::frame(GATEWAY_ID, None, 0, Message::Beacon(b))) {
                 self.stats.beacons_sent += 1;

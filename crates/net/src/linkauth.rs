@@ -537,6 +537,7 @@ mod tests {
                 parent: Some(0),
                 seq,
                 boot_epoch: epoch,
+                route_seq: 0,
             }),
         ))
         .unwrap()

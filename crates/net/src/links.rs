@@ -23,6 +23,8 @@ pub struct Advert {
     pub hops: u8,
     pub parent: Option<NodeId>,
     pub seq: u16,
+    /// The route sequence number it advertised (`Beacon::route_seq`).
+    pub route_seq: u16,
     pub at: Instant,
 }
 
@@ -209,6 +211,7 @@ impl Links {
             hops: b.hops,
             parent: b.parent,
             seq: b.seq,
+            route_seq: b.route_seq,
             at: now,
         });
         restarted
@@ -514,6 +517,7 @@ mod tests {
             parent: Some(0),
             seq: 0,
             boot_epoch: 1,
+            route_seq: 0,
         };
         for s in 0..40 {
             b.seq = s;

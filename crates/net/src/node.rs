@@ -37,6 +37,17 @@ pub struct Node {
     pub(crate) rank: u16,
     pub(crate) hops: u8,
     pub(crate) hold_down_until: Option<Instant>,
+    /// A candidate better than the current parent by more than the switch threshold, and
+    /// since when it has been so without a break (`routing`: the switch waits for it to
+    /// stay better for the dwell time).
+    pub(crate) better_parent: Option<(NodeId, Instant)>,
+    /// The route sequence number learned from the parent (`Beacon::route_seq`), and when it
+    /// last changed.
+    pub(crate) route_seq: Option<(u16, Instant)>,
+    /// The number a route died at (the parent poisoned it, or we orphaned): until a parent
+    /// is found, only candidates advertising a newer number qualify (they have heard the
+    /// gateway since; the others may sit on the same cut-off piece of string).
+    pub(crate) stale_route_seq: Option<u16>,
     pub(crate) rank_before_loss: u16,
     pub(crate) beacon_seq: u16,
     pub(crate) next_beacon: Instant,
@@ -96,6 +107,9 @@ impl Node {
             rank: INFINITE_RANK,
             hops: u8::MAX,
             hold_down_until: None,
+            better_parent: None,
+            route_seq: None,
+            stale_route_seq: None,
             rank_before_loss: INFINITE_RANK,
             beacon_seq: 0,
             next_beacon: now + config.beacon_interval,
@@ -553,6 +567,7 @@ impl Node {
             parent: self.parent,
             seq: self.beacon_seq,
             boot_epoch: self.boot_epoch,
+            route_seq: self.route_seq.map_or(0, |(seq, _)| seq),
         };
         wire::encode(&wire::frame(self.config.id, None, 0, Message::Beacon(b))).ok()
     }
@@ -675,6 +690,7 @@ mod tests {
             parent: None,
             seq: 0,
             boot_epoch: 1,
+            route_seq: 0,
         };
         let b = wire::encode(&wire::frame(0, None, 0, Message::Beacon(beacon))).unwrap();
         relay.handle_frame(t0, &b);

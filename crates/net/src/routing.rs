@@ -22,6 +22,35 @@ use borelink_proto::{Beacon, NodeId, GATEWAY_ID};
 pub const MAX_HOPS: u8 = 200;
 /// A better parent must improve the path cost by more than this (ETX × 16 units).
 pub const SWITCH_HYSTERESIS: u32 = 12;
+/// A better candidate must stay better (by more than the threshold) for this many beacon
+/// intervals before the node switches to it: an estimate's spike does not move a route.
+pub const SWITCH_DWELL_BEACONS: u32 = 3;
+
+/// How far behind a stale number a candidate's number may be and still count as the same
+/// (lagging) numbering; a number further behind is a new numbering (the gateway restarted).
+const ROUTE_SEQ_WINDOW: i16 = 256;
+
+/// Whether a candidate advertising route number `seq` has heard the gateway since our
+/// route went stale at `stale`: newer (wrapping), or so far off that the gateway has
+/// restarted its numbering.
+fn route_seq_fresher(seq: u16, stale: u16) -> bool {
+    let d = seq.wrapping_sub(stale) as i16;
+    d > 0 || d < -ROUTE_SEQ_WINDOW
+}
+
+/// The gateway's route number for its beacon `beacon_seq`: its beacon counter, offset by a
+/// value drawn from its boot epoch, so a restarted gateway's numbers are unlikely to fall
+/// just behind the ones the string still holds.
+pub(crate) fn gateway_route_seq(boot_epoch: u32, beacon_seq: u16) -> u16 {
+    let offset = (boot_epoch.wrapping_mul(0x9E37_79B9) >> 16) as u16;
+    offset.wrapping_add(beacon_seq)
+}
+
+/// The improvement a candidate must offer over the current parent's path cost `cost`.
+fn switch_threshold(cost: u32) -> u32 {
+    SWITCH_HYSTERESIS + cost / 16
+}
+
 /// A rank change this large triggers an immediate beacon.
 const TRIGGER_RANK_DELTA: u16 = 16;
 
@@ -38,12 +67,18 @@ impl Node {
         let restarted = self.links.on_beacon(now, from, b);
         let me = self.config.id;
         if Some(from) == self.parent {
+            self.learn_route_seq(now, b.route_seq);
             if restarted {
                 // Whatever the parent had accepted from us died with it.
                 self.ring.resend_all();
                 self.stats.e2e_resends += 1;
             }
             if b.rank == INFINITE_RANK || b.parent == Some(me) {
+                if b.rank == INFINITE_RANK {
+                    // The parent's route died at this number: a candidate that has not
+                    // heard the gateway since may be on the same dead route.
+                    self.raise_stale_route_seq(b.route_seq);
+                }
                 self.parent_lost(now, from);
                 return;
             }
@@ -72,6 +107,7 @@ impl Node {
         );
         self.rank_before_loss = self.rank;
         self.hold_down_until = Some(now + self.config.beacon_interval);
+
         self.parent = None;
         for item in self.links.drain(peer) {
             self.requeue(item);
@@ -85,6 +121,9 @@ impl Node {
                 node = self.config.id,
                 "no route to the gateway: orphaned (poison)"
             );
+            if let Some((seq, _)) = self.route_seq {
+                self.raise_stale_route_seq(seq);
+            }
             self.rank = INFINITE_RANK;
             self.hops = u8::MAX;
             self.backup = None;
@@ -112,6 +151,11 @@ impl Node {
                     || p.failed_until.is_some_and(|t| now < t)
                 {
                     return None;
+                }
+                if let Some(stale) = self.stale_route_seq {
+                    if p.id != GATEWAY_ID && !route_seq_fresher(a.route_seq, stale) {
+                        return None;
+                    }
                 }
                 let safe = p.id == GATEWAY_ID || a.parent == Some(GATEWAY_ID);
                 if in_hold_down && !safe && a.rank >= self.rank_before_loss {
@@ -142,9 +186,27 @@ impl Node {
         let current = self
             .parent
             .and_then(|p| cands.iter().find(|c| c.id == p).copied());
+        let dwell = self.config.beacon_interval * SWITCH_DWELL_BEACONS;
         let chosen = match current {
-            Some(cur) if cur.cost <= best.cost + SWITCH_HYSTERESIS => cur,
-            _ => best,
+            Some(cur) if cur.cost <= best.cost + switch_threshold(cur.cost) => {
+                self.better_parent = None;
+                cur
+            }
+            // The gateway in range: its rank carries no estimate from upstream to wait out.
+            Some(_) if best.id == GATEWAY_ID => best,
+            Some(cur) => match self.better_parent {
+                Some((id, since))
+                    if id == best.id && now.saturating_duration_since(since) >= dwell =>
+                {
+                    best
+                }
+                Some((id, _)) if id == best.id => cur,
+                _ => {
+                    self.better_parent = Some((best.id, now));
+                    cur
+                }
+            },
+            None => best,
         };
         let rank = chosen.cost as u16;
         self.backup = cands
@@ -166,6 +228,16 @@ impl Node {
             );
             self.stats.parent_changes += 1;
             self.hold_down_until = None;
+            self.better_parent = None;
+            self.stale_route_seq = None;
+            let advertised = self
+                .links
+                .get(chosen.id)
+                .and_then(|p| p.advert.as_ref())
+                .map(|a| a.route_seq);
+            if let Some(seq) = advertised {
+                self.learn_route_seq(now, seq);
+            }
             self.beacon_pending = true;
             self.push_event(NodeEvent::ParentChanged {
                 parent: Some(chosen.id),
@@ -176,6 +248,21 @@ impl Node {
             }
         } else if self.last_beacon_rank.abs_diff(rank) >= TRIGGER_RANK_DELTA {
             self.beacon_pending = true;
+        }
+    }
+
+    /// The parent advertised route number `seq`: a change is news from the gateway.
+    fn learn_route_seq(&mut self, now: Instant, seq: u16) {
+        if self.route_seq.is_none_or(|(old, _)| old != seq) {
+            self.route_seq = Some((seq, now));
+        }
+    }
+
+    /// Only candidates with a route number newer than `seq` qualify until a parent is found.
+    fn raise_stale_route_seq(&mut self, seq: u16) {
+        match self.stale_route_seq {
+            Some(old) if !route_seq_fresher(seq, old) => {}
+            _ => self.stale_route_seq = Some(seq),
         }
     }
 

@@ -374,6 +374,7 @@ mod tests {
                 parent: Some(2),
                 seq: 9,
                 boot_epoch: 1,
+                route_seq: 0,
             }),
             Message::Beacon(Beacon {
                 rank: u16::MAX,
@@ -381,6 +382,7 @@ mod tests {
                 parent: None,
                 seq: u16::MAX,
                 boot_epoch: u32::MAX,
+                route_seq: 0,
             }),
             Message::LinkAck(LinkAck {
                 cumulative: 0,

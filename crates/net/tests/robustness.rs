@@ -35,7 +35,7 @@ fn arb_message() -> impl Strategy<Value = Message> {
                     hops,
                     parent,
                     seq,
-                    boot_epoch
+                    boot_epoch, route_seq: 0
                 })
             ),
         (any::<u16>(), any::<u32>()).prop_map(|(cumulative, selective)| Message::LinkAck(
@@ -172,6 +172,7 @@ fn duplicate_parameter_sets_are_applied_once_and_re_acknowledged() {
         parent: None,
         seq: 1,
         boot_epoch: 1,
+        route_seq: 0,
     });
     n.handle_frame(Instant(1), &frame(0, None, 0, beacon));
     assert_eq!(n.parent(), Some(0));
@@ -225,6 +226,7 @@ fn a_different_set_with_a_seen_version_goes_to_the_owner() {
         parent: None,
         seq: 1,
         boot_epoch: 1,
+        route_seq: 0,
     });
     n.handle_frame(Instant(1), &frame(0, None, 0, beacon));
     let genuine = harness::param_set(3, 4);

@@ -291,6 +291,7 @@ mod tests {
                 parent: Some(2),
                 seq: 17,
                 boot_epoch: 5,
+                route_seq: 0,
             }),
         }
     }

@@ -69,6 +69,10 @@ pub struct Beacon {
     pub seq: u16,
     /// Sender's boot epoch: a change tells neighbours it restarted.
     pub boot_epoch: u32,
+    /// The route sequence number: the gateway's beacon counter, as the sender last learned
+    /// it down its route (wraps; the gateway sends its own `seq`). A route whose number has
+    /// stopped advancing leads to no gateway (a cut string): repair does not take it.
+    pub route_seq: u16,
 }
 
 /// Whether a batch carries raw sensor output or output of the correction stage.

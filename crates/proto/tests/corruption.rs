@@ -215,6 +215,7 @@ fn corruption_census_per_variant() {
             parent: Some(1),
             seq: 999,
             boot_epoch: 4,
+            route_seq: 0,
         }),
         Message::Samples(CompactBatch::standalone(&SampleBatch {
             origin: 9,

@@ -74,6 +74,7 @@ fn vectors() -> Vec<(&'static str, Frame)> {
                     parent: Some(1),
                     seq: 9,
                     boot_epoch: 4,
+                    route_seq: 300,
                 }),
             ),
         ),

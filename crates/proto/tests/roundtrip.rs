@@ -133,6 +133,7 @@ fn enum_variant_indices_are_append_only() {
         parent: None,
         seq: 0,
         boot_epoch: 0,
+        route_seq: 0,
     };
     assert_eq!(tag(Message::Beacon(b)), 0);
     assert_eq!(

@@ -37,6 +37,7 @@ mod tests {
                 parent: Some(2),
                 seq: 9,
                 boot_epoch: 1,
+                route_seq: 0,
             }),
         };
         let bytes = borelink_proto::encode_frame(&frame).unwrap();

@@ -192,6 +192,7 @@ pub fn spawn_lean_sink(
                     parent: None,
                     seq: beacon_seq,
                     boot_epoch: 1,
+                    route_seq: 0,
                 };
                 let frame = wire::frame(GATEWAY_ID, None, 0, Message::Beacon(b));
                 if let Ok(bytes) = wire::encode(&frame) {

@@ -51,13 +51,15 @@ pub fn beacon() -> impl Strategy<Value = Beacon> {
         any::<Option<u16>>(),
         any::<u16>(),
         any::<u32>(),
+        any::<u16>(),
     )
-        .prop_map(|(rank, hops, parent, seq, boot_epoch)| Beacon {
+        .prop_map(|(rank, hops, parent, seq, boot_epoch, route_seq)| Beacon {
             rank,
             hops,
             parent,
             seq,
             boot_epoch,
+            route_seq,
         })
 }
 
