@@ -8,7 +8,7 @@ use alloc::vec::Vec;
 use serde::{Deserialize, Serialize};
 
 /// Version byte carried first in every frame.
-pub const PROTOCOL_VERSION: u8 = 2;
+pub const PROTOCOL_VERSION: u8 = 3;
 
 /// Node identifier. `0` is the surface gateway; string nodes are `1..`, node 1 nearest the surface.
 pub type NodeId = u16;
