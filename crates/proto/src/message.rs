@@ -8,7 +8,7 @@ use alloc::vec::Vec;
 use serde::{Deserialize, Serialize};
 
 /// Version byte carried first in every frame.
-pub const PROTOCOL_VERSION: u8 = 2;
+pub const PROTOCOL_VERSION: u8 = 3;
 
 /// Node identifier. `0` is the surface gateway; string nodes are `1..`, node 1 nearest the surface.
 pub type NodeId = u16;
@@ -69,6 +69,10 @@ pub struct Beacon {
     pub seq: u16,
     /// Sender's boot epoch: a change tells neighbours it restarted.
     pub boot_epoch: u32,
+    /// The route sequence number: the gateway's beacon counter, as the sender last learned
+    /// it down its route (wraps; the gateway sends its own `seq`). A route whose number has
+    /// stopped advancing leads to no gateway (a cut string): repair does not take it.
+    pub route_seq: u16,
 }
 
 /// Whether a batch carries raw sensor output or output of the correction stage.
