@@ -54,7 +54,8 @@ pub use orient::{Orientation, StationOrientation};
 pub use paramfile::{ParamFile, ParamFileError, Provenance, Triad, PARAM_FORMAT};
 pub use params::Param;
 pub use plan::{
-    Plan, PlanCheck, PlanError, PlanStation, PlannedStation, RigStep, StationKind, Stillness,
+    Plan, PlanCheck, PlanError, PlanStation, PlannedStation, PoseHint, RigStep, StationKind,
+    Stillness,
 };
 pub use report::{ReportCorrelation, ReportStation, SolveReport};
 pub use solve::{solve, ParamStd, Solution, SolveError, SolveOptions, TemperatureModel, Weighting};

@@ -39,6 +39,8 @@ use crate::solve::SolveOptions;
 use crate::station::Station;
 use crate::truth::{gravity_truth, turntable_truth, Rotation};
 
+mod unknown;
+
 /// Default samples per station.
 pub const DEFAULT_SAMPLES: u32 = 1000;
 /// Fewest samples per station a plan may ask for (a covariance needs several).
@@ -104,6 +106,26 @@ pub enum StationKind {
         /// Yaw, degrees in [−180, 180].
         yaw_deg: f64,
     },
+    /// Accelerometer, fixture-free (`kind = "unknown"`): a still pose whose orientation is
+    /// not known; the solve uses only `|true| = g` ([`crate::fixture_free`]). The hint is
+    /// for the rig instruction and the plan check only, never a truth (the station's
+    /// [`StationKind::truth`] is zero).
+    Unknown {
+        /// Nominal pose, if the plan gives one.
+        hint: Option<PoseHint>,
+    },
+}
+
+/// The nominal pose of a [`StationKind::Unknown`] station, degrees (Table I convention, as
+/// a tilt station's): what the rig or the driller is asked for, never a truth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseHint {
+    /// Pitch, degrees in [−90, 90].
+    pub pitch_deg: f64,
+    /// Roll, degrees in [−180, 180].
+    pub roll_deg: f64,
+    /// Yaw (tool face about gravity), degrees in [−180, 180].
+    pub yaw_deg: f64,
 }
 
 /// One station of a plan.
@@ -143,6 +165,11 @@ pub enum RigStep {
         /// Rate, deg/s (> 0).
         rate_deg_s: f64,
     },
+    /// Fixture-free: stand the string in a new still pose, about the hinted one if given.
+    Stand {
+        /// The nominal pose.
+        hint: Option<PoseHint>,
+    },
 }
 
 impl RigStep {
@@ -174,6 +201,7 @@ impl RigStep {
                 "turn {sensor} {} {} {} {angle_deg} {rate_deg_s}",
                 axis[0], axis[1], axis[2]
             )),
+            RigStep::Stand { hint } => out.extend(unknown::stand_lines(sensor, hint)),
         }
         out
     }
@@ -224,6 +252,7 @@ impl RigStep {
                 axis_words(axis),
                 fmt_num(rate_deg_s)
             ),
+            RigStep::Stand { hint } => unknown::stand_sentence(hint),
         };
         if let Some(t) = temp_c {
             s.push_str(&format!(", at {} °C", signed(t)));
@@ -367,7 +396,7 @@ impl StationKind {
                 };
                 axis.map(|a| a / n * r)
             }
-            StationKind::Still { .. } => [0.0; 3],
+            StationKind::Still { .. } | StationKind::Unknown { .. } => [0.0; 3],
         }
     }
 
@@ -437,6 +466,7 @@ impl StationKind {
                 roll_deg,
                 yaw_deg,
             },
+            StationKind::Unknown { hint } => RigStep::Stand { hint },
         }
     }
 
@@ -466,6 +496,9 @@ fn norm(v: Vec3) -> f64 {
 /// (1, 1, 0), (0, 1, 1), (1, 0, 1). Candidates whose truth direction is within 1° of a plan
 /// station are dropped so verification never repeats a calibration station.
 pub fn default_verify(triad: Triad, stations: &[PlanStation], g: f64) -> Vec<PlanStation> {
+    if unknown::all_unknown(stations) {
+        return unknown::default_verify(stations);
+    }
     let mut cand = Vec::new();
     match triad {
         Triad::Accel => {
@@ -557,6 +590,13 @@ impl Plan {
         expand(&self.verify, &[], self.gravity)
     }
 
+    /// A fixture-free plan: every station is [`StationKind::Unknown`] (a plan is either
+    /// that or all known truths; the parser refuses a mix). Solved by
+    /// [`crate::fixture_free::solve_accel_poses`] with [`Plan::gravity`].
+    pub fn fixture_free(&self) -> bool {
+        unknown::all_unknown(&self.stations)
+    }
+
     /// Parameters the plan is meant to determine: 24 with temperature set points, else 12.
     pub fn target_params(&self) -> usize {
         if self.temperatures_c.is_empty() {
@@ -594,6 +634,9 @@ impl Plan {
     /// [`Plan::target_params`] parameters, warn about a poor one (condition number above
     /// [`CHECK_CONDITION_WARNING`], correlated parameters with the solver's advice).
     pub fn check(&self) -> PlanCheck {
+        if self.fixture_free() {
+            return unknown::check(self);
+        }
         let mut out = PlanCheck {
             errors: Vec::new(),
             warnings: Vec::new(),
@@ -920,7 +963,33 @@ mod file {
                         yaw_deg: angle("yaw", r.yaw.unwrap_or(0.0), 180.0)?,
                     }
                 }
-                _ => return Err(e("kind", "must be \"turn\" or \"still\"")),
+                "unknown" => {
+                    if r.gravity.is_some()
+                        || r.axis.is_some()
+                        || r.rate.is_some()
+                        || r.direction.is_some()
+                        || r.angle_deg.is_some()
+                        || r.rate_deg_s.is_some()
+                    {
+                        return Err(e(
+                            "",
+                            "an unknown-pose station takes an optional pitch, roll and yaw \
+                             (the rig's hint, never a truth) only",
+                        ));
+                    }
+                    let hint = match (r.pitch, r.roll) {
+                        (None, None) if r.yaw.is_none() => None,
+                        (Some(p), Some(ro)) => Some(PoseHint {
+                            pitch_deg: angle("pitch", p, 90.0)?,
+                            roll_deg: angle("roll", ro, 180.0)?,
+                            yaw_deg: angle("yaw", r.yaw.unwrap_or(0.0), 180.0)?,
+                        }),
+                        (None, _) => return Err(e("pitch", "missing (roll or yaw given)")),
+                        (Some(_), None) => return Err(e("roll", "missing (pitch given)")),
+                    };
+                    StationKind::Unknown { hint }
+                }
+                _ => return Err(e("kind", "must be \"turn\", \"still\" or \"unknown\"")),
             };
             if kind.triad() != triad {
                 return Err(e(
@@ -1073,16 +1142,32 @@ mod file {
         for (i, s) in r.station.into_iter().enumerate() {
             stations.push(station(c, "station", i, s, r.triad)?);
         }
+        let fixture_free = unknown::all_unknown(&stations);
+        unknown::check_file(c, &stations, fixture_free, &r.temperatures_c)?;
+        if fixture_free && r.orientation_prior_deg.is_some_and(|d| d != 0.0) {
+            return Err(c.err(
+                "orientation_prior_deg",
+                "a fixture-free plan has no truths whose orientation could be refined",
+            ));
+        }
+        let orientation_prior_deg = if fixture_free {
+            None
+        } else {
+            orientation_prior_deg
+        };
         let verify = match r.verify {
             Some(v) => {
                 let mut out = Vec::new();
                 for (i, s) in v.into_iter().enumerate() {
                     let s = station(c, "verify", i, s, r.triad)?;
+                    unknown::check_verify(c, i, &s, &stations, fixture_free)?;
                     let t = s.kind.truth(gravity);
-                    if stations.iter().any(|p| {
-                        let u = p.kind.truth(gravity);
-                        (0..3).all(|k| (t[k] - u[k]).abs() < 1e-9 * (1.0 + norm(u)))
-                    }) {
+                    if !fixture_free
+                        && stations.iter().any(|p| {
+                            let u = p.kind.truth(gravity);
+                            (0..3).all(|k| (t[k] - u[k]).abs() < 1e-9 * (1.0 + norm(u)))
+                        })
+                    {
                         return Err(c.serr(
                             "verify",
                             i,
