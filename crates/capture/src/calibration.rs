@@ -13,6 +13,7 @@
 //! (`prompts/i10-machine.md`); states, events and resume rules are in
 //! `docs/calibration.md`, "The session machine".
 
+mod fixture_free;
 mod spec;
 
 use alloc::boxed::Box;
@@ -1003,13 +1004,19 @@ impl Calibration {
 
     fn solve(&mut self, stations: Vec<CapturedStation>) {
         let st: Vec<Station> = stations.into_iter().map(|c| c.station).collect();
-        match borelink_calib::solve(&st, &self.spec.solve) {
-            Err(e) => self.fail(FailureKind::SolveRefused, format!("solve refused: {e}")),
-            Ok(sol) => {
-                let solved = Solved {
+        let solved = if self.spec.plan.fixture_free() {
+            fixture_free::solve(&self.spec.plan, &st)
+        } else {
+            borelink_calib::solve(&st, &self.spec.solve)
+                .map(|sol| Solved {
                     report: SolveReport::from_solution(&sol, &[]),
                     params: sol.params,
-                };
+                })
+                .map_err(|e| e.to_string())
+        };
+        match solved {
+            Err(e) => self.fail(FailureKind::SolveRefused, format!("solve refused: {e}")),
+            Ok(solved) => {
                 self.solved = Some(solved.clone());
                 self.events.push_back(Event::Solved(solved));
                 if self.spec.push {
@@ -1089,7 +1096,12 @@ impl Calibration {
             .as_ref()
             .map(|(s, st)| (*s, st.as_slice()));
         let version = self.pushed_version.unwrap_or(0);
-        match VerifyReport::from_stations(self.spec.plan.triad, &raw, &corr, version, reference) {
+        let report = if self.spec.plan.fixture_free() {
+            fixture_free::verify(&self.spec.plan, &raw, &corr, version)
+        } else {
+            VerifyReport::from_stations(self.spec.plan.triad, &raw, &corr, version, reference)
+        };
+        match report {
             Ok(r) => {
                 self.events.push_back(Event::Verified(r));
                 self.switch_output(self.spec.restore_output, Then::Finish);

@@ -57,4 +57,7 @@ pub use station::{
     SampleRange, StationCapture,
 };
 pub use time::{Duration, Instant};
-pub use verify::{Agreement, AxisError, VerifyError, VerifyReport, VerifyStation};
+pub use verify::{
+    Agreement, AxisError, MagnitudeCheck, MagnitudeStation, VerifyError, VerifyReport,
+    VerifyStation,
+};

@@ -13,12 +13,16 @@
 //! of `corrected mean − reference corrected mean`.
 //!
 //! [`VerifyReport::from_stations`] computes the report from the raw and corrected
-//! verification stations in plan order.
+//! verification stations in plan order; [`VerifyReport::from_magnitudes`] (`verify/
+//! magnitude.rs`) that of a fixture-free session, by the gravity magnitude.
 
 use alloc::string::{String, ToString};
 use alloc::vec::Vec;
 
 use borelink_calib::{Station, Triad, Vec3};
+
+mod magnitude;
+pub use magnitude::{MagnitudeCheck, MagnitudeStation};
 
 /// [`VerifyReport::unit`] of an accelerometer report.
 pub const UNIT_ACCEL: &str = "m/s^2";
@@ -153,6 +157,10 @@ pub struct VerifyReport {
     /// Agreement with another sensor of the node, when one was verified before.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub agreement: Option<Agreement>,
+    /// Fixture-free sessions: the gravity-magnitude check (no truth per axis); the
+    /// top-level errors are then its figures ([`VerifyReport::from_magnitudes`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gravity_magnitude: Option<MagnitudeCheck>,
 }
 
 impl Agreement {
@@ -264,6 +272,7 @@ impl VerifyReport {
             stations,
             params_version,
             agreement,
+            gravity_magnitude: None,
         })
     }
 }

@@ -93,6 +93,12 @@ pub fn station_spec(
             plan.stillness.gyro_std,
         ),
         RigStep::Rotate { .. } => (Triad::Gyro, None, plan.stillness.rate_std),
+        // A fixture-free plan's unknown pose: captured like any pose station.
+        RigStep::Stand { .. } => (
+            Triad::Accel,
+            Some(plan.stillness.accel_std),
+            plan.stillness.gyro_std,
+        ),
     };
     if station_triad != plan.triad {
         return Err(invalid(format!(

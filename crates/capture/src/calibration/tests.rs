@@ -1320,3 +1320,5 @@ fn names_are_the_api_contracts() {
         assert_eq!(k.as_str(), n);
     }
 }
+
+mod fixture_free;

@@ -158,6 +158,7 @@ mod tests {
             stations: Vec::new(),
             params_version: 3,
             agreement: None,
+            gravity_magnitude: None,
         }
     }
 

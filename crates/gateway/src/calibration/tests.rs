@@ -411,6 +411,7 @@ async fn the_reference_is_read_after_the_finished_sessions_progress_is_committed
             stations: vec![station.clone()],
             params_version: 1,
             agreement: None,
+            gravity_magnitude: None,
         }),
         ..SessionProgress::default()
     };

@@ -733,6 +733,7 @@ pub(crate) mod tests {
             }],
             params_version: 1,
             agreement: None,
+            gravity_magnitude: None,
         };
         // Sensor 0: an older and a newer done+verified session, and a failed one.
         for (label, state) in [("old", "done"), ("new", "done"), ("failed", "failed")] {
