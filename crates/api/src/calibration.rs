@@ -7,6 +7,7 @@
 //! - session `state`: [`state`];
 //! - `stage`: [`stage`];
 //! - station `phase`: [`phase`];
+//! - station `kind`: [`station_kind`];
 //! - `failure.kind` and the `reason` of a refused creation: [`failure`].
 
 use borelink_calib::SolveReport;
@@ -56,6 +57,15 @@ pub mod phase {
     pub const WAITING_FOR_STILLNESS: &str = "waiting_for_stillness";
     /// Collecting samples.
     pub const COLLECTING: &str = "collecting";
+}
+
+/// What is known of a station's truth (`station.kind`).
+pub mod station_kind {
+    /// A station of known truth (a rig pose, a gravity vector, a turntable rate...).
+    pub const KNOWN: &str = "known";
+    /// A fixture-free plan's still pose (`kind = "unknown"`): no truth; the rig's pose is
+    /// only a hint.
+    pub const UNKNOWN: &str = "unknown";
 }
 
 /// Failure kinds (`failure.kind`; `reason` of a 422 refusing a creation).
@@ -144,6 +154,10 @@ pub struct StationProgress {
     pub needed: usize,
     /// Re-captures of this station so far.
     pub recaptures: u32,
+    /// [`station_kind`] name: whether the station's truth is known (`None` from a gateway
+    /// older than the key).
+    #[serde(default)]
+    pub kind: Option<String>,
 }
 
 /// Why a session failed.

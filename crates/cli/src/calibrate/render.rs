@@ -30,12 +30,21 @@ pub fn push_line(p: &PushSummary) -> String {
 /// The verification table.
 pub fn verify_text(w: &mut impl Write, v: &VerifyReport) -> std::io::Result<()> {
     let (k, unit) = display_unit(&v.unit);
+    // A fixture-free session: no truth per axis, the figures are the gravity magnitude's.
+    let magnitude = v.gravity_magnitude.as_ref();
     writeln!(
         w,
         "verification: {} stations, raw output (before) and the node's corrected output of version {} (after), in {unit}:",
-        v.stations.len(),
+        magnitude.map_or(v.stations.len(), |m| m.stations.len()),
         v.params_version
     )?;
+    if let Some(m) = magnitude {
+        writeln!(
+            w,
+            "  (fixture-free: the poses' truth is unknown; |a| is the error of the gravity magnitude against g = {} m/s²)",
+            m.gravity
+        )?;
+    }
     writeln!(
         w,
         "  {:<5} {:>12} {:>12} {:>12}",
@@ -54,7 +63,7 @@ pub fn verify_text(w: &mut impl Write, v: &VerifyReport) -> std::io::Result<()> 
     writeln!(
         w,
         "  {:<5} {:>12.4} {:>12.4} {:>12.4}",
-        "all",
+        if magnitude.is_some() { "|a|" } else { "all" },
         v.error_before * k,
         v.error_after * k,
         v.noise_floor * k
@@ -188,5 +197,36 @@ mod tests {
             "{t}"
         );
         assert!(t.contains("WORSE than before"), "{t}");
+    }
+
+    #[test]
+    fn a_fixture_free_verification_is_shown_as_the_gravity_magnitude() {
+        let mut v = report(Triad::Accel, "m/s^2", 20.0 * MG, 0.1 * MG, 0.1 * MG);
+        v.per_axis.clear();
+        v.gravity_magnitude = Some(borelink_capture::MagnitudeCheck {
+            gravity: 9.80665,
+            error_before: v.error_before,
+            error_after: v.error_after,
+            noise_floor: v.noise_floor,
+            stations: vec![
+                borelink_capture::MagnitudeStation {
+                    label: "verify p30 r30".into(),
+                    raw_mean: [0.0; 3],
+                    corrected_mean: [0.0; 3],
+                    raw_magnitude: 9.9,
+                    corrected_magnitude: 9.8,
+                    corrected_std_error: 1e-3,
+                };
+                8
+            ],
+        });
+        let t = shown(&v);
+        assert!(t.contains("verification: 8 stations"), "{t}");
+        assert!(
+            t.contains("fixture-free") && t.contains("g = 9.80665 m/s²"),
+            "{t}"
+        );
+        assert!(t.contains("|a|        20.0000       0.1000"), "{t}");
+        assert!(!t.contains("  x "), "{t}");
     }
 }

@@ -21,7 +21,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use borelink_api::calibration::{failure, state};
+use borelink_api::calibration::{failure, state, station_kind};
 use borelink_api::{
     CalibrationFailure, CalibrationInfo, CalibrationLogLine, ConfirmRequest, PushRequest,
     StationProgress,
@@ -283,6 +283,14 @@ impl Session {
             collected: c.collected,
             needed: c.needed,
             recaptures: c.recaptures,
+            kind: Some(
+                if self.machine.spec().plan.fixture_free() {
+                    station_kind::UNKNOWN
+                } else {
+                    station_kind::KNOWN
+                }
+                .to_string(),
+            ),
         });
         super::info(self.id, &self.new, &self.progress, station)
     }
@@ -435,6 +443,7 @@ impl Service {
             return;
         };
         let mut writes = Vec::new();
+        let fixture_free = s.machine.spec().plan.fixture_free();
         while let Some(ev) = s.machine.poll_event() {
             s.dirty = true;
             match ev {
@@ -503,6 +512,7 @@ impl Service {
                             stage: stage.as_str().to_string(),
                             index,
                             station,
+                            truth_unknown: fixture_free,
                         }),
                         at_ms: unix_ms(),
                     });

@@ -88,7 +88,13 @@ pub struct StoredStation {
     pub stage: String,
     pub index: usize,
     pub station: CapturedStation,
+    /// A fixture-free plan's pose: the truth is not known (stored as zeros with the
+    /// column `kind = 'unknown'`).
+    pub truth_unknown: bool,
 }
+
+/// `calibration_stations.kind` of a fixture-free pose (no truth).
+pub const STATION_KIND_UNKNOWN: &str = "unknown";
 
 /// Calibration writes (`StoreMsg::Calibration`).
 #[derive(Debug)]
@@ -221,8 +227,9 @@ pub(super) fn insert_station(
     conn.prepare_cached(
         "INSERT OR REPLACE INTO calibration_stations (session, stage, idx, label, \
          truth_x, truth_y, truth_z, mean_x, mean_y, mean_z, cov_json, n, temp_c, \
-         boot_epoch, first_seq, last_seq, recaptures, recaptures_json, ignored, captured_ms) \
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19, ?20)",
+         boot_epoch, first_seq, last_seq, recaptures, recaptures_json, ignored, captured_ms, \
+         kind) \
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19, ?20, ?21)",
     )?
     .execute(params![
         session,
@@ -245,6 +252,7 @@ pub(super) fn insert_station(
         json(&s.station.recaptures)?,
         u64_col(Some(s.station.ignored)),
         at_ms,
+        s.truth_unknown.then_some(STATION_KIND_UNKNOWN),
     ])?;
     Ok(())
 }
@@ -441,6 +449,7 @@ fn station_row(r: &Row<'_>) -> rusqlite::Result<(StoredStation, String, Option<S
             recaptures: Vec::new(),
             ignored: r.get::<_, i64>(16)?.max(0) as u64,
         },
+        truth_unknown: r.get::<_, Option<String>>(17)?.as_deref() == Some(STATION_KIND_UNKNOWN),
     };
     Ok((station, r.get(15)?, r.get(9)?))
 }
@@ -489,8 +498,8 @@ impl StoreReader {
     pub fn calibration_stations(&self, session: i64) -> Result<Vec<StoredStation>, StoreError> {
         let mut stmt = self.conn.prepare_cached(
             "SELECT stage, idx, label, truth_x, truth_y, truth_z, mean_x, mean_y, mean_z, \
-             cov_json, n, temp_c, boot_epoch, first_seq, last_seq, recaptures_json, ignored \
-             FROM calibration_stations WHERE session = ?1 ORDER BY stage, idx",
+             cov_json, n, temp_c, boot_epoch, first_seq, last_seq, recaptures_json, ignored, \
+             kind FROM calibration_stations WHERE session = ?1 ORDER BY stage, idx",
         )?;
         let rows: Vec<_> = stmt
             .query_map([session], station_row)?
@@ -633,16 +642,20 @@ pub(crate) mod tests {
                 stage: "calibrate".into(),
                 index: 1,
                 station: captured("b", 200),
+                truth_unknown: false,
             },
             StoredStation {
                 stage: "calibrate".into(),
                 index: 0,
                 station: captured("a", 0),
+                truth_unknown: false,
             },
             StoredStation {
                 stage: "verify_raw".into(),
                 index: 0,
                 station: captured("v", 400),
+                // A fixture-free pose: the kind column round-trips.
+                truth_unknown: true,
             },
         ];
         for s in &stations {

@@ -28,6 +28,9 @@
 //!   and their captured stations (truth, mean, covariance, count, temperature, sample range,
 //!   re-captures), see `store::calibrations`. Added like `node_limits`, without a schema
 //!   version change: an older database gains them at open, older gateways ignore them.
+//!   `calibration_stations.kind` (issue 12 item 4: `'unknown'` for a fixture-free pose
+//!   without a truth, else `NULL`) is added to an older table by [`migrate`], likewise
+//!   without a version change.
 
 use rusqlite::Connection;
 
@@ -264,6 +267,10 @@ pub fn configure_reader(conn: &Connection) -> rusqlite::Result<()> {
 const ADDED_COLUMNS: &[(&str, &str, &str)] = &[
     ("pushes", "pushed_by", "TEXT"),
     ("pushes", "rollback_of", "INTEGER"),
+    // Issue 12 item 4 (no schema version change, like the calibration tables: older
+    // gateways ignore it): `'unknown'` for a fixture-free plan's station, whose truth
+    // columns then hold zeros that mean "no truth"; `NULL` for a station of known truth.
+    ("calibration_stations", "kind", "TEXT"),
 ];
 
 /// Creates the tables if missing and brings an older database to [`SCHEMA_VERSION`] (in one

@@ -47,7 +47,8 @@ struct StationRow {
     idx: i64,
     label: String,
     ignored: bool,
-    truth: [f64; 3],
+    /// `None`: a fixture-free pose, no truth (empty cells).
+    truth: Option<[f64; 3]>,
     boot_epoch: i64,
     first_seq: i64,
     last_seq: i64,
@@ -64,7 +65,7 @@ impl StoreReader {
         writeln!(out, "{STATIONS_EXPORT_HEADER}")?;
         let mut stmt = self.conn.prepare(
             "SELECT c.id, c.node, c.sensor, c.triad, s.stage, s.idx, s.label, s.ignored, \
-             s.truth_x, s.truth_y, s.truth_z, s.boot_epoch, s.first_seq, s.last_seq \
+             s.truth_x, s.truth_y, s.truth_z, s.boot_epoch, s.first_seq, s.last_seq, s.kind \
              FROM calibration_stations s JOIN calibrations c ON s.session = c.id \
              WHERE (?1 IS NULL OR c.node = ?1) AND (?2 IS NULL OR c.id = ?2) \
              ORDER BY c.id, s.stage, s.idx",
@@ -80,7 +81,9 @@ impl StoreReader {
                     idx: r.get(5)?,
                     label: r.get(6)?,
                     ignored: r.get::<_, i64>(7)? != 0,
-                    truth: [r.get(8)?, r.get(9)?, r.get(10)?],
+                    truth: (r.get::<_, Option<String>>(14)?.as_deref()
+                        != Some(super::calibrations::STATION_KIND_UNKNOWN))
+                    .then_some([r.get(8)?, r.get(9)?, r.get(10)?]),
                     boot_epoch: r.get(11)?,
                     first_seq: r.get(12)?,
                     last_seq: r.get(13)?,
@@ -95,6 +98,10 @@ impl StoreReader {
         let mut n = 0u64;
         for s in &stations {
             let gyro = s.triad == "gyro";
+            let truth = s
+                .truth
+                .map(|t| t.map(|v| v.to_string()))
+                .unwrap_or_default();
             let prefix = format!(
                 "{},{},{},{},{},{},{},{},{},{},{},{}",
                 s.session,
@@ -105,9 +112,9 @@ impl StoreReader {
                 cell(&format!("{}/{}/{}", s.session, s.stage, s.idx)),
                 cell(&s.label),
                 u8::from(s.ignored),
-                s.truth[0],
-                s.truth[1],
-                s.truth[2],
+                truth[0],
+                truth[1],
+                truth[2],
                 s.boot_epoch,
             );
             let mut rows = samples.query(params![
@@ -176,6 +183,7 @@ mod tests {
                     stage: "calibrate".into(),
                     index: idx,
                     station: captured(label, seq),
+                    truth_unknown: false,
                 }),
                 at_ms: 2,
             })))
