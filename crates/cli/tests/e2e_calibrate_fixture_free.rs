@@ -5,7 +5,9 @@
 //! socket is the `tcp://` rig (it sets each pose's hint; the solve never sees it). The
 //! pushed `M` and `b` must lie within a few reported σ of the configured ones, the
 //! verification by the gravity magnitude must come out near its noise floor, the API must
-//! show the stations as `kind: "unknown"`, and the export must leave their truth empty.
+//! show the stations as `kind: "unknown"`, the export must leave their truth empty, and a
+//! gateway killed mid-session and restarted on the same database must resume the session
+//! without capturing its stored stations again.
 //!
 //! The shipped plan with a 0.25 s stillness window and 100 samples a station at 200 Hz,
 //! so the session (14 poses, 8 verification poses twice) stays well under a minute.
@@ -133,6 +135,8 @@ fn a_fixture_free_session_pushes_the_configured_m_and_b_and_verifies_by_the_magn
             "0.2",
             "--timeout",
             "100",
+            "--reconnect-for",
+            "40",
         ])
         .current_dir(&world.dir)
         .stdin(Stdio::null())
@@ -140,18 +144,39 @@ fn a_fixture_free_session_pushes_the_configured_m_and_b_and_verifies_by_the_magn
         .stderr(std::fs::File::create(&err_path).unwrap())
         .spawn()
         .unwrap();
-    // While it runs: the API's current station is an unknown pose, told by its hint.
+    // While it runs: the API's current station is an unknown pose, told by its hint; once
+    // four poses are in, the gateway is killed and restarted on the same database, and the
+    // session resumes there (the CLI re-attaches).
     let mut seen_station: Option<Value> = None;
+    let mut restarted: Option<(i64, u64, i64)> = None;
     let status = loop {
         if let Some(st) = child.try_wait().unwrap() {
             break st;
         }
-        if seen_station.is_none() {
-            seen_station = get_json(world.http, "/api/v1/calibrations").and_then(|v| {
-                v["sessions"][0]["station"]
-                    .as_object()
-                    .map(|o| Value::Object(o.clone()))
-            });
+        let s = get_json(world.http, "/api/v1/calibrations")
+            .and_then(|v| v["sessions"].as_array().and_then(|a| a.first().cloned()));
+        if let Some(s) = s {
+            if seen_station.is_none() && s["station"].is_object() {
+                seen_station = Some(s["station"].clone());
+            }
+            let done = s["stations_done"].as_u64().unwrap_or(0);
+            if restarted.is_none() && done >= 4 {
+                d.kill9("gateway");
+                let deadline = Instant::now() + Duration::from_secs(30);
+                while !std::fs::read_to_string(&err_path)
+                    .unwrap_or_default()
+                    .contains("retrying")
+                {
+                    assert!(Instant::now() < deadline, "the client never noticed");
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                let killed_ms = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .unwrap()
+                    .as_millis() as i64;
+                d.start("gateway");
+                restarted = Some((s["id"].as_i64().unwrap(), done, killed_ms));
+            }
         }
         if started.elapsed() > Duration::from_secs(110) {
             let _ = child.kill();
@@ -182,6 +207,33 @@ fn a_fixture_free_session_pushes_the_configured_m_and_b_and_verifies_by_the_magn
 
     let r: Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
     assert_eq!(r["state"], "done", "{r:#}");
+    // Resumed after the restart: the same session, its stations not captured again.
+    let (id, done_before, killed_ms) = restarted.expect("the gateway was restarted mid-session");
+    assert!(stderr.contains("gateway reachable again"), "{stderr}");
+    assert_eq!(r["session"].as_i64(), Some(id), "{r:#}");
+    // A station captured again would have been stored again (INSERT OR REPLACE) after the
+    // kill: the ones reported done before it still carry their first capture time (all but
+    // possibly the last, which the killed writer may not have committed yet). Their `kind`
+    // says they have no truth.
+    let conn = rusqlite::Connection::open_with_flags(
+        world.db(),
+        rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY,
+    )
+    .unwrap();
+    let (early, unknown, total): (i64, i64, i64) = conn
+        .query_row(
+            "SELECT SUM(stage = 'calibrate' AND captured_ms < ?2), SUM(kind = 'unknown'), \
+             COUNT(*) FROM calibration_stations WHERE session = ?1",
+            rusqlite::params![id, killed_ms],
+            |row| Ok((row.get(0)?, row.get(1)?, row.get(2)?)),
+        )
+        .unwrap();
+    assert!(
+        early + 1 >= done_before as i64,
+        "{early} kept of {done_before}"
+    );
+    assert_eq!((unknown, total), (30, 30));
+    println!("restarted after {done_before} stations, {early} kept");
     assert_eq!(r["push"]["state"], "applied", "{r:#}");
     assert_eq!(r["n_params"], 9, "{r:#}");
     assert_eq!(r["stations"].as_array().unwrap().len(), 14, "{r:#}");
