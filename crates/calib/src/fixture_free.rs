@@ -1364,6 +1364,46 @@ impl FixtureFree {
     }
 }
 
+/// The solver's report of [`solve_accel_poses`] (the shape of `borelink solve --json`, as
+/// the accelerometer of [`FixtureFreeReport`]): one station per pose with the pose's
+/// label and count, `truth` the estimated gravity vector `g·ĉ_i` in the calibrated frame,
+/// `residual` = mean − (M·truth + b); `warnings` as given (the fit's, rendered). Used by the
+/// calibration session of a fixture-free plan.
+pub fn poses_report(
+    fit: &TriadFit,
+    fits: &[PoseFit],
+    poses: &[crate::station::Station],
+    gravity: f64,
+    warnings: Vec<String>,
+) -> SolveReport {
+    let m = &fit.params.m;
+    let b = &fit.params.b;
+    let stations = fits
+        .iter()
+        .zip(poses)
+        .map(|(p, s)| {
+            let truth = p.direction.map(|d| gravity * d);
+            let pred = mat_vec3(m, &truth);
+            ReportStation {
+                station: s.label.clone(),
+                n: s.n,
+                truth,
+                residual: core::array::from_fn(|k| p.mean[k] - pred[k] - b[k]),
+                normalized: finite(libm::fabs(p.normalized)),
+                outlier: p.outlier,
+                temp_c: s.temp_c,
+                orientation_errors_deg: None,
+                orientation_std_deg: None,
+                orientation_identifiable: None,
+                angle_deg: None,
+                duration_s: None,
+                residual_deg: None,
+            }
+        })
+        .collect();
+    triad_report(fit, 9, stations, warnings)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1572,44 +1612,4 @@ mod tests {
             FixtureFreeWarning::GyroNotSolved { reason } if reason.contains("0 rotation")
         )));
     }
-}
-
-/// The solver's report of [`solve_accel_poses`] (the shape of `borelink solve --json`, as
-/// the accelerometer of [`FixtureFreeReport`]): one station per pose with the pose's
-/// label and count, `truth` the estimated gravity vector `g·ĉ_i` in the calibrated frame,
-/// `residual` = mean − (M·truth + b); `warnings` as given (the fit's, rendered). Used by the
-/// calibration session of a fixture-free plan.
-pub fn poses_report(
-    fit: &TriadFit,
-    fits: &[PoseFit],
-    poses: &[crate::station::Station],
-    gravity: f64,
-    warnings: Vec<String>,
-) -> SolveReport {
-    let m = &fit.params.m;
-    let b = &fit.params.b;
-    let stations = fits
-        .iter()
-        .zip(poses)
-        .map(|(p, s)| {
-            let truth = p.direction.map(|d| gravity * d);
-            let pred = mat_vec3(m, &truth);
-            ReportStation {
-                station: s.label.clone(),
-                n: s.n,
-                truth,
-                residual: core::array::from_fn(|k| p.mean[k] - pred[k] - b[k]),
-                normalized: finite(libm::fabs(p.normalized)),
-                outlier: p.outlier,
-                temp_c: s.temp_c,
-                orientation_errors_deg: None,
-                orientation_std_deg: None,
-                orientation_identifiable: None,
-                angle_deg: None,
-                duration_s: None,
-                residual_deg: None,
-            }
-        })
-        .collect();
-    triad_report(fit, 9, stations, warnings)
 }

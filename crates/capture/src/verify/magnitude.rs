@@ -193,12 +193,12 @@ mod tests {
             Err(VerifyError::Empty)
         );
         assert!(matches!(
-            VerifyReport::from_magnitudes(&[a.clone()], &[b], 9.8, 1),
+            VerifyReport::from_magnitudes(core::slice::from_ref(&a), &[b], 9.8, 1),
             Err(VerifyError::Mismatch { .. })
         ));
         let mut zero = a.clone();
         zero.mean = [0.0; 3];
-        assert!(VerifyReport::from_magnitudes(&[a.clone()], &[zero], 9.8, 1).is_err());
+        assert!(VerifyReport::from_magnitudes(core::slice::from_ref(&a), &[zero], 9.8, 1).is_err());
         let mut nocov = a.clone();
         nocov.cov = None;
         assert!(VerifyReport::from_magnitudes(&[a], &[nocov], 9.8, 1).is_err());
