@@ -829,6 +829,9 @@ mod file {
         temperatures_c: Vec<f64>,
         station_timeout_s: Option<f64>,
         gravity: Option<f64>,
+        /// The same as `gravity`, named with its unit (issue 12 item 4's fixture-free
+        /// plans); either, not both.
+        gravity_m_s2: Option<f64>,
         orientation_prior_deg: Option<f64>,
         #[serde(default)]
         station: Vec<RawStation>,
@@ -1120,7 +1123,16 @@ mod file {
                 ));
             }
         }
-        let gravity = c.range("gravity", r.gravity.unwrap_or(STANDARD_GRAVITY), 9.7, 9.9)?;
+        let gravity = match (r.gravity, r.gravity_m_s2) {
+            (Some(_), Some(_)) => {
+                return Err(c.err(
+                    "gravity_m_s2",
+                    "give the local gravity once: gravity or gravity_m_s2, not both",
+                ))
+            }
+            (None, Some(g)) => c.range("gravity_m_s2", g, 9.7, 9.9)?,
+            (g, None) => c.range("gravity", g.unwrap_or(STANDARD_GRAVITY), 9.7, 9.9)?,
+        };
         let orientation_prior_deg = match (r.triad, r.orientation_prior_deg) {
             (Triad::Gyro, Some(_)) => {
                 return Err(c.err(

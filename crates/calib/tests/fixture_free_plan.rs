@@ -81,6 +81,39 @@ fn the_shipped_plan_determines_the_nine_parameters_without_a_warning() {
 }
 
 #[test]
+fn the_local_gravity_is_one_key_under_either_name() {
+    let hints = shipped_hints();
+    let mut text = String::from(BASE);
+    for (i, (p, r)) in hints.iter().enumerate() {
+        text.push_str(&unknown(&format!("u{i}"), *p, *r));
+    }
+    assert_eq!(
+        Plan::from_toml_str(&text, "ff.toml").unwrap().gravity,
+        9.80665
+    );
+    let named = text.replacen("settle_s = 1.0", "settle_s = 1.0\ngravity_m_s2 = 9.7801", 1);
+    assert_eq!(
+        Plan::from_toml_str(&named, "ff.toml").unwrap().gravity,
+        9.7801
+    );
+    let plain = text.replacen("settle_s = 1.0", "settle_s = 1.0\ngravity = 9.7801", 1);
+    assert_eq!(
+        Plan::from_toml_str(&plain, "ff.toml").unwrap().gravity,
+        9.7801
+    );
+    let both = named.replacen("settle_s = 1.0", "settle_s = 1.0\ngravity = 9.8", 1);
+    let e = Plan::from_toml_str(&both, "ff.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("gravity_m_s2") && e.contains("not both"), "{e}");
+    let out = named.replace("9.7801", "10.5");
+    let e = Plan::from_toml_str(&out, "ff.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("key 'gravity_m_s2'"), "{e}");
+}
+
+#[test]
 fn lines_and_sentences_use_the_hint() {
     let text = format!(
         "{BASE}{}[[station]]\nlabel = \"free\"\nkind = \"unknown\"\n[[station]]\nlabel = \"yawed\"\nkind = \"unknown\"\npitch = -10.0\nroll = 20.0\nyaw = 30.0\n",
