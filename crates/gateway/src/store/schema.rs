@@ -31,6 +31,9 @@
 //!   and their captured stations (truth, mean, covariance, count, temperature, sample range,
 //!   re-captures), see `store::calibrations`. Added like `node_limits`, without a schema
 //!   version change: an older database gains them at open, older gateways ignore them.
+//!   `calibration_stations.kind` (issue 12 item 4: `'unknown'` for a fixture-free pose
+//!   without a truth, else `NULL`) is added to an older table by [`migrate`], likewise
+//!   without a version change.
 
 use rusqlite::Connection;
 
@@ -285,6 +288,10 @@ const ADDED_COLUMNS: &[(&str, &str, &str)] = &[
         "acked_status_id",
         "INTEGER NOT NULL DEFAULT 0",
     ),
+    // Issue 12 item 4 (no schema version change, like the calibration tables: older
+    // gateways ignore it): `'unknown'` for a fixture-free plan's station, whose truth
+    // columns then hold zeros that mean "no truth"; `NULL` for a station of known truth.
+    ("calibration_stations", "kind", "TEXT"),
 ];
 
 /// Creates the tables if missing and brings an older database to [`SCHEMA_VERSION`] (in one
