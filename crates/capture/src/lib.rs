@@ -12,6 +12,11 @@
 //!   ready, and ends with every captured station or a failure. It can be resumed at a station
 //!   index with the stations already captured, and cancelled.
 //!
+//! - [`TurnCapture`] captures one known-angle turn: it integrates the gyroscope over a
+//!   window that starts with samples measured before the rig was told to turn and ends
+//!   with a still window after the turn's expected end, and re-does the turn on a gap, a
+//!   restart, motion before it, a turn that never ends or an angle grossly off the plan's.
+//!
 //! - [`Calibration`] runs one calibration session end to end on top of them: the plan's
 //!   stations from the raw output, the solve, the push (asked of the host), and
 //!   verification from the raw and then the node's corrected output, with resume after a
@@ -38,6 +43,7 @@ pub mod session;
 pub mod spec;
 pub mod station;
 pub mod time;
+pub mod turn;
 pub mod verify;
 mod window;
 
@@ -51,10 +57,11 @@ pub use calibration::{
 };
 pub use clock::MeasuredClock;
 pub use session::{PlannedStation, SessionCapture, SessionError, SessionEvent, SessionPhase};
-pub use spec::{SpecError, StationSpec, MAX_WINDOW};
+pub use spec::{SpecError, StationSpec, TurnSpec, MAX_WINDOW};
 pub use station::{
     CaptureEvent, CaptureSample, CapturedStation, Exceedance, Failure, Phase, Recapture,
     SampleRange, StationCapture,
 };
 pub use time::{Duration, Instant};
+pub use turn::TurnCapture;
 pub use verify::{Agreement, AxisError, VerifyError, VerifyReport, VerifyStation};

@@ -60,6 +60,33 @@ pub struct StationSpec {
     pub silence_timeout: Duration,
     /// Re-captures allowed; the next reason to re-capture fails the station.
     pub max_recaptures: u32,
+    /// A known-angle turn ([`crate::TurnCapture`]) instead of a still or turntable station:
+    /// `samples` is then only the expected count (progress), `settle` is not used, and the
+    /// gyroscope limit is required.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub turn: Option<TurnSpec>,
+}
+
+/// What a known-angle turn station turns through.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TurnSpec {
+    /// Rotation vector, degrees (`axis/|axis| · angle`, clockwise positive).
+    pub angle_deg: Vec3,
+    /// The rig's rate, deg/s (> 0): the turn is expected to last `|angle|/rate`.
+    pub rate_deg_s: f64,
+}
+
+impl TurnSpec {
+    /// Norm of the rotation vector, degrees.
+    pub fn angle_norm(&self) -> f64 {
+        let a = self.angle_deg;
+        libm::sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    }
+
+    /// The turn's expected duration, `|angle|/rate` (saturating at `Duration::MAX`).
+    pub fn expected_duration(&self) -> Duration {
+        Duration::try_from_secs_f64(self.angle_norm() / self.rate_deg_s).unwrap_or(Duration::MAX)
+    }
 }
 
 /// Why a [`StationSpec`] cannot be captured.
@@ -127,6 +154,7 @@ impl StationSpec {
             timeout: DEFAULT_TIMEOUT,
             silence_timeout: DEFAULT_SILENCE,
             max_recaptures: DEFAULT_MAX_RECAPTURES,
+            turn: None,
         }
     }
 
@@ -174,6 +202,27 @@ impl StationSpec {
                 label: label(),
                 what: "silence timeout must be positive",
             });
+        }
+        if let Some(t) = &self.turn {
+            let a = t.angle_norm();
+            if !(a.is_finite() && a > 0.0 && t.rate_deg_s.is_finite() && t.rate_deg_s > 0.0) {
+                return Err(SpecError::Threshold {
+                    label: label(),
+                    what: "a turn needs a finite non-zero angle and a finite positive rate",
+                });
+            }
+            if self.triad != Triad::Gyro || self.gyro_std_max.is_none() {
+                return Err(SpecError::Threshold {
+                    label: label(),
+                    what: "a turn is a gyroscope station with a gyro std limit",
+                });
+            }
+            if self.timeout <= t.expected_duration() {
+                return Err(SpecError::Timeouts {
+                    label: label(),
+                    what: "station timeout must be longer than the turn",
+                });
+            }
         }
         if self.timeout <= self.settle {
             return Err(SpecError::Timeouts {

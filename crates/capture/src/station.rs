@@ -24,6 +24,7 @@ use alloc::collections::VecDeque;
 use alloc::vec::Vec;
 use core::fmt;
 
+use borelink_calib::known_angle::TurnRecord;
 use borelink_calib::{Station, StationBuilder, Triad};
 
 use crate::spec::{SpecError, StationSpec};
@@ -124,6 +125,39 @@ pub enum Recapture {
         /// How long the node had been silent.
         silent_for: Duration,
     },
+    /// Known-angle turn ([`crate::TurnCapture`]): the samples measured before the rig was
+    /// told to turn do not show a still sensor (fewer than 2 of them, or a windowed std
+    /// above the limit), so the integration has no still start.
+    NotStillBeforeTurn {
+        /// Consecutive samples measured before the instruction (at most the window).
+        filled: usize,
+        /// The worst exceedance among them, if they were enough to judge.
+        exceedance: Option<Exceedance>,
+    },
+    /// Known-angle turn: the sample times (as measured) do not increase, so the rate cannot
+    /// be integrated over them.
+    TimeNotIncreasing {
+        /// Its boot epoch.
+        boot_epoch: u32,
+        /// The seq whose time is not after the previous sample's.
+        seq: u32,
+    },
+    /// Known-angle turn: the sensor was not still again within the station timeout after
+    /// the rig was ready (the turn never ended).
+    TurnNotEnded {
+        /// How long the attempt waited.
+        waited: Duration,
+    },
+    /// Known-angle turn: the integrated angle (bias removed) is grossly different from the
+    /// plan's (its norm outside [`crate::turn::ANGLE_RATIO_MIN`] ..=
+    /// [`crate::turn::ANGLE_RATIO_MAX`] times the planned angle): the rig did not turn, or
+    /// turned by another angle.
+    TurnAngle {
+        /// Norm of the measured angle, degrees.
+        measured_deg: f64,
+        /// Norm of the planned angle, degrees.
+        planned_deg: f64,
+    },
 }
 
 /// Why a station failed.
@@ -153,6 +187,17 @@ pub enum Failure {
         collected: usize,
         /// Samples needed.
         needed: usize,
+    },
+    /// Known-angle turn: waiting for rest before re-doing the turn timed out; the rate
+    /// never came back to within the limit of its pre-turn value.
+    NotAtRest {
+        /// How long the wait lasted.
+        waited: Duration,
+        /// The largest per-axis difference of the last window's mean rate from the rate
+        /// at rest, deg/s (0 if the window never filled).
+        off_deg_s: f64,
+        /// The limit, deg/s.
+        limit: f64,
     },
     /// Another re-capture was needed after `max_recaptures`.
     TooManyRecaptures {
@@ -186,6 +231,12 @@ pub struct CapturedStation {
     pub recaptures: Vec<Recapture>,
     /// Duplicate or old samples ignored during the station.
     pub ignored: u64,
+    /// A known-angle turn's integration ([`crate::TurnCapture`]): what the known-angle solve
+    /// takes (`station` then holds the plan's mean rate as truth and the integral over the
+    /// turn's nominal duration as mean, see `docs/calibration.md`). `None` for every other
+    /// station.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub turn: Option<TurnRecord>,
 }
 
 /// What a capture reports.
@@ -305,6 +356,37 @@ impl fmt::Display for Recapture {
             Recapture::Silence { silent_for } => {
                 write!(f, "node silent for {:.1} s", secs(silent_for))
             }
+            Recapture::NotStillBeforeTurn {
+                filled,
+                exceedance: Some(e),
+            } => write!(
+                f,
+                "not still before the turn ({filled} samples before the instruction): {e}"
+            ),
+            Recapture::NotStillBeforeTurn {
+                filled,
+                exceedance: None,
+            } => write!(
+                f,
+                "only {filled} consecutive sample(s) measured before the turn was instructed; \
+                 at least 2 are needed to start the integration still"
+            ),
+            Recapture::TimeNotIncreasing { boot_epoch, seq } => write!(
+                f,
+                "sample time not after the previous one at seq {seq} (boot epoch {boot_epoch})"
+            ),
+            Recapture::TurnNotEnded { waited } => write!(
+                f,
+                "the turn did not end: not still again after {:.1} s",
+                secs(waited)
+            ),
+            Recapture::TurnAngle {
+                measured_deg,
+                planned_deg,
+            } => write!(
+                f,
+                "turned {measured_deg:.1}° where {planned_deg:.1}° were planned"
+            ),
         }
     }
 }
@@ -346,6 +428,16 @@ impl fmt::Display for Failure {
             } => write!(
                 f,
                 "timed out after {:.1} s with {collected} of {needed} samples collected",
+                secs(waited)
+            ),
+            Failure::NotAtRest {
+                waited,
+                off_deg_s,
+                limit,
+            } => write!(
+                f,
+                "timed out: the sensor was not at rest again after {:.1} s (mean rate \
+                 {off_deg_s:.3} deg/s off its rate at rest, limit {limit:.3})",
                 secs(waited)
             ),
             Failure::TooManyRecaptures { recaptures, last } => write!(
@@ -621,6 +713,7 @@ impl StationCapture {
                 },
                 recaptures: self.recaptures.clone(),
                 ignored: self.ignored,
+                turn: None,
             }));
             return;
         }

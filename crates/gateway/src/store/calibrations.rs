@@ -221,8 +221,9 @@ pub(super) fn insert_station(
     conn.prepare_cached(
         "INSERT OR REPLACE INTO calibration_stations (session, stage, idx, label, \
          truth_x, truth_y, truth_z, mean_x, mean_y, mean_z, cov_json, n, temp_c, \
-         boot_epoch, first_seq, last_seq, recaptures, recaptures_json, ignored, captured_ms) \
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19, ?20)",
+         boot_epoch, first_seq, last_seq, recaptures, recaptures_json, ignored, captured_ms, \
+         turn_json) \
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19, ?20, ?21)",
     )?
     .execute(params![
         session,
@@ -245,6 +246,7 @@ pub(super) fn insert_station(
         json(&s.station.recaptures)?,
         u64_col(Some(s.station.ignored)),
         at_ms,
+        opt_json(&s.station.turn)?,
     ])?;
     Ok(())
 }
@@ -440,6 +442,7 @@ fn station_row(r: &Row<'_>) -> rusqlite::Result<(StoredStation, String, Option<S
             },
             recaptures: Vec::new(),
             ignored: r.get::<_, i64>(16)?.max(0) as u64,
+            turn: None,
         },
     };
     Ok((station, r.get(15)?, r.get(9)?))
@@ -489,16 +492,21 @@ impl StoreReader {
     pub fn calibration_stations(&self, session: i64) -> Result<Vec<StoredStation>, StoreError> {
         let mut stmt = self.conn.prepare_cached(
             "SELECT stage, idx, label, truth_x, truth_y, truth_z, mean_x, mean_y, mean_z, \
-             cov_json, n, temp_c, boot_epoch, first_seq, last_seq, recaptures_json, ignored \
+             cov_json, n, temp_c, boot_epoch, first_seq, last_seq, recaptures_json, ignored, \
+             turn_json \
              FROM calibration_stations WHERE session = ?1 ORDER BY stage, idx",
         )?;
         let rows: Vec<_> = stmt
-            .query_map([session], station_row)?
+            .query_map([session], |r| {
+                let (s, recaptures, cov) = station_row(r)?;
+                Ok((s, recaptures, cov, r.get::<_, Option<String>>(17)?))
+            })?
             .collect::<Result<_, _>>()?;
         let mut out = Vec::with_capacity(rows.len());
-        for (mut s, recaptures, cov) in rows {
+        for (mut s, recaptures, cov, turn) in rows {
             s.station.recaptures = from_json::<Vec<Recapture>>("re-captures", &recaptures)?;
             s.station.station.cov = opt_from_json("covariance", cov)?;
+            s.station.turn = opt_from_json("turn", turn)?;
             out.push(s);
         }
         Ok(out)
@@ -610,6 +618,7 @@ pub(crate) mod tests {
                 got: 9,
             }],
             ignored: 4,
+            turn: None,
         }
     }
 
@@ -632,7 +641,20 @@ pub(crate) mod tests {
             StoredStation {
                 stage: "calibrate".into(),
                 index: 1,
-                station: captured("b", 200),
+                // A known-angle turn: its integration comes back exactly.
+                station: CapturedStation {
+                    turn: Some(borelink_calib::TurnRecord {
+                        label: "b".into(),
+                        angle_deg: [360.0, 0.0, 0.0],
+                        n: 351,
+                        duration_s: 3.5 + f64::EPSILON,
+                        integral: [363.1, -0.7, 1.25],
+                        sum_w2: 0.0349,
+                        mean: [103.7, -0.2, 0.35],
+                        cov: None,
+                    }),
+                    ..captured("b", 200)
+                },
             },
             StoredStation {
                 stage: "calibrate".into(),

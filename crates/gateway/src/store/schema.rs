@@ -28,6 +28,10 @@
 //!   and their captured stations (truth, mean, covariance, count, temperature, sample range,
 //!   re-captures), see `store::calibrations`. Added like `node_limits`, without a schema
 //!   version change: an older database gains them at open, older gateways ignore them.
+//!   `calibration_stations.turn_json` (issue 12 item 3): a known-angle turn's integration
+//!   (`borelink_calib::known_angle::TurnRecord` as JSON: planned rotation vector, sample
+//!   count, integrated span, integral, `Σw²`, mean, covariance), added as an
+//!   `ADDED_COLUMNS` step, NULL for every other station.
 
 use rusqlite::Connection;
 
@@ -264,6 +268,9 @@ pub fn configure_reader(conn: &Connection) -> rusqlite::Result<()> {
 const ADDED_COLUMNS: &[(&str, &str, &str)] = &[
     ("pushes", "pushed_by", "TEXT"),
     ("pushes", "rollback_of", "INTEGER"),
+    // Issue 12 item 3: a known-angle turn's integration (`TurnRecord` JSON; NULL for
+    // other stations). Added without a schema version change, like the calibration tables.
+    ("calibration_stations", "turn_json", "TEXT"),
 ];
 
 /// Creates the tables if missing and brings an older database to [`SCHEMA_VERSION`] (in one
