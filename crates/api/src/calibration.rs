@@ -142,8 +142,17 @@ pub struct StationProgress {
     pub phase: String,
     pub collected: usize,
     pub needed: usize,
-    /// Re-captures of this station so far.
+    /// Re-captures of this station so far (for a known-angle turn: re-dos).
     pub recaptures: u32,
+    /// A known-angle turn (issue 12 item 3): the planned rotation vector, degrees
+    /// (`axis/|axis| · angle`); absent for other stations. `collected` then counts the
+    /// integrated samples and `needed` is the expected count (the turn and a still window
+    /// before and after it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub angle_deg: Option<[f64; 3]>,
+    /// A known-angle turn: the rig's rate, deg/s; absent for other stations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_deg_s: Option<f64>,
 }
 
 /// Why a session failed.

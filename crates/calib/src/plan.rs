@@ -463,7 +463,8 @@ fn norm(v: Vec3) -> f64 {
 /// The verification stations used when a plan has no `[[verify]]`: for the accelerometer
 /// the eight tilts pitch ±30°, roll ±30° / ±150° (all three axes see gravity, none of them
 /// is a six-position or cube-corner station); for the gyroscope ±100 °/s about the axes
-/// (1, 1, 0), (0, 1, 1), (1, 0, 1). Candidates whose truth direction is within 1° of a plan
+/// (1, 1, 0), (0, 1, 1), (1, 0, 1), or for a known-angle plan (one with turns) turns by
+/// ±360° about them at the rate of the plan's first turn. Candidates whose truth direction is within 1° of a plan
 /// station are dropped so verification never repeats a calibration station.
 pub fn default_verify(triad: Triad, stations: &[PlanStation], g: f64) -> Vec<PlanStation> {
     let mut cand = Vec::new();
@@ -487,6 +488,27 @@ pub fn default_verify(triad: Triad, stations: &[PlanStation], g: f64) -> Vec<Pla
                         yaw_deg: 0.0,
                     },
                 });
+            }
+        }
+        // A known-angle plan (no rate table): turns by ±360° about the same diagonals, at
+        // the rate of the plan's first turn.
+        Triad::Gyro if turn_rate(stations).is_some() => {
+            let rate = turn_rate(stations).unwrap_or(90.0);
+            for (name, axis) in [
+                ("xy", [1.0, 1.0, 0.0]),
+                ("yz", [0.0, 1.0, 1.0]),
+                ("xz", [1.0, 0.0, 1.0]),
+            ] {
+                for (angle, dn) in [(360.0, "cw"), (-360.0, "acw")] {
+                    cand.push(PlanStation {
+                        label: format!("verify {name} {dn}"),
+                        kind: StationKind::Turn {
+                            axis,
+                            angle_deg: angle,
+                            rate_deg_s: rate,
+                        },
+                    });
+                }
             }
         }
         Triad::Gyro => {
@@ -521,6 +543,14 @@ pub fn default_verify(triad: Triad, stations: &[PlanStation], g: f64) -> Vec<Pla
         })
     });
     cand
+}
+
+/// The rate of the first known-angle turn among `stations`, if any.
+fn turn_rate(stations: &[PlanStation]) -> Option<f64> {
+    stations.iter().find_map(|s| match s.kind {
+        StationKind::Turn { rate_deg_s, .. } => Some(rate_deg_s),
+        _ => None,
+    })
 }
 
 /// The verdict of [`Plan::check`].

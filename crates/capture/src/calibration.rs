@@ -13,6 +13,7 @@
 //! (`prompts/i10-machine.md`); states, events and resume rules are in
 //! `docs/calibration.md`, "The session machine".
 
+mod known_angle;
 mod spec;
 
 use alloc::boxed::Box;
@@ -382,6 +383,8 @@ pub struct CurrentStation {
     pub needed: usize,
     /// Re-captures of this station so far.
     pub recaptures: u32,
+    /// A known-angle turn's rotation vector and rate; `None` for other stations.
+    pub turn: Option<crate::spec::TurnSpec>,
 }
 
 /// Why a session cannot be created or resumed.
@@ -449,6 +452,10 @@ pub struct Calibration {
     /// Stations done when the session ended early (failed, cancelled).
     ended_done: usize,
     ignored: u64,
+    /// The last samples fed (as many as the largest turn window; none without turns): a
+    /// stage that starts with a turn starts its integration with them.
+    recent: VecDeque<StreamSample>,
+    recent_cap: usize,
     events: VecDeque<Event>,
 }
 
@@ -627,8 +634,19 @@ impl Calibration {
             output_switched: false,
             ended_done: 0,
             ignored: 0,
+            recent: VecDeque::new(),
+            recent_cap: 0,
             events: VecDeque::new(),
         };
+        let mut c = c;
+        c.recent_cap = c
+            .calibrate
+            .iter()
+            .chain(&c.verify)
+            .filter(|p| p.spec.turn.is_some())
+            .map(|p| p.spec.window)
+            .max()
+            .unwrap_or(0);
         Ok((c, check.warnings))
     }
 
@@ -719,6 +737,18 @@ impl Calibration {
             recaptures: capture.map_or(0, |c| {
                 u32::try_from(c.recaptures().len()).unwrap_or(u32::MAX)
             }),
+            turn: p.spec.turn,
+        })
+        .map(|mut c| {
+            // A known-angle turn: its capture runs from the instruction on.
+            if let Some(t) = session.current_turn() {
+                if matches!(session.phase(), SessionPhase::Capturing { .. }) {
+                    c.phase = t.phase();
+                }
+                c.collected = t.collected();
+                c.recaptures = u32::try_from(t.recaptures().len()).unwrap_or(u32::MAX);
+            }
+            c
         })
     }
 
@@ -763,11 +793,19 @@ impl Calibration {
     /// Feed one delivered sample of the session's sensor.
     pub fn handle_sample(&mut self, now: Instant, s: &StreamSample) {
         self.tick(now);
+        if self.recent_cap > 0 {
+            if self.recent.len() == self.recent_cap {
+                self.recent.pop_front();
+            }
+            self.recent.push_back(*s);
+        }
+        let capture_stage = match &self.step {
+            Step::Capture { stage, .. } => Some(*stage),
+            _ => None,
+        };
+        let wanted = capture_stage.is_some_and(|st| self.wanted(st, s));
         match &mut self.step {
-            Step::Capture { stage, session } => {
-                let wanted = s.kind == stage.kind()
-                    && (*stage != Stage::VerifyCorrected
-                        || Some(s.params_version) == self.pushed_version);
+            Step::Capture { session, .. } => {
                 if wanted {
                     session.handle_sample(now, &s.sample);
                     self.drain();
@@ -877,6 +915,13 @@ impl Calibration {
         self.events.pop_front()
     }
 
+    /// Whether `s` is a sample `stage` captures from (its kind; for the corrected stage,
+    /// the pushed version).
+    fn wanted(&self, stage: Stage, s: &StreamSample) -> bool {
+        s.kind == stage.kind()
+            && (stage != Stage::VerifyCorrected || Some(s.params_version) == self.pushed_version)
+    }
+
     fn tick(&mut self, now: Instant) {
         self.now = self.now.max(now);
     }
@@ -887,7 +932,13 @@ impl Calibration {
             Stage::Calibrate => self.calibrate.clone(),
             Stage::VerifyRaw | Stage::VerifyCorrected => self.verify.clone(),
         };
-        match SessionCapture::resume(stations, captured) {
+        let seed: Vec<CaptureSample> = self
+            .recent
+            .iter()
+            .filter(|s| self.wanted(stage, s))
+            .map(|s| s.sample)
+            .collect();
+        match SessionCapture::resume_seeded(stations, captured, self.now, &seed) {
             Ok(session) => {
                 self.step = Step::Capture {
                     stage,
@@ -1002,14 +1053,27 @@ impl Calibration {
     }
 
     fn solve(&mut self, stations: Vec<CapturedStation>) {
-        let st: Vec<Station> = stations.into_iter().map(|c| c.station).collect();
-        match borelink_calib::solve(&st, &self.spec.solve) {
-            Err(e) => self.fail(FailureKind::SolveRefused, format!("solve refused: {e}")),
-            Ok(sol) => {
-                let solved = Solved {
+        let result = if self.calibrate.iter().any(|p| p.spec.turn.is_some()) {
+            // A known-angle plan: turns and still stations through `calib::known_angle`.
+            let records = known_angle::records(&stations, self.spec.rate_hz);
+            borelink_calib::solve_known_angle(&records, &self.spec.solve)
+                .map(|sol| Solved {
+                    report: sol.report(&[]),
+                    params: sol.solution.params,
+                })
+                .map_err(|e| e.to_string())
+        } else {
+            let st: Vec<Station> = stations.into_iter().map(|c| c.station).collect();
+            borelink_calib::solve(&st, &self.spec.solve)
+                .map(|sol| Solved {
                     report: SolveReport::from_solution(&sol, &[]),
                     params: sol.params,
-                };
+                })
+                .map_err(|e| e.to_string())
+        };
+        match result {
+            Err(e) => self.fail(FailureKind::SolveRefused, format!("solve refused: {e}")),
+            Ok(solved) => {
                 self.solved = Some(solved.clone());
                 self.events.push_back(Event::Solved(solved));
                 if self.spec.push {

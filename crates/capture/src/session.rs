@@ -6,6 +6,13 @@
 //! station) or [`SessionEvent::Failed`]; [`SessionCapture::cancel`] stops it.
 //! [`SessionCapture::resume`] restarts a session at the first station not yet captured, with
 //! the ones that were (the gateway keeps them in SQLite across restarts).
+//!
+//! A known-angle turn station (a spec with a [`crate::TurnSpec`]) runs a [`TurnCapture`]
+//! instead, created when the station is instructed and seeded with the last samples the
+//! session was fed (its integration starts with samples measured before the instruction);
+//! its samples are fed while the session awaits the rig too. A turn that must be re-done
+//! (its `Rejected`) is instructed again: [`SessionEvent::StationRejected`], then
+//! [`SessionEvent::Instruct`] for the same index.
 
 use alloc::collections::VecDeque;
 use alloc::string::String;
@@ -17,6 +24,7 @@ use crate::station::{
     DEFAULT_PROGRESS_INTERVAL,
 };
 use crate::time::{Duration, Instant};
+use crate::turn::TurnCapture;
 
 /// One station of a session: what to capture and what the rig must do for it.
 #[derive(Debug, Clone, PartialEq)]
@@ -161,6 +169,13 @@ pub struct SessionCapture<T> {
     captured: Vec<CapturedStation>,
     phase: SessionPhase,
     current: Option<StationCapture>,
+    /// The current station's capture when it is a known-angle turn.
+    turn: Option<TurnCapture>,
+    /// The last samples fed (as many as the largest turn window; none without turns).
+    recent: VecDeque<CaptureSample>,
+    recent_cap: usize,
+    /// The latest `now` seen (the instruction time of a turn).
+    now: Instant,
     progress_interval: Duration,
     events: VecDeque<SessionEvent<T>>,
 }
@@ -177,6 +192,28 @@ impl<T: Clone> SessionCapture<T> {
     pub fn resume(
         stations: Vec<PlannedStation<T>>,
         captured: Vec<CapturedStation>,
+    ) -> Result<Self, SessionError> {
+        Self::resume_at(stations, captured, Instant::ZERO)
+    }
+
+    /// [`resume`](Self::resume) at `now`: the time a first station that is a turn is
+    /// instructed (the first event's), so samples measured before it start its
+    /// integration.
+    pub fn resume_at(
+        stations: Vec<PlannedStation<T>>,
+        captured: Vec<CapturedStation>,
+        now: Instant,
+    ) -> Result<Self, SessionError> {
+        Self::resume_seeded(stations, captured, now, &[])
+    }
+
+    /// [`resume_at`](Self::resume_at) with the samples the host saw last (oldest first): a
+    /// first station that is a turn starts its integration with them.
+    pub fn resume_seeded(
+        stations: Vec<PlannedStation<T>>,
+        captured: Vec<CapturedStation>,
+        now: Instant,
+        recent: &[CaptureSample],
     ) -> Result<Self, SessionError> {
         if stations.is_empty() {
             return Err(SessionError::Empty);
@@ -201,11 +238,25 @@ impl<T: Clone> SessionCapture<T> {
                 });
             }
         }
+        let recent_cap = stations
+            .iter()
+            .filter(|p| p.spec.turn.is_some())
+            .map(|p| p.spec.window)
+            .max()
+            .unwrap_or(0);
         let mut s = SessionCapture {
             stations,
             captured,
             phase: SessionPhase::Done,
             current: None,
+            turn: None,
+            recent: recent
+                .iter()
+                .skip(recent.len().saturating_sub(recent_cap))
+                .copied()
+                .collect(),
+            recent_cap,
+            now,
             progress_interval: DEFAULT_PROGRESS_INTERVAL,
             events: VecDeque::new(),
         };
@@ -239,12 +290,25 @@ impl<T: Clone> SessionCapture<T> {
         self.current.as_ref()
     }
 
+    /// The capture of the current station when it is a known-angle turn (from its
+    /// instruction on).
+    pub fn current_turn(&self) -> Option<&TurnCapture> {
+        self.turn.as_ref()
+    }
+
     /// The rig is in place for the instructed station: start capturing it. Returns false
     /// (and does nothing) unless the session was awaiting the rig.
     pub fn rig_ready(&mut self, now: Instant) -> bool {
         let SessionPhase::AwaitingRig { index } = self.phase else {
             return false;
         };
+        self.now = self.now.max(now);
+        if let Some(t) = self.turn.as_mut() {
+            t.start(now);
+            self.phase = SessionPhase::Capturing { index };
+            self.drain_turn();
+            return true;
+        }
         let Some(p) = self.stations.get(index) else {
             return false;
         };
@@ -261,7 +325,17 @@ impl<T: Clone> SessionCapture<T> {
 
     /// Feed one delivered sample (ignored unless capturing).
     pub fn handle_sample(&mut self, now: Instant, sample: &CaptureSample) {
-        if let Some(c) = self.current.as_mut() {
+        self.now = self.now.max(now);
+        if self.recent_cap > 0 {
+            if self.recent.len() == self.recent_cap {
+                self.recent.pop_front();
+            }
+            self.recent.push_back(*sample);
+        }
+        if let Some(t) = self.turn.as_mut() {
+            t.handle_sample(now, sample);
+            self.drain_turn();
+        } else if let Some(c) = self.current.as_mut() {
             c.handle_sample(now, sample);
             self.drain();
         }
@@ -269,7 +343,11 @@ impl<T: Clone> SessionCapture<T> {
 
     /// Apply the timers due at `now`.
     pub fn handle_timeout(&mut self, now: Instant) {
-        if let Some(c) = self.current.as_mut() {
+        self.now = self.now.max(now);
+        if let Some(t) = self.turn.as_mut() {
+            t.handle_timeout(now);
+            self.drain_turn();
+        } else if let Some(c) = self.current.as_mut() {
             c.handle_timeout(now);
             self.drain();
         }
@@ -278,7 +356,10 @@ impl<T: Clone> SessionCapture<T> {
     /// The next time [`handle_timeout`](Self::handle_timeout) must be called, if any (none
     /// while awaiting the rig: the caller owns that wait).
     pub fn poll_timeout(&self) -> Option<Instant> {
-        self.current.as_ref().and_then(StationCapture::poll_timeout)
+        match &self.turn {
+            Some(t) => t.poll_timeout(),
+            None => self.current.as_ref().and_then(StationCapture::poll_timeout),
+        }
     }
 
     /// Stop the session (ignored once it has ended).
@@ -290,6 +371,7 @@ impl<T: Clone> SessionCapture<T> {
             }
         };
         self.current = None;
+        self.turn = None;
         self.phase = SessionPhase::Cancelled { index };
         self.events.push_back(SessionEvent::Cancelled { index });
     }
@@ -309,12 +391,83 @@ impl<T: Clone> SessionCapture<T> {
                     index,
                     instruction: p.instruction.clone(),
                 });
+                if p.spec.turn.is_some() {
+                    // Validated when the session was built.
+                    if let Ok(t) = TurnCapture::new(p.spec.clone()) {
+                        let mut t = t.with_progress_interval(self.progress_interval);
+                        for s in &self.recent {
+                            t.handle_sample(self.now, s);
+                        }
+                        t.instruct(self.now);
+                        self.turn = Some(t);
+                        self.drain_turn();
+                    }
+                }
             }
             None => {
                 self.phase = SessionPhase::Done;
                 self.events.push_back(SessionEvent::Done {
                     stations: self.captured.clone(),
                 });
+            }
+        }
+    }
+
+    /// Move the current turn's events into the session's; a re-do is instructed again.
+    fn drain_turn(&mut self) {
+        let index = match self.phase {
+            SessionPhase::AwaitingRig { index } | SessionPhase::Capturing { index } => index,
+            _ => return,
+        };
+        while let Some(e) = self.turn.as_mut().and_then(TurnCapture::poll_event) {
+            match e {
+                CaptureEvent::Collecting {
+                    boot_epoch,
+                    first_seq,
+                } => self.events.push_back(SessionEvent::Collecting {
+                    index,
+                    boot_epoch,
+                    first_seq,
+                }),
+                CaptureEvent::Progress { collected, needed } => {
+                    self.events.push_back(SessionEvent::Progress {
+                        index,
+                        collected,
+                        needed,
+                    })
+                }
+                CaptureEvent::Rejected {
+                    recapture,
+                    recaptures,
+                } => {
+                    self.events.push_back(SessionEvent::StationRejected {
+                        index,
+                        reason: recapture,
+                        recaptures,
+                    });
+                    if let Some(p) = self.stations.get(index) {
+                        self.phase = SessionPhase::AwaitingRig { index };
+                        self.events.push_back(SessionEvent::Instruct {
+                            index,
+                            instruction: p.instruction.clone(),
+                        });
+                    }
+                }
+                CaptureEvent::Done(station) => {
+                    self.turn = None;
+                    self.captured.push(station.clone());
+                    self.events
+                        .push_back(SessionEvent::StationDone { index, station });
+                    self.next_station();
+                    return;
+                }
+                CaptureEvent::Failed(reason) => {
+                    self.turn = None;
+                    self.phase = SessionPhase::Failed { index };
+                    self.events
+                        .push_back(SessionEvent::Failed { index, reason });
+                    return;
+                }
             }
         }
     }

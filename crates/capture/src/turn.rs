@@ -17,10 +17,13 @@
 //!   can have begun. The capture keeps the last `window` consecutive samples in a ring at
 //!   all times (the session seeds it with the samples it saw before the instruction); when
 //!   the first sample measured after the instruction arrives, the ring's samples measured
-//!   at or before it (at least 2, at most `window`) are the pre-turn window. It must be
-//!   still (every gyroscope axis' std within the limit, and the accelerometer's if the spec
-//!   checks it), and the integration starts at its first sample. Its mean is the
-//!   pre-turn rate (the bias, roughly).
+//!   at or before it (at most `window`) are the pre-turn window, and the integration
+//!   starts at its first sample. Those measured up to two sample periods (the ring's mean
+//!   spacing) before the instruction must be at least [`MIN_PRE_SAMPLES`] and still
+//!   (every gyroscope axis' std within the limit, and the accelerometer's if the spec
+//!   checks it): a sample's time may be the start of its period and is rounded to the
+//!   node's milliseconds, so the last one or two may already carry the turn's start.
+//!   Their mean is the pre-turn rate (the bias, roughly).
 //! - **End**: once the rig is ready and the turn's expected duration `|angle|/rate` has
 //!   passed since (`ready + |angle|/rate`, the latest a turn at the planned rate can end),
 //!   the integration ends at the first sample that completes a still window: `window`
@@ -374,24 +377,43 @@ impl TurnCapture {
     /// The first sample measured after the instruction: judge the pre-turn window and start
     /// integrating at its first sample.
     fn begin_integration(&mut self, now: Instant, s: &CaptureSample) {
+        // A sample's time may be the start of its period, and its estimate is rounded
+        // (node milliseconds): the last samples before the instruction may already carry
+        // a little of the turn. The window judged still ends two sample periods (the
+        // ring's mean spacing) before the instruction; the integration still starts at
+        // its first sample.
+        let margin = match (self.ring.front(), self.ring.back()) {
+            (Some(a), Some(b)) if self.ring.len() >= 2 => {
+                let span = b.measured_at.saturating_duration_since(a.measured_at);
+                2 * span / u32::try_from(self.ring.len() - 1).unwrap_or(u32::MAX)
+            }
+            _ => Duration::ZERO,
+        };
+        let cut = Instant(
+            self.instructed
+                .as_micros()
+                .saturating_sub(u64::try_from(margin.as_micros()).unwrap_or(u64::MAX)),
+        );
         let pre: Vec<CaptureSample> = self
             .ring
             .iter()
             .filter(|x| x.measured_at <= self.instructed)
             .copied()
             .collect();
-        if pre.len() < MIN_PRE_SAMPLES {
+        let judged = pre.iter().filter(|x| x.measured_at <= cut).count();
+        if judged < MIN_PRE_SAMPLES {
             self.redo(
                 now,
                 Recapture::NotStillBeforeTurn {
-                    filled: pre.len(),
+                    filled: judged,
                     exceedance: None,
                 },
             );
             return;
         }
-        let (gm, gv, n) = mean_var(pre.iter().map(|x| &x.gyro));
-        let (_, av, _) = mean_var(pre.iter().map(|x| &x.accel));
+        let judged_pre = &pre[..judged];
+        let (gm, gv, n) = mean_var(judged_pre.iter().map(|x| &x.gyro));
+        let (_, av, _) = mean_var(judged_pre.iter().map(|x| &x.accel));
         let mut worst: Option<(f64, Exceedance)> = None;
         let mut check = |q: Triad, var: &Vec3, limit: Option<f64>| {
             let Some(limit) = limit else { return };

@@ -10,7 +10,7 @@ use alloc::vec::Vec;
 use borelink_calib::plan::MIN_SAMPLES;
 use borelink_calib::{Plan, PlannedStation, RigStep, Triad};
 
-use crate::spec::{StationSpec, DEFAULT_TIMEOUT, MAX_WINDOW};
+use crate::spec::{StationSpec, TurnSpec, DEFAULT_TIMEOUT, MAX_WINDOW};
 use crate::time::Duration;
 
 use super::CalibrationError;
@@ -80,13 +80,8 @@ pub fn station_spec(
             Some(plan.stillness.accel_std),
             plan.stillness.gyro_std,
         ),
-        RigStep::Turn { .. } => {
-            return Err(invalid(format!(
-                "station '{label}': known-angle turns are not captured by the calibration \
-                 service yet; record the turns' time series and run `borelink solve --triad \
-                 gyro` on it"
-            )))
-        }
+        // A known-angle turn: the gyroscope's stillness before and after it.
+        RigStep::Turn { .. } => (Triad::Gyro, None, plan.stillness.gyro_std),
         RigStep::Pose { .. } => (
             Triad::Accel,
             Some(plan.stillness.accel_std),
@@ -128,6 +123,14 @@ pub fn station_spec(
     spec.accel_std_max = accel_std;
     spec.gyro_std_max = Some(gyro_std);
     spec.timeout = timeout;
+    if let RigStep::Turn {
+        axis,
+        angle_deg,
+        rate_deg_s,
+    } = station.rig
+    {
+        return turn_spec(spec, axis, angle_deg, rate_deg_s, rate_hz);
+    }
     spec.validate().map_err(|e| invalid(e.to_string()))?;
     // n ≤ u32::MAX and window ≤ MAX_WINDOW: exact in f64.
     let needed = settle.as_secs_f64() + (window as f64 + n as f64) / rate_hz;
@@ -142,13 +145,53 @@ pub fn station_spec(
     Ok(spec)
 }
 
+/// A turn station's spec: the rotation vector `axis/|axis| · angle`, the rig's rate, and
+/// `samples` the expected count (the turn, a still window before and one after it; for
+/// progress only). Refused when the turn and its two windows cannot fit in the timeout.
+fn turn_spec(
+    mut spec: StationSpec,
+    axis: borelink_calib::Vec3,
+    angle_deg: f64,
+    rate_deg_s: f64,
+    rate_hz: f64,
+) -> Result<StationSpec, CalibrationError> {
+    let label = spec.label.clone();
+    let n = libm::sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]);
+    if !(n.is_finite() && n > 0.0) {
+        return Err(invalid(format!(
+            "station '{label}': the turn's axis is zero"
+        )));
+    }
+    spec.turn = Some(TurnSpec {
+        angle_deg: core::array::from_fn(|k| axis[k] / n * angle_deg),
+        rate_deg_s,
+    });
+    let turn_s = angle_deg.abs() / rate_deg_s;
+    // Window ≤ MAX_WINDOW and the plan bounds angle and rate: finite, far below u32::MAX
+    // at any sane rate; the cast saturates otherwise.
+    let expected = libm::ceil(turn_s * rate_hz) + 2.0 * spec.window as f64;
+    spec.samples = (expected as usize).max(MIN_SAMPLES as usize);
+    spec.validate().map_err(|e| invalid(e.to_string()))?;
+    let needed = turn_s + 2.0 * spec.window as f64 / rate_hz;
+    if needed >= spec.timeout.as_secs_f64() {
+        return Err(invalid(format!(
+            "station '{label}': a {turn_s:.1} s turn with a still window of {} samples on \
+             each side at {rate_hz} Hz takes {needed:.1} s, not less than the station \
+             timeout of {:.1} s",
+            spec.window,
+            spec.timeout.as_secs_f64()
+        )));
+    }
+    Ok(spec)
+}
+
 #[cfg(all(test, feature = "std"))]
 mod tests {
     use super::*;
 
     /// Known-angle plans: a still gyroscope station is captured like any still station
-    /// (truth 0, both stillness limits); a turn is refused by name until the service
-    /// captures turns.
+    /// (truth 0, both stillness limits); a turn gets a turn spec (rotation vector, rate,
+    /// the gyroscope limit only).
     #[test]
     fn known_angle_stations() {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -159,7 +202,18 @@ mod tests {
         assert_eq!(still.truth, [0.0; 3]);
         assert_eq!(still.accel_std_max, Some(plan.stillness.accel_std));
         assert_eq!(still.gyro_std_max, Some(plan.stillness.gyro_std));
-        let e = station_spec(&plan, &st[1], None, None, 100.0).unwrap_err();
-        assert!(e.to_string().contains("'+x'") && e.to_string().contains("borelink solve"));
+        let turn = station_spec(&plan, &st[2], None, None, 100.0).unwrap();
+        let t = turn.turn.unwrap();
+        assert_eq!(t.angle_deg, [-360.0, 0.0, 0.0]);
+        assert_eq!(t.rate_deg_s, 90.0);
+        assert_eq!(turn.accel_std_max, None);
+        assert_eq!(turn.gyro_std_max, Some(plan.stillness.gyro_std));
+        // 4 s at 100 Hz and a 1 s window either side.
+        assert_eq!(turn.samples, 600);
+        // A turn that cannot end within the timeout is refused by name.
+        let mut slow = plan.clone();
+        slow.station_timeout_s = Some(5.0);
+        let e = station_spec(&slow, &st[1], None, None, 100.0).unwrap_err();
+        assert!(e.to_string().contains("'+x'"), "{e}");
     }
 }

@@ -69,6 +69,12 @@ struct Lab {
     decoys: bool,
     /// Shake the rig (m/s² amplitude) until this time.
     shake_until: Option<Instant>,
+    /// The rig step of each station, per stage (a `turn` is followed as a turn).
+    rigs: [Vec<borelink_calib::RigStep>; 3],
+    /// A known-angle turn under way: start, end, rate vector (deg/s).
+    turn: Option<(Instant, Instant, Vec3)>,
+    /// Turn instructions the rig ignores (a rig that does not turn), first ones first.
+    dead_turns: u32,
 }
 
 impl Lab {
@@ -79,6 +85,7 @@ impl Lab {
         let truths = |v: Vec<borelink_calib::PlannedStation>| {
             v.iter().map(|s| (s.truth, s.temp_c)).collect()
         };
+        let rigs = |v: Vec<borelink_calib::PlannedStation>| v.iter().map(|s| s.rig).collect();
         let mut lab = Lab {
             stream,
             triad: spec.plan.triad,
@@ -97,6 +104,13 @@ impl Lab {
             wrong_version: false,
             decoys: false,
             shake_until: None,
+            rigs: [
+                rigs(spec.plan.expanded()),
+                rigs(spec.plan.verify_stations()),
+                rigs(spec.plan.verify_stations()),
+            ],
+            turn: None,
+            dead_turns: 0,
         };
         lab.set_truth([0.0, 0.0, 9.8]);
         lab
@@ -122,7 +136,39 @@ impl Lab {
         self.stream.temp_c = temp.unwrap_or(25.0);
         let us = (self.stream.t + Duration::from_millis(200)).as_micros();
         let ready = Instant(us.div_ceil(1_000_000) * 1_000_000);
+        if let borelink_calib::RigStep::Turn {
+            axis,
+            angle_deg,
+            rate_deg_s,
+        } = self.rigs[stage.index()][index]
+        {
+            // The rig starts turning 20 ms before it says so (a tcp rig's `ok` comes once
+            // the turn is under way) and stops by itself; still (truth 0) after.
+            let n = libm::sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]);
+            let rate = core::array::from_fn(|k| axis[k] / n * rate_deg_s * angle_deg.signum());
+            let start = Instant(ready.as_micros() - 20_000);
+            let dur = Duration::from_secs_f64(angle_deg.abs() / rate_deg_s);
+            if self.dead_turns > 0 {
+                self.dead_turns -= 1;
+            } else {
+                self.turn = Some((start, start + dur, rate));
+            }
+            self.pending = Some(([0.0; 3], ready));
+            return;
+        }
         self.pending = Some((truth, ready));
+    }
+
+    /// The true rate over the sample period ending at `t` (the mean, as a sensor's filter
+    /// gives it), during a turn.
+    fn turn_rate(&self, t: Instant) -> Option<Vec3> {
+        let (start, end, rate) = self.turn?;
+        let (a, b) = (t.as_micros().saturating_sub(10_000), t.as_micros());
+        let overlap = b
+            .min(end.as_micros())
+            .saturating_sub(a.max(start.as_micros()));
+        let f = overlap as f64 / 10_000.0;
+        Some(core::array::from_fn(|k| rate[k] * f))
     }
 
     fn set_output(&mut self, kind: SampleKind) {
@@ -139,6 +185,9 @@ impl Lab {
             Some(t) if self.stream.t < t => 0.5,
             _ => 0.0,
         };
+        if let Some(rate) = self.turn_rate(self.stream.t + DT) {
+            self.stream.gyro = self.sensor.predict(rate, self.stream.temp_c);
+        }
         let mut raw = self.stream.next_sample();
         let mut out = raw;
         if self.output == SampleKind::Corrected {
@@ -1319,4 +1368,124 @@ fn names_are_the_api_contracts() {
     for (k, n) in kinds {
         assert_eq!(k.as_str(), n);
     }
+}
+
+/// Known-angle plans (issue 12 item 3): the turns are captured by the turn capture and
+/// solved with the still stations by `calib::known_angle`; the verification stations of
+/// the shipped plan are derived turns about the diagonals.
+#[test]
+fn a_known_angle_session_recovers_m_and_b_and_verifies_by_turns() {
+    let s = spec("gyro-known-angle.toml", true, true);
+    assert!(s
+        .plan
+        .verify_stations()
+        .iter()
+        .all(|v| matches!(v.rig, borelink_calib::RigStep::Turn { .. })));
+    let (c, _, host) = full_run(s, 60);
+    assert_eq!(c.state(), State::Done, "{:?}", host.events.last());
+    let sol = solved(&host.events);
+    assert!(sol.report.known_angle);
+    assert_recovers(&sol);
+    // The turns carry their integration; the still stations do not.
+    let done: Vec<&CapturedStation> = host
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            Event::StationDone {
+                stage: Stage::Calibrate,
+                station,
+                ..
+            } => Some(station),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(done.len(), 8);
+    assert!(done[0].turn.is_none() && done[7].turn.is_none());
+    for t in &done[1..7] {
+        let r = t.turn.as_ref().unwrap();
+        assert!(r.duration_s > 4.0 && r.duration_s < 7.0, "{r:?}");
+        assert!(t.recaptures.is_empty(), "{:?}", t.recaptures);
+    }
+    // Each station's residual in degrees is reported.
+    assert!(sol.report.stations.iter().all(|s| s.residual_deg.is_some()));
+    let r = verified(&host.events);
+    assert_eq!(r.unit, "deg/s");
+    assert_eq!(r.stations.len(), 6);
+    // Raw: a few percent of 90 deg/s off; corrected: the solve's own uncertainty (M's
+    // ~1e-4 times 90 deg/s) and the noise.
+    assert!(r.error_before > 1.0 && r.error_after < 0.05, "{r:?}");
+}
+
+#[test]
+fn a_turn_the_rig_did_not_make_is_instructed_again() {
+    let s = spec("gyro-known-angle.toml", true, false);
+    let mut lab = Lab::new(&s, 61);
+    lab.dead_turns = 1;
+    let mut host = Host::new(Policy::Apply);
+    let mut c = Calibration::new(s, lab.stream.t).unwrap();
+    run(&mut c, &mut lab, &mut host);
+    assert_eq!(c.state(), State::Done, "{:?}", host.events.last());
+    let ev = &host.events;
+    let p = ev
+        .iter()
+        .position(|e| matches!(e, Event::StationRejected { index: 1, .. }))
+        .expect("rejected");
+    let Event::StationRejected {
+        message,
+        recaptures,
+        ..
+    } = &ev[p]
+    else {
+        unreachable!()
+    };
+    assert!(message.contains("360.0° were planned"), "{message}");
+    assert_eq!(*recaptures, 1);
+    // Instructed again for the same station, right after.
+    assert!(matches!(
+        &ev[p + 1],
+        Event::Instruct {
+            stage: Stage::Calibrate,
+            index: 1,
+            lines,
+            ..
+        } if lines == &["turn 1 1 0 0 360 90"]
+    ));
+    assert_recovers(&solved(ev));
+}
+
+#[test]
+fn a_known_angle_session_resumes_with_its_stored_turns() {
+    let s = spec("gyro-known-angle.toml", true, true);
+    let mut lab = Lab::new(&s, 62);
+    let mut host = Host::new(Policy::Apply);
+    let mut c = Calibration::new(s.clone(), lab.stream.t).unwrap();
+    assert!(run_until(
+        &mut c,
+        &mut lab,
+        &mut host,
+        200_000,
+        &mut |e, _| {
+            matches!(
+                e,
+                Event::StationDone {
+                    stage: Stage::Calibrate,
+                    index: 3,
+                    ..
+                }
+            )
+        }
+    ));
+    let before = host.resume();
+    assert_eq!(before.calibrate.len(), 4);
+    assert!(before.calibrate[1].turn.is_some());
+    let mut r = Calibration::resume(s, before.clone(), lab.stream.t).unwrap();
+    let mut host2 = host.clone();
+    run(&mut r, &mut lab, &mut host2);
+    assert_eq!(r.state(), State::Done, "{:?}", host2.events.last());
+    let after = host2.resume();
+    // The stored turns are used as they are, the rest captured after the restart.
+    assert_eq!(after.calibrate[..4], before.calibrate[..]);
+    assert_eq!(after.calibrate.len(), 8);
+    assert_recovers(&solved(&host2.events));
+    assert!(verified(&host2.events).error_after < 0.05);
 }

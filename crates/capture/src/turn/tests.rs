@@ -61,6 +61,8 @@ struct Lab {
     instructions: usize,
     /// Drop the samples with these seqs (a gap).
     drop: Vec<u32>,
+    /// Each sample's time is the start of its period (the rate over the next period).
+    stamp_start: bool,
 }
 
 impl Lab {
@@ -80,6 +82,7 @@ impl Lab {
             ready_at: None,
             instructions: 0,
             drop: Vec::new(),
+            stamp_start: false,
         }
     }
 
@@ -122,9 +125,15 @@ impl Lab {
         let mut instructed = false;
         let end = self.stream.t.as_micros() + max_s * 1_000_000;
         while self.stream.t.as_micros() < end {
+            let next = self.stream.t.as_micros() + DT_US;
+            if !instructed && next >= instruct_at {
+                cap.instruct(Instant(next));
+                self.instruct(cap, next);
+                instructed = true;
+            }
             let mut s = self.stream.next_sample();
             let t = s.measured_at.as_micros();
-            let true_rate = self.rate(t);
+            let true_rate = self.rate(if self.stamp_start { t + DT_US } else { t });
             let mr = borelink_calib::linalg::mat_vec3(&M, &true_rate);
             for k in 0..3 {
                 s.gyro[k] += mr[k];
@@ -133,11 +142,6 @@ impl Lab {
                 self.queue.push_back((t + self.delay, s));
             }
             let now = t;
-            if !instructed && now >= instruct_at {
-                cap.instruct(Instant(now));
-                self.instruct(cap, now);
-                instructed = true;
-            }
             if now % self.batch == 0 {
                 while self.queue.front().is_some_and(|(d, _)| *d <= now) {
                     let (_, x) = self.queue.pop_front().unwrap();
@@ -239,6 +243,21 @@ fn a_late_batched_stream_gives_the_same_integral() {
     let ev = lab.run(&mut cap, 1_000_000, 20);
     let r = done(&ev).turn.clone().unwrap();
     assert!(normalized_misfit(&r, lab.stream.gyro, 0.02) < 4.0);
+}
+
+#[test]
+fn samples_stamped_at_the_start_of_their_period_start_still() {
+    // The rig starts 2 ms after the instruction: the last sample stamped before it already
+    // carries 8 ms of the turn. The still check leaves it out, the integral keeps it.
+    let mut lab = Lab::new(11);
+    lab.stamp_start = true;
+    let mut cap = TurnCapture::new(spec([360.0, 0.0, 0.0], 180.0)).unwrap();
+    let t0 = seed(&mut lab, &mut cap, 1);
+    let ev = lab.run(&mut cap, t0 + DT_US, 20);
+    let c = done(&ev);
+    assert!(c.recaptures.is_empty(), "{:?}", c.recaptures);
+    let z = normalized_misfit(c.turn.as_ref().unwrap(), lab.stream.gyro, 0.02);
+    assert!(z < 4.0, "misfit {z}σ: {c:?}");
 }
 
 #[test]

@@ -283,6 +283,8 @@ impl Session {
             collected: c.collected,
             needed: c.needed,
             recaptures: c.recaptures,
+            angle_deg: c.turn.map(|t| t.angle_deg),
+            rate_deg_s: c.turn.map(|t| t.rate_deg_s),
         });
         super::info(self.id, &self.new, &self.progress, station)
     }
