@@ -20,6 +20,7 @@
 //! ignored and counted. Each attempt has the station timeout; more than `max_recaptures`
 //! re-captures fail the station.
 
+use alloc::boxed::Box;
 use alloc::collections::VecDeque;
 use alloc::vec::Vec;
 use core::fmt;
@@ -236,7 +237,7 @@ pub struct CapturedStation {
     /// turn's nominal duration as mean, see `docs/calibration.md`). `None` for every other
     /// station.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub turn: Option<TurnRecord>,
+    pub turn: Option<Box<TurnRecord>>,
 }
 
 /// What a capture reports.

@@ -48,6 +48,7 @@
 //!
 //! Memory: the ring (`window` samples), the integrator (O(1)), the re-capture reasons.
 
+use alloc::boxed::Box;
 use alloc::collections::VecDeque;
 use alloc::vec::Vec;
 
@@ -541,7 +542,7 @@ impl TurnCapture {
             },
             recaptures: self.recaptures.clone(),
             ignored: self.ignored,
-            turn: Some(record),
+            turn: Some(Box::new(record)),
         }));
     }
 

@@ -15,7 +15,7 @@ pub(super) fn records(stations: &[CapturedStation], rate_hz: f64) -> Vec<TurnRec
     stations
         .iter()
         .map(|c| match &c.turn {
-            Some(r) => r.clone(),
+            Some(r) => (**r).clone(),
             None => {
                 let st = &c.station;
                 // n ≤ u32::MAX: exact in f64.

@@ -142,7 +142,7 @@ impl Lab {
                 self.queue.push_back((t + self.delay, s));
             }
             let now = t;
-            if now % self.batch == 0 {
+            if now.is_multiple_of(self.batch) {
                 while self.queue.front().is_some_and(|(d, _)| *d <= now) {
                     let (_, x) = self.queue.pop_front().unwrap();
                     cap.handle_sample(Instant(now), &x);
@@ -280,7 +280,7 @@ fn several_turns_solve_to_the_sensor() {
         let mut cap = TurnCapture::new(s).unwrap();
         let t0 = seed(&mut lab, &mut cap, 1);
         let ev = lab.run(&mut cap, t0 + DT_US, 20);
-        records.push(done(&ev).turn.clone().unwrap());
+        records.push(*done(&ev).turn.clone().unwrap());
     }
     // A static station from the same stream.
     let mut integ = AngleIntegrator::new("still", [0.0; 3]);

@@ -643,7 +643,7 @@ pub(crate) mod tests {
                 index: 1,
                 // A known-angle turn: its integration comes back exactly.
                 station: CapturedStation {
-                    turn: Some(borelink_calib::TurnRecord {
+                    turn: Some(Box::new(borelink_calib::TurnRecord {
                         label: "b".into(),
                         angle_deg: [360.0, 0.0, 0.0],
                         n: 351,
@@ -652,7 +652,7 @@ pub(crate) mod tests {
                         sum_w2: 0.0349,
                         mean: [103.7, -0.2, 0.35],
                         cov: None,
-                    }),
+                    })),
                     ..captured("b", 200)
                 },
             },
