@@ -35,7 +35,8 @@ fn arb_message() -> impl Strategy<Value = Message> {
                     hops,
                     parent,
                     seq,
-                    boot_epoch, route_seq: 0
+                    boot_epoch,
+                    route_seq: 0
                 })
             ),
         (any::<u16>(), any::<u32>()).prop_map(|(cumulative, selective)| Message::LinkAck(

@@ -3,8 +3,8 @@
 //! pure function of (scenario, seed).
 
 use crate::checker::{Accounting, StreamKey};
-use crate::ranges::RangeSet;
 use crate::engine::{Sim, WINDOW_US};
+use crate::ranges::RangeSet;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;

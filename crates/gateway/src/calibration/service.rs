@@ -291,6 +291,8 @@ impl Session {
                 }
                 .to_string(),
             ),
+            angle_deg: c.turn.map(|t| t.angle_deg),
+            rate_deg_s: c.turn.map(|t| t.rate_deg_s),
         });
         super::info(self.id, &self.new, &self.progress, station)
     }

@@ -34,6 +34,10 @@
 //!   `calibration_stations.kind` (issue 12 item 4: `'unknown'` for a fixture-free pose
 //!   without a truth, else `NULL`) is added to an older table by [`migrate`], likewise
 //!   without a version change.
+//!   `calibration_stations.turn_json` (issue 12 item 3): a known-angle turn's integration
+//!   (`borelink_calib::known_angle::TurnRecord` as JSON: planned rotation vector, sample
+//!   count, integrated span, integral, `Σw²`, mean, covariance), added as an
+//!   `ADDED_COLUMNS` step, NULL for every other station.
 
 use rusqlite::Connection;
 
@@ -292,6 +296,9 @@ const ADDED_COLUMNS: &[(&str, &str, &str)] = &[
     // gateways ignore it): `'unknown'` for a fixture-free plan's station, whose truth
     // columns then hold zeros that mean "no truth"; `NULL` for a station of known truth.
     ("calibration_stations", "kind", "TEXT"),
+    // Issue 12 item 3: a known-angle turn's integration (`TurnRecord` JSON; NULL for
+    // other stations). Added without a schema version change, like the calibration tables.
+    ("calibration_stations", "turn_json", "TEXT"),
 ];
 
 /// Creates the tables if missing and brings an older database to [`SCHEMA_VERSION`] (in one
