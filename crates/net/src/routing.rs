@@ -35,7 +35,7 @@ const ROUTE_SEQ_WINDOW: i16 = 256;
 /// restarted its numbering.
 fn route_seq_fresher(seq: u16, stale: u16) -> bool {
     let d = seq.wrapping_sub(stale) as i16;
-    d > 0 || d < -ROUTE_SEQ_WINDOW
+    !(-ROUTE_SEQ_WINDOW..=0).contains(&d)
 }
 
 /// The gateway's route number for its beacon `beacon_seq`: its beacon counter, offset by a
@@ -292,5 +292,29 @@ impl Node {
             self.routes.expire(Instant(before));
         }
         self.reselect(now);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn route_numbers_compare_across_the_wrap_and_a_restarted_gateway() {
+        assert!(route_seq_fresher(5, 4));
+        assert!(route_seq_fresher(0, u16::MAX), "across the wrap");
+        assert!(!route_seq_fresher(4, 4));
+        assert!(!route_seq_fresher(4, 5), "lagging behind");
+        assert!(!route_seq_fresher(4, 4 + 256), "256 behind: still lagging");
+        assert!(
+            route_seq_fresher(4, 4 + 257),
+            "further behind: a new numbering"
+        );
+        // A gateway's numbers start from its boot epoch: a restarted gateway's first
+        // number rarely falls just behind the ones the string holds from its last boot.
+        let behind = (1..1000u32)
+            .filter(|&e| !route_seq_fresher(gateway_route_seq(e + 1, 0), gateway_route_seq(e, 500)))
+            .count();
+        assert!(behind < 20, "{behind} of 999 restarts start just behind");
     }
 }

@@ -138,3 +138,49 @@ fn cut_string_orphans_the_subtree_without_counting_to_infinity() {
         assert_eq!(w.node(id).hops(), id as u8);
     }
 }
+
+/// Issue 14: a cut string detaches once and rejoins once per node below the cut. Nodes 4–6
+/// die together; with a radio range of three nodes, 7–12 then hear nobody above. The nodes
+/// the poison reaches do not attach to each other (route numbers: none of them has heard the
+/// gateway since the route died).
+#[test]
+fn a_cut_string_detaches_once_and_rejoins_once_per_node() {
+    let mut w = World::chain(57_600, 0.0, 26, 12, 3);
+    assert!(w.run_until(secs(60), |w| (1..=12)
+        .all(|id| w.node(id).parent().is_some())));
+    w.run_for(secs(30));
+    let changes = |w: &World| -> Vec<u64> {
+        (7..=12)
+            .map(|id| w.node(id).stats().parent_changes)
+            .collect()
+    };
+    let before = changes(&w);
+    for id in 4..=6 {
+        w.crash(id);
+    }
+    w.run_for(secs(90));
+    for id in 7..=12 {
+        assert_eq!(w.node(id).parent(), None, "node {id} orphaned");
+    }
+    let cut = changes(&w);
+    // The nodes in range of the dead ones may try a dying neighbour before they detach
+    // (measured: 3, 2, 2, then 1 each below); the rest detach once, on the poison.
+    let during: Vec<u64> = before.iter().zip(&cut).map(|(b, c)| c - b).collect();
+    assert!(during.iter().all(|&d| (1..=3).contains(&d)), "{during:?}");
+    assert!(during[3..].iter().all(|&d| d == 1), "{during:?}");
+    assert!(during.iter().sum::<u64>() <= 10, "{during:?}");
+    for id in 4..=6 {
+        w.restart(id);
+    }
+    assert!(w.run_until(secs(120), |w| (1..=12)
+        .all(|id| w.node(id).parent().is_some())));
+    w.run_for(secs(30));
+    let healed = changes(&w);
+    for (i, (c, h)) in cut.iter().zip(&healed).enumerate() {
+        assert!(
+            h - c <= 2,
+            "node {}: rejoined ({cut:?} -> {healed:?})",
+            i + 7
+        );
+    }
+}
