@@ -14,32 +14,20 @@ mod common;
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use common::pty::openpty;
-use common::{bin, get_json, run_cli, wait_all_seen, wait_for, Daemons, World};
+use common::{
+    bin, configured_triad, fast_plan, get_json, run_cli, wait_all_seen, wait_for, Background,
+    Daemons, World,
+};
 use serde_json::Value;
 
 /// Exit code of a refused plan (`calibrate.rs`).
 const EXIT_PLAN_REFUSED: i32 = 10;
-
-fn repo_file(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .join(rel)
-}
-
-/// A shipped plan with a 0.25 s stillness window, written into the world.
-fn fast_plan(world: &World, shipped: &str) -> PathBuf {
-    let text = std::fs::read_to_string(repo_file(&format!("config/plans/{shipped}"))).unwrap();
-    assert!(text.contains("window_s = 1.0"), "{shipped} changed");
-    let path = world.dir.join(format!("fast-{shipped}"));
-    std::fs::write(&path, text.replace("window_s = 1.0", "window_s = 0.25")).unwrap();
-    path
-}
 
 /// A one-node world at 200 Hz without impairment, gateway and node running and heard.
 fn world(tag: &str) -> (World, Daemons) {
@@ -85,32 +73,6 @@ fn rig(addr: SocketAddr, lines: &[String]) {
     }
 }
 
-/// The node's configured accelerometer M(T) and b(T) at its (constant) temperature.
-fn configured_accel(world: &World) -> ([[f64; 3]; 3], [f64; 3]) {
-    let cfg: toml::Value =
-        toml::from_str(&std::fs::read_to_string(world.dir.join("node-1.toml")).unwrap()).unwrap();
-    let s = &cfg["sensor"][0];
-    let f = |v: &toml::Value| v.as_float().unwrap();
-    let v3 = |v: &toml::Value| -> [f64; 3] {
-        let a = v.as_array().unwrap();
-        [f(&a[0]), f(&a[1]), f(&a[2])]
-    };
-    let m3 = |v: &toml::Value| -> [[f64; 3]; 3] {
-        let a = v.as_array().unwrap();
-        [v3(&a[0]), v3(&a[1]), v3(&a[2])]
-    };
-    let dt = f(&s["temperature"]["celsius"]) - f(&s["t0_c"]);
-    let a = &s["accel"];
-    let (m, mt, b, bt) = (m3(&a["m"]), m3(&a["mt"]), v3(&a["b"]), v3(&a["bt"]));
-    let mut mm = m;
-    for i in 0..3 {
-        for j in 0..3 {
-            mm[i][j] += dt * mt[i][j];
-        }
-    }
-    (mm, [0, 1, 2].map(|i| b[i] + dt * bt[i]))
-}
-
 /// `calibrate` arguments for node 1 sensor 0 accel with `plan` and `rig`.
 fn calibrate_args(world: &World, plan: &Path, rig: &str, extra: &[&str]) -> Vec<String> {
     let mut a: Vec<String> = [
@@ -133,60 +95,6 @@ fn calibrate_args(world: &World, plan: &Path, rig: &str, extra: &[&str]) -> Vec<
     .collect();
     a.extend(extra.iter().map(|s| s.to_string()));
     a
-}
-
-/// `calibrate` in the background, stdout and stderr to files in the world.
-struct Background {
-    child: Child,
-    out: PathBuf,
-    err: PathBuf,
-}
-
-impl Background {
-    fn start(world: &World, name: &str, args: &[String]) -> Background {
-        let out = world.dir.join(format!("{name}.out"));
-        let err = world.dir.join(format!("{name}.err"));
-        let child = Command::new(bin())
-            .args(args)
-            .current_dir(&world.dir)
-            .stdin(Stdio::null())
-            .stdout(std::fs::File::create(&out).unwrap())
-            .stderr(std::fs::File::create(&err).unwrap())
-            .spawn()
-            .unwrap();
-        Background { child, out, err }
-    }
-
-    fn stderr(&self) -> String {
-        std::fs::read_to_string(&self.err).unwrap_or_default()
-    }
-
-    /// Waits (bounded) for the exit; (code, stdout, stderr).
-    fn finish(mut self, timeout: Duration) -> (Option<i32>, String, String) {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(st) = self.child.try_wait().unwrap() {
-                let out = std::fs::read_to_string(&self.out).unwrap_or_default();
-                return (st.code(), out, self.stderr());
-            }
-            if Instant::now() > deadline {
-                let _ = self.child.kill();
-                let _ = self.child.wait();
-                panic!(
-                    "calibrate did not finish within {timeout:?}\nstderr: {}",
-                    self.stderr()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-}
-
-impl Drop for Background {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
 }
 
 /// The newest session at the gateway (None before there is one or if the gateway is down).
@@ -239,7 +147,7 @@ fn calibrate_push_verify_recovers_the_configured_m_and_b() {
     assert_eq!(r["push"]["state"], "applied", "{r:#}");
     assert!(r["push"]["version"].as_u64().unwrap() >= 1, "{r:#}");
     // The estimate against the configured truth, within 5 reported standard errors.
-    let (m, b) = configured_accel(&world);
+    let (m, b) = configured_triad(&world, "node-1.toml", "accel");
     let num = |v: &Value| v.as_f64().unwrap();
     for i in 0..3 {
         let (est, sd) = (num(&r["b"][i]), num(&r["b_std"][i]));

@@ -14,22 +14,12 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bin, get_json, run_cli, wait_all_seen, Daemons, World};
+use common::{
+    configured_triad, fast_plan, get_json, run_cli, wait_all_seen, Background, Daemons, World,
+};
 use serde_json::Value;
-
-fn repo_file(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .join(rel)
-}
-
-fn float(v: &toml::Value) -> f64 {
-    v.as_float().unwrap()
-}
 
 /// Zeroes the upper triangle of a 3×3 TOML matrix (array of arrays) in place.
 fn lower_triangular(m: &mut toml::Value) {
@@ -41,24 +31,6 @@ fn lower_triangular(m: &mut toml::Value) {
             }
         }
     }
-}
-
-/// The node's configured accelerometer `M` and `b` at its (constant) temperature.
-fn configured_accel(world: &World) -> ([[f64; 3]; 3], [f64; 3]) {
-    let cfg: toml::Value =
-        toml::from_str(&std::fs::read_to_string(world.dir.join("node-1.toml")).unwrap()).unwrap();
-    let s = &cfg["sensor"][0];
-    let v3 = |v: &toml::Value| -> [f64; 3] { [0, 1, 2].map(|k| float(&v[k])) };
-    let dt = float(&s["temperature"]["celsius"]) - float(&s["t0_c"]);
-    let a = &s["accel"];
-    let mut m = [[0.0; 3]; 3];
-    for (i, row) in m.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = float(&a["m"][i][j]) + dt * float(&a["mt"][i][j]);
-        }
-    }
-    let (b, bt) = (v3(&a["b"]), v3(&a["bt"]));
-    (m, [0, 1, 2].map(|i| b[i] + dt * bt[i]))
 }
 
 #[test]
@@ -88,7 +60,7 @@ fn a_fixture_free_session_pushes_the_configured_m_and_b_and_verifies_by_the_magn
         lower_triangular(accel.get_mut("m").unwrap());
         lower_triangular(accel.get_mut("mt").unwrap());
     });
-    let (m_conf, b_conf) = configured_accel(&world);
+    let (m_conf, b_conf) = configured_triad(&world, "node-1.toml", "accel");
     assert!(m_conf[0][1] == 0.0 && m_conf[0][2] == 0.0 && m_conf[1][2] == 0.0);
     assert!(
         m_conf[1][0] != 0.0 || m_conf[2][0] != 0.0 || m_conf[2][1] != 0.0,
@@ -99,20 +71,14 @@ fn a_fixture_free_session_pushes_the_configured_m_and_b_and_verifies_by_the_magn
     d.start("node-1");
     wait_all_seen(&world, &mut d, Duration::from_secs(45));
 
-    let text = std::fs::read_to_string(repo_file("config/plans/accel-fixture-free.toml")).unwrap();
-    assert!(
-        text.contains("window_s = 1.0"),
-        "accel-fixture-free.toml changed"
-    );
-    let plan = world.dir.join("fast-accel-fixture-free.toml");
-    std::fs::write(&plan, text.replace("window_s = 1.0", "window_s = 0.25")).unwrap();
+    let plan = fast_plan(&world, "accel-fixture-free.toml");
     let rig = format!("tcp://{}", world.control_addr("node-1.toml"));
     let url = world.gateway_url();
-    let out_path = world.dir.join("calibrate.out");
-    let err_path = world.dir.join("calibrate.err");
     let started = Instant::now();
-    let mut child = Command::new(bin())
-        .args([
+    let mut bg = Background::start(
+        &world,
+        "calibrate",
+        &[
             "calibrate",
             "--gateway",
             &url,
@@ -137,22 +103,14 @@ fn a_fixture_free_session_pushes_the_configured_m_and_b_and_verifies_by_the_magn
             "100",
             "--reconnect-for",
             "40",
-        ])
-        .current_dir(&world.dir)
-        .stdin(Stdio::null())
-        .stdout(std::fs::File::create(&out_path).unwrap())
-        .stderr(std::fs::File::create(&err_path).unwrap())
-        .spawn()
-        .unwrap();
+        ],
+    );
     // While it runs: the API's current station is an unknown pose, told by its hint; once
     // four poses are in, the gateway is killed and restarted on the same database, and the
     // session resumes there (the CLI re-attaches).
     let mut seen_station: Option<Value> = None;
     let mut restarted: Option<(i64, u64, i64)> = None;
-    let status = loop {
-        if let Some(st) = child.try_wait().unwrap() {
-            break st;
-        }
+    while bg.child.try_wait().unwrap().is_none() {
         let s = get_json(world.http, "/api/v1/calibrations")
             .and_then(|v| v["sessions"].as_array().and_then(|a| a.first().cloned()));
         if let Some(s) = s {
@@ -163,10 +121,7 @@ fn a_fixture_free_session_pushes_the_configured_m_and_b_and_verifies_by_the_magn
             if restarted.is_none() && done >= 4 {
                 d.kill9("gateway");
                 let deadline = Instant::now() + Duration::from_secs(30);
-                while !std::fs::read_to_string(&err_path)
-                    .unwrap_or_default()
-                    .contains("retrying")
-                {
+                while !bg.stderr().contains("retrying") {
                     assert!(Instant::now() < deadline, "the client never noticed");
                     std::thread::sleep(Duration::from_millis(50));
                 }
@@ -178,21 +133,17 @@ fn a_fixture_free_session_pushes_the_configured_m_and_b_and_verifies_by_the_magn
                 restarted = Some((s["id"].as_i64().unwrap(), done, killed_ms));
             }
         }
-        if started.elapsed() > Duration::from_secs(110) {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!(
-                "calibrate did not finish\nstderr: {}",
-                std::fs::read_to_string(&err_path).unwrap_or_default()
-            );
-        }
+        assert!(
+            started.elapsed() < Duration::from_secs(110),
+            "calibrate did not finish\nstderr: {}",
+            bg.stderr()
+        );
         d.assert_running();
         std::thread::sleep(Duration::from_millis(100));
-    };
+    }
     let elapsed = started.elapsed();
-    let stdout = std::fs::read_to_string(&out_path).unwrap();
-    let stderr = std::fs::read_to_string(&err_path).unwrap();
-    assert_eq!(status.code(), Some(0), "stdout: {stdout}\nstderr: {stderr}");
+    let (code, stdout, stderr) = bg.finish(Duration::from_secs(5));
+    assert_eq!(code, Some(0), "stdout: {stdout}\nstderr: {stderr}");
     println!("fixture-free session: {elapsed:?}");
     let station = seen_station.expect("a current station seen over the API");
     assert_eq!(station["kind"], "unknown", "{station:#}");

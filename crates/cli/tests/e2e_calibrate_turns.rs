@@ -13,18 +13,11 @@
 mod common;
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use common::{bin, get_json, wait_all_seen, Daemons, World};
+use common::{configured_triad, get_json, repo_file, wait_all_seen, Background, Daemons, World};
 use serde_json::Value;
-
-fn repo_file(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .join(rel)
-}
 
 /// The shipped known-angle plan at 180 °/s, a 0.25 s window, three verification turns.
 fn fast_plan(world: &World) -> PathBuf {
@@ -56,72 +49,6 @@ fn control(world: &World) -> SocketAddr {
     let cfg: toml::Value =
         toml::from_str(&std::fs::read_to_string(world.dir.join("node-1.toml")).unwrap()).unwrap();
     cfg["control"].as_str().unwrap().parse().unwrap()
-}
-
-/// The node's configured gyroscope M(T) and b(T) at its (constant) temperature.
-fn configured_gyro(world: &World) -> ([[f64; 3]; 3], [f64; 3]) {
-    let cfg: toml::Value =
-        toml::from_str(&std::fs::read_to_string(world.dir.join("node-1.toml")).unwrap()).unwrap();
-    let s = &cfg["sensor"][0];
-    let f = |v: &toml::Value| v.as_float().unwrap();
-    let v3 = |v: &toml::Value| -> [f64; 3] {
-        let a = v.as_array().unwrap();
-        [f(&a[0]), f(&a[1]), f(&a[2])]
-    };
-    let m3 = |v: &toml::Value| -> [[f64; 3]; 3] {
-        let a = v.as_array().unwrap();
-        [v3(&a[0]), v3(&a[1]), v3(&a[2])]
-    };
-    let dt = f(&s["temperature"]["celsius"]) - f(&s["t0_c"]);
-    let g = &s["gyro"];
-    let (m, mt, b, bt) = (m3(&g["m"]), m3(&g["mt"]), v3(&g["b"]), v3(&g["bt"]));
-    let mut mm = m;
-    for i in 0..3 {
-        for j in 0..3 {
-            mm[i][j] += dt * mt[i][j];
-        }
-    }
-    (mm, [0, 1, 2].map(|i| b[i] + dt * bt[i]))
-}
-
-/// `borelink calibrate` in the background, stdout and stderr to files.
-struct Background {
-    child: Child,
-    out: PathBuf,
-    err: PathBuf,
-}
-
-impl Background {
-    fn stderr(&self) -> String {
-        std::fs::read_to_string(&self.err).unwrap_or_default()
-    }
-
-    /// Waits (bounded) for the exit; (code, stdout, stderr).
-    fn finish(mut self, timeout: Duration) -> (Option<i32>, String, String) {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(st) = self.child.try_wait().unwrap() {
-                let out = std::fs::read_to_string(&self.out).unwrap_or_default();
-                return (st.code(), out, self.stderr());
-            }
-            if Instant::now() > deadline {
-                let _ = self.child.kill();
-                let _ = self.child.wait();
-                panic!(
-                    "calibrate did not finish within {timeout:?}\nstderr: {}",
-                    self.stderr()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-}
-
-impl Drop for Background {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
 }
 
 #[test]
@@ -186,17 +113,7 @@ fn calibrate_by_known_angle_turns_pushes_and_verifies_the_configured_gyroscope()
         "--timeout",
         "100",
     ];
-    let out = world.dir.join("calibrate.out");
-    let err = world.dir.join("calibrate.err");
-    let child = Command::new(bin())
-        .args(args)
-        .current_dir(&world.dir)
-        .stdin(Stdio::null())
-        .stdout(std::fs::File::create(&out).unwrap())
-        .stderr(std::fs::File::create(&err).unwrap())
-        .spawn()
-        .unwrap();
-    let bg = Background { child, out, err };
+    let bg = Background::start(&world, "calibrate", &args);
 
     // While it runs: the session's live station is a turn with its planned rotation.
     let deadline = Instant::now() + Duration::from_secs(60);
@@ -239,7 +156,7 @@ fn calibrate_by_known_angle_turns_pushes_and_verifies_the_configured_gyroscope()
     assert_eq!(r["push"]["state"], "applied", "{r:#}");
 
     // The estimate against the configured gyroscope, within 5 reported standard errors.
-    let (m, b) = configured_gyro(&world);
+    let (m, b) = configured_triad(&world, "node-1.toml", "gyro");
     let num = |v: &Value| v.as_f64().unwrap();
     for i in 0..3 {
         let (est, sd) = (num(&r["b"][i]), num(&r["b_std"][i]));

@@ -6,12 +6,11 @@
 
 mod common;
 
-use std::path::Path;
 use std::time::Duration;
 
 use borelink_gateway::mqtt::sparkplug::{Metric, MetricValue, Payload};
 use common::mosquitto::{record_kind, record_str, record_u64, Broker, Subscriber};
-use common::{run_cli, wait_all_seen, wait_for, Daemons, World};
+use common::{fast_plan, run_cli, wait_all_seen, wait_for, Daemons, World};
 
 const EDGE: &str = "well-cal";
 
@@ -53,15 +52,8 @@ fn a_finished_calibration_and_its_push_are_published() {
     wait_all_seen(&world, &mut d, Duration::from_secs(45));
 
     // The shipped six-position plan with a shorter stillness window.
-    let shipped =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/plans/six-position.toml");
-    let text = std::fs::read_to_string(shipped).unwrap();
-    assert!(text.contains("window_s = 1.0"), "six-position.toml changed");
-    let plan = world.dir.join("fast-six.toml");
-    std::fs::write(&plan, text.replace("window_s = 1.0", "window_s = 0.25")).unwrap();
-    let node_cfg: toml::Value =
-        toml::from_str(&std::fs::read_to_string(world.dir.join("node-1.toml")).unwrap()).unwrap();
-    let rig = format!("tcp://{}", node_cfg["control"].as_str().unwrap());
+    let plan = fast_plan(&world, "six-position.toml");
+    let rig = format!("tcp://{}", world.control_addr("node-1.toml"));
     let url = world.gateway_url();
     let out = run_cli(
         &[

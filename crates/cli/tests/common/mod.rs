@@ -536,3 +536,91 @@ pub fn push_wait(world: &World, node: &str, params: &Path) -> Output {
         Duration::from_secs(60),
     )
 }
+
+/// A file of the repository (a shipped plan, config or example), from a test.
+pub fn repo_file(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(rel)
+}
+
+/// A shipped plan (`config/plans/<shipped>`) with a 0.25 s stillness window instead of its
+/// 1 s, written into the world: the same stations, captured faster.
+pub fn fast_plan(world: &World, shipped: &str) -> PathBuf {
+    let text = std::fs::read_to_string(repo_file(&format!("config/plans/{shipped}"))).unwrap();
+    assert!(text.contains("window_s = 1.0"), "{shipped} changed");
+    let path = world.dir.join(format!("fast-{shipped}"));
+    std::fs::write(&path, text.replace("window_s = 1.0", "window_s = 0.25")).unwrap();
+    path
+}
+
+/// A triad's configured `M(T)` and `b(T)` in a world's node config (`file`, first sensor),
+/// at the sensor's constant temperature: what a calibration of it must recover.
+pub fn configured_triad(world: &World, file: &str, triad: &str) -> ([[f64; 3]; 3], [f64; 3]) {
+    let cfg: toml::Value =
+        toml::from_str(&std::fs::read_to_string(world.dir.join(file)).unwrap()).unwrap();
+    let s = &cfg["sensor"][0];
+    let f = |v: &toml::Value| v.as_float().unwrap();
+    let dt = f(&s["temperature"]["celsius"]) - f(&s["t0_c"]);
+    let t = &s[triad];
+    let m = [0, 1, 2].map(|i| [0, 1, 2].map(|j| f(&t["m"][i][j]) + dt * f(&t["mt"][i][j])));
+    let b = [0, 1, 2].map(|i| f(&t["b"][i]) + dt * f(&t["bt"][i]));
+    (m, b)
+}
+
+/// A `borelink` command in the background (a `calibrate` the test watches through the API
+/// while it runs), stdout and stderr to files in the world; killed if the test ends first.
+pub struct Background {
+    pub child: Child,
+    out: PathBuf,
+    err: PathBuf,
+}
+
+impl Background {
+    pub fn start<S: AsRef<std::ffi::OsStr>>(world: &World, name: &str, args: &[S]) -> Background {
+        let out = world.dir.join(format!("{name}.out"));
+        let err = world.dir.join(format!("{name}.err"));
+        let child = Command::new(bin())
+            .args(args)
+            .current_dir(&world.dir)
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&out).unwrap())
+            .stderr(std::fs::File::create(&err).unwrap())
+            .spawn()
+            .unwrap();
+        Background { child, out, err }
+    }
+
+    /// Its stderr so far.
+    pub fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.err).unwrap_or_default()
+    }
+
+    /// Waits (bounded) for the exit; (code, stdout, stderr).
+    pub fn finish(mut self, timeout: Duration) -> (Option<i32>, String, String) {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(st) = self.child.try_wait().unwrap() {
+                let out = std::fs::read_to_string(&self.out).unwrap_or_default();
+                return (st.code(), out, self.stderr());
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                panic!(
+                    "{:?} did not finish within {timeout:?}\nstderr: {}",
+                    self.out,
+                    self.stderr()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+impl Drop for Background {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
