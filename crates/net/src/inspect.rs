@@ -29,8 +29,7 @@ impl Node {
     /// the latest report every `status_interval`.
     pub fn submit_status(&mut self, now: Instant, status: NodeStatus) {
         self.status_template = Some(status);
-        self.queue_status(now);
-        self.next_status = now + self.config.status_interval;
+        self.periodic_status(now);
     }
 
     pub(crate) fn queue_status(&mut self, now: Instant) {

@@ -19,6 +19,10 @@ use std::collections::VecDeque;
 
 /// A frame taken back from failing next hops more often than this is dropped.
 pub const MAX_REROUTES: u8 = 3;
+
+/// A periodic status due while the uplink is saturated waits at most this many further
+/// `status_interval`s (so one still goes up every 3 intervals under sustained overload).
+pub const MAX_STATUS_DEFERRALS: u8 = 2;
 /// Bound on queued events (oldest dropped first if the driver never polls).
 const MAX_EVENTS: usize = 4096;
 
@@ -54,6 +58,8 @@ pub struct Node {
     pub(crate) beacon_pending: bool,
     pub(crate) last_beacon_rank: u16,
     pub(crate) next_status: Instant,
+    /// Periodic statuses skipped in a row because the uplink was saturated.
+    pub(crate) status_deferrals: u8,
     /// When the ring last lost samples (early status only at the start of an episode).
     pub(crate) last_loss_at: Option<Instant>,
     pub(crate) next_maintenance: Instant,
@@ -116,6 +122,7 @@ impl Node {
             beacon_pending: false,
             last_beacon_rank: INFINITE_RANK,
             next_status: now + jitter(config.status_interval, config.id, 0),
+            status_deferrals: 0,
             last_loss_at: None,
             next_maintenance: now + maintenance_tick(&config),
             status_template: None,
@@ -434,8 +441,7 @@ impl Node {
                 now + jitter(self.config.beacon_interval, self.config.id, self.beacon_seq);
         }
         if now >= self.next_status {
-            self.queue_status(now);
-            self.next_status = now + self.config.status_interval;
+            self.periodic_status(now);
         }
         if self.ring.next_deadline().is_some_and(|t| t <= now) {
             let resent = self.ring.on_timeout(now);
@@ -445,6 +451,27 @@ impl Node {
             self.maintain(now);
             self.next_maintenance = now + maintenance_tick(&self.config);
         }
+    }
+
+    /// A periodic status is due (the timer, or the owner's `submit_status`): queued, unless
+    /// the uplink is saturated and fewer than [`MAX_STATUS_DEFERRALS`] were skipped in a row.
+    pub(crate) fn periodic_status(&mut self, now: Instant) {
+        if self.uplink_congested() && self.status_deferrals < MAX_STATUS_DEFERRALS {
+            self.status_deferrals += 1;
+        } else {
+            self.queue_status(now);
+            self.status_deferrals = 0;
+        }
+        self.next_status = now + self.config.status_interval;
+    }
+
+    /// Whether the path up is saturated: own batches wait for the congestion window, or the
+    /// uplink queue holds more than a third of its air-time bound. The periodic status then
+    /// waits (up to [`MAX_STATUS_DEFERRALS`] intervals): the batches' `retained_span`
+    /// carries the loss news meanwhile, and the status's air time goes to samples.
+    fn uplink_congested(&self) -> bool {
+        let bound = self.config.effective_uplink_bytes(max_frame_bytes());
+        self.ring.window_limited() || self.up.bytes() * 3 > bound
     }
 
     /// The parent has not been heard at all since a frame now retried more than half the
@@ -647,6 +674,36 @@ mod tests {
         // Degenerate sizes never give zero.
         assert_eq!(merge_cap(1, 100_000), 1);
         assert!(merge_cap(10, 0) >= 10);
+    }
+
+    #[test]
+    fn a_saturated_uplink_defers_the_periodic_status_at_most_twice() {
+        let mut c = NodeConfig::new(4);
+        c.status_interval = Duration::from_secs(10);
+        let t0 = Instant::ZERO;
+        let mut n = Node::new(c, 1, t0);
+        // Takes the queued statuses out (a newer own status replaces a queued one).
+        let statuses = |n: &mut Node| n.up.remove_where(|q| q.class == Class::Status).len();
+        // Idle uplink: every periodic status is queued.
+        n.periodic_status(t0);
+        assert_eq!(statuses(&mut n), 1);
+        // No parent, so relayed frames pile up: more than a third of the bound.
+        let bound = n.config.effective_uplink_bytes(max_frame_bytes());
+        let mut origin = 100;
+        while n.up.bytes() * 3 <= bound {
+            let b = crate::ring::tests::batch(0, 0, 200);
+            let msg = Message::Samples(borelink_proto::CompactBatch::standalone(&b));
+            n.enqueue(msg, origin, Dest::Up, 0);
+            origin += 1;
+            assert!(origin < 1000, "the queue never filled");
+        }
+        let mut queued = Vec::new();
+        for k in 1..=6u64 {
+            n.periodic_status(t0 + Duration::from_secs(10 * k));
+            queued.push(statuses(&mut n) == 1);
+            assert_eq!(n.next_status, t0 + Duration::from_secs(10 * k + 10));
+        }
+        assert_eq!(queued, [false, false, true, false, false, true]);
     }
 
     #[test]

@@ -436,6 +436,12 @@ impl Ring {
             .min()
     }
 
+    /// Whether own batches wait because the congestion window is full: the path to the
+    /// gateway is carrying all it can.
+    pub fn window_limited(&self) -> bool {
+        self.has_unsent() && self.congestion.window_full(self.in_network())
+    }
+
     /// Own batches sent and not yet acknowledged or timed out.
     pub fn in_network(&self) -> usize {
         self.sensors.values().map(|s| s.ghosts.len() + s.sent).sum()
