@@ -3,43 +3,70 @@
 //! Bits are packed MSB-first within each byte. The reader never panics: every read past the
 //! end of its input returns `None`.
 
-use alloc::vec::Vec;
-
-/// Appends bits MSB-first to a byte vector.
-#[derive(Debug, Default)]
-pub(crate) struct BitWriter {
-    bytes: Vec<u8>,
-    /// Bits not yet flushed, right-aligned.
+/// Writes bits MSB-first into a caller-sized byte buffer.
+///
+/// Bits gather left-aligned in a 64-bit accumulator; a flush stores all 8 of its bytes at
+/// the write position and advances by the whole bytes among them, so no flush branches on
+/// the fill level. The buffer must hold the stream's bytes plus 8 ([`SLACK`]); the bytes
+/// past the stream's last one are scratch.
+#[derive(Debug)]
+pub(crate) struct BitWriter<'a> {
+    buf: &'a mut [u8],
+    /// Bytes complete before the accumulator.
+    pos: usize,
+    /// Pending bits, left-aligned (the next bit to go out is bit 63); the rest are zero.
     acc: u64,
-    /// Number of valid bits in `acc` (< 32 between calls).
+    /// Pending bits (at most 7 after a flush, at most 63 before one).
     nacc: u32,
 }
 
-impl BitWriter {
-    pub(crate) fn with_capacity(bytes: usize) -> Self {
+/// Bytes a [`BitWriter`]'s buffer needs beyond the stream's own.
+pub(crate) const SLACK: usize = 8;
+
+/// Longest code [`BitWriter::put`] takes between flushes in total.
+pub(crate) const PUT_BITS: u32 = 56;
+
+impl<'a> BitWriter<'a> {
+    /// A writer at the start of `buf`, which must be at least the stream's length plus
+    /// [`SLACK`] bytes.
+    pub(crate) fn new(buf: &'a mut [u8]) -> Self {
         Self {
-            bytes: Vec::with_capacity(bytes),
+            buf,
+            pos: 0,
             acc: 0,
             nacc: 0,
         }
     }
 
-    /// Writes the low `n` bits of `value` (`n <= 32`).
+    /// Appends the `n` bits of `code < 2^n` without flushing: `1 <= n` and at most
+    /// [`PUT_BITS`] in all between two flushes.
+    #[inline(always)]
+    fn put(&mut self, code: u64, n: u32) {
+        debug_assert!(n >= 1 && self.nacc + n <= 63 && (n == 64 || code >> n == 0));
+        self.nacc += n;
+        self.acc |= code << (64 - self.nacc);
+    }
+
+    /// Stores the accumulator and keeps only its incomplete byte.
+    #[inline(always)]
+    fn flush(&mut self) {
+        self.buf[self.pos..self.pos + 8].copy_from_slice(&self.acc.to_be_bytes());
+        let whole = self.nacc >> 3;
+        self.pos += whole as usize;
+        // whole <= 7, so the shift is below 64.
+        self.acc <<= whole * 8;
+        self.nacc &= 7;
+    }
+
+    /// Writes the low `n` bits of `value` (`n <= 56`).
     #[inline]
     pub(crate) fn write(&mut self, value: u64, n: u32) {
-        debug_assert!(n <= 32);
+        debug_assert!(n <= PUT_BITS);
         if n == 0 {
             return;
         }
-        let mask = (1u64 << n) - 1;
-        self.acc = (self.acc << n) | (value & mask);
-        self.nacc += n;
-        if self.nacc >= 32 {
-            self.nacc -= 32;
-            let word = (self.acc >> self.nacc) as u32;
-            self.bytes.extend_from_slice(&word.to_be_bytes());
-            self.acc &= (1u64 << self.nacc) - 1;
-        }
+        self.put(value & (u64::MAX >> (64 - n)), n);
+        self.flush();
     }
 
     /// Writes up to 64 bits (split in two writes).
@@ -54,75 +81,68 @@ impl BitWriter {
     }
 
     /// Writes `count` one bits followed by a zero bit (unary code of `count`).
-    #[inline]
     pub(crate) fn write_unary(&mut self, mut count: u64) {
-        while count >= 31 {
-            self.write(0x7fff_ffff, 31);
-            count -= 31;
+        while count >= u64::from(PUT_BITS) {
+            self.write(u64::MAX, PUT_BITS);
+            count -= u64::from(PUT_BITS);
         }
-        // `count` ones then a zero: (2^count - 1) << 1.
+        // `count` ones then a zero: (2^count - 1) << 1, at most 56 bits.
         self.write(((1u64 << count) - 1) << 1, count as u32 + 1);
     }
 
-    /// Writes a Rice code: unary(`z >> k`) then the low `k` bits of `z`.
-    #[inline]
+    /// Writes a Rice code: unary(`z >> k`) then the low `k <= 56` bits of `z`.
     pub(crate) fn write_rice(&mut self, z: u64, k: u32) {
         let q = z >> k;
-        if q + 1 + u64::from(k) <= 32 {
-            let low = z & ((1u64 << k) - 1);
-            let ones = ((1u64 << q) - 1) << 1;
-            self.write((ones << k) | low, q as u32 + 1 + k);
+        let low = z & ((1u64 << k) - 1);
+        if q + 1 + u64::from(k) <= u64::from(PUT_BITS) {
+            self.write((((1u64 << q) - 1) << (k + 1)) | low, q as u32 + 1 + k);
         } else {
             self.write_unary(q);
-            self.write_wide(z & ((1u64 << k) - 1), k);
+            self.write_wide(low, k);
         }
     }
 
-    /// Writes the Rice code of every value of `zs` with parameter `k`, as repeated
-    /// [`write_rice`](Self::write_rice) calls would, keeping the bit accumulator in
-    /// registers across the run.
-    #[inline]
-    pub(crate) fn write_rice_run(&mut self, zs: impl Iterator<Item = u64>, k: u32) {
+    /// Writes the Rice code of `zigzag(v - base)` for every value, `G` codes between two
+    /// flushes: every code must be at most `PUT_BITS / G` bits long (the caller knows the
+    /// longest from the values' extremes), so the accumulator cannot overflow.
+    #[inline(always)]
+    pub(crate) fn write_rice_run<const G: usize>(&mut self, values: &[i32], base: i64, k: u32) {
+        debug_assert!(G >= 1 && k < 64);
         let low_mask = (1u64 << k) - 1;
-        let mut acc = self.acc;
-        let mut nacc = self.nacc;
-        for z in zs {
+        let code = |v: i32| {
+            let d = i64::from(v) - base;
+            let z = ((d << 1) ^ (d >> 63)) as u64;
             let q = z >> k;
-            if q + 1 + u64::from(k) <= 32 {
-                // q ones, a zero, then the low k bits: at most 32 bits, so with fewer than
-                // 32 pending the accumulator cannot overflow.
-                let len = q as u32 + 1 + k;
-                let code = ((((1u64 << q) - 1) << 1) << k) | (z & low_mask);
-                acc = (acc << len) | code;
-                nacc += len;
-                if nacc >= 32 {
-                    nacc -= 32;
-                    let word = (acc >> nacc) as u32;
-                    self.bytes.extend_from_slice(&word.to_be_bytes());
-                    acc &= (1u64 << nacc) - 1;
-                }
-            } else {
-                self.acc = acc;
-                self.nacc = nacc;
-                self.write_rice(z, k);
-                acc = self.acc;
-                nacc = self.nacc;
+            (
+                (((1u64 << q) - 1) << (k + 1)) | (z & low_mask),
+                q as u32 + 1 + k,
+            )
+        };
+        let mut groups = values.chunks_exact(G);
+        for group in &mut groups {
+            for &v in group {
+                let (c, n) = code(v);
+                self.put(c, n);
             }
+            self.flush();
         }
-        self.acc = acc;
-        self.nacc = nacc;
+        for &v in groups.remainder() {
+            let (c, n) = code(v);
+            self.put(c, n);
+            self.flush();
+        }
     }
 
-    /// Pads the last byte with zero bits and returns the bytes.
-    pub(crate) fn finish(mut self) -> Vec<u8> {
-        while self.nacc >= 8 {
-            self.nacc -= 8;
-            self.bytes.push((self.acc >> self.nacc) as u8);
-        }
-        if self.nacc > 0 {
-            self.bytes.push((self.acc << (8 - self.nacc)) as u8);
-        }
-        self.bytes
+    /// Bits written so far.
+    pub(crate) fn bits(&self) -> usize {
+        self.pos * 8 + self.nacc as usize
+    }
+
+    /// Pads the last byte with zero bits and returns the stream's length in bytes (the
+    /// buffer's first bytes).
+    pub(crate) fn finish(mut self) -> usize {
+        self.flush();
+        self.pos + usize::from(self.nacc > 0)
     }
 }
 
@@ -289,56 +309,105 @@ impl<'a> BitReader<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use alloc::vec;
+    use alloc::vec::Vec;
+
+    /// Writes with a buffer of `bytes` plus the slack, checks the bit count and returns the
+    /// stream.
+    fn written(bytes: usize, f: impl FnOnce(&mut BitWriter<'_>)) -> Vec<u8> {
+        let mut buf = vec![0xa5u8; bytes + SLACK];
+        let mut w = BitWriter::new(&mut buf);
+        f(&mut w);
+        let bits = w.bits();
+        let len = w.finish();
+        assert_eq!(len, bits.div_ceil(8));
+        buf.truncate(len);
+        buf
+    }
 
     #[test]
     fn round_trip_mixed_widths() {
-        let mut w = BitWriter::default();
-        w.write(0b101, 3);
-        w.write_unary(0);
-        w.write_unary(5);
-        w.write_unary(70);
-        w.write_wide(0x1_2345_6789, 33);
-        w.write(0xff, 8);
-        w.write_rice(0b1011_0110, 3);
-        w.write_rice((40 << 2) | 3, 2);
-        let bytes = w.finish();
+        let bytes = written(128, |w| {
+            w.write(0b101, 3);
+            w.write_unary(0);
+            w.write_unary(5);
+            w.write_unary(70);
+            w.write_unary(200);
+            w.write_wide(0x1_2345_6789, 33);
+            w.write_wide(u64::MAX, 64);
+            w.write(0xff, 8);
+            w.write(0, 0);
+            w.write_rice(0b1011_0110, 3);
+            w.write_rice((40 << 2) | 3, 2);
+            w.write_rice((70 << 33) | 5, 33);
+        });
         let mut r = BitReader::new(&bytes);
         assert_eq!(r.read(3), Some(0b101));
-        assert_eq!(r.read_unary(100), Some(0));
-        assert_eq!(r.read_unary(100), Some(5));
-        assert_eq!(r.read_unary(100), Some(70));
+        assert_eq!(r.read_unary(1000), Some(0));
+        assert_eq!(r.read_unary(1000), Some(5));
+        assert_eq!(r.read_unary(1000), Some(70));
+        assert_eq!(r.read_unary(1000), Some(200));
         assert_eq!(r.read(33), Some(0x1_2345_6789));
+        assert_eq!(r.read(32), Some(0xffff_ffff));
+        assert_eq!(r.read(32), Some(0xffff_ffff));
         assert_eq!(r.read(8), Some(0xff));
         assert_eq!(r.read_unary(100), Some(0b1_0110));
         assert_eq!(r.read(3), Some(0b110));
         let q = r.read_unary(u64::MAX).unwrap();
         assert_eq!((q << 2) | r.read(2).unwrap(), (40 << 2) | 3);
+        assert_eq!(r.read_rice(33, u64::MAX), Some((70 << 33) | 5));
         assert!(r.at_clean_end());
     }
 
+    /// The grouped run writes exactly what one `write_rice` per value writes, for every group
+    /// size its length bound allows.
     #[test]
     fn rice_runs_match_single_codes_and_read_back() {
         let mut x: u64 = 99;
         for k in [0u32, 1, 3, 7, 20, 31, 33] {
-            let zs: Vec<u64> = (0..300)
+            let base = -12_345i64;
+            let vs: Vec<i32> = (0..300)
                 .map(|i| {
                     x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
-                    let spread = if i % 17 == 0 { k + 12 } else { k + 2 };
-                    (x >> 20) & ((1u64 << spread.min(33)) - 1)
+                    let spread = if i % 17 == 0 { k + 3 } else { k + 1 };
+                    let r = ((x >> 20) & ((1u64 << spread.min(32)) - 1)) as i64;
+                    (base + r - (1i64 << spread.min(32)) / 2) as i32
                 })
                 .collect();
-            let mut one = BitWriter::default();
-            let mut run = BitWriter::default();
-            one.write(0b10110, 5);
-            run.write(0b10110, 5);
-            for &z in &zs {
-                one.write_rice(z, k);
+            let zs: Vec<u64> = vs
+                .iter()
+                .map(|&v| {
+                    let d = i64::from(v) - base;
+                    ((d << 1) ^ (d >> 63)) as u64
+                })
+                .collect();
+            let longest = zs.iter().map(|&z| (z >> k) as u32 + 1 + k).max().unwrap();
+            let one = written(8 * 300, |w| {
+                w.write(0b10110, 5);
+                for &z in &zs {
+                    w.write_rice(z, k);
+                }
+            });
+            let mut groups = 0;
+            for g in [1usize, 2, 3, 4] {
+                if longest as usize * g > PUT_BITS as usize {
+                    continue;
+                }
+                groups += 1;
+                let run = written(8 * 300, |w| {
+                    w.write(0b10110, 5);
+                    match g {
+                        1 => w.write_rice_run::<1>(&vs, base, k),
+                        2 => w.write_rice_run::<2>(&vs, base, k),
+                        3 => w.write_rice_run::<3>(&vs, base, k),
+                        _ => w.write_rice_run::<4>(&vs, base, k),
+                    }
+                });
+                assert_eq!(run, one, "k {k} groups of {g}");
             }
-            run.write_rice_run(zs.iter().copied(), k);
-            let bytes = one.finish();
-            assert_eq!(run.finish(), bytes, "k {k}");
-            let mut r = BitReader::new(&bytes);
-            let mut slow = BitReader::new(&bytes);
+            assert!(groups > 0, "k {k}: longest code {longest}");
+            let mut r = BitReader::new(&one);
+            let mut slow = BitReader::new(&one);
             assert_eq!(r.read(5), Some(0b10110));
             assert_eq!(slow.read(5), Some(0b10110));
             for &z in &zs {
@@ -350,9 +419,7 @@ mod tests {
             assert!(r.at_clean_end());
         }
         // A unary part over the limit is refused by both paths.
-        let mut w = BitWriter::default();
-        w.write_rice(9 << 2, 2);
-        let bytes = w.finish();
+        let bytes = written(8, |w| w.write_rice(9 << 2, 2));
         assert_eq!(BitReader::new(&bytes).read_rice(2, 8), None);
         assert_eq!(BitReader::new(&bytes).read_rice(2, 9), Some(9 << 2));
     }

@@ -33,8 +33,12 @@ use core::fmt;
 use serde::de::{self, SeqAccess, Visitor};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::bits::{BitReader, BitWriter};
+use crate::bits::BitReader;
 use crate::message::{QuantSample, Samples};
+
+mod encode;
+
+pub use encode::{encode_samples, encoded_samples_len};
 
 /// Most samples in one [`SampleBatch`](crate::SampleBatch).
 pub const MAX_SAMPLES_PER_BATCH: usize = 256;
@@ -95,14 +99,6 @@ fn zigzag(v: i64) -> u64 {
 
 fn unzigzag(z: u64) -> i64 {
     ((z >> 1) as i64) ^ -((z & 1) as i64)
-}
-
-fn channel(s: &QuantSample, c: usize) -> i32 {
-    match c {
-        0..=2 => s.accel[c],
-        3..=5 => s.gyro[c - 3],
-        _ => s.temp,
-    }
 }
 
 fn channel_mut(s: &mut QuantSample, c: usize) -> &mut i32 {
@@ -226,6 +222,7 @@ fn shifted_sums<const C: usize>(
     out
 }
 
+#[derive(Clone, Copy)]
 struct Choice {
     mode: Mode,
     base: i64,
@@ -244,14 +241,57 @@ impl Choice {
     }
 }
 
+/// `[Σ zigzag(v - bases[j]) >> ks[j] for each j]` over one channel's values: the cost
+/// sums of a choice's candidates. The encoder's columns (`encode.rs`) sum four values a
+/// step; the tests' plain slices sum one at a time. Both are exact, so the choice is one
+/// rule.
+trait CandidateSums {
+    fn sums<const C: usize>(&self, bases: [i64; C], ks: [u32; C]) -> [u64; C];
+}
+
+/// A channel's values as a plain slice, with their extremes.
+#[cfg(test)]
+struct Plain<'a> {
+    values: &'a [i32],
+    min: i64,
+    max: i64,
+}
+
+#[cfg(test)]
+impl CandidateSums for Plain<'_> {
+    fn sums<const C: usize>(&self, bases: [i64; C], ks: [u32; C]) -> [u64; C] {
+        shifted_sums(self.values, self.min, self.max, bases, ks)
+    }
+}
+
+/// The choice of [`choose_from`] over a plain slice: the reference the encoder's columns
+/// (summed four values a step) must choose exactly as.
+#[cfg(test)]
 fn choose(values: &[i32], prev_k: u32) -> Choice {
-    let n = values.len();
     let (mut min, mut max, mut sum) = (i32::MAX, i32::MIN, 0i64);
     for &v in values {
         min = min.min(v);
         max = max.max(v);
         sum += i64::from(v);
     }
+    let plain = Plain {
+        values,
+        min: i64::from(min),
+        max: i64::from(max),
+    };
+    choose_from(values.len(), min, max, sum, &plain, prev_k)
+}
+
+/// The cheapest coding of one channel's `n >= 2` values, given their extremes, their sum
+/// and their candidate cost sums (the one choice rule of the encoder).
+fn choose_from(
+    n: usize,
+    min: i32,
+    max: i32,
+    sum: i64,
+    values: &impl CandidateSums,
+    prev_k: u32,
+) -> Choice {
     if min == max {
         let base = i64::from(min);
         return Choice {
@@ -260,9 +300,8 @@ fn choose(values: &[i32], prev_k: u32) -> Choice {
             bits: mode_bits(Mode::Const, prev_k) + base_bits(base),
         };
     }
-    let (min, max) = (i64::from(min), i64::from(max));
     let mean = (2 * sum + n as i64).div_euclid(2 * n as i64);
-    let mean_z: u64 = shifted_sum(values, min, max, mean, 0) / n as u64;
+    let mean_z: u64 = values.sums([mean], [0])[0] / n as u64;
     // Rice optimum is near log2(mean zigzag value · ln 2).
     let guess = bit_len(mean_z * 7 / 10).min(MAX_K);
     // The best k around the guess with the base nearest the mean (the guess, then k - 1 and
@@ -275,7 +314,7 @@ fn choose(values: &[i32], prev_k: u32) -> Choice {
     ];
     let shifts = ks.map(|k| shift_for(Mode::Rice(k), n));
     let bases: [i64; 3] = core::array::from_fn(|j| base_near(mean, shifts[j], 0));
-    let sums = shifted_sums(values, min, max, bases, ks);
+    let sums = values.sums(bases, ks);
     let mut best = Choice::rice(ks[0], bases[0], shifts[0], sums[0], n, prev_k);
     let mut best_j = 0;
     for j in 1..3 {
@@ -288,7 +327,7 @@ fn choose(values: &[i32], prev_k: u32) -> Choice {
     // ... then the neighbouring bases for that k.
     let (k, shift) = (ks[best_j], shifts[best_j]);
     let nb = [base_near(mean, shift, -1), base_near(mean, shift, 1)];
-    let nsums = shifted_sums(values, min, max, nb, [k, k]);
+    let nsums = values.sums(nb, [k, k]);
     for j in 0..2 {
         let c = Choice::rice(k, nb[j], shift, nsums[j], n, prev_k);
         if c.bits < best.bits {
@@ -309,100 +348,6 @@ fn choose(values: &[i32], prev_k: u32) -> Choice {
         };
     }
     best
-}
-
-fn write_mode(w: &mut BitWriter, mode: Mode, prev_k: u32) {
-    match mode {
-        Mode::Const => w.write(0b110, 3),
-        Mode::Rice(k) if k == prev_k => w.write(0, 1),
-        Mode::Rice(k) if k == prev_k + 1 => w.write(0b100, 3),
-        Mode::Rice(k) if k + 1 == prev_k => w.write(0b101, 3),
-        Mode::Rice(k) => w.write((0b111 << 6) | u64::from(k), 9),
-    }
-}
-
-fn write_base(w: &mut BitWriter, base_q: i64) {
-    let z = zigzag(base_q);
-    let len = bit_len(z);
-    let g = u64::from(len) + 1;
-    let glen = bit_len(g);
-    w.write(0, glen - 1);
-    w.write(g, glen);
-    if len > 1 {
-        w.write_wide(z, len - 1);
-    }
-}
-
-/// Encodes samples into the compact byte string (without the postcard length prefix).
-pub fn encode_samples(samples: &[QuantSample]) -> Result<Vec<u8>, SampleCodecError> {
-    let n = samples.len();
-    if n > MAX_SAMPLES_PER_BATCH {
-        return Err(SampleCodecError::TooManySamples(n));
-    }
-    if n == 0 {
-        return Ok(Vec::new());
-    }
-    let mut w = BitWriter::with_capacity(8 + n * 5);
-    w.write((n - 1) as u64, COUNT_BITS);
-    let mut values = [0i32; MAX_SAMPLES_PER_BATCH];
-    let mut prev_k = DEFAULT_K;
-    for c in 0..CHANNELS {
-        for (slot, s) in values.iter_mut().zip(samples) {
-            *slot = channel(s, c);
-        }
-        let values = &values[..n];
-        let choice = if n == 1 {
-            Choice {
-                mode: Mode::Const,
-                base: i64::from(values[0]),
-                bits: 0,
-            }
-        } else {
-            choose(values, prev_k)
-        };
-        if n > 1 {
-            write_mode(&mut w, choice.mode, prev_k);
-        }
-        let shift = shift_for(choice.mode, n);
-        write_base(&mut w, choice.base >> shift);
-        if let Mode::Rice(k) = choice.mode {
-            let base = choice.base;
-            w.write_rice_run(values.iter().map(|&v| zigzag(i64::from(v) - base)), k);
-            prev_k = k;
-        }
-    }
-    Ok(w.finish())
-}
-
-/// `encode_samples(samples)?.len()`, computed without writing the bit stream: the same
-/// per-channel choices, summed as bits.
-pub fn encoded_samples_len(samples: &[QuantSample]) -> Result<usize, SampleCodecError> {
-    let n = samples.len();
-    if n > MAX_SAMPLES_PER_BATCH {
-        return Err(SampleCodecError::TooManySamples(n));
-    }
-    if n == 0 {
-        return Ok(0);
-    }
-    let mut bits = u64::from(COUNT_BITS);
-    let mut values = [0i32; MAX_SAMPLES_PER_BATCH];
-    let mut prev_k = DEFAULT_K;
-    for c in 0..CHANNELS {
-        for (slot, s) in values.iter_mut().zip(samples) {
-            *slot = channel(s, c);
-        }
-        if n == 1 {
-            // Const without a mode field.
-            bits += base_bits(i64::from(values[0]));
-            continue;
-        }
-        let choice = choose(&values[..n], prev_k);
-        bits += choice.bits;
-        if let Mode::Rice(k) = choice.mode {
-            prev_k = k;
-        }
-    }
-    Ok(bits.div_ceil(8) as usize)
 }
 
 fn read_mode(r: &mut BitReader<'_>, prev_k: u32) -> Result<Mode, SampleCodecError> {
@@ -503,8 +448,7 @@ impl Serialize for Samples {
         if serializer.is_human_readable() {
             return self.0.serialize(serializer);
         }
-        let bytes = encode_samples(&self.0).map_err(serde::ser::Error::custom)?;
-        serializer.serialize_bytes(&bytes)
+        encode::serialize_samples(&self.0, serializer)
     }
 }
 
