@@ -12,29 +12,52 @@ pub const fn max_encoded_len(n: usize) -> usize {
     n + n / 254 + 1
 }
 
+/// Room [`encode_in_place`] needs between the encoding's start and a payload of `n` bytes:
+/// the most the encoding can be longer than its payload.
+pub const fn in_place_room(n: usize) -> usize {
+    max_encoded_len(n) - n
+}
+
 /// Appends the COBS encoding of `data` to `out` (no delimiter).
 pub fn encode_into(data: &[u8], out: &mut Vec<u8>) {
-    let mut code_pos = out.len();
-    out.push(0);
+    let start = out.len();
+    let room = in_place_room(data.len());
+    out.reserve(room + data.len());
+    out.resize(start + room, 0);
+    out.extend_from_slice(data);
+    encode_in_place(out, start, start + room);
+}
+
+/// Replaces `buf[dst..]`, which holds `in_place_room(n)` bytes of room (any values) then a
+/// payload of `n` bytes starting at `src`, by the COBS encoding of the payload (no
+/// delimiter). The encoding is written ahead of the bytes still to be read: its length up
+/// to any payload byte exceeds the payload's by at most the room.
+pub(crate) fn encode_in_place(buf: &mut Vec<u8>, dst: usize, src: usize) {
+    assert!(dst <= src && src <= buf.len() && src - dst >= in_place_room(buf.len() - src));
+    let mut code_pos = dst;
+    let mut write = dst + 1;
     let mut code: u8 = 1;
-    for &byte in data {
+    for read in src..buf.len() {
+        let byte = buf[read];
         if byte == 0 {
-            out[code_pos] = code;
-            code_pos = out.len();
-            out.push(0);
+            buf[code_pos] = code;
+            code_pos = write;
+            write += 1;
             code = 1;
         } else {
-            out.push(byte);
+            buf[write] = byte;
+            write += 1;
             code += 1;
             if code == 0xff {
-                out[code_pos] = code;
-                code_pos = out.len();
-                out.push(0);
+                buf[code_pos] = code;
+                code_pos = write;
+                write += 1;
                 code = 1;
             }
         }
     }
-    out[code_pos] = code;
+    buf[code_pos] = code;
+    buf.truncate(write);
 }
 
 /// Why a COBS block was refused.
@@ -106,6 +129,57 @@ mod tests {
         enc.clear();
         encode_into(&[], &mut enc);
         assert_eq!(enc, [0x01]);
+    }
+
+    /// The in-place encoder writes what the plain one (one push at a time into a new vector)
+    /// writes, after whatever the output already holds.
+    #[test]
+    fn in_place_matches_a_plain_encoder() {
+        // The encoder as first written: one push at a time.
+        fn plain(data: &[u8]) -> Vec<u8> {
+            let mut out = vec![0];
+            let mut code_pos = 0;
+            let mut code: u8 = 1;
+            for &byte in data {
+                if byte == 0 {
+                    out[code_pos] = code;
+                    code_pos = out.len();
+                    out.push(0);
+                    code = 1;
+                } else {
+                    out.push(byte);
+                    code += 1;
+                    if code == 0xff {
+                        out[code_pos] = code;
+                        code_pos = out.len();
+                        out.push(0);
+                        code = 1;
+                    }
+                }
+            }
+            out[code_pos] = code;
+            out
+        }
+        let mut x = 5u32;
+        for len in [0usize, 1, 2, 253, 254, 255, 256, 508, 509, 510, 1000] {
+            for zeros in [0u32, 1, 17, 128, 256] {
+                let data: Vec<u8> = (0..len)
+                    .map(|_| {
+                        x = x.wrapping_mul(1_103_515_245).wrapping_add(12_345);
+                        if (x >> 8) % 256 < zeros {
+                            0
+                        } else {
+                            (x >> 16) as u8 | 1
+                        }
+                    })
+                    .collect();
+                let mut out = vec![0xaa; 3];
+                encode_into(&data, &mut out);
+                assert_eq!(&out[..3], &[0xaa; 3]);
+                assert_eq!(&out[3..], plain(&data), "len {len} zeros {zeros}");
+                round_trip(&data);
+            }
+        }
     }
 
     #[test]

@@ -142,17 +142,50 @@ pub fn encode_frame_into(frame: &Frame, out: &mut Vec<u8>) -> Result<(), EncodeE
         len,
         max,
     })?;
-    let mut payload = postcard::to_extend(frame, Vec::with_capacity(estimated_len(frame)))
-        .map_err(EncodeError::Serialize)?;
-    let crc = CRC32C.checksum(&payload);
-    payload.extend_from_slice(&crc.to_le_bytes());
-    if payload.len() > MAX_PAYLOAD_LEN {
-        return Err(EncodeError::TooLarge { len: payload.len() });
+    // postcard(frame) ++ CRC is written after room for COBS's overhead at the end of `out`,
+    // then COBS-encoded in place into the room and over itself: no scratch buffer.
+    let start = out.len();
+    let room = cobs::in_place_room(MAX_PAYLOAD_LEN);
+    out.reserve(room + estimated_len(frame) + 1);
+    out.resize(start + room, 0);
+    if let Err(e) = postcard::serialize_with_flavor(frame, Append(out)) {
+        out.truncate(start);
+        return Err(EncodeError::Serialize(e));
     }
-    out.reserve(cobs::max_encoded_len(payload.len()) + 1);
-    cobs::encode_into(&payload, out);
+    let crc = CRC32C.checksum(&out[start + room..]);
+    out.extend_from_slice(&crc.to_le_bytes());
+    let len = out.len() - start - room;
+    if len > MAX_PAYLOAD_LEN {
+        out.truncate(start);
+        return Err(EncodeError::TooLarge { len });
+    }
+    cobs::encode_in_place(out, start, start + room);
     out.push(FRAME_DELIMITER);
     Ok(())
+}
+
+/// postcard output appended to a borrowed vector (so an error leaves the vector to the
+/// caller, which cuts it back).
+struct Append<'a>(&'a mut Vec<u8>);
+
+impl postcard::ser_flavors::Flavor for Append<'_> {
+    type Output = ();
+
+    #[inline]
+    fn try_extend(&mut self, data: &[u8]) -> postcard::Result<()> {
+        self.0.extend_from_slice(data);
+        Ok(())
+    }
+
+    #[inline]
+    fn try_push(&mut self, data: u8) -> postcard::Result<()> {
+        self.0.push(data);
+        Ok(())
+    }
+
+    fn finalize(self) -> postcard::Result<()> {
+        Ok(())
+    }
 }
 
 /// Decodes a COBS block (no delimiter) in place and checks length, CRC and version; returns

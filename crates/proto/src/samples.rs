@@ -222,6 +222,27 @@ fn shifted_sums<const C: usize>(
     out
 }
 
+/// `x / d` by one multiplication with the rounded-up reciprocal, for `x < 2^50` and
+/// `2 <= d <= 2 · MAX_SAMPLES_PER_BATCH`. Exact: the reciprocal's rounding adds less than
+/// `x / 2^64 < 2^-14` to the quotient, and a quotient that is not whole is at least
+/// `1 / d >= 2^-9` below the next whole number.
+#[inline]
+fn div_small(x: u64, d: usize) -> u64 {
+    debug_assert!(x < 1 << 50 && (2..RECIPROCALS.len()).contains(&d));
+    ((u128::from(x) * u128::from(RECIPROCALS[d])) >> 64) as u64
+}
+
+/// `ceil(2^64 / d)` for `d` in `2..=2 · MAX_SAMPLES_PER_BATCH` (0 below).
+static RECIPROCALS: [u64; 2 * MAX_SAMPLES_PER_BATCH + 1] = {
+    let mut t = [0u64; 2 * MAX_SAMPLES_PER_BATCH + 1];
+    let mut d = 2;
+    while d < t.len() {
+        t[d] = u64::MAX / d as u64 + 1;
+        d += 1;
+    }
+    t
+};
+
 #[derive(Clone, Copy)]
 struct Choice {
     mode: Mode,
@@ -300,8 +321,12 @@ fn choose_from(
             bits: mode_bits(Mode::Const, prev_k) + base_bits(base),
         };
     }
-    let mean = (2 * sum + n as i64).div_euclid(2 * n as i64);
-    let mean_z: u64 = values.sums([mean], [0])[0] / n as u64;
+    // mean = floor((2 sum + n) / 2n), the numerator lifted by 2n · 2^40 (|2 sum| <= 2^40)
+    // to be non-negative and below 2^50.
+    let lift = 1i64 << 40;
+    let lifted = 2 * sum + n as i64 + 2 * n as i64 * lift;
+    let mean = div_small(lifted as u64, 2 * n) as i64 - lift;
+    let mean_z: u64 = div_small(values.sums([mean], [0])[0], n);
     // Rice optimum is near log2(mean zigzag value · ln 2).
     let guess = bit_len(mean_z * 7 / 10).min(MAX_K);
     // The best k around the guess with the base nearest the mean (the guess, then k - 1 and
@@ -514,6 +539,43 @@ mod tests {
         bytes.len()
     }
 
+    /// The reciprocal division equals the division on its whole domain's edges and on
+    /// random numerators, for every divisor.
+    #[test]
+    fn reciprocal_division_is_exact() {
+        let mut x: u64 = 1;
+        for d in 2..=2 * MAX_SAMPLES_PER_BATCH {
+            let d64 = d as u64;
+            let top = (1u64 << 50) - 1;
+            let mut probes = vec![
+                0,
+                1,
+                d64 - 1,
+                d64,
+                d64 + 1,
+                top,
+                top - 1,
+                top - top % d64,
+                top - top % d64 - 1,
+            ];
+            for _ in 0..200 {
+                x = x
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                let v = x >> 14;
+                probes.extend([
+                    v,
+                    v - v % d64,
+                    (v - v % d64).saturating_sub(1),
+                    v % (d64 * 1000),
+                ]);
+            }
+            for v in probes {
+                assert_eq!(div_small(v, d), v / d64, "{v} / {d}");
+            }
+        }
+    }
+
     #[test]
     fn empty_single_and_constant() {
         assert_eq!(round_trip(&[]), 0);
@@ -693,6 +755,48 @@ mod tests {
             prop_assert_eq!(fused.mode, reference.mode);
             prop_assert_eq!(fused.base, reference.base);
             prop_assert_eq!(fused.bits, reference.bits);
+        }
+
+        /// The encoder's 4-lane column sums (padding subtracted, wide fallback) are the plain
+        /// slice's sums, so its choices are the reference choice: same mode, base and size.
+        #[test]
+        fn column_choice_is_the_plain_choice(
+            centre in any::<i32>(),
+            width in 0u32..31,
+            raw in proptest::collection::vec(any::<i32>(), 2..=MAX_SAMPLES_PER_BATCH),
+            prev_k in 0u32..=MAX_K,
+        ) {
+            let values: Vec<i32> = raw
+                .iter()
+                .map(|&r| {
+                    let span = 1i64 << width;
+                    let v = i64::from(centre) + i64::from(r).rem_euclid(2 * span) - span;
+                    v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+                })
+                .collect();
+            let (column, reference) = encode::column_and_plain_choice(&values, prev_k);
+            prop_assert_eq!(column.mode, reference.mode);
+            prop_assert_eq!(column.base, reference.base);
+            prop_assert_eq!(column.bits, reference.bits);
+        }
+
+        /// The stack-buffer path of `Serialize` writes the bytes `encode_samples` returns.
+        #[test]
+        fn serialized_samples_are_the_encoded_bytes(s in proptest::collection::vec(
+            (any::<[i16; 3]>(), any::<[i8; 3]>(), any::<i8>())
+                .prop_map(|(a, g, t)| QuantSample {
+                    accel: a.map(i32::from),
+                    gyro: g.map(i32::from),
+                    temp: i32::from(t),
+                }),
+            0..=MAX_SAMPLES_PER_BATCH,
+        )) {
+            let bytes = encode_samples(&s).unwrap();
+            // postcard writes a u8 sequence as a byte string: varint length, then the bytes.
+            let want = postcard::to_allocvec(&bytes.as_slice()).unwrap();
+            let got = postcard::to_allocvec(&Samples(s.clone())).unwrap();
+            prop_assert_eq!(&got, &want);
+            prop_assert_eq!(decode_samples(&bytes).unwrap(), s);
         }
 
         #[test]

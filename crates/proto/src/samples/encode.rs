@@ -303,3 +303,23 @@ pub(super) fn serialize_samples<S: Serializer>(
         }
     })
 }
+
+/// One channel's choice through a padded column and through the plain slice (the tests'
+/// reference), for `values.len() >= 2`.
+#[cfg(test)]
+pub(super) fn column_and_plain_choice(values: &[i32], prev_k: u32) -> (Choice, Choice) {
+    let n = values.len();
+    let mut col = values.to_vec();
+    col.resize(n.next_multiple_of(LANES), values[0]);
+    let (min, max, sum) = stats(&col, n);
+    let column = Column {
+        v: &col,
+        n,
+        min: i64::from(min),
+        max: i64::from(max),
+    };
+    (
+        choose_from(n, min, max, sum, &column, prev_k),
+        super::choose(values, prev_k),
+    )
+}
