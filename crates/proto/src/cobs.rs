@@ -34,29 +34,30 @@ pub fn encode_into(data: &[u8], out: &mut Vec<u8>) {
 /// to any payload byte exceeds the payload's by at most the room.
 pub(crate) fn encode_in_place(buf: &mut Vec<u8>, dst: usize, src: usize) {
     assert!(dst <= src && src <= buf.len() && src - dst >= in_place_room(buf.len() - src));
-    let mut code_pos = dst;
-    let mut write = dst + 1;
-    let mut code: u8 = 1;
-    for read in src..buf.len() {
-        let byte = buf[read];
-        if byte == 0 {
-            buf[code_pos] = code;
-            code_pos = write;
-            write += 1;
-            code = 1;
-        } else {
-            buf[write] = byte;
-            write += 1;
-            code += 1;
-            if code == 0xff {
-                buf[code_pos] = code;
-                code_pos = write;
-                write += 1;
-                code = 1;
+    let end = buf.len();
+    let (mut read, mut write) = (src, dst);
+    // Each block: a code byte, then up to 254 non-zero bytes moved down. Only a full block
+    // (code 0xff, no zero consumed) brings the writer one byte nearer the reader.
+    loop {
+        let window = (end - read).min(254);
+        match buf[read..read + window].iter().position(|&b| b == 0) {
+            Some(i) => {
+                buf[write] = i as u8 + 1;
+                buf.copy_within(read..read + i, write + 1);
+                write += 1 + i;
+                read += i + 1;
+            }
+            None => {
+                buf[write] = window as u8 + 1;
+                buf.copy_within(read..read + window, write + 1);
+                write += 1 + window;
+                read += window;
+                if window < 254 {
+                    break;
+                }
             }
         }
     }
-    buf[code_pos] = code;
     buf.truncate(write);
 }
 

@@ -359,7 +359,13 @@ fn choose_from(
             best = c;
         }
     }
-    // k = MAX_K never needs a unary bit; it bounds the size (MAX_SAMPLES_ENCODED_LEN).
+    // k = MAX_K never needs a unary bit; it bounds the size (MAX_SAMPLES_ENCODED_LEN). Its
+    // mode and base add at least 2 bits to its residuals', so it cannot be cheaper when those
+    // alone are not.
+    let residual_bits = n as u64 * (1 + u64::from(MAX_K));
+    if residual_bits >= best.bits {
+        return best;
+    }
     let shift = shift_for(Mode::Rice(MAX_K), n);
     let base = base_near(mean, shift, 0);
     let bits = mode_bits(Mode::Rice(MAX_K), prev_k)

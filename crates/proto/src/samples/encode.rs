@@ -74,27 +74,6 @@ impl CandidateSums for Column<'_> {
     }
 }
 
-/// Extremes and sum of a column's `n` values (the padding is left out of the sum).
-fn stats(col: &[i32], n: usize) -> (i32, i32, i64) {
-    let mut min = [i32::MAX; LANES];
-    let mut max = [i32::MIN; LANES];
-    let mut sum = [0i64; LANES];
-    for step in col.chunks_exact(LANES) {
-        for l in 0..LANES {
-            min[l] = min[l].min(step[l]);
-            max[l] = max[l].max(step[l]);
-            sum[l] += i64::from(step[l]);
-        }
-    }
-    let pad = (col.len() - n) as i64;
-    let sum = sum.iter().sum::<i64>() - pad * i64::from(col[0]);
-    (
-        min.into_iter().min().unwrap_or(i32::MAX),
-        max.into_iter().max().unwrap_or(i32::MIN),
-        sum,
-    )
-}
-
 /// Every channel's coding of one batch of `n >= 1` samples, and the stream's size.
 struct Plan<'a> {
     n: usize,
@@ -119,11 +98,19 @@ fn plan_in<const CAP: usize, R>(samples: &[QuantSample], f: impl FnOnce(&Plan<'_
     // CAP is a multiple of LANES and at least n (with_plan's tiers).
     let padded = n.next_multiple_of(LANES);
     let mut v = [[0i32; CAP]; CHANNELS];
+    // Each channel's extremes and sum, gathered while transposing.
+    let mut min = [i32::MAX; CHANNELS];
+    let mut max = [i32::MIN; CHANNELS];
+    let mut sum = [0i64; CHANNELS];
     for (i, s) in samples.iter().enumerate() {
         let [a0, a1, a2] = s.accel;
         let [g0, g1, g2] = s.gyro;
-        for (col, x) in v.iter_mut().zip([a0, a1, a2, g0, g1, g2, s.temp]) {
-            col[i] = x;
+        let x = [a0, a1, a2, g0, g1, g2, s.temp];
+        for c in 0..CHANNELS {
+            v[c][i] = x[c];
+            min[c] = min[c].min(x[c]);
+            max[c] = max[c].max(x[c]);
+            sum[c] += i64::from(x[c]);
         }
     }
     for col in v.iter_mut() {
@@ -150,15 +137,14 @@ fn plan_in<const CAP: usize, R>(samples: &[QuantSample], f: impl FnOnce(&Plan<'_
                 bits: base_bits(base),
             }
         } else {
-            let (min, max, sum) = stats(col, n);
-            extremes[c] = (i64::from(min), i64::from(max));
+            extremes[c] = (i64::from(min[c]), i64::from(max[c]));
             let column = Column {
                 v: col,
                 n,
-                min: i64::from(min),
-                max: i64::from(max),
+                min: i64::from(min[c]),
+                max: i64::from(max[c]),
             };
-            choose_from(n, min, max, sum, &column, prev_k)
+            choose_from(n, min[c], max[c], sum[c], &column, prev_k)
         };
         if let Mode::Rice(k) = choice.mode {
             prev_k = k;
@@ -311,7 +297,9 @@ pub(super) fn column_and_plain_choice(values: &[i32], prev_k: u32) -> (Choice, C
     let n = values.len();
     let mut col = values.to_vec();
     col.resize(n.next_multiple_of(LANES), values[0]);
-    let (min, max, sum) = stats(&col, n);
+    let min = *values.iter().min().unwrap_or(&0);
+    let max = *values.iter().max().unwrap_or(&0);
+    let sum = values.iter().map(|&v| i64::from(v)).sum();
     let column = Column {
         v: &col,
         n,
