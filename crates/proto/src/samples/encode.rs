@@ -201,16 +201,16 @@ fn write_mode(w: &mut BitWriter<'_>, mode: Mode, prev_k: u32) {
     }
 }
 
+/// Elias-gamma(bit length + 1) then the bits below the leading one, as one write: the
+/// gamma code's leading zeros are the write's leading bits (at most 5 + 6 + 31 = 42 bits).
 fn write_base(w: &mut BitWriter<'_>, base_q: i64) {
     let z = zigzag(base_q);
     let len = bit_len(z);
     let g = u64::from(len) + 1;
     let glen = bit_len(g);
-    w.write(0, glen - 1);
-    w.write(g, glen);
-    if len > 1 {
-        w.write_wide(z, len - 1);
-    }
+    let low_len = len.saturating_sub(1);
+    let low = z & ((1u64 << low_len) - 1);
+    w.write((g << low_len) | low, 2 * glen - 1 + low_len);
 }
 
 /// The Rice codes of `zigzag(v - base)` for a channel's values (extremes `min`, `max`): as
@@ -219,16 +219,19 @@ fn write_base(w: &mut BitWriter<'_>, base_q: i64) {
 fn write_residuals(w: &mut BitWriter<'_>, values: &[i32], base: i64, k: u32, min: i64, max: i64) {
     let z_max = zigzag(min - base).max(zigzag(max - base));
     let longest = (z_max >> k) + 1 + u64::from(k);
-    match u64::from(PUT_BITS) / longest {
-        0 => {
-            for &v in values {
-                w.write_rice(zigzag(i64::from(v) - base), k);
-            }
+    let put = u64::from(PUT_BITS);
+    if longest <= put / 4 {
+        w.write_rice_run::<4>(values, base, k);
+    } else if longest <= put / 3 {
+        w.write_rice_run::<3>(values, base, k);
+    } else if longest <= put / 2 {
+        w.write_rice_run::<2>(values, base, k);
+    } else if longest <= put {
+        w.write_rice_run::<1>(values, base, k);
+    } else {
+        for &v in values {
+            w.write_rice(zigzag(i64::from(v) - base), k);
         }
-        1 => w.write_rice_run::<1>(values, base, k),
-        2 => w.write_rice_run::<2>(values, base, k),
-        3 => w.write_rice_run::<3>(values, base, k),
-        _ => w.write_rice_run::<4>(values, base, k),
     }
 }
 
