@@ -27,6 +27,10 @@ use crate::message::QuantSample;
 /// Values summed together per step: one 128-bit vector of `i32`.
 const LANES: usize = 4;
 
+/// The smallest tier's columns: batches of up to 16 samples (the frames' usual 10 among
+/// them) are padded to all 16, so their sums run a fixed number of steps.
+const SMALL: usize = 16;
+
 /// Longest stream the `Serialize` path writes on the stack (with the writer's slack); longer
 /// ones go to the heap.
 const STACK_BYTES: usize = 512;
@@ -51,27 +55,40 @@ impl CandidateSums for Column<'_> {
         }
         // Every base is within 2^22 of every value (the padding repeats one of them), so it
         // fits an i32, each difference is exact and each zigzag value is below 2^23: the at
-        // most 256 + 3 of them sum below 2^32. A shift above 22 gives 0 there, as the clamp
+        // most 256 of them (padding included: no tier is longer) sum below 2^31. A shift above 22 gives 0 there, as the clamp
         // to 31 does.
         let pad = (self.v.len() - self.n) as u32;
         let mut out = [0u64; C];
-        // One candidate at a time: each is one plain loop of 4-lane steps.
+        // One candidate at a time: each is one plain loop of 4-lane steps (fully unrolled for
+        // the small tier's fixed 16 values).
+        let small = <&[i32; SMALL]>::try_from(self.v);
         for j in 0..C {
             let b = bases[j] as i32;
             let k = ks[j].min(31);
-            let mut acc = [0u32; LANES];
-            for step in self.v.chunks_exact(LANES) {
-                for l in 0..LANES {
-                    let d = step[l].wrapping_sub(b);
-                    acc[l] += (((d << 1) ^ (d >> 31)) as u32) >> k;
-                }
-            }
+            let sum = match small {
+                Ok(v) => lane_sum(v, b, k),
+                Err(_) => lane_sum(self.v, b, k),
+            };
             let d = self.v[0].wrapping_sub(b);
             let padding = pad * ((((d << 1) ^ (d >> 31)) as u32) >> k);
-            out[j] = u64::from(acc.iter().sum::<u32>() - padding);
+            out[j] = u64::from(sum - padding);
         }
         out
     }
+}
+
+/// `Σ zigzag(v - b) >> k` over `v` (a whole number of steps), in 32-bit lanes: exact when
+/// every `|v - b| < 2^22` and there are at most 256 values.
+#[inline(always)]
+fn lane_sum(v: &[i32], b: i32, k: u32) -> u32 {
+    let mut acc = [0u32; LANES];
+    for step in v.chunks_exact(LANES) {
+        for l in 0..LANES {
+            let d = step[l].wrapping_sub(b);
+            acc[l] += (((d << 1) ^ (d >> 31)) as u32) >> k;
+        }
+    }
+    acc.iter().sum()
 }
 
 /// Every channel's coding of one batch of `n >= 1` samples, and the stream's size.
@@ -87,7 +104,7 @@ struct Plan<'a> {
 /// hands the plan to `f`. The columns live on the stack, sized to the batch's tier.
 fn with_plan<R>(samples: &[QuantSample], f: impl FnOnce(&Plan<'_>) -> R) -> R {
     match samples.len() {
-        0..=16 => plan_in::<16, R>(samples, f),
+        0..=SMALL => plan_in::<SMALL, R>(samples, f),
         17..=64 => plan_in::<64, R>(samples, f),
         _ => plan_in::<MAX_SAMPLES_PER_BATCH, R>(samples, f),
     }
@@ -96,7 +113,11 @@ fn with_plan<R>(samples: &[QuantSample], f: impl FnOnce(&Plan<'_>) -> R) -> R {
 fn plan_in<const CAP: usize, R>(samples: &[QuantSample], f: impl FnOnce(&Plan<'_>) -> R) -> R {
     let n = samples.len();
     // CAP is a multiple of LANES and at least n (with_plan's tiers).
-    let padded = n.next_multiple_of(LANES);
+    let padded = if CAP == SMALL {
+        SMALL
+    } else {
+        n.next_multiple_of(LANES)
+    };
     let mut v = [[0i32; CAP]; CHANNELS];
     // Each channel's extremes and sum, gathered while transposing.
     let mut min = [i32::MAX; CHANNELS];
