@@ -55,8 +55,8 @@ impl CandidateSums for Column<'_> {
         }
         // Every base is within 2^22 of every value (the padding repeats one of them), so it
         // fits an i32, each difference is exact and each zigzag value is below 2^23: the at
-        // most 256 of them (padding included: no tier is longer) sum below 2^31. A shift above 22 gives 0 there, as the clamp
-        // to 31 does.
+        // most 256 of them (padding included: no tier is longer) sum below 2^31. A shift
+        // above 22 gives 0 there, as the clamp to 31 does.
         let pad = (self.v.len() - self.n) as u32;
         let mut out = [0u64; C];
         // One candidate at a time: each is one plain loop of 4-lane steps (fully unrolled for
@@ -320,7 +320,13 @@ pub(super) fn serialize_samples<S: Serializer>(
 pub(super) fn column_and_plain_choice(values: &[i32], prev_k: u32) -> (Choice, Choice) {
     let n = values.len();
     let mut col = values.to_vec();
-    col.resize(n.next_multiple_of(LANES), values[0]);
+    // Padded as plan_in pads: to the small tier's 16, else to a whole step.
+    let padded = if n <= SMALL {
+        SMALL
+    } else {
+        n.next_multiple_of(LANES)
+    };
+    col.resize(padded, values[0]);
     let min = *values.iter().min().unwrap_or(&0);
     let max = *values.iter().max().unwrap_or(&0);
     let sum = values.iter().map(|&v| i64::from(v)).sum();
