@@ -7,7 +7,8 @@
 //! of 10 still samples (batch, sample coding, framing and CRC, no authentication tags), and
 //! rust-mavlink's MAVLink 2 RAW_IMU, one unsigned frame per sample, both written into a
 //! reused buffer and both reported per sample. `cargo bench -p borelink-proto --bench codec
-//! -- versus_mavlink`.
+//! -- versus_mavlink`. On a loaded machine the `codec_profile` example's `versus` mode (the
+//! same work in alternating rounds, fastest and median) compares the two more steadily.
 
 mod common;
 
