@@ -133,6 +133,26 @@ impl<'a> BitWriter<'a> {
         }
     }
 
+    /// Appends prepared codes, `codes[i]` of `lens[i]` bits, `G` between two flushes: every
+    /// code must be at most `PUT_BITS / G` bits long, as in
+    /// [`write_rice_run`](Self::write_rice_run).
+    #[inline(always)]
+    pub(crate) fn write_codes<const G: usize>(&mut self, codes: &[u32], lens: &[u32]) {
+        debug_assert!(G >= 1 && codes.len() == lens.len());
+        let mut groups = codes.chunks_exact(G).zip(lens.chunks_exact(G));
+        for (cs, ls) in &mut groups {
+            for (&c, &n) in cs.iter().zip(ls) {
+                self.put(u64::from(c), n);
+            }
+            self.flush();
+        }
+        let done = codes.len() - codes.len() % G;
+        for (&c, &n) in codes[done..].iter().zip(&lens[done..]) {
+            self.put(u64::from(c), n);
+            self.flush();
+        }
+    }
+
     /// Bits written so far.
     pub(crate) fn bits(&self) -> usize {
         self.pos * 8 + self.nacc as usize

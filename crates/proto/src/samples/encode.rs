@@ -202,8 +202,7 @@ impl Plan<'_> {
             }
             write_base(&mut w, choice.base >> shift_for(choice.mode, n));
             if let Mode::Rice(k) = choice.mode {
-                let (min, max) = self.extremes[c];
-                write_residuals(&mut w, &self.cols[c][..n], choice.base, k, min, max);
+                write_residuals(&mut w, self.cols[c], n, choice.base, k, self.extremes[c]);
                 prev_k = k;
             }
         }
@@ -234,25 +233,69 @@ fn write_base(w: &mut BitWriter<'_>, base_q: i64) {
     w.write((g << low_len) | low, 2 * glen - 1 + low_len);
 }
 
-/// The Rice codes of `zigzag(v - base)` for a channel's values (extremes `min`, `max`): as
-/// many codes between two flushes as the longest of them allows (it is the code of one of
-/// the extremes, zigzag growing with the distance from the base).
-fn write_residuals(w: &mut BitWriter<'_>, values: &[i32], base: i64, k: u32, min: i64, max: i64) {
+/// The Rice codes of `zigzag(v - base)` for a channel's `n` values (`col`, padded; extremes
+/// `min`, `max`): as many codes between two flushes as the longest of them allows (it is the
+/// code of one of the extremes, zigzag growing with the distance from the base). Codes of up
+/// to 28 bits are computed a column at a time in 32-bit lanes, then concatenated.
+fn write_residuals(
+    w: &mut BitWriter<'_>,
+    col: &[i32],
+    n: usize,
+    base: i64,
+    k: u32,
+    (min, max): (i64, i64),
+) {
     let z_max = zigzag(min - base).max(zigzag(max - base));
     let longest = (z_max >> k) + 1 + u64::from(k);
     let put = u64::from(PUT_BITS);
     if longest <= put / 4 {
-        w.write_rice_run::<4>(values, base, k);
+        write_short_codes::<4>(w, col, n, base, k);
     } else if longest <= put / 3 {
-        w.write_rice_run::<3>(values, base, k);
+        write_short_codes::<3>(w, col, n, base, k);
     } else if longest <= put / 2 {
-        w.write_rice_run::<2>(values, base, k);
+        write_short_codes::<2>(w, col, n, base, k);
     } else if longest <= put {
-        w.write_rice_run::<1>(values, base, k);
+        w.write_rice_run::<1>(&col[..n], base, k);
     } else {
-        for &v in values {
+        for &v in &col[..n] {
             w.write_rice(zigzag(i64::from(v) - base), k);
         }
+    }
+}
+
+/// Rice codes of at most 28 bits (`G >= 2` per flush): every `|v - base| < 2^27`, so the
+/// differences, zigzag values and codes are exact in `u32` lanes.
+#[inline(always)]
+fn write_short_codes<const G: usize>(
+    w: &mut BitWriter<'_>,
+    col: &[i32],
+    n: usize,
+    base: i64,
+    k: u32,
+) {
+    // base is a value's neighbour within 2^27, so inside the i32 range.
+    let b = base as i32;
+    let low_mask = (1u32 << k) - 1;
+    let prepare = |vs: &[i32], codes: &mut [u32], lens: &mut [u32]| {
+        for ((&v, c), l) in vs.iter().zip(codes.iter_mut()).zip(lens.iter_mut()) {
+            let d = v.wrapping_sub(b);
+            let z = ((d << 1) ^ (d >> 31)) as u32;
+            let q = z >> k;
+            *c = (((1u32 << q) - 1) << (k + 1)) | (z & low_mask);
+            *l = q + 1 + k;
+        }
+    };
+    let mut codes = [0u32; SMALL];
+    let mut lens = [0u32; SMALL];
+    if let Ok(col) = <&[i32; SMALL]>::try_from(col) {
+        // The small tier: all 16 lanes (padding too) in one fixed pass, the first n written.
+        prepare(col, &mut codes, &mut lens);
+        w.write_codes::<G>(&codes[..n], &lens[..n]);
+        return;
+    }
+    for vs in col[..n].chunks(SMALL) {
+        prepare(vs, &mut codes, &mut lens);
+        w.write_codes::<G>(&codes[..vs.len()], &lens[..vs.len()]);
     }
 }
 
