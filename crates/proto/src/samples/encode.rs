@@ -46,11 +46,10 @@ struct Column<'a> {
 impl CandidateSums for Column<'_> {
     #[inline]
     fn sums<const C: usize>(&self, bases: [i64; C], ks: [u32; C]) -> [u64; C] {
+        // Every value within 2^22 of the base: max - 2^22 < base < min + 2^22.
         let lim = 1i64 << FAST_BITS;
-        if !bases
-            .iter()
-            .all(|&b| self.min - b > -lim && self.max - b < lim)
-        {
+        let (above, below) = (self.max - lim, self.min + lim);
+        if !bases.iter().all(|&b| b > above && b < below) {
             return shifted_sums(&self.v[..self.n], self.min, self.max, bases, ks);
         }
         // Every base is within 2^22 of every value (the padding repeats one of them), so it
