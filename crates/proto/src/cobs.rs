@@ -12,7 +12,7 @@ pub const fn max_encoded_len(n: usize) -> usize {
     n + n / 254 + 1
 }
 
-/// Room [`encode_in_place`] needs between the encoding's start and a payload of `n` bytes:
+/// Room `encode_in_place` needs between the encoding's start and a payload of `n` bytes:
 /// the most the encoding can be longer than its payload.
 pub const fn in_place_room(n: usize) -> usize {
     max_encoded_len(n) - n

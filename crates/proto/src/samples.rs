@@ -24,6 +24,9 @@
 //! measurably widening the residuals. The encoder tries the Rice parameters around the one
 //! suggested by the mean residual and keeps the cheapest. Any `i32` value round-trips.
 //!
+//! This module owns the format, the one choice rule (`choose_from`) and the decoder; the
+//! encoder that feeds the rule and writes the stream is `encode` (`samples/encode.rs`).
+//!
 //! The decoder checks every field, never reads past its input, allocates at most
 //! [`MAX_SAMPLES_PER_BATCH`] samples and never panics.
 
