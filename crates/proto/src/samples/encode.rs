@@ -1,13 +1,13 @@
 //! The sample encoder: [`encode_samples`], [`encoded_samples_len`] and the `Serialize` of
 //! [`Samples`](crate::Samples).
 //!
-//! A batch's channels are transposed into columns padded to whole steps of [`LANES`] values
-//! (the padding repeats the column's first value, whose share is subtracted again), so every
-//! candidate's cost sum runs a fixed-width step at a time, which the compiler turns into
-//! vector code. All seven choices are made before any bit is written; their sizes give the
+//! A batch's channels are transposed into columns padded to whole steps of [`LANES`] values,
+//! or to [`SMALL`] for small batches (the padding repeats the column's first value, whose
+//! share is subtracted again), so every candidate's cost sum runs a fixed-width step at a
+//! time, which the compiler turns into vector code. All seven choices are made before any bit is written; their sizes give the
 //! stream's exact length, so it is written into a buffer of that size (on the stack for the
 //! frames' usual batches) by a writer that flushes after several Rice codes at once, as many
-//! as the channel's longest code allows. The choice rule is the one of
+//! as the channel's longest code allows (short codes computed a column at a time in lanes). The choice rule is the one of
 //! [`choose_from`](super::choose_from) and the format the one `samples.rs` documents: the
 //! output is bit for bit what the plain, one-bit-at-a-time encoder of
 //! `tests/samples_reference.rs` writes.
@@ -35,7 +35,8 @@ const SMALL: usize = 16;
 /// ones go to the heap.
 const STACK_BYTES: usize = 512;
 
-/// One channel's column: its `n` values, then copies of the first up to a whole step.
+/// One channel's column: its `n` values, then copies of the first up to a whole step (up to
+/// all 16 values in the small tier).
 struct Column<'a> {
     v: &'a [i32],
     n: usize,
