@@ -24,6 +24,9 @@
 //! measurably widening the residuals. The encoder tries the Rice parameters around the one
 //! suggested by the mean residual and keeps the cheapest. Any `i32` value round-trips.
 //!
+//! This module owns the format, the one choice rule (`choose_from`) and the decoder; the
+//! encoder that feeds the rule and writes the stream is `encode` (`samples/encode.rs`).
+//!
 //! The decoder checks every field, never reads past its input, allocates at most
 //! [`MAX_SAMPLES_PER_BATCH`] samples and never panics.
 
@@ -33,8 +36,12 @@ use core::fmt;
 use serde::de::{self, SeqAccess, Visitor};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::bits::{BitReader, BitWriter};
+use crate::bits::BitReader;
 use crate::message::{QuantSample, Samples};
+
+mod encode;
+
+pub use encode::{encode_samples, encoded_samples_len};
 
 /// Most samples in one [`SampleBatch`](crate::SampleBatch).
 pub const MAX_SAMPLES_PER_BATCH: usize = 256;
@@ -95,14 +102,6 @@ fn zigzag(v: i64) -> u64 {
 
 fn unzigzag(z: u64) -> i64 {
     ((z >> 1) as i64) ^ -((z & 1) as i64)
-}
-
-fn channel(s: &QuantSample, c: usize) -> i32 {
-    match c {
-        0..=2 => s.accel[c],
-        3..=5 => s.gyro[c - 3],
-        _ => s.temp,
-    }
 }
 
 fn channel_mut(s: &mut QuantSample, c: usize) -> &mut i32 {
@@ -226,6 +225,28 @@ fn shifted_sums<const C: usize>(
     out
 }
 
+/// `x / d` by one multiplication with the rounded-up reciprocal, for `x < 2^50` and
+/// `2 <= d <= 2 · MAX_SAMPLES_PER_BATCH`. Exact: the reciprocal's rounding adds less than
+/// `x / 2^64 < 2^-14` to the quotient, and a quotient that is not whole is at least
+/// `1 / d >= 2^-9` below the next whole number.
+#[inline]
+fn div_small(x: u64, d: usize) -> u64 {
+    debug_assert!(x < 1 << 50 && (2..RECIPROCALS.len()).contains(&d));
+    ((u128::from(x) * u128::from(RECIPROCALS[d])) >> 64) as u64
+}
+
+/// `ceil(2^64 / d)` for `d` in `2..=2 · MAX_SAMPLES_PER_BATCH` (0 below).
+static RECIPROCALS: [u64; 2 * MAX_SAMPLES_PER_BATCH + 1] = {
+    let mut t = [0u64; 2 * MAX_SAMPLES_PER_BATCH + 1];
+    let mut d = 2;
+    while d < t.len() {
+        t[d] = u64::MAX / d as u64 + 1;
+        d += 1;
+    }
+    t
+};
+
+#[derive(Clone, Copy)]
 struct Choice {
     mode: Mode,
     base: i64,
@@ -244,14 +265,57 @@ impl Choice {
     }
 }
 
+/// `[Σ zigzag(v - bases[j]) >> ks[j] for each j]` over one channel's values: the cost
+/// sums of a choice's candidates. The encoder's columns (`encode.rs`) sum four values a
+/// step; the tests' plain slices sum one at a time. Both are exact, so the choice is one
+/// rule.
+trait CandidateSums {
+    fn sums<const C: usize>(&self, bases: [i64; C], ks: [u32; C]) -> [u64; C];
+}
+
+/// A channel's values as a plain slice, with their extremes.
+#[cfg(test)]
+struct Plain<'a> {
+    values: &'a [i32],
+    min: i64,
+    max: i64,
+}
+
+#[cfg(test)]
+impl CandidateSums for Plain<'_> {
+    fn sums<const C: usize>(&self, bases: [i64; C], ks: [u32; C]) -> [u64; C] {
+        shifted_sums(self.values, self.min, self.max, bases, ks)
+    }
+}
+
+/// The choice of [`choose_from`] over a plain slice: the reference the encoder's columns
+/// (summed four values a step) must choose exactly as.
+#[cfg(test)]
 fn choose(values: &[i32], prev_k: u32) -> Choice {
-    let n = values.len();
     let (mut min, mut max, mut sum) = (i32::MAX, i32::MIN, 0i64);
     for &v in values {
         min = min.min(v);
         max = max.max(v);
         sum += i64::from(v);
     }
+    let plain = Plain {
+        values,
+        min: i64::from(min),
+        max: i64::from(max),
+    };
+    choose_from(values.len(), min, max, sum, &plain, prev_k)
+}
+
+/// The cheapest coding of one channel's `n >= 2` values, given their extremes, their sum
+/// and their candidate cost sums (the one choice rule of the encoder).
+fn choose_from(
+    n: usize,
+    min: i32,
+    max: i32,
+    sum: i64,
+    values: &impl CandidateSums,
+    prev_k: u32,
+) -> Choice {
     if min == max {
         let base = i64::from(min);
         return Choice {
@@ -260,9 +324,12 @@ fn choose(values: &[i32], prev_k: u32) -> Choice {
             bits: mode_bits(Mode::Const, prev_k) + base_bits(base),
         };
     }
-    let (min, max) = (i64::from(min), i64::from(max));
-    let mean = (2 * sum + n as i64).div_euclid(2 * n as i64);
-    let mean_z: u64 = shifted_sum(values, min, max, mean, 0) / n as u64;
+    // mean = floor((2 sum + n) / 2n), the numerator lifted by 2n · 2^40 (|2 sum| <= 2^40)
+    // to be non-negative and below 2^50.
+    let lift = 1i64 << 40;
+    let lifted = 2 * sum + n as i64 + 2 * n as i64 * lift;
+    let mean = div_small(lifted as u64, 2 * n) as i64 - lift;
+    let mean_z: u64 = div_small(values.sums([mean], [0])[0], n);
     // Rice optimum is near log2(mean zigzag value · ln 2).
     let guess = bit_len(mean_z * 7 / 10).min(MAX_K);
     // The best k around the guess with the base nearest the mean (the guess, then k - 1 and
@@ -275,7 +342,7 @@ fn choose(values: &[i32], prev_k: u32) -> Choice {
     ];
     let shifts = ks.map(|k| shift_for(Mode::Rice(k), n));
     let bases: [i64; 3] = core::array::from_fn(|j| base_near(mean, shifts[j], 0));
-    let sums = shifted_sums(values, min, max, bases, ks);
+    let sums = values.sums(bases, ks);
     let mut best = Choice::rice(ks[0], bases[0], shifts[0], sums[0], n, prev_k);
     let mut best_j = 0;
     for j in 1..3 {
@@ -288,14 +355,20 @@ fn choose(values: &[i32], prev_k: u32) -> Choice {
     // ... then the neighbouring bases for that k.
     let (k, shift) = (ks[best_j], shifts[best_j]);
     let nb = [base_near(mean, shift, -1), base_near(mean, shift, 1)];
-    let nsums = shifted_sums(values, min, max, nb, [k, k]);
+    let nsums = values.sums(nb, [k, k]);
     for j in 0..2 {
         let c = Choice::rice(k, nb[j], shift, nsums[j], n, prev_k);
         if c.bits < best.bits {
             best = c;
         }
     }
-    // k = MAX_K never needs a unary bit; it bounds the size (MAX_SAMPLES_ENCODED_LEN).
+    // k = MAX_K never needs a unary bit; it bounds the size (MAX_SAMPLES_ENCODED_LEN). Its
+    // mode and base add at least 2 bits to its residuals', so it cannot be cheaper when those
+    // alone are not.
+    let residual_bits = n as u64 * (1 + u64::from(MAX_K));
+    if residual_bits >= best.bits {
+        return best;
+    }
     let shift = shift_for(Mode::Rice(MAX_K), n);
     let base = base_near(mean, shift, 0);
     let bits = mode_bits(Mode::Rice(MAX_K), prev_k)
@@ -309,100 +382,6 @@ fn choose(values: &[i32], prev_k: u32) -> Choice {
         };
     }
     best
-}
-
-fn write_mode(w: &mut BitWriter, mode: Mode, prev_k: u32) {
-    match mode {
-        Mode::Const => w.write(0b110, 3),
-        Mode::Rice(k) if k == prev_k => w.write(0, 1),
-        Mode::Rice(k) if k == prev_k + 1 => w.write(0b100, 3),
-        Mode::Rice(k) if k + 1 == prev_k => w.write(0b101, 3),
-        Mode::Rice(k) => w.write((0b111 << 6) | u64::from(k), 9),
-    }
-}
-
-fn write_base(w: &mut BitWriter, base_q: i64) {
-    let z = zigzag(base_q);
-    let len = bit_len(z);
-    let g = u64::from(len) + 1;
-    let glen = bit_len(g);
-    w.write(0, glen - 1);
-    w.write(g, glen);
-    if len > 1 {
-        w.write_wide(z, len - 1);
-    }
-}
-
-/// Encodes samples into the compact byte string (without the postcard length prefix).
-pub fn encode_samples(samples: &[QuantSample]) -> Result<Vec<u8>, SampleCodecError> {
-    let n = samples.len();
-    if n > MAX_SAMPLES_PER_BATCH {
-        return Err(SampleCodecError::TooManySamples(n));
-    }
-    if n == 0 {
-        return Ok(Vec::new());
-    }
-    let mut w = BitWriter::with_capacity(8 + n * 5);
-    w.write((n - 1) as u64, COUNT_BITS);
-    let mut values = [0i32; MAX_SAMPLES_PER_BATCH];
-    let mut prev_k = DEFAULT_K;
-    for c in 0..CHANNELS {
-        for (slot, s) in values.iter_mut().zip(samples) {
-            *slot = channel(s, c);
-        }
-        let values = &values[..n];
-        let choice = if n == 1 {
-            Choice {
-                mode: Mode::Const,
-                base: i64::from(values[0]),
-                bits: 0,
-            }
-        } else {
-            choose(values, prev_k)
-        };
-        if n > 1 {
-            write_mode(&mut w, choice.mode, prev_k);
-        }
-        let shift = shift_for(choice.mode, n);
-        write_base(&mut w, choice.base >> shift);
-        if let Mode::Rice(k) = choice.mode {
-            let base = choice.base;
-            w.write_rice_run(values.iter().map(|&v| zigzag(i64::from(v) - base)), k);
-            prev_k = k;
-        }
-    }
-    Ok(w.finish())
-}
-
-/// `encode_samples(samples)?.len()`, computed without writing the bit stream: the same
-/// per-channel choices, summed as bits.
-pub fn encoded_samples_len(samples: &[QuantSample]) -> Result<usize, SampleCodecError> {
-    let n = samples.len();
-    if n > MAX_SAMPLES_PER_BATCH {
-        return Err(SampleCodecError::TooManySamples(n));
-    }
-    if n == 0 {
-        return Ok(0);
-    }
-    let mut bits = u64::from(COUNT_BITS);
-    let mut values = [0i32; MAX_SAMPLES_PER_BATCH];
-    let mut prev_k = DEFAULT_K;
-    for c in 0..CHANNELS {
-        for (slot, s) in values.iter_mut().zip(samples) {
-            *slot = channel(s, c);
-        }
-        if n == 1 {
-            // Const without a mode field.
-            bits += base_bits(i64::from(values[0]));
-            continue;
-        }
-        let choice = choose(&values[..n], prev_k);
-        bits += choice.bits;
-        if let Mode::Rice(k) = choice.mode {
-            prev_k = k;
-        }
-    }
-    Ok(bits.div_ceil(8) as usize)
 }
 
 fn read_mode(r: &mut BitReader<'_>, prev_k: u32) -> Result<Mode, SampleCodecError> {
@@ -503,8 +482,7 @@ impl Serialize for Samples {
         if serializer.is_human_readable() {
             return self.0.serialize(serializer);
         }
-        let bytes = encode_samples(&self.0).map_err(serde::ser::Error::custom)?;
-        serializer.serialize_bytes(&bytes)
+        encode::serialize_samples(&self.0, serializer)
     }
 }
 
@@ -568,6 +546,43 @@ mod tests {
         assert!(bytes.len() <= MAX_SAMPLES_ENCODED_LEN);
         assert_eq!(decode_samples(&bytes).unwrap(), s);
         bytes.len()
+    }
+
+    /// The reciprocal division equals the division on its whole domain's edges and on
+    /// random numerators, for every divisor.
+    #[test]
+    fn reciprocal_division_is_exact() {
+        let mut x: u64 = 1;
+        for d in 2..=2 * MAX_SAMPLES_PER_BATCH {
+            let d64 = d as u64;
+            let top = (1u64 << 50) - 1;
+            let mut probes = vec![
+                0,
+                1,
+                d64 - 1,
+                d64,
+                d64 + 1,
+                top,
+                top - 1,
+                top - top % d64,
+                top - top % d64 - 1,
+            ];
+            for _ in 0..200 {
+                x = x
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                let v = x >> 14;
+                probes.extend([
+                    v,
+                    v - v % d64,
+                    (v - v % d64).saturating_sub(1),
+                    v % (d64 * 1000),
+                ]);
+            }
+            for v in probes {
+                assert_eq!(div_small(v, d), v / d64, "{v} / {d}");
+            }
+        }
     }
 
     #[test]
@@ -749,6 +764,48 @@ mod tests {
             prop_assert_eq!(fused.mode, reference.mode);
             prop_assert_eq!(fused.base, reference.base);
             prop_assert_eq!(fused.bits, reference.bits);
+        }
+
+        /// The encoder's 4-lane column sums (padding subtracted, wide fallback) are the plain
+        /// slice's sums, so its choices are the reference choice: same mode, base and size.
+        #[test]
+        fn column_choice_is_the_plain_choice(
+            centre in any::<i32>(),
+            width in 0u32..31,
+            raw in proptest::collection::vec(any::<i32>(), 2..=MAX_SAMPLES_PER_BATCH),
+            prev_k in 0u32..=MAX_K,
+        ) {
+            let values: Vec<i32> = raw
+                .iter()
+                .map(|&r| {
+                    let span = 1i64 << width;
+                    let v = i64::from(centre) + i64::from(r).rem_euclid(2 * span) - span;
+                    v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+                })
+                .collect();
+            let (column, reference) = encode::column_and_plain_choice(&values, prev_k);
+            prop_assert_eq!(column.mode, reference.mode);
+            prop_assert_eq!(column.base, reference.base);
+            prop_assert_eq!(column.bits, reference.bits);
+        }
+
+        /// The stack-buffer path of `Serialize` writes the bytes `encode_samples` returns.
+        #[test]
+        fn serialized_samples_are_the_encoded_bytes(s in proptest::collection::vec(
+            (any::<[i16; 3]>(), any::<[i8; 3]>(), any::<i8>())
+                .prop_map(|(a, g, t)| QuantSample {
+                    accel: a.map(i32::from),
+                    gyro: g.map(i32::from),
+                    temp: i32::from(t),
+                }),
+            0..=MAX_SAMPLES_PER_BATCH,
+        )) {
+            let bytes = encode_samples(&s).unwrap();
+            // postcard writes a u8 sequence as a byte string: varint length, then the bytes.
+            let want = postcard::to_allocvec(&bytes.as_slice()).unwrap();
+            let got = postcard::to_allocvec(&Samples(s.clone())).unwrap();
+            prop_assert_eq!(&got, &want);
+            prop_assert_eq!(decode_samples(&bytes).unwrap(), s);
         }
 
         #[test]
