@@ -46,6 +46,7 @@ mod linkauth;
 mod links;
 mod node;
 mod origin;
+mod overhear;
 mod push;
 mod queue;
 mod relay;
@@ -68,6 +69,7 @@ pub use event::{
 pub use gateway::Gateway;
 pub use inspect::NeighborInfo;
 pub use node::Node;
+pub use overhear::peek_header;
 pub use stats::{DropCounts, GatewayStats, LossCounts, NodeStats};
 pub use stream::StreamInfo;
 pub use time::{Duration, Instant};

@@ -221,7 +221,7 @@ impl Node {
     }
 
     /// `sender` was heard on the medium: refresh its link (evictions are requeued).
-    fn heard(&mut self, now: Instant, sender: NodeId) {
+    pub(crate) fn heard(&mut self, now: Instant, sender: NodeId) {
         // Parent and backup are never evicted (no allocation: this runs for every frame).
         let mut protect = [0; 2];
         let mut n = 0;

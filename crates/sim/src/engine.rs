@@ -8,6 +8,7 @@
 use crate::channel::{flip_bits, Medium};
 use crate::checker::Checker;
 use crate::histogram::Histogram;
+use crate::overheard::IntactHeader;
 use crate::queue::EventQueue;
 use crate::scenario::{us, FaultSpec, Scenario};
 use crate::SimError;
@@ -309,6 +310,8 @@ pub struct Sim {
     /// Set while handling a timer: a machine whose timeout did not advance is re-armed
     /// 1 µs later rather than at the same instant (the loop always makes progress).
     pub(crate) in_timer: bool,
+    /// The overheard shortcut (`overheard`): on unless a test compares against the full path.
+    pub(crate) shortcut: bool,
 }
 
 impl Sim {
@@ -371,6 +374,7 @@ impl Sim {
             ids: BTreeMap::new(),
             ev: Vec::new(),
             in_timer: false,
+            shortcut: true,
         };
         let gw = Gateway::new(sim.gateway_config(), Instant::ZERO);
         sim.st.push(Station::new(0, 0, Some(Box::new(Driven(gw)))));
@@ -418,6 +422,9 @@ impl Sim {
         }
         if let Some(v) = n.max_link_retries {
             c.max_link_retries = v;
+        }
+        if let Some(v) = n.route_capacity {
+            c.route_capacity = v;
         }
         if let Some(master) = self.auth_master() {
             c.auth = Some(borelink_net::NodeAuth {
@@ -467,6 +474,9 @@ impl Sim {
         if let Some(v) = n.max_link_retries {
             c.max_link_retries = v;
         }
+        if let Some(v) = n.route_capacity {
+            c.route_capacity = v;
+        }
         c
     }
 
@@ -485,6 +495,13 @@ impl Sim {
         for (i, s) in self.st.iter().enumerate() {
             self.by_slot[s.slot] = i;
         }
+    }
+
+    /// Turn the simulator's shortcuts off or on (on by default): off, every reception goes
+    /// through `handle_frame` and `pump`. The report is the same either way; this is the
+    /// reference the shortcuts are tested against (`tests/determinism.rs`).
+    pub fn set_shortcuts(&mut self, on: bool) {
+        self.shortcut = on;
     }
 
     /// Run to the scenario's end.
@@ -617,6 +634,7 @@ impl Sim {
         let hi = (s_slot + reach).min(self.by_slot.len() - 1);
         let s_depth = self.medium.depth_m(s_slot);
         let sender_out = self.st[sender].outages > 0;
+        let mut intact = IntactHeader::default();
         for slot in lo..=hi {
             if slot == s_slot {
                 continue;
@@ -660,14 +678,14 @@ impl Sim {
                     self.c.corrupted_detected += 1;
                 }
                 self.deliver(r, now, &copy);
+                self.pump(r);
             } else {
-                self.deliver(r, now, frame);
+                self.deliver_intact(r, now, frame, &mut intact);
             }
-            self.pump(r);
         }
     }
 
-    fn deliver(&mut self, r: usize, now: Instant, bytes: &[u8]) {
+    pub(crate) fn deliver(&mut self, r: usize, now: Instant, bytes: &[u8]) {
         if let Some(m) = &mut self.st[r].machine {
             m.handle_frame(now, bytes);
         }

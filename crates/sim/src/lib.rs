@@ -13,6 +13,7 @@ pub mod checker;
 mod engine;
 pub mod faults;
 pub mod histogram;
+mod overheard;
 mod owner;
 pub mod queue;
 pub mod ranges;

@@ -140,6 +140,9 @@ pub struct NetSpec {
     pub push_deadline_s: Option<f64>,
     pub e2e_ack_interval_s: Option<f64>,
     pub reorder_capacity_samples: Option<usize>,
+    /// Bound on each machine's downward route table (node and gateway; default 256): a
+    /// string longer than it makes the shallow relays forget routes to deep nodes.
+    pub route_capacity: Option<usize>,
     /// Frame authentication on (docs/security.md): the gateway holds a master key derived
     /// from the seed, every node its derived keys. Off by default (today's wire bytes).
     #[serde(default)]
@@ -371,6 +374,9 @@ impl Scenario {
                     return invalid(format!("{k} must be > 0"));
                 }
             }
+        }
+        if n.route_capacity == Some(0) {
+            return invalid("net.route_capacity must be >= 1");
         }
         let mut ids: Vec<u16> = (1..=st.nodes).collect();
         for (i, f) in self.fault.iter().enumerate() {
@@ -623,6 +629,14 @@ node = 15
         let bad = EXAMPLE.replace("node = 21", "node = 5");
         let err = Scenario::from_toml(&bad).unwrap_err().to_string();
         assert!(err.contains("already exists"), "{err}");
+        let zero = format!("{EXAMPLE}\n[net]\nroute_capacity = 0\n");
+        let err = Scenario::from_toml(&zero).unwrap_err().to_string();
+        assert!(err.contains("net.route_capacity"), "{err}");
+        let ok = format!("{EXAMPLE}\n[net]\nroute_capacity = 512\n");
+        assert_eq!(
+            Scenario::from_toml(&ok).unwrap().net.route_capacity,
+            Some(512)
+        );
     }
 
     #[test]
