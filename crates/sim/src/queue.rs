@@ -1,28 +1,31 @@
 //! The event queue: a binary min-heap keyed by (virtual time, insertion sequence), packed in
 //! one `u128` so each sift step is a single integer comparison; events at the same instant
-//! run in the order they were scheduled, deterministically.
+//! run in the order they were scheduled, deterministically. The heap holds only the key and
+//! the index of the event's slot (32 bytes an entry), the events themselves wait in a slab
+//! of reused slots: a sift moves half the bytes it would move with the events inline.
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-struct Entry<E> {
+struct Entry {
     /// `time << 64 | sequence`: one integer comparison orders by time, then sequence.
     key: u128,
-    ev: E,
+    /// The event's slot in [`EventQueue::slab`].
+    slot: usize,
 }
 
-impl<E> PartialEq for Entry<E> {
+impl PartialEq for Entry {
     fn eq(&self, o: &Self) -> bool {
         self.key == o.key
     }
 }
-impl<E> Eq for Entry<E> {}
-impl<E> PartialOrd for Entry<E> {
+impl Eq for Entry {}
+impl PartialOrd for Entry {
     fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
         Some(self.cmp(o))
     }
 }
-impl<E> Ord for Entry<E> {
+impl Ord for Entry {
     fn cmp(&self, o: &Self) -> Ordering {
         // Reversed: BinaryHeap is a max-heap, we want the earliest first.
         o.key.cmp(&self.key)
@@ -31,7 +34,10 @@ impl<E> Ord for Entry<E> {
 
 /// Deterministic discrete-event queue over virtual microseconds.
 pub struct EventQueue<E> {
-    heap: BinaryHeap<Entry<E>>,
+    heap: BinaryHeap<Entry>,
+    /// Every queued event in its slot (`None`: free, listed in `free`).
+    slab: Vec<Option<E>>,
+    free: Vec<usize>,
     seq: u64,
 }
 
@@ -45,21 +51,42 @@ impl<E> EventQueue<E> {
     pub fn new() -> Self {
         EventQueue {
             heap: BinaryHeap::with_capacity(1024),
+            slab: Vec::with_capacity(1024),
+            free: Vec::new(),
             seq: 0,
         }
     }
 
     pub fn push(&mut self, at: u64, ev: E) {
         self.seq += 1;
+        let slot = match self.free.pop() {
+            Some(slot) => {
+                self.slab[slot] = Some(ev);
+                slot
+            }
+            None => {
+                self.slab.push(Some(ev));
+                self.slab.len() - 1
+            }
+        };
         self.heap.push(Entry {
             key: (u128::from(at) << 64) | u128::from(self.seq),
-            ev,
+            slot,
         });
     }
 
     /// The earliest event and its time.
     pub fn pop(&mut self) -> Option<(u64, E)> {
-        self.heap.pop().map(|e| ((e.key >> 64) as u64, e.ev))
+        // Bounded: every entry's slot holds its event (filled at push, emptied only here),
+        // so the first iteration returns; an empty slot is skipped rather than trusted.
+        while let Some(e) = self.heap.pop() {
+            let ev = self.slab.get_mut(e.slot).and_then(Option::take);
+            self.free.push(e.slot);
+            if let Some(ev) = ev {
+                return Some(((e.key >> 64) as u64, ev));
+            }
+        }
+        None
     }
 
     pub fn peek_time(&self) -> Option<u64> {
@@ -118,5 +145,18 @@ mod tests {
             assert_eq!(q.pop(), Some((at, s)));
         }
         assert!(q.is_empty());
+    }
+
+    #[test]
+    fn slots_are_reused() {
+        let mut q = EventQueue::new();
+        for round in 0..100u64 {
+            q.push(round, round);
+            q.push(round, round + 1000);
+            assert_eq!(q.pop(), Some((round, round)));
+            assert_eq!(q.pop(), Some((round, round + 1000)));
+        }
+        assert!(q.slab.len() <= 2, "{}", q.slab.len());
+        assert_eq!(q.pop(), None);
     }
 }
