@@ -377,7 +377,12 @@ impl RouteTable {
     }
 
     pub fn learn(&mut self, origin: NodeId, via: NodeId, now: Instant) {
-        if !self.routes.contains_key(&origin) && self.routes.len() >= self.capacity {
+        // A known origin (every relayed frame but the first): one lookup, no eviction.
+        if let Some(route) = self.routes.get_mut(&origin) {
+            *route = (via, now);
+            return;
+        }
+        if self.routes.len() >= self.capacity {
             if let Some(old) = self
                 .routes
                 .iter()
