@@ -297,12 +297,33 @@ pub fn encoded_len_with_body(
     digest.update(&hdr[..hlen]);
     digest.update(body);
     let crc = digest.finalize().to_le_bytes();
-    Ok(cobs_len(hdr[..hlen].iter().chain(body).chain(&crc)) + 1)
+    Ok(cobs_len_parts(&[&hdr[..hlen], body, &crc]) + 1)
+}
+
+/// [`cobs_len`] of the concatenation of `parts`, a slice at a time: COBS adds one code byte
+/// to start and one after every 254 non-zero bytes in a row, so the length is
+/// `1 + n + Σ ⌊run / 254⌋` over the runs of non-zero bytes (a run may span parts).
+fn cobs_len_parts(parts: &[&[u8]]) -> usize {
+    let mut len = 1;
+    let mut run = 0usize;
+    for part in parts {
+        len += part.len();
+        let mut rest = *part;
+        // Bounded: every iteration consumes at least one byte of `rest` or ends the loop.
+        while let Some(z) = rest.iter().position(|&b| b == 0) {
+            len += (run + z) / 254;
+            run = 0;
+            rest = &rest[z + 1..];
+        }
+        run += rest.len();
+    }
+    len + run / 254
 }
 
 /// Length of the COBS encoding of `bytes` (no delimiter), as `cobs::encode_into` builds it:
 /// one code byte to start, then one byte per input byte, plus one after every run of 254
 /// non-zero bytes.
+#[cfg(test)]
 fn cobs_len<'a>(bytes: impl Iterator<Item = &'a u8>) -> usize {
     let mut len = 1;
     let mut run = 0u32;
@@ -626,6 +647,34 @@ mod tests {
                 cobs::encode_into(&data, &mut out);
                 assert_eq!(cobs_len(data.iter()), out.len(), "{len} {zero_every}");
             }
+        }
+    }
+
+    #[test]
+    fn cobs_len_by_parts_is_cobs_len() {
+        // Runs of non-zero bytes around and across the 254 boundary, split anywhere.
+        let mut x: u32 = 7;
+        for round in 0..300 {
+            let n = (round * 7) % 900;
+            let data: Vec<u8> = (0..n)
+                .map(|_| {
+                    x = x.wrapping_mul(1_103_515_245).wrapping_add(12_345);
+                    if (x >> 16) % (1 + round as u32 % 300) == 0 {
+                        0
+                    } else {
+                        (x >> 8) as u8 | 1
+                    }
+                })
+                .collect();
+            let want = cobs_len(data.iter());
+            for cut in [0, n / 3, n / 2, n] {
+                let (a, rest) = data.split_at(cut);
+                let (b, c) = rest.split_at(rest.len() / 2);
+                assert_eq!(cobs_len_parts(&[a, b, c]), want, "round {round} cut {cut}");
+            }
+            let mut out = Vec::new();
+            borelink_proto::cobs::encode_into(&data, &mut out);
+            assert_eq!(out.len(), want, "round {round}");
         }
     }
 }
