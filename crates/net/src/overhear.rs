@@ -43,7 +43,7 @@ impl Node {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{Machine, NodeConfig};
+    use crate::NodeConfig;
     use borelink_proto::{Beacon, LinkAck, Message, PROTOCOL_VERSION};
 
     fn beacon(sender: u16) -> Vec<u8> {

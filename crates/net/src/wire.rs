@@ -659,7 +659,7 @@ mod tests {
             let data: Vec<u8> = (0..n)
                 .map(|_| {
                     x = x.wrapping_mul(1_103_515_245).wrapping_add(12_345);
-                    if (x >> 16) % (1 + round as u32 % 300) == 0 {
+                    if (x >> 16).is_multiple_of(1 + round as u32 % 300) {
                         0
                     } else {
                         (x >> 8) as u8 | 1

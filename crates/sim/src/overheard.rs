@@ -61,7 +61,7 @@ impl Sim {
         header: &mut IntactHeader,
     ) -> bool {
         let s = &mut self.st[r];
-        if !s.timer_at.is_some_and(|t| t > self.now.saturating_add(1)) {
+        if s.timer_at.is_none_or(|t| t <= self.now.saturating_add(1)) {
             return false;
         }
         let Some(h) = header.get(frame) else {
