@@ -44,6 +44,7 @@ mod gateway;
 mod inspect;
 mod linkauth;
 mod links;
+mod mac;
 mod node;
 mod origin;
 mod push;
@@ -67,6 +68,7 @@ pub use event::{
 };
 pub use gateway::Gateway;
 pub use inspect::NeighborInfo;
+pub use mac::{Mac, MacConfig, MacKind, MAX_MAC_EXPONENT};
 pub use node::Node;
 pub use stats::{DropCounts, GatewayStats, LossCounts, NodeStats};
 pub use stream::StreamInfo;

@@ -83,6 +83,9 @@ where
     fn poll_event(&mut self) -> Option<StationEvent> {
         self.0.poll_event().map(Into::into)
     }
+    fn hops_to_gateway(&self) -> Option<u8> {
+        self.0.hops_to_gateway()
+    }
 }
 
 impl StationMachine for Driven<Node> {
@@ -144,6 +147,8 @@ pub(crate) struct Station {
     pub win: u64,
     pub win_busy: u64,
     pub peak_busy: u64,
+    /// The MAC on a shared channel (`[net] mac`), rebuilt at every boot.
+    pub mac: Option<borelink_net::Mac>,
 }
 
 impl Station {
@@ -173,6 +178,7 @@ impl Station {
             win: 0,
             win_busy: 0,
             peak_busy: 0,
+            mac: None,
         }
     }
 
@@ -309,6 +315,12 @@ pub struct Sim {
     /// Set while handling a timer: a machine whose timeout did not advance is re-armed
     /// 1 µs later rather than at the same instant (the loop always makes progress).
     pub(crate) in_timer: bool,
+    /// The shared medium's receptions (`None`: collision-free).
+    pub(crate) air: Option<crate::air::Air>,
+    pub(crate) mac_kind: borelink_net::MacKind,
+    /// Counters of MACs replaced at reboots.
+    pub(crate) mac_deferrals: u64,
+    pub(crate) mac_forced: u64,
 }
 
 impl Sim {
@@ -371,9 +383,14 @@ impl Sim {
             ids: BTreeMap::new(),
             ev: Vec::new(),
             in_timer: false,
+            air: crate::air::Air::for_link(&sc.link),
+            mac_kind: sc.net.mac_kind()?,
+            mac_deferrals: 0,
+            mac_forced: 0,
         };
         let gw = Gateway::new(sim.gateway_config(), Instant::ZERO);
         sim.st.push(Station::new(0, 0, Some(Box::new(Driven(gw)))));
+        sim.st[0].mac = sim.station_mac(0);
         sim.ids.insert(0, 0);
         for id in 1..=sc.string.nodes {
             sim.add_node(id, id as usize);
@@ -593,6 +610,7 @@ impl Sim {
         self.c.frames_sent += 1;
         self.c.bytes_sent += bytes.len() as u64;
         self.q.push(now + dur, Ev::TxDone { st: i as u32, inc });
+        self.air_start(i, dur);
         let frame: Rc<[u8]> = bytes.into();
         self.q.push(
             now + dur + self.medium.latency_us,
@@ -606,6 +624,7 @@ impl Sim {
     }
 
     fn arrive(&mut self, sender: usize, inc: u32, tx_end: u64, frame: &[u8]) {
+        let fates = self.air_finish(sender, tx_end);
         if self.st[sender].inc != inc && self.st[sender].crashed_at < tx_end {
             // The transmitter lost power mid-frame: nobody hears a complete frame.
             self.c.aborted_by_crash += 1;
@@ -640,6 +659,9 @@ impl Sim {
                 .any(|&(_, cut)| (s_depth < cut) != (r_depth < cut))
             {
                 self.c.blocked_partition += 1;
+                continue;
+            }
+            if self.air_lost(fates.as_deref(), r, slot) {
                 continue;
             }
             if self.medium.draw_loss(&mut self.rng_chan) {
@@ -701,6 +723,14 @@ impl Host for StationHost<'_> {
 
     fn transmit(&mut self, _now: Instant, t: Transmit) {
         self.sim.start_tx(self.i, t.bytes);
+    }
+
+    fn mac(&mut self) -> Option<&mut borelink_net::Mac> {
+        self.sim.st[self.i].mac.as_mut()
+    }
+
+    fn carrier_busy(&self) -> bool {
+        self.sim.carrier_busy(self.i)
     }
 }
 

@@ -8,6 +8,7 @@
 //! ([`checker`]). Same scenario + seed ⇒ same report, byte for byte (except `wall_seconds`).
 //! Formats and models: `docs/simulation.md`.
 
+pub mod air;
 pub mod channel;
 pub mod checker;
 mod engine;

@@ -46,6 +46,7 @@ impl Sim {
         let node = Node::new(cfg, self.st[i].boot_epoch, Instant(now));
         let period = 1_000_000 / u64::from(self.sc.traffic.sample_rate_hz);
         let phase = self.rng_misc.gen_range(0..period.max(1));
+        self.st[i].mac = self.station_mac(i);
         let s = &mut self.st[i];
         s.machine = Some(Box::new(Driven(node)));
         s.first_boot_at.get_or_insert(now);

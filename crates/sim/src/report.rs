@@ -100,6 +100,28 @@ pub struct Faults {
     pub inserts: u64,
 }
 
+/// The medium and its MAC (`[link] medium`, `[net] mac`; `air.rs`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct AirReport {
+    /// `"collision-free"` or `"shared"`.
+    pub medium: &'static str,
+    /// `"none"` or `"csma"`.
+    pub mac: &'static str,
+    /// Receptions lost to an overlapping frame (at every receiver in range, addressed or
+    /// overheard).
+    pub collisions: u64,
+    /// `collisions` by receiver slot (index 0 = gateway).
+    pub collisions_by_hop: Vec<u64>,
+    /// Receptions lost because the receiver was transmitting.
+    pub half_duplex: u64,
+    /// Receptions overlapped but captured (`capture_db`).
+    pub captured: u64,
+    /// Busy carriers at the end of a MAC backoff (each a deferral).
+    pub mac_deferrals: u64,
+    /// Frames a MAC sent on a busy carrier after its last backoff.
+    pub mac_forced: u64,
+}
+
 /// The whole report.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Report {
@@ -139,6 +161,7 @@ pub struct Report {
     pub statuses_received: u64,
     pub checker: Accounting,
     pub checker_ranges: usize,
+    pub air: AirReport,
 }
 
 fn ms(us: Option<u64>) -> Option<f64> {
@@ -341,6 +364,22 @@ impl Sim {
             statuses_received: self.c.statuses_received,
             checker: acc,
             checker_ranges: self.checker.range_count(),
+            air: self.air_report(),
+        }
+    }
+
+    fn air_report(&self) -> AirReport {
+        let (mac_deferrals, mac_forced) = self.mac_counts();
+        let a = self.air.as_ref();
+        AirReport {
+            medium: self.sc.link.medium.as_str(),
+            mac: self.mac_kind.as_str(),
+            collisions: a.map_or(0, |a| a.collisions),
+            collisions_by_hop: a.map_or_else(Vec::new, |a| a.collisions_by_slot.clone()),
+            half_duplex: a.map_or(0, |a| a.half_duplex),
+            captured: a.map_or(0, |a| a.captured),
+            mac_deferrals,
+            mac_forced,
         }
     }
 }
@@ -456,6 +495,15 @@ impl Report {
                 .map(|v| format!("{v:.2}"))
                 .unwrap_or_else(|| "n/a".into())
         );
+        let a = &self.air;
+        if a.medium != "collision-free" || a.mac != "none" {
+            let _ = writeln!(
+                o,
+                "air: {} medium, mac {}: {} collisions (by receiver slot {:?}), {} half duplex, {} captured; mac {} deferrals, {} forced",
+                a.medium, a.mac, a.collisions, a.collisions_by_hop, a.half_duplex, a.captured,
+                a.mac_deferrals, a.mac_forced
+            );
+        }
         let _ = writeln!(o, "hops (slot node depth: tx utilisation / peak 1 s):");
         for h in &self.hops {
             let _ = writeln!(

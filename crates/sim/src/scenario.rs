@@ -66,6 +66,36 @@ pub struct LinkSpec {
     pub loss: f64,
     #[serde(default)]
     pub bit_error_rate: f64,
+    /// `"collision-free"` (default: every transmitter has the air to itself) or `"shared"`
+    /// (one channel: overlapping frames collide at a receiver, half duplex; `air`).
+    #[serde(default)]
+    pub medium: MediumKind,
+    /// Shared medium: a frame overlapped by others survives if its power beats their sum
+    /// by this many dB (absent: every overlap destroys both).
+    #[serde(default)]
+    pub capture_db: Option<f64>,
+    /// Shared medium: received power ∝ distance^-n (default 3).
+    #[serde(default)]
+    pub path_loss_exponent: Option<f64>,
+}
+
+/// The medium model (`[link] medium`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MediumKind {
+    #[default]
+    CollisionFree,
+    Shared,
+}
+
+impl MediumKind {
+    /// The stable name (scenario files, reports).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            MediumKind::CollisionFree => "collision-free",
+            MediumKind::Shared => "shared",
+        }
+    }
 }
 
 fn d_bit_rate() -> u32 {
@@ -82,6 +112,9 @@ impl Default for LinkSpec {
             latency_ms: d_latency(),
             loss: 0.0,
             bit_error_rate: 0.0,
+            medium: MediumKind::CollisionFree,
+            capture_db: None,
+            path_loss_exponent: None,
         }
     }
 }
@@ -144,6 +177,32 @@ pub struct NetSpec {
     /// from the seed, every node its derived keys. Off by default (today's wire bytes).
     #[serde(default)]
     pub auth: bool,
+    /// Medium access of every station: `"none"` (default) or `"csma"` (`borelink_net::Mac`).
+    #[serde(default)]
+    pub mac: Option<String>,
+    /// `mac = "schedule"`: phases per cycle (default: radio range in slots + 2).
+    #[serde(default)]
+    pub mac_period: Option<u8>,
+    /// `mac = "schedule"`: one phase, ms (default: 1000 bytes' air time).
+    #[serde(default)]
+    pub mac_phase_ms: Option<f64>,
+}
+
+impl NetSpec {
+    /// The MAC named by `mac` (validated).
+    pub fn mac_kind(&self) -> Result<borelink_net::MacKind, ScenarioError> {
+        match &self.mac {
+            None => Ok(borelink_net::MacKind::None),
+            Some(name) => borelink_net::MacKind::from_name(name).map_or_else(
+                || {
+                    invalid(format!(
+                        "net.mac must be \"none\", \"csma\" or \"schedule\", got {name:?}"
+                    ))
+                },
+                Ok,
+            ),
+        }
+    }
 }
 
 /// Kinds of fault.
@@ -341,6 +400,33 @@ impl Scenario {
         check_prob("link.bit_error_rate", l.bit_error_rate)?;
         if l.bit_error_rate > 1e-2 {
             return invalid("link.bit_error_rate must be <= 0.01");
+        }
+        if let Some(db) = l.capture_db {
+            if !(db.is_finite() && (0.0..=100.0).contains(&db)) {
+                return invalid(format!("link.capture_db must be in [0, 100], got {db}"));
+            }
+        }
+        if let Some(n) = l.path_loss_exponent {
+            if !(n.is_finite() && (1.0..=10.0).contains(&n)) {
+                return invalid(format!(
+                    "link.path_loss_exponent must be in [1, 10], got {n}"
+                ));
+            }
+        }
+        if l.medium != MediumKind::Shared
+            && (l.capture_db.is_some() || l.path_loss_exponent.is_some())
+        {
+            return invalid("link.capture_db and link.path_loss_exponent need medium = \"shared\"");
+        }
+        self.net.mac_kind()?;
+        if self.net.mac_period == Some(0) {
+            return invalid("net.mac_period must be >= 1");
+        }
+        if let Some(ms) = self.net.mac_phase_ms {
+            check_time("net.mac_phase_ms", ms)?;
+            if ms < 0.01 {
+                return invalid("net.mac_phase_ms must be >= 0.01");
+            }
         }
         let t = &self.traffic;
         if t.sample_rate_hz == 0 || t.sample_rate_hz > 10_000 {
@@ -623,6 +709,33 @@ node = 15
         let bad = EXAMPLE.replace("node = 21", "node = 5");
         let err = Scenario::from_toml(&bad).unwrap_err().to_string();
         assert!(err.contains("already exists"), "{err}");
+    }
+
+    #[test]
+    fn medium_and_mac_keys() {
+        let s = Scenario::from_toml(EXAMPLE).unwrap();
+        assert_eq!(s.link.medium, MediumKind::CollisionFree);
+        assert_eq!(s.net.mac_kind().unwrap(), borelink_net::MacKind::None);
+        let shared = EXAMPLE.replace(
+            "loss = 0.05",
+            "loss = 0.05\nmedium = \"shared\"\ncapture_db = 6\npath_loss_exponent = 2.5",
+        );
+        let s = Scenario::from_toml(&format!("{shared}\n[net]\nmac = \"csma\"\n")).unwrap();
+        assert_eq!(s.link.medium.as_str(), "shared");
+        assert_eq!(s.link.capture_db, Some(6.0));
+        assert_eq!(s.net.mac_kind().unwrap().as_str(), "csma");
+        let err = Scenario::from_toml(&format!("{shared}\n[net]\nmac = \"aloha\"\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("net.mac") && err.contains("aloha"), "{err}");
+        let bad = EXAMPLE.replace("loss = 0.05", "loss = 0.05\nmedium = \"ether\"");
+        assert!(Scenario::from_toml(&bad).is_err());
+        let bad = EXAMPLE.replace("loss = 0.05", "loss = 0.05\ncapture_db = 6");
+        let err = Scenario::from_toml(&bad).unwrap_err().to_string();
+        assert!(err.contains("shared"), "{err}");
+        let bad = shared.replace("capture_db = 6", "capture_db = -1");
+        let err = Scenario::from_toml(&bad).unwrap_err().to_string();
+        assert!(err.contains("link.capture_db"), "{err}");
     }
 
     #[test]
