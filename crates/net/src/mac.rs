@@ -197,7 +197,10 @@ impl Mac {
         let air = (len as u64)
             .saturating_mul(8_000_000)
             .div_ceil(u64::from(self.config.bit_rate_bps));
-        let phase = u64::try_from(self.config.phase.as_micros()).unwrap_or(u64::MAX / 256);
+        // At most 2^56 µs, so `period` (≤ 255) phases never overflow.
+        let phase = u64::try_from(self.config.phase.as_micros())
+            .unwrap_or(u64::MAX)
+            .min(u64::MAX / 256);
         let period = u64::from(self.config.period);
         let cycle = phase.saturating_mul(period);
         let t = now.as_micros();
@@ -206,7 +209,8 @@ impl Mac {
         // phase.
         let start = ((period - u64::from(hops) % period) % period) * phase;
         let end = start + phase;
-        let fits = pos.saturating_add(air) <= end || (air > phase && pos < start + self.slot_us());
+        let fits = pos.saturating_add(air) <= end
+            || (air > phase && pos < start.saturating_add(self.slot_us()));
         if pos >= start && pos < end && fits {
             if !busy {
                 return self.held.take();
@@ -216,9 +220,9 @@ impl Mac {
             return None;
         }
         let next = if pos < start {
-            t - pos + start
+            (t - pos).saturating_add(start)
         } else {
-            (t - pos).saturating_add(cycle + start)
+            (t - pos).saturating_add(cycle).saturating_add(start)
         };
         self.until = Instant::from_micros(next);
         None
@@ -411,6 +415,18 @@ mod tests {
             m.poll_timeout().map_or(0, |t| t.as_micros() / 100_000)
         };
         assert_eq!(phase_of(1), phase_of(4));
+        // Extreme settings saturate, never wrap.
+        let huge = MacConfig {
+            period: u8::MAX,
+            phase: Duration::from_secs(u64::MAX / 4),
+            ..c
+        };
+        let mut m = Mac::new(huge, 3);
+        m.set_hops(Some(1));
+        let late = Instant::from_micros(u64::MAX - 5);
+        m.offer(late, f.clone());
+        let _ = m.poll(late, false);
+        assert!(m.holding() || m.poll_timeout().is_none());
         assert_ne!(phase_of(1), phase_of(2));
         assert_ne!(phase_of(2), phase_of(3));
     }
