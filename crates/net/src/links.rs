@@ -539,4 +539,21 @@ mod tests {
         b.boot_epoch = 2;
         assert!(l.on_beacon(Instant(0), 3, &b));
     }
+
+    #[test]
+    fn the_default_route_table_holds_a_300_node_string() {
+        // The shallowest relay of a 300-node string (9 km) learns a route to every node
+        // below it (all through its one child); none may be evicted.
+        for capacity in [
+            crate::NodeConfig::new(1).route_capacity,
+            crate::GatewayConfig::default().route_capacity,
+        ] {
+            let mut t = RouteTable::new(capacity);
+            for origin in 2..=301u16 {
+                t.learn(origin, 2, Instant(u64::from(origin)));
+            }
+            assert_eq!(t.len(), 300, "capacity {capacity}");
+            assert!((2..=301u16).all(|o| t.next_hop(o) == Some(2)));
+        }
+    }
 }
