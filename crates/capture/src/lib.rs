@@ -39,6 +39,7 @@ extern crate alloc;
 
 pub mod calibration;
 pub mod clock;
+mod continuity;
 pub mod session;
 pub mod spec;
 pub mod station;

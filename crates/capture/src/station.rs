@@ -28,6 +28,7 @@ use core::fmt;
 use borelink_calib::known_angle::TurnRecord;
 use borelink_calib::{Station, StationBuilder, Triad};
 
+use crate::continuity::{continuity, Continuity};
 use crate::spec::{SpecError, StationSpec};
 use crate::time::{Duration, Instant};
 use crate::window::Window;
@@ -580,26 +581,12 @@ impl StationCapture {
         if !self.is_active() {
             return;
         }
-        let break_ = match self.position {
-            Some((epoch, seq))
-                if s.boot_epoch < epoch || (s.boot_epoch == epoch && s.seq <= seq) =>
-            {
+        let break_ = match continuity(self.position, s) {
+            Continuity::Stale => {
                 self.ignored = self.ignored.saturating_add(1);
                 return;
             }
-            Some((epoch, _)) if s.boot_epoch > epoch => Some(Recapture::Reboot {
-                from: epoch,
-                to: s.boot_epoch,
-            }),
-            Some((epoch, seq)) => match seq.checked_add(1) {
-                Some(expected) if expected == s.seq => None,
-                _ => Some(Recapture::Gap {
-                    boot_epoch: epoch,
-                    expected: seq.saturating_add(1),
-                    got: s.seq,
-                }),
-            },
-            None => None,
+            Continuity::Next(break_) => break_,
         };
         self.position = Some((s.boot_epoch, s.seq));
         self.last_sample_at = now;
