@@ -306,7 +306,7 @@ impl<T: Clone> SessionCapture<T> {
         if let Some(t) = self.turn.as_mut() {
             t.start(now);
             self.phase = SessionPhase::Capturing { index };
-            self.drain_turn();
+            self.drain();
             return true;
         }
         let Some(p) = self.stations.get(index) else {
@@ -334,7 +334,7 @@ impl<T: Clone> SessionCapture<T> {
         }
         if let Some(t) = self.turn.as_mut() {
             t.handle_sample(now, sample);
-            self.drain_turn();
+            self.drain();
         } else if let Some(c) = self.current.as_mut() {
             c.handle_sample(now, sample);
             self.drain();
@@ -346,7 +346,7 @@ impl<T: Clone> SessionCapture<T> {
         self.now = self.now.max(now);
         if let Some(t) = self.turn.as_mut() {
             t.handle_timeout(now);
-            self.drain_turn();
+            self.drain();
         } else if let Some(c) = self.current.as_mut() {
             c.handle_timeout(now);
             self.drain();
@@ -400,7 +400,7 @@ impl<T: Clone> SessionCapture<T> {
                         }
                         t.instruct(self.now);
                         self.turn = Some(t);
-                        self.drain_turn();
+                        self.drain();
                     }
                 }
             }
@@ -413,13 +413,27 @@ impl<T: Clone> SessionCapture<T> {
         }
     }
 
-    /// Move the current turn's events into the session's; a re-do is instructed again.
-    fn drain_turn(&mut self) {
+    /// The next event of the current station's capture (the turn's or the still
+    /// station's: at most one runs).
+    fn poll_capture(&mut self) -> Option<CaptureEvent> {
+        match (self.turn.as_mut(), self.current.as_mut()) {
+            (Some(t), _) => t.poll_event(),
+            (None, Some(c)) => c.poll_event(),
+            (None, None) => None,
+        }
+    }
+
+    /// Move the current station's events into the session's. A turn's capture runs from its
+    /// instruction on (so also while awaiting the rig), and a re-done turn is instructed
+    /// again; a still station's capture runs once the rig is ready and re-captures by
+    /// itself.
+    fn drain(&mut self) {
         let index = match self.phase {
-            SessionPhase::AwaitingRig { index } | SessionPhase::Capturing { index } => index,
+            SessionPhase::AwaitingRig { index } if self.turn.is_some() => index,
+            SessionPhase::Capturing { index } => index,
             _ => return,
         };
-        while let Some(e) = self.turn.as_mut().and_then(TurnCapture::poll_event) {
+        while let Some(e) = self.poll_capture() {
             match e {
                 CaptureEvent::Collecting {
                     boot_epoch,
@@ -445,64 +459,18 @@ impl<T: Clone> SessionCapture<T> {
                         reason: recapture,
                         recaptures,
                     });
-                    if let Some(p) = self.stations.get(index) {
-                        self.phase = SessionPhase::AwaitingRig { index };
-                        self.events.push_back(SessionEvent::Instruct {
-                            index,
-                            instruction: p.instruction.clone(),
-                        });
+                    if self.turn.is_some() {
+                        if let Some(p) = self.stations.get(index) {
+                            self.phase = SessionPhase::AwaitingRig { index };
+                            self.events.push_back(SessionEvent::Instruct {
+                                index,
+                                instruction: p.instruction.clone(),
+                            });
+                        }
                     }
                 }
                 CaptureEvent::Done(station) => {
                     self.turn = None;
-                    self.captured.push(station.clone());
-                    self.events
-                        .push_back(SessionEvent::StationDone { index, station });
-                    self.next_station();
-                    return;
-                }
-                CaptureEvent::Failed(reason) => {
-                    self.turn = None;
-                    self.phase = SessionPhase::Failed { index };
-                    self.events
-                        .push_back(SessionEvent::Failed { index, reason });
-                    return;
-                }
-            }
-        }
-    }
-
-    /// Move the current station's events into the session's.
-    fn drain(&mut self) {
-        let SessionPhase::Capturing { index } = self.phase else {
-            return;
-        };
-        while let Some(e) = self.current.as_mut().and_then(StationCapture::poll_event) {
-            match e {
-                CaptureEvent::Collecting {
-                    boot_epoch,
-                    first_seq,
-                } => self.events.push_back(SessionEvent::Collecting {
-                    index,
-                    boot_epoch,
-                    first_seq,
-                }),
-                CaptureEvent::Progress { collected, needed } => {
-                    self.events.push_back(SessionEvent::Progress {
-                        index,
-                        collected,
-                        needed,
-                    })
-                }
-                CaptureEvent::Rejected {
-                    recapture,
-                    recaptures,
-                } => self.events.push_back(SessionEvent::StationRejected {
-                    index,
-                    reason: recapture,
-                    recaptures,
-                }),
-                CaptureEvent::Done(station) => {
                     self.current = None;
                     self.captured.push(station.clone());
                     self.events
@@ -511,6 +479,7 @@ impl<T: Clone> SessionCapture<T> {
                     return;
                 }
                 CaptureEvent::Failed(reason) => {
+                    self.turn = None;
                     self.current = None;
                     self.phase = SessionPhase::Failed { index };
                     self.events
