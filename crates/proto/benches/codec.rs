@@ -12,14 +12,10 @@
 
 mod common;
 
-use borelink_proto::{
-    decode_datagram, decode_samples, encode_frame, encode_frame_into, encode_samples, FrameDecoder,
-    QuantSample,
-};
+use borelink_proto::{decode_datagram, decode_samples, encode_frame, encode_samples, FrameDecoder};
+use common::versus::{self, Versus};
 use common::{frame, quantised, Scenario};
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use mavlink::dialects::common::{MavMessage, RAW_IMU_DATA};
-use mavlink::{MavHeader, MavlinkReader, MavlinkVersion};
 
 fn bench_frames(c: &mut Criterion) {
     for scenario in Scenario::ALL {
@@ -77,77 +73,23 @@ fn bench_samples(c: &mut Criterion) {
     g.finish();
 }
 
-/// A sample as a MAVLink RAW_IMU message (its fields are i16: the quantised values are
-/// clamped, which changes nothing of the cost).
-fn raw_imu(i: usize, s: &QuantSample) -> MavMessage {
-    let c = |v: i32| v.clamp(i32::from(i16::MIN), i32::from(i16::MAX)) as i16;
-    MavMessage::RAW_IMU(RAW_IMU_DATA {
-        time_usec: 1_000_000 + 50_000 * i as u64,
-        xacc: c(s.accel[0]),
-        yacc: c(s.accel[1]),
-        zacc: c(s.accel[2]),
-        xgyro: c(s.gyro[0]),
-        ygyro: c(s.gyro[1]),
-        zgyro: c(s.gyro[2]),
-        xmag: 0,
-        ymag: 0,
-        zmag: 0,
-    })
-}
-
 fn bench_versus_mavlink(c: &mut Criterion) {
-    const N: usize = 10;
-    let samples = quantised(Scenario::Still, N, 7);
-    let f = frame(samples.clone());
-    let msgs: Vec<MavMessage> = samples
-        .iter()
-        .enumerate()
-        .map(|(i, s)| raw_imu(i, s))
-        .collect();
-    let header = MavHeader {
-        system_id: 1,
-        component_id: 1,
-        sequence: 0,
-    };
-    let mut mav_stream = Vec::new();
-    for m in &msgs {
-        mavlink::write_v2_msg(&mut mav_stream, header, m).unwrap();
-    }
-    let ours = encode_frame(&f).unwrap();
-
+    let v = Versus::new();
     let mut g = c.benchmark_group("versus_mavlink");
-    g.throughput(Throughput::Elements(N as u64));
+    g.throughput(Throughput::Elements(versus::N as u64));
     g.bench_function("borelink_encode", |b| {
         let mut out = Vec::with_capacity(256);
-        b.iter(|| {
-            out.clear();
-            encode_frame_into(black_box(&f), &mut out).unwrap();
-            out.len()
-        })
+        b.iter(|| black_box(&v).borelink_encode(&mut out))
     });
     g.bench_function("mavlink_encode", |b| {
         let mut out = Vec::with_capacity(512);
-        b.iter(|| {
-            out.clear();
-            for m in black_box(&msgs) {
-                mavlink::write_v2_msg(&mut out, header, m).unwrap();
-            }
-            out.len()
-        })
+        b.iter(|| black_box(&v).mavlink_encode(&mut out))
     });
     g.bench_function("borelink_decode", |b| {
-        b.iter(|| decode_datagram(black_box(&ours)).unwrap())
+        b.iter(|| decode_datagram(black_box(&v.ours)).unwrap())
     });
     g.bench_function("mavlink_decode", |b| {
-        b.iter(|| {
-            let mut r = MavlinkReader::new(black_box(&mav_stream[..]));
-            let mut n = 0;
-            for _ in 0..N {
-                let (_, m): (MavHeader, MavMessage) = r.read_message(MavlinkVersion::V2).unwrap();
-                n += matches!(m, MavMessage::RAW_IMU(_)) as usize;
-            }
-            n
-        })
+        b.iter(|| Versus::mavlink_decode(black_box(&v.mav_stream[..])))
     });
     g.finish();
 }

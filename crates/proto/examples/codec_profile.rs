@@ -15,29 +15,10 @@
 #[path = "../benches/common/mod.rs"]
 mod common;
 
-use borelink_proto::{decode_datagram, encode_frame, encode_frame_into, QuantSample};
-use common::{frame, quantised, Scenario};
-use mavlink::dialects::common::{MavMessage, RAW_IMU_DATA};
-use mavlink::{MavHeader, MavlinkReader, MavlinkVersion};
+use borelink_proto::decode_datagram;
+use common::versus::{Versus, N};
 use std::hint::black_box;
 use std::time::Instant;
-
-/// A sample as the bench's MAVLink RAW_IMU message (i16 fields: values clamped).
-fn raw_imu(i: usize, s: &QuantSample) -> MavMessage {
-    let c = |v: i32| v.clamp(i32::from(i16::MIN), i32::from(i16::MAX)) as i16;
-    MavMessage::RAW_IMU(RAW_IMU_DATA {
-        time_usec: 1_000_000 + 50_000 * i as u64,
-        xacc: c(s.accel[0]),
-        yacc: c(s.accel[1]),
-        zacc: c(s.accel[2]),
-        xgyro: c(s.gyro[0]),
-        ygyro: c(s.gyro[1]),
-        zgyro: c(s.gyro[2]),
-        xmag: 0,
-        ymag: 0,
-        zmag: 0,
-    })
-}
 
 /// Nanoseconds per sample of `calls` runs of `f`, each handling `per_call` samples.
 fn ns_per_sample(calls: usize, per_call: usize, mut f: impl FnMut() -> usize) -> f64 {
@@ -51,53 +32,25 @@ fn ns_per_sample(calls: usize, per_call: usize, mut f: impl FnMut() -> usize) ->
 }
 
 fn versus(rounds: usize) {
-    const N: usize = 10;
     const CALLS: usize = 2000;
-    let samples = quantised(Scenario::Still, N, 7);
-    let f = frame(samples.clone());
-    let ours = encode_frame(&f).expect("the bench frame encodes");
-    let msgs: Vec<MavMessage> = samples
-        .iter()
-        .enumerate()
-        .map(|(i, s)| raw_imu(i, s))
-        .collect();
-    let header = MavHeader {
-        system_id: 1,
-        component_id: 1,
-        sequence: 0,
-    };
-    let mut mav_stream = Vec::new();
-    for m in &msgs {
-        mavlink::write_v2_msg(&mut mav_stream, header, m).expect("writes");
-    }
+    let v = Versus::new();
     let mut out = Vec::with_capacity(256);
     let mut mav_out = Vec::with_capacity(512);
     let mut times = [(); 4].map(|_| Vec::with_capacity(rounds));
     for _ in 0..rounds {
         times[0].push(ns_per_sample(CALLS, N, || {
-            out.clear();
-            encode_frame_into(black_box(&f), &mut out).expect("encodes");
-            out.len()
+            black_box(&v).borelink_encode(&mut out)
         }));
         times[1].push(ns_per_sample(CALLS, N, || {
-            mav_out.clear();
-            for m in black_box(&msgs) {
-                mavlink::write_v2_msg(&mut mav_out, header, m).expect("writes");
-            }
-            mav_out.len()
+            black_box(&v).mavlink_encode(&mut mav_out)
         }));
         times[2].push(ns_per_sample(CALLS, N, || {
-            decode_datagram(black_box(&ours)).expect("decodes").link_seq as usize
+            decode_datagram(black_box(&v.ours))
+                .expect("decodes")
+                .link_seq as usize
         }));
         times[3].push(ns_per_sample(CALLS, N, || {
-            let mut r = MavlinkReader::new(black_box(&mav_stream[..]));
-            let mut n = 0;
-            for _ in 0..N {
-                let (_, m): (MavHeader, MavMessage) =
-                    r.read_message(MavlinkVersion::V2).expect("reads");
-                n += matches!(m, MavMessage::RAW_IMU(_)) as usize;
-            }
-            n
+            Versus::mavlink_decode(black_box(&v.mav_stream[..]))
         }));
     }
     let stat = |v: &mut Vec<f64>| {
@@ -142,21 +95,18 @@ fn main() {
         versus(n.clamp(1, 100_000));
         return;
     }
-    let f = frame(quantised(Scenario::Still, 10, 7));
-    let bytes = encode_frame(&f).expect("the bench frame encodes");
+    let v = Versus::new();
     let mut total = 0usize;
     match what.as_str() {
         "encode" => {
             let mut out = Vec::with_capacity(256);
             for _ in 0..n {
-                out.clear();
-                encode_frame_into(black_box(&f), &mut out).expect("encodes");
-                total += out.len();
+                total += black_box(&v).borelink_encode(&mut out);
             }
         }
         "decode" => {
             for _ in 0..n {
-                let d = decode_datagram(black_box(&bytes)).expect("decodes");
+                let d = decode_datagram(black_box(&v.ours)).expect("decodes");
                 total += black_box(d).link_seq as usize;
             }
         }

@@ -6,6 +6,8 @@ use borelink_proto::{
     CompactBatch, Frame, Message, PhysicalSample, QuantSample, SampleBatch, SampleKind, Samples,
     StreamContext, PROTOCOL_VERSION,
 };
+pub mod versus;
+
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
