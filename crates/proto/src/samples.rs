@@ -719,6 +719,17 @@ mod tests {
         best
     }
 
+    /// Values within ±2^width of `centre` (clamped to i32), one per `raw` draw.
+    fn noise_around(centre: i32, width: u32, raw: &[i32]) -> Vec<i32> {
+        let span = 1i64 << width;
+        raw.iter()
+            .map(|&r| {
+                let v = i64::from(centre) + i64::from(r).rem_euclid(2 * span) - span;
+                v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
+            })
+            .collect()
+    }
+
     proptest! {
         #[test]
         fn any_samples_round_trip(s in proptest::collection::vec(
@@ -751,14 +762,7 @@ mod tests {
             raw in proptest::collection::vec(any::<i32>(), 2..=MAX_SAMPLES_PER_BATCH),
             prev_k in 0u32..=MAX_K,
         ) {
-            let values: Vec<i32> = raw
-                .iter()
-                .map(|&r| {
-                    let span = 1i64 << width;
-                    let v = i64::from(centre) + i64::from(r).rem_euclid(2 * span) - span;
-                    v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
-                })
-                .collect();
+            let values = noise_around(centre, width, &raw);
             let fused = choose(&values, prev_k);
             let reference = choose_one_by_one(&values, prev_k);
             prop_assert_eq!(fused.mode, reference.mode);
@@ -775,14 +779,7 @@ mod tests {
             raw in proptest::collection::vec(any::<i32>(), 2..=MAX_SAMPLES_PER_BATCH),
             prev_k in 0u32..=MAX_K,
         ) {
-            let values: Vec<i32> = raw
-                .iter()
-                .map(|&r| {
-                    let span = 1i64 << width;
-                    let v = i64::from(centre) + i64::from(r).rem_euclid(2 * span) - span;
-                    v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32
-                })
-                .collect();
+            let values = noise_around(centre, width, &raw);
             let (column, reference) = encode::column_and_plain_choice(&values, prev_k);
             prop_assert_eq!(column.mode, reference.mode);
             prop_assert_eq!(column.base, reference.base);
